@@ -1,0 +1,5 @@
+"""wheelleg HAL: the CAN protocol (one DBC file), its codecs, the device drivers and bus access.
+
+Imports none of `firmware`, `plant`, `tools`. It is the lowest layer: the firmware uses its drivers,
+the plant's simulated devices use its codecs, and both read their TOML through `hal.config`.
+"""

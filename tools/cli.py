@@ -1,0 +1,65 @@
+"""The `wheelleg` command line.
+
+Each verb is one module in `tools/commands/` exposing `NAME`, `HELP`, `add_parser(sub)` and
+`run(args) -> int`; verbs are discovered from that folder, so adding a verb touches nothing else.
+Any `WheellegError` (bad input, failed check) becomes one line on stderr and exit status 2;
+a Python traceback never reaches the user for an input mistake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from hal.errors import WheellegError
+from tools import commands
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("wheelleg")
+    except PackageNotFoundError:  # running from a source tree without installing
+        return "0+unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wheelleg",
+        description="Firmware-in-the-loop simulator for a Stewart-platform wheel-legged robot.",
+    )
+    parser.add_argument("--version", action="version", version=f"wheelleg {_version()}")
+    sub = parser.add_subparsers(dest="verb", metavar="COMMAND")
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"tools.commands.{info.name}")
+        p = module.add_parser(sub)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except WheellegError as e:
+        print(f"wheelleg {args.verb}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"wheelleg {args.verb}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `wheelleg log cat ... | head`
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
