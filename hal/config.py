@@ -208,6 +208,14 @@ class Table:
         self._record(name, value, "-")
         return value
 
+    def strs(self, name: str, *, default: Any = None) -> tuple[str, ...]:
+        """A list of strings."""
+        value = self._get(name, _REQUIRED if default is None else default)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise self.error(name, f"must be a list of strings (got {value!r})")
+        self._record(name, list(value), "-")
+        return tuple(value)
+
     def floats(
         self,
         name: str,

@@ -1,0 +1,115 @@
+"""Per-leg state estimation from the strut sensors (DESIGN.md, cycle step 4).
+
+From the six encoder lengths the platform pose is found by warm-started Newton-Raphson forward
+kinematics; the platform twist follows from the drive-reported strut velocities through the
+Jacobian (L_dot = J_p^T nu, paper Eq. 10); the strut forces measured by the load cells give the
+wrench the struts put on the plate (J_p f), and the Newton-Euler balance of Eq. (2)-(3) in quasi-
+static form gives the external wrench at the wheel:
+
+    w_ext = M_p a - J_p f - w_g  ~=  -J_p f - w_g      (a neglected: the plate's 6.4 kg against
+                                                        ~600 N of support makes m_p a small)
+
+Its Z force component is the leg's support force along A's Z, N, positive when the ground pushes
+up. The external wrench is low-pass filtered (first order, `estimator.wrench_cutoff_hz`) because
+load-cell noise would otherwise go straight into the MPC's disturbance term.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware.dynamics import gravity_wrench
+from firmware.geometry import LegGeometry, PlateParams
+from firmware.kinematics import FkStatus, forward_kinematics, jacobian
+from hal.config import Table
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """Estimator tuning (`[estimator]` in firmware/params.toml)."""
+
+    wrench_cutoff_hz: float
+    fk_max_iter: int
+
+    @classmethod
+    def from_table(cls, t: Table) -> EstimatorParams:
+        p = cls(
+            wrench_cutoff_hz=t.float("wrench_cutoff_hz", "Hz", positive=True),
+            fk_max_iter=t.int("fk_max_iter", min=1, max=100),
+        )
+        t.done()
+        return p
+
+
+@dataclass
+class LegEstimate:
+    """What the controller knows about one leg after the estimate step (SI, frame A)."""
+
+    pose: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    lengths: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    strut_forces: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    wrench_ext: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    support_force: float = 0.0
+    fk_iterations: int = 0
+    fk_status: str = "none"
+    valid: bool = False
+
+
+class LegEstimator:
+    """Pose, twist and external wrench of one leg from its encoder and load-cell readings."""
+
+    def __init__(self, geom: LegGeometry, plate: PlateParams, p: EstimatorParams) -> None:
+        self._geom = geom
+        self._p = p
+        self._w_g = gravity_wrench(plate)
+        self._guess = geom.neutral_pose().copy()
+        self._wrench_f: np.ndarray | None = None
+        self.est = LegEstimate(pose=self._guess.copy())
+
+    def reset(self, guess: np.ndarray | None = None) -> None:
+        """Forget the filter state; warm-start FK from `guess` (default: the neutral pose)."""
+        self._guess = (self._geom.neutral_pose() if guess is None else np.asarray(guess)).copy()
+        self._wrench_f = None
+        self.est = LegEstimate(pose=self._guess.copy())
+
+    def update(
+        self,
+        lengths: np.ndarray,
+        velocities: np.ndarray,
+        forces: np.ndarray,
+        sensors_valid: bool,
+        dt_s: float,
+    ) -> LegEstimate:
+        """One estimate step; `est.valid` is False unless every sensor and the FK solve succeeded."""
+        est = self.est
+        est.lengths = lengths
+        est.strut_forces = forces
+        if not sensors_valid:
+            est.valid = False
+            est.fk_status = "sensors_invalid"
+            return est
+        fk = forward_kinematics(self._geom, lengths, self._guess, max_iter=self._p.fk_max_iter)
+        est.fk_iterations = fk.iterations
+        est.fk_status = fk.status.name.lower()
+        if fk.status is not FkStatus.CONVERGED:
+            est.valid = False
+            return est
+        pose = fk.pose
+        self._guess = pose
+        J = jacobian(self._geom, pose)
+        est.pose = pose
+        est.twist = np.linalg.solve(J.T, velocities)
+        w_ext = -(J @ forces) - self._w_g
+        if self._wrench_f is None:
+            self._wrench_f = w_ext
+        else:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
+            self._wrench_f = self._wrench_f + alpha * (w_ext - self._wrench_f)
+        est.wrench_ext = self._wrench_f
+        est.support_force = float(self._wrench_f[2])
+        est.valid = True
+        return est

@@ -1,0 +1,177 @@
+"""The firmware's mode state machine: BOOT → WAIT_SENSORS → STANDBY → ACTIVE → FAULT / SAFE.
+
+Modes (what the actuators do in each is the write-phase task's job; it reads `ModeMachine.mode`):
+
+- BOOT: parameters loaded, schedule validated, buses opened; actuators not commanded.
+- WAIT_SENSORS: SYNC is running; waiting until every sensor reading is valid (or a timeout).
+- STANDBY: all sensors valid, estimates running, actuators held in the safe state (no control).
+- ACTIVE: control loops close; strut force commands are sent.
+- FAULT: a fault was detected; actuators are commanded to the safe state at once. The reason is
+  published. Left only for SAFE, once the safe state is confirmed.
+- SAFE: actuators confirmed in the safe state (commanded stop, or after FAULT).
+
+Allowed transitions (`TRANSITIONS`; anything else is refused and counted, never raised, because
+`request` is called on the hot path):
+
+====================  ===========================================================================
+from                  to
+====================  ===========================================================================
+BOOT                  WAIT_SENSORS (boot done)
+WAIT_SENSORS          STANDBY (all sensors valid), SAFE (commanded stop)
+STANDBY               ACTIVE (operator / scenario enable), SAFE (commanded stop)
+ACTIVE                STANDBY (operator disable: stop controlling, keep estimating),
+                      SAFE (commanded stop)
+FAULT                 SAFE (safe state confirmed)
+SAFE                  WAIT_SENSORS (operator re-arm, chosen: a restart without a reboot)
+any mode but FAULT    FAULT (fault detected, e.g. a sensor timeout in WAIT_SENSORS)
+====================  ===========================================================================
+
+Choices beyond the issue (documented in docs/executive.md): WAIT_SENSORS → SAFE, ACTIVE → STANDBY
+and SAFE → WAIT_SENSORS are allowed; FAULT → FAULT is not a transition (a second fault while in
+FAULT is counted in `repeated` and its reason kept in `last_refused`, nothing is published).
+A request for the current mode is likewise counted in `repeated`, not as illegal.
+
+Every transition is published on "/fw/mode" as {mode, previous, reason}, stamped with the clock's
+`now_ns()`; the entry into BOOT at construction is published with previous = null.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable, Mapping
+
+from firmware.clock import Clock
+from firmware.errors import FirmwareError
+from firmware.telemetry import Telemetry, nullable, obj, string
+
+TOPIC = "/fw/mode"
+
+
+class ModeError(FirmwareError, TypeError):
+    """`request` was given something that is not a `Mode` (a programming error)."""
+
+
+class Mode(enum.Enum):
+    """The firmware's operating modes (values are the names used in telemetry)."""
+
+    BOOT = "BOOT"
+    WAIT_SENSORS = "WAIT_SENSORS"
+    STANDBY = "STANDBY"
+    ACTIVE = "ACTIVE"
+    FAULT = "FAULT"
+    SAFE = "SAFE"
+
+
+def _table() -> dict[Mode, frozenset[Mode]]:
+    m = Mode
+    base = {
+        m.BOOT: {m.WAIT_SENSORS},
+        m.WAIT_SENSORS: {m.STANDBY, m.SAFE},
+        m.STANDBY: {m.ACTIVE, m.SAFE},
+        m.ACTIVE: {m.STANDBY, m.SAFE},
+        m.FAULT: {m.SAFE},
+        m.SAFE: {m.WAIT_SENSORS},
+    }
+    # any -> FAULT: a fault can be detected in every mode (FAULT -> FAULT is not a transition)
+    return {k: frozenset(v | ({m.FAULT} if k is not m.FAULT else set())) for k, v in base.items()}
+
+
+TRANSITIONS: Mapping[Mode, frozenset[Mode]] = _table()
+"""Allowed transitions: TRANSITIONS[from] is the set of modes `from` may go to."""
+
+
+def mode_schema() -> dict:
+    """JSON Schema of the "/fw/mode" telemetry message."""
+    names = [m.value for m in Mode]
+    return obj(
+        "a mode transition",
+        mode=string("the mode entered", enum=names),
+        previous=nullable(string("the mode left (null at boot)", enum=names)),
+        reason=string("why the transition was requested"),
+    )
+
+
+class ModeMachine:
+    """Holds the current mode and applies requested transitions according to `TRANSITIONS`.
+
+    Parameters
+    ----------
+    clock : stamps transitions (`since_ns`, telemetry) with `now_ns()`
+    telemetry : where "/fw/mode" goes (declared here)
+    on_enter : optional callback(mode, previous, reason) run after each transition, e.g. to
+        command the actuators' safe state the moment FAULT is entered
+    """
+
+    def __init__(
+        self,
+        clock: Clock,
+        telemetry: Telemetry,
+        *,
+        on_enter: Callable[[Mode, Mode, str], object] | None = None,
+    ) -> None:
+        self._clock = clock
+        self._telemetry = telemetry
+        self._on_enter = on_enter
+        self._mode = Mode.BOOT
+        self._since_ns = clock.now_ns()
+        self.reason = "boot"
+        self.transitions = 0
+        self.refused = 0
+        self.repeated = 0
+        self.last_refused: tuple[Mode, Mode, str] | None = None
+        self._msg: dict[str, str | None] = {"mode": "BOOT", "previous": None, "reason": "boot"}
+        telemetry.declare(TOPIC, mode_schema())
+        telemetry.publish(TOPIC, self._since_ns, self._msg)
+
+    @property
+    def mode(self) -> Mode:
+        """The current mode."""
+        return self._mode
+
+    @property
+    def since_ns(self) -> int:
+        """Clock time at which the current mode was entered, ns."""
+        return self._since_ns
+
+    def time_in_mode_ns(self) -> int:
+        """How long the machine has been in the current mode, ns (e.g. for the sensor timeout)."""
+        return self._clock.now_ns() - self._since_ns
+
+    def allowed(self, mode: Mode) -> bool:
+        """Whether a request for `mode` would be accepted now."""
+        return mode in TRANSITIONS[self._mode]
+
+    def request(self, mode: Mode, reason: str) -> bool:
+        """Ask for a transition to `mode`; return whether it happened.
+
+        An illegal transition is refused, counted in `refused` and kept in `last_refused`; a request
+        for the current mode is counted in `repeated`. Neither raises (hot path).
+        """
+        if not isinstance(mode, Mode):
+            raise ModeError(f"request() takes a Mode, got {mode!r}")
+        previous = self._mode
+        if mode is previous:
+            self.repeated += 1
+            self.last_refused = (previous, mode, reason)
+            return False
+        if mode not in TRANSITIONS[previous]:
+            self.refused += 1
+            self.last_refused = (previous, mode, reason)
+            return False
+        now = self._clock.now_ns()
+        self._mode = mode
+        self._since_ns = now
+        self.reason = reason
+        self.transitions += 1
+        msg = self._msg
+        msg["mode"] = mode.value
+        msg["previous"] = previous.value
+        msg["reason"] = reason
+        self._telemetry.publish(TOPIC, now, msg)
+        if self._on_enter is not None:
+            self._on_enter(mode, previous, reason)
+        return True
+
+    def fault(self, reason: str) -> bool:
+        """Go to FAULT (the executive's `on_fault` hook); return whether it happened."""
+        return self.request(Mode.FAULT, reason)

@@ -1,0 +1,240 @@
+"""Frame codecs compiled once from the DBC specs, and the `Protocol` that holds them.
+
+A payload of n bytes is one little-endian integer; each signal is the bit field
+`(v >> start) & mask`, two's complement when signed, physical = raw * scale + offset (the DBC's
+linear conversion, the same arithmetic as cantools so results agree bit for bit). Encoding uses
+`round((x - offset) / scale)` as cantools does, then saturates at the bit field's limits (a real
+sensor saturates; the receiver then rejects the value as out of its DBC range).
+
+The hot path is `encode(payload, counter)` and `decode_payload(data)`: the E2E counter and CRC
+are handled here (`hal.e2e`), so callers never see a byte offset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from hal.e2e import CRC8_TABLE, data_id_seed
+from hal.errors import ProtocolError
+from hal.spec import COUNTER_SIGNAL, CRC_SIGNAL, MessageSpec, parse_specs, read_dbc
+
+
+def _field(s) -> tuple:
+    mask = (1 << s.length) - 1
+    sign = 1 << (s.length - 1) if s.signed else 0
+    return (s.start, mask, sign, mask + 1, s.scale, s.offset, s.raw_min, s.raw_max,
+            s.field_min, s.field_max)
+
+
+class MessageCodec:
+    """Pack/unpack one message. Built from a `MessageSpec`; immutable afterwards."""
+
+    __slots__ = (
+        "_all",
+        "_ctr_shift",
+        "_pay",
+        "crc_byte",
+        "dlc",
+        "e2e",
+        "frame_id",
+        "name",
+        "names",
+        "payload_names",
+        "seed",
+        "spec",
+    )
+
+    def __init__(self, spec: MessageSpec) -> None:
+        self.spec = spec
+        self.name = spec.name
+        self.frame_id = spec.frame_id
+        self.dlc = spec.dlc
+        self.e2e = spec.e2e
+        self.names = tuple(s.name for s in spec.signals)
+        self._all = tuple(_field(s) for s in spec.signals)
+        skip = (CRC_SIGNAL, COUNTER_SIGNAL) if spec.e2e else ()
+        pay = [s for s in spec.signals if s.name not in skip]
+        self.payload_names = tuple(s.name for s in pay)
+        self._pay = tuple(_field(s) for s in pay)
+        if spec.e2e:
+            self.crc_byte = spec.signal(CRC_SIGNAL).start // 8
+            self._ctr_shift = spec.signal(COUNTER_SIGNAL).start
+            self.seed = data_id_seed(spec.data_id)
+        else:
+            self.crc_byte = -1
+            self._ctr_shift = 0
+            self.seed = 0
+
+    def __repr__(self) -> str:
+        return f"MessageCodec({self.name}, 0x{self.frame_id:03X}, dlc={self.dlc})"
+
+    # -- layout only (no E2E arithmetic): what the tests compare with cantools --------------------
+    def pack_raw(self, raws: Sequence[int]) -> bytes:
+        """All signals' raw counts, in `names` order, into `dlc` bytes (saturating)."""
+        v = 0
+        for (shift, mask, _s, _m, _k, _o, _lo, _hi, fmin, fmax), r in zip(self._all, raws, strict=True):
+            r = fmin if r < fmin else fmax if r > fmax else r
+            v |= (r & mask) << shift
+        return v.to_bytes(self.dlc, "little")
+
+    def pack(self, values: Sequence[float]) -> bytes:
+        """All signals' physical values, in `names` order (the CRC is taken as given)."""
+        v = 0
+        for (shift, mask, _s, _m, scale, offset, _lo, _hi, fmin, fmax), x in zip(
+            self._all, values, strict=True
+        ):
+            r = round((x - offset) / scale)
+            r = fmin if r < fmin else fmax if r > fmax else r
+            v |= (r & mask) << shift
+        return v.to_bytes(self.dlc, "little")
+
+    def decode_raw(self, data: bytes | bytearray) -> list[int]:
+        """All signals' raw counts, in `names` order."""
+        v = int.from_bytes(data, "little")
+        out = []
+        for shift, mask, sign, mod, *_ in self._all:
+            r = (v >> shift) & mask
+            out.append(r - mod if r & sign else r)
+        return out
+
+    def decode(self, data: bytes | bytearray) -> list[float]:
+        """All signals' physical values, in `names` order (no checks)."""
+        v = int.from_bytes(data, "little")
+        out = []
+        for shift, mask, sign, mod, scale, offset, *_ in self._all:
+            r = (v >> shift) & mask
+            if r & sign:
+                r -= mod
+            out.append(r * scale + offset)
+        return out
+
+    # -- the hot path -------------------------------------------------------------------------------
+    def encode(self, payload: Sequence[float], counter: int = 0) -> bytes:
+        """Payload signals (`payload_names` order, physical); E2E messages get counter and CRC."""
+        v = 0
+        for (shift, mask, _s, _m, scale, offset, _lo, _hi, fmin, fmax), x in zip(
+            self._pay, payload, strict=True
+        ):
+            r = round((x - offset) / scale)
+            r = fmin if r < fmin else fmax if r > fmax else r
+            v |= (r & mask) << shift
+        if not self.e2e:
+            return v.to_bytes(self.dlc, "little")
+        data = bytearray((v | ((counter & 0xF) << self._ctr_shift)).to_bytes(self.dlc, "little"))
+        t = CRC8_TABLE
+        crc = self.seed
+        cb = self.crc_byte
+        for i, b in enumerate(data):
+            if i != cb:
+                crc = t[crc ^ b]
+        data[cb] = crc
+        return bytes(data)
+
+    def crc_ok(self, data: bytes | bytearray) -> bool:
+        """True if the E2E CRC matches (always True for unprotected messages)."""
+        if not self.e2e:
+            return True
+        t = CRC8_TABLE
+        crc = self.seed
+        cb = self.crc_byte
+        for i, b in enumerate(data):
+            if i != cb:
+                crc = t[crc ^ b]
+        return crc == data[cb]
+
+    def counter(self, data: bytes | bytearray) -> int:
+        """The alive counter field (0..15 as sent; 15 is not a valid profile 1 counter)."""
+        return (int.from_bytes(data, "little") >> self._ctr_shift) & 0xF
+
+    def decode_payload(self, data: bytes | bytearray) -> tuple[list[float], int]:
+        """Payload signals (physical, `payload_names` order) and a bit mask of the signals whose
+        raw value lies outside their DBC [min, max] (bit i = payload signal i; 0 = all plausible).
+        """
+        v = int.from_bytes(data, "little")
+        out = []
+        bad = 0
+        bit = 1
+        for shift, mask, sign, mod, scale, offset, lo, hi, _fmin, _fmax in self._pay:
+            r = (v >> shift) & mask
+            if r & sign:
+                r -= mod
+            if r < lo or r > hi:
+                bad |= bit
+            out.append(r * scale + offset)
+            bit <<= 1
+        return out, bad
+
+    # -- conveniences for tools and tests (not for the cycle) ---------------------------------------
+    def encode_dict(self, values: Mapping[str, float], counter: int = 0) -> bytes:
+        missing = [n for n in self.payload_names if n not in values]
+        extra = [n for n in values if n not in self.payload_names]
+        if missing or extra:
+            raise ProtocolError(f"{self.name}: missing signals {missing}, unknown signals {extra}")
+        return self.encode([values[n] for n in self.payload_names], counter)
+
+    def decode_dict(self, data: bytes | bytearray) -> dict[str, float]:
+        return dict(zip(self.names, self.decode(data), strict=True))
+
+
+@dataclass(frozen=True)
+class NodeInfo:
+    """A CANopen node of the protocol: DBC node name, node id, strut index (cylinders) or -1."""
+
+    name: str
+    node_id: int
+    strut: int
+
+
+class Protocol:
+    """All message codecs of the DBC, by name and by frame id, plus the node map."""
+
+    def __init__(self, path: Path, dbc_text: str, specs: Sequence[MessageSpec]) -> None:
+        self.path = path
+        self.dbc_text = dbc_text
+        self.messages: dict[str, MessageCodec] = {s.name: MessageCodec(s) for s in specs}
+        self.by_id: dict[int, MessageCodec] = {c.frame_id: c for c in self.messages.values()}
+        # node ids come from the heartbeat identifiers (0x700 + id), the one frame every node sends
+        nodes = []
+        for c in self.messages.values():
+            if 0x701 <= c.frame_id <= 0x77F:
+                nodes.append((c.spec.sender, c.frame_id - 0x700))
+        cyl = sorted((nid, name) for name, nid in nodes if name.startswith("CYL"))
+        self.cylinders = tuple(NodeInfo(name, nid, i) for i, (nid, name) in enumerate(cyl))
+        imu = [NodeInfo(name, nid, -1) for name, nid in nodes if name == "IMU"]
+        if len(self.cylinders) != 6 or len(imu) != 1:
+            raise ProtocolError(f"{path}: expected six CYL nodes and one IMU node with heartbeats")
+        self.imu = imu[0]
+        self.sync = self.message("SYNC")
+
+    def message(self, name: str) -> MessageCodec:
+        try:
+            return self.messages[name]
+        except KeyError:
+            raise ProtocolError(f"{self.path}: no message '{name}'") from None
+
+    def node_message(self, node: NodeInfo, kind: str) -> MessageCodec:
+        """The codec of `kind` (TPDO, RPDO, HB, EMCY, GYRO, ACCEL) of `node`."""
+        return self.message(f"{node.name}_{kind}")
+
+    def bus_messages(self, kind: str) -> tuple[MessageCodec, ...]:
+        """Codecs of the messages that live on a bus of `kind` ('leg' or 'body'), by frame id."""
+        return tuple(sorted((c for c in self.messages.values() if kind in c.spec.buses),
+                            key=lambda c: c.frame_id))
+
+
+_CACHE: dict[tuple[Path, str], Protocol] = {}
+
+
+def load_protocol(path: str | Path | None = None) -> Protocol:
+    """Parse the DBC (default hal/wheelleg.dbc) with cantools and compile its codecs.
+
+    Parsed once per (path, content): later calls return the same frozen `Protocol`.
+    """
+    p, text = read_dbc(path)
+    proto = _CACHE.get((p, text))
+    if proto is None:
+        proto = Protocol(p, text, parse_specs(text, str(p)))
+        _CACHE[(p, text)] = proto
+    return proto

@@ -1,0 +1,66 @@
+"""`hal/hal.toml`: bus, receive timeouts and E2E tolerances, read through `hal.config.Table`."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from hal.config import Table, apply_overrides, load_toml
+
+DEFAULT_HAL_TOML = Path(__file__).with_name("hal.toml")
+# python-can's own registry of backends, so a new backend needs no change here
+INTERFACES = tuple(sorted(can.interfaces.VALID_INTERFACES))
+
+
+@dataclass(frozen=True)
+class HalConfig:
+    """Typed HAL configuration (times in integer ns, SI elsewhere)."""
+
+    interface: str
+    bitrate_bps: int
+    timeout_cycles: int
+    imu_timeout_cycles: int
+    late_age_cycles: int
+    max_counter_delta: int
+    heartbeat_period_ns: int
+    command_timeout_cycles: int
+    source: str = "<defaults>"
+
+
+def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> HalConfig:
+    """Read `hal.toml` (default hal/hal.toml) with `--set`-style `KEY=VALUE` overrides."""
+    p = Path(path) if path is not None else DEFAULT_HAL_TOML
+    source = str(p)
+    doc = apply_overrides(load_toml(p), overrides, source)
+    root = Table(doc, source)
+    bus = root.table("bus")
+    interface = bus.str("interface", choices=INTERFACES)
+    bitrate = bus.int("bitrate_bps", "bit/s", min=10_000, max=1_000_000)
+    bus.done()
+    rx = root.table("rx")
+    timeout = rx.int("timeout_cycles", "cycles", min=1, max=1000)
+    imu_timeout = rx.int("imu_timeout_cycles", "cycles", min=1, max=1000)
+    late = rx.int("late_age_cycles", "cycles", min=1, max=1000)
+    delta = rx.int("max_counter_delta", "-", min=1, max=14)
+    rx.done()
+    hb = root.table("heartbeat")
+    hb_ms = hb.int("period_ms", "ms", min=1, max=65535)
+    hb.done()
+    drive = root.table("drive")
+    cmd_timeout = drive.int("command_timeout_cycles", "cycles", min=1, max=1000)
+    drive.done()
+    root.done()
+    return HalConfig(
+        interface=interface,
+        bitrate_bps=bitrate,
+        timeout_cycles=timeout,
+        imu_timeout_cycles=imu_timeout,
+        late_age_cycles=late,
+        max_counter_delta=delta,
+        heartbeat_period_ns=hb_ms * 1_000_000,
+        command_timeout_cycles=cmd_timeout,
+        source=source,
+    )

@@ -1,0 +1,90 @@
+"""When each frame occupies the wire: CAN frame length and a per-bus busy-until timeline.
+
+Classic CAN frame length in bits (Davis, Burns, Bril, Lukkien 2007, "Controller Area Network
+(CAN) schedulability analysis: refuted, revisited and revised", Eq. 15):
+
+    C = g + 8n + 13 + floor((g + 8n - 1) / 4)
+
+with n data bytes, g = 34 control bits exposed to stuffing for an 11-bit identifier (SOF, ID,
+RTR, IDE, r0, DLC, CRC-15) and g = 54 for a 29-bit one, and 13 bits not stuffed (CRC delimiter,
+ACK slot and delimiter, 7-bit EOF, 3-bit interframe space). The floor term is the worst-case
+count of stuff bits (one after every 4 equal bits, as a stuff bit itself starts a new run).
+An 8-byte standard frame is 34 + 64 + 13 + 24 = 135 bits: 135 us at 1 Mbit/s.
+
+`BusTimeline` uses this worst-case length for every frame (not the exact stuffing of the actual
+bits): stamps are a conservative, data-independent upper bound, and the same bits always give
+the same stamps, which keeps runs deterministic and cheap.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+
+STANDARD_CONTROL_BITS = 34
+EXTENDED_CONTROL_BITS = 54
+UNSTUFFED_TRAILER_BITS = 13
+INTERFRAME_BITS = 3
+
+
+def frame_bits(dlc: int, extended: bool = False, worst_case: bool = True) -> int:
+    """Bits one classic CAN data frame of `dlc` bytes occupies, including the 3-bit interframe space.
+
+    `worst_case=False` gives the length without any stuff bits (the lower bound).
+    """
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"classic CAN DLC must be 0..8 (got {dlc})")
+    g = EXTENDED_CONTROL_BITS if extended else STANDARD_CONTROL_BITS
+    bits = g + 8 * dlc + UNSTUFFED_TRAILER_BITS
+    if worst_case:
+        bits += (g + 8 * dlc - 1) // 4
+    return bits
+
+
+class BusTimeline:
+    """Busy-until bookkeeping of one bus at `bitrate` bit/s (shared by every node on that bus).
+
+    A frame starts when it is ready (`earliest_ns`) and the bus is idle; its time stamp is the
+    end of its EOF (its last bit leaves the wire), and the bus stays busy for the 3-bit
+    interframe space after that.
+    """
+
+    def __init__(self, bitrate: int) -> None:
+        if bitrate <= 0:
+            raise ValueError(f"bitrate must be positive (got {bitrate})")
+        self.bitrate = int(bitrate)
+        self.busy_until_ns = 0
+        self.frames = 0
+        self.bits = 0
+        # duration of a frame of each DLC and of its interframe space, in integer ns (rounded up)
+        self._dur = tuple(self.bits_ns(frame_bits(n)) for n in range(9))
+        self._ifs = self.bits_ns(INTERFRAME_BITS)
+
+    def bits_ns(self, bits: int) -> int:
+        """Time of `bits` bits on this bus, ns, rounded up."""
+        return -(-bits * 1_000_000_000 // self.bitrate)
+
+    def stamp_and_send(
+        self, bus: can.BusABC, messages: Sequence[can.Message], earliest_ns: int
+    ) -> list[int]:
+        """Send a batch that is ready at `earliest_ns`, lowest identifier first (CAN arbitration).
+
+        Sets each `msg.timestamp` (s) and returns each message's stamp in ns, in the order of
+        `messages`.
+        """
+        order = sorted(range(len(messages)), key=lambda i: messages[i].arbitration_id)
+        stamps = [0] * len(messages)
+        t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
+        for i in order:
+            msg = messages[i]
+            dur = self.bits_ns(frame_bits(msg.dlc, True)) if msg.is_extended_id else self._dur[msg.dlc]
+            end = t + dur - self._ifs
+            msg.timestamp = end / 1e9
+            stamps[i] = end
+            t = end + self._ifs
+            bus.send(msg)
+            self.frames += 1
+            self.bits += frame_bits(msg.dlc, msg.is_extended_id)
+        self.busy_until_ns = t
+        return stamps

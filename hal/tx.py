@@ -1,0 +1,98 @@
+"""Firmware-side transmit drivers: the SYNC that starts a cycle and the six strut force commands.
+
+Both reuse preallocated `can.Message` objects (python-can's send copies what it needs: the
+virtual bus deep-copies, a real interface copies into its driver).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import can
+
+from hal.codec import Protocol
+from hal.e2e import next_counter
+from hal.errors import ProtocolError
+from hal.timeline import BusTimeline
+
+MODE_BRAKE = 0  # hold / brake: the safe state
+MODE_FORCE = 1  # track the commanded axial force
+
+
+def _send(bus: can.BusABC, msgs: list[can.Message], now_ns: int, timeline: BusTimeline | None) -> None:
+    if timeline is not None:
+        timeline.stamp_and_send(bus, msgs, now_ns)
+        return
+    # without a timeline (a real bus) the interface stamps; keep arbitration order anyway
+    for m in msgs:
+        m.timestamp = now_ns / 1e9
+        bus.send(m)
+
+
+class SyncSender:
+    """Sends the CANopen SYNC (0x080, no payload) on one bus."""
+
+    def __init__(self, protocol: Protocol) -> None:
+        c = protocol.sync
+        self._msg = can.Message(arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=b"")
+        self.sent = 0
+
+    def send(self, bus: can.BusABC, now_ns: int, timeline: BusTimeline | None = None) -> None:
+        _send(bus, [self._msg], now_ns, timeline)
+        self.sent += 1
+
+
+class Actuator:
+    """The six cylinder drives of one leg bus, commanded through their RPDOs.
+
+    `write` sends, in node order (= arbitration order), one E2E-protected RPDO per drive with its
+    own alive counter. Forces are saturated to the DBC range of `force_cmd` (counted in
+    `saturated`); a non-finite force commands that strut's brake with zero force instead
+    (counted in `nonfinite`), so a numerical fault upstream lands in the safe state.
+    """
+
+    def __init__(self, protocol: Protocol) -> None:
+        self._codecs = [protocol.node_message(n, "RPDO") for n in protocol.cylinders]
+        c0 = self._codecs[0]
+        if c0.payload_names != ("drive_mode", "force_cmd"):
+            raise ProtocolError(f"RPDO payload must be (drive_mode, force_cmd), got {c0.payload_names}")
+        spec = c0.spec.signal("force_cmd")
+        self.force_min_n = spec.minimum
+        self.force_max_n = spec.maximum
+        self._msgs = [
+            can.Message(arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=bytes(c.dlc))
+            for c in self._codecs
+        ]
+        self._counters = [0] * len(self._codecs)
+        self.saturated = 0
+        self.nonfinite = 0
+        self.writes = 0
+
+    def write(
+        self,
+        bus: can.BusABC,
+        forces_n: Sequence[float],
+        mode: int,
+        now_ns: int,
+        timeline: BusTimeline | None = None,
+    ) -> None:
+        """Command axial forces f_i [N] (positive pushes) with `mode` 0 = brake or 1 = force."""
+        if mode not in (MODE_BRAKE, MODE_FORCE):
+            raise ProtocolError(f"drive mode must be 0 (brake) or 1 (force), got {mode!r}")
+        if len(forces_n) != len(self._codecs):
+            raise ProtocolError(f"expected {len(self._codecs)} forces, got {len(forces_n)}")
+        lo, hi = self.force_min_n, self.force_max_n
+        for i, c in enumerate(self._codecs):
+            f = float(forces_n[i])
+            m = mode
+            if not math.isfinite(f):
+                f, m = 0.0, MODE_BRAKE
+                self.nonfinite += 1
+            elif f < lo or f > hi:
+                f = lo if f < lo else hi
+                self.saturated += 1
+            self._msgs[i].data = c.encode((m, f), self._counters[i])
+            self._counters[i] = next_counter(self._counters[i])
+        _send(bus, self._msgs, now_ns, timeline)
+        self.writes += 1

@@ -1,0 +1,245 @@
+"""The plant's CAN devices: six cylinder drives per leg bus and the body IMU.
+
+They are the only way the plant talks to anyone, and they speak only the DBC through `hal`'s
+codecs (a real drive implements the same protocol):
+
+- a cylinder drive answers each SYNC with its TPDO (strut length, velocity, force sampled from the
+  plant at the SYNC, i.e. when the SYNC frame ended), sent in arbitration order right after it;
+- it applies each RPDO (mode, force) at the RPDO frame's time stamp, after checking length, CRC,
+  alive counter and range like a real drive: a bad command frame is ignored and counted, the
+  drive keeps its previous command; after `command_timeout_cycles` SYNCs without a valid command
+  it brakes (mode 0), the safe state;
+- every node sends its heartbeat (NMT state 5 = operational) every `heartbeat_period_ns`;
+- the IMU sends its gyro and accel frames every `plant.imu_period_ns`.
+
+Lockstep and arbitration: frames are committed to a bus timeline in the order the calls happen,
+so a frame can never overtake one stamped before it. Within a batch the order is exact (lowest
+identifier first). Heartbeats (0x70x, the lowest priority on a leg bus) are therefore sent only
+in a `service` call that did not answer a SYNC: after the cycle's RPDOs, where real arbitration
+puts them too (the commands are ready before the TPDO burst ends and outrank them). A heartbeat
+is stamped at max(due, bus idle), at the first such call at or after its due time.
+
+The plant can only be sampled at its current time, so the IMU sends, per `service` call, the
+newest sample due by `now_ns` and counts older due samples it could not send in `overruns`:
+call `service` at least every `imu_period_ns` (e.g. after each plant substep) for the full rate.
+
+`PlantGateway.service(now_ns)` does one pass over every bus: drain and act on the frames received,
+then send what is due up to `now_ns`. The plant interface used (and nothing else):
+
+    plant.n_legs; plant.t_ns; plant.imu_period_ns
+    plant.command_strut(leg, strut, force_n, mode, t_apply_ns)
+    plant.sample_struts(leg) -> (lengths_m (6,), velocities_mps (6,), forces_n (6,))
+    plant.sample_imu() -> (gyro_radps (3,), accel_mps2 (3,)) | None   # None on the single-leg rig
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import can
+
+from hal.bus import timestamp_ns
+from hal.codec import NodeInfo, Protocol
+from hal.e2e import next_counter
+from hal.errors import BusError
+from hal.hal_config import HalConfig
+from hal.health import BusHealth, NodeHealth, RxStream
+from hal.timeline import BusTimeline
+
+NMT_OPERATIONAL = 5
+
+
+def _message(codec) -> can.Message:
+    return can.Message(arbitration_id=codec.frame_id, is_extended_id=False, dlc=codec.dlc,
+                       data=bytes(codec.dlc))
+
+
+class _Heartbeats:
+    """The heartbeat frames of a set of nodes on one bus, due every `period_ns`."""
+
+    def __init__(self, protocol: Protocol, nodes: tuple[NodeInfo, ...], period_ns: int) -> None:
+        self._codecs = [protocol.node_message(n, "HB") for n in nodes]
+        self.period_ns = period_ns
+        self.due_ns = 0
+
+    def send_due(self, bus: can.BusABC, timeline: BusTimeline, now_ns: int) -> None:
+        if now_ns < self.due_ns:
+            return
+        # a late call sends one heartbeat per node, at its due time, and skips the periods missed
+        due = self.due_ns
+        while self.due_ns <= now_ns:
+            self.due_ns += self.period_ns
+        msgs = [_message(c) for c in self._codecs]
+        for m, c in zip(msgs, self._codecs, strict=True):
+            m.data = c.encode((NMT_OPERATIONAL,))
+        timeline.stamp_and_send(bus, msgs, due)
+
+
+class _LegDevices:
+    """The six cylinder drives on one leg bus."""
+
+    def __init__(self, leg: int, protocol: Protocol, config: HalConfig, name: str) -> None:
+        self.leg = leg
+        self.protocol = protocol
+        self.nodes = protocol.cylinders
+        self.health = {n.node_id: NodeHealth(n.name, n.node_id) for n in self.nodes}
+        self.bus_health = BusHealth(name)
+        self._tpdo = [protocol.node_message(n, "TPDO") for n in self.nodes]
+        self._tpdo_msgs = [_message(c) for c in self._tpdo]
+        self._tpdo_counter = [0] * len(self.nodes)
+        self._sync_id = protocol.sync.frame_id
+        # commands: RxStream does the drive's checks; a command is never "late" for a drive
+        self._rpdo: dict[int, tuple[int, RxStream]] = {}
+        for n in self.nodes:
+            c = protocol.node_message(n, "RPDO")
+            s = RxStream(c, self.health[n.node_id], timeout_cycles=config.command_timeout_cycles,
+                         late_ns=1 << 62, max_counter_delta=config.max_counter_delta)
+            self._rpdo[c.frame_id] = (n.strut, s)
+        self._known = {c.frame_id for c in protocol.bus_messages("leg")}
+        self.syncs_since_cmd = [0] * len(self.nodes)
+        self.command_timeout_cycles = config.command_timeout_cycles
+        self.braked_on_timeout = [False] * len(self.nodes)
+        self.heartbeats = _Heartbeats(protocol, self.nodes, config.heartbeat_period_ns)
+
+    def on_frame(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, msg: can.Message) -> bool:
+        """Act on one received frame; True if it was a SYNC (answered)."""
+        fid = msg.arbitration_id
+        if msg.is_error_frame:
+            self.bus_health.error_frames += 1
+            return False
+        if msg.is_remote_frame or msg.is_extended_id or fid not in self._known:
+            self.bus_health.unknown_id += 1
+            return False
+        if fid == self._sync_id:
+            self._answer_sync(plant, bus, timeline, timestamp_ns(msg))
+            return True
+        entry = self._rpdo.get(fid)
+        if entry is None:
+            self.bus_health.not_for_us += 1
+            return False
+        strut, stream = entry
+        t = timestamp_ns(msg)
+        if not stream.accept(msg, t):
+            return False
+        mode, force = stream.values
+        if stream.bad:
+            return False  # out-of-range mode or force: counted, ignored
+        self.syncs_since_cmd[strut] = 0
+        self.braked_on_timeout[strut] = False
+        plant.command_strut(self.leg, strut, float(force), int(mode), t)
+        return False
+
+    def _answer_sync(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, t_sync: int) -> None:
+        lengths, velocities, forces = plant.sample_struts(self.leg)
+        for i, c in enumerate(self._tpdo):
+            self._tpdo_msgs[i].data = c.encode(
+                (float(lengths[i]), float(velocities[i]), float(forces[i])), self._tpdo_counter[i]
+            )
+            self._tpdo_counter[i] = next_counter(self._tpdo_counter[i])
+        timeline.stamp_and_send(bus, self._tpdo_msgs, t_sync)
+        for i in range(len(self.nodes)):
+            self.syncs_since_cmd[i] += 1
+            if self.syncs_since_cmd[i] >= self.command_timeout_cycles and not self.braked_on_timeout[i]:
+                self.braked_on_timeout[i] = True
+                self.health[self.nodes[i].node_id].timeouts += 1
+                self._rpdo[self.protocol.node_message(self.nodes[i], "RPDO").frame_id][1].check.reset()
+                plant.command_strut(self.leg, i, 0.0, 0, t_sync)
+
+
+class _ImuDevice:
+    """The body IMU: gyro and accel frames every `period_ns`, plus its heartbeat."""
+
+    def __init__(self, protocol: Protocol, config: HalConfig, period_ns: int) -> None:
+        node = protocol.imu
+        self._gyro = protocol.node_message(node, "GYRO")
+        self._accel = protocol.node_message(node, "ACCEL")
+        self._msgs = [_message(self._gyro), _message(self._accel)]
+        self._counter = [0, 0]
+        self.period_ns = int(period_ns)
+        if self.period_ns <= 0:
+            raise BusError(f"plant.imu_period_ns must be positive (got {period_ns})")
+        self.due_ns = 0
+        self.overruns = 0  # due samples not sent because service() was called too rarely
+        self.bus_health = BusHealth("body")
+        self._known = {c.frame_id for c in protocol.bus_messages("body")}
+        self.heartbeats = _Heartbeats(protocol, (node,), config.heartbeat_period_ns)
+
+    def on_frame(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.bus_health.error_frames += 1
+        elif msg.is_remote_frame or msg.is_extended_id or msg.arbitration_id not in self._known:
+            self.bus_health.unknown_id += 1
+        else:
+            self.bus_health.not_for_us += 1  # SYNC: the IMU is free-running
+
+    def send_due(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, now_ns: int) -> None:
+        if now_ns < self.due_ns:
+            return
+        # the plant can only be sampled now: send the newest due sample, count the others
+        n_due = (now_ns - self.due_ns) // self.period_ns + 1
+        due = self.due_ns + (n_due - 1) * self.period_ns
+        self.overruns += n_due - 1
+        self.due_ns = due + self.period_ns
+        gyro, accel = plant.sample_imu()
+        for k, (c, v) in enumerate(((self._gyro, gyro), (self._accel, accel))):
+            self._msgs[k].data = c.encode((float(v[0]), float(v[1]), float(v[2])), self._counter[k])
+            self._counter[k] = next_counter(self._counter[k])
+        timeline.stamp_and_send(bus, self._msgs, due)
+
+
+class PlantGateway:
+    """All plant-side CAN devices, one `service(now_ns)` per lockstep step.
+
+    `buses` maps leg0..leg{n-1} (and `body` when the plant has an IMU) to the plant's bus
+    endpoints; `timelines` (same keys) should be the very objects the firmware stamps with, so
+    both sides share each bus's busy-until; missing ones are created at the configured bitrate.
+    """
+
+    def __init__(
+        self,
+        plant: Any,
+        buses: Mapping[str, can.BusABC],
+        protocol: Protocol,
+        config: HalConfig,
+        timelines: Mapping[str, BusTimeline] | None = None,
+    ) -> None:
+        self.plant = plant
+        self.has_imu = plant.sample_imu() is not None
+        names = [f"leg{i}" for i in range(plant.n_legs)] + (["body"] if self.has_imu else [])
+        missing = [n for n in names if n not in buses]
+        if missing:
+            raise BusError(f"plant gateway: no bus for {', '.join(missing)} (have {', '.join(buses)})")
+        self.buses = {n: buses[n] for n in names}
+        tl = dict(timelines or {})
+        self.timelines = {n: tl.get(n) or BusTimeline(config.bitrate_bps) for n in names}
+        self.legs = [_LegDevices(i, protocol, config, f"leg{i}") for i in range(plant.n_legs)]
+        self.imu = _ImuDevice(protocol, config, plant.imu_period_ns) if self.has_imu else None
+
+    def service(self, now_ns: int) -> None:
+        """Drain every bus and act on its frames, then send the heartbeats and IMU frames due."""
+        for i, dev in enumerate(self.legs):
+            name = f"leg{i}"
+            bus, tl = self.buses[name], self.timelines[name]
+            answered_sync = False
+            while (msg := bus.recv(timeout=0)) is not None:
+                answered_sync |= dev.on_frame(self.plant, bus, tl, msg)
+            if not answered_sync:
+                # see the module doc: heartbeats wait for the cycle's commands, which outrank them
+                dev.heartbeats.send_due(bus, tl, now_ns)
+        if self.imu is not None:
+            bus, tl = self.buses["body"], self.timelines["body"]
+            while (msg := bus.recv(timeout=0)) is not None:
+                self.imu.on_frame(msg)
+            self.imu.send_due(self.plant, bus, tl, now_ns)
+            self.imu.heartbeats.send_due(bus, tl, now_ns)
+
+    def health(self) -> dict:
+        """Drive-side counters: per leg bus, per node (rejected commands, command timeouts)."""
+        out = {}
+        for i, dev in enumerate(self.legs):
+            out[f"leg{i}"] = {"bus": dev.bus_health.as_dict(),
+                              "nodes": {k: v.as_dict() for k, v in dev.health.items()}}
+        if self.imu is not None:
+            out["body"] = {"bus": self.imu.bus_health.as_dict(), "imu_overruns": self.imu.overruns}
+        return out

@@ -1,0 +1,248 @@
+"""Rigid-body dynamics of the robot: body (6 DOF), n_legs plates with wheel groups (6 DOF each), wheel spins.
+
+Integrator (one fixed substep dt), written down in the order it runs:
+
+1. Kinematics of the current state are cached from the previous substep: strut vectors between the
+   base joints (on the body) and the plate joints (on the plates), lengths L, unit vectors s, rates L_dot.
+2. Forces. Every force is split into an explicit part and, where it depends on a velocity, a damper
+   `-c * u` along a "row" `u = G nu + b` of the leg's generalised velocity nu = (v_p, omega_p, omega_w)
+   (world frame; b = the body's share, taken at its old velocity). Rows: the 6 struts
+   (G = [s ; (R b_i) x s ; 0], paper Eq. 10's Jacobian columns), and for a wheel in contact the
+   longitudinal slip, lateral slip and rolling speed.
+3. Plates and wheels: linearly implicit Euler in the dampers, explicit in everything else:
+   `(M + dt sum c G^T G) nu' = M nu + dt (Q + sum G^T (f - c b))`, one 7x7 solve per leg (batched).
+   The stiff velocity terms (friction near stiction, brake and end-stop dampers, tyre slip) are thus
+   unconditionally stable; row forces are then evaluated at nu'.
+4. The body receives the opposite strut forces at its base joints (Newton-Euler, paper Eqs. 2-3 with
+   the gyroscopic term) and is advanced explicitly; it is 35x heavier than a plate, so its modes are slow.
+5. Positions: semi-implicit (symplectic) Euler, `x' = x + dt v'`; orientations `R' = exp([omega' dt]x) R`
+   (Rodrigues, exactly orthonormal; re-orthonormalised every 256 substeps against round-off).
+
+Stability: the explicit stiffnesses (brake hold, end-stops, tyre) are checked at load time against
+`omega_max dt <= 1.6` (plant/params.py); with dampers and friction set to zero the scheme is
+symplectic Euler, whose energy error stays bounded (no drift) - tests/plant/test_rigid_body.py.
+Neglected on purpose: the wheel's gyroscopic coupling and the inertia coupling between plate pitch
+and wheel spin (the spin axis is taken as world Y; the plates roll and yaw little).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant import contact as ct
+from plant.actuator import ActuatorBank
+from plant.geometry import cross, orthonormalize, rotvec_matrix, skew
+from plant.params import RobotParams
+
+REORTHO_EVERY = 256
+
+
+class Mechanism:
+    """State and substep of one body carrying n_legs Stewart legs (fixed_base: the rig, body = world).
+
+    State, world frame: `P` (n+1, 3) positions and `R` (n+1, 3, 3) orientations, rows 0..n-1 the
+    plates (B origin = plate CoM), row n the body (CoM); `nu` (n, 7) plate (v, omega) and wheel spin
+    rate; `vb`, `wb` the body's (v, omega).
+    """
+
+    def __init__(
+        self,
+        params: RobotParams,
+        leg_offsets: np.ndarray,
+        actuators: ActuatorBank,
+        contacts: ct.WheelContacts | None,
+        fixed_base: bool,
+    ) -> None:
+        n = leg_offsets.shape[0]
+        geo = params.geometry
+        self.p = params
+        self.n_legs = n
+        self.fixed_base = fixed_base
+        self.act = actuators
+        self.contacts = contacts
+        self.a_body = leg_offsets[:, None, :] + geo.a[None]  # base joints in the body frame (n, 6, 3)
+        self.b = geo.b
+        self.g_vec = np.array([0.0, 0.0, -params.gravity_mps2])
+        self.m_p = params.plate_mass_kg
+        self.i_p = params.plate_inertia_kgm2
+        self.m_b = params.body.mass_kg
+        self.i_b = params.body.inertia_kgm2
+        self.i_w = params.wheel.inertia_kgm2
+        self.r_w = params.wheel.radius_m
+        self.axle_off = params.wheel.axle_offset_m
+        self.omega_ref = 0.0
+        self.P = np.zeros((n + 1, 3))
+        self.R = np.repeat(np.eye(3)[None], n + 1, axis=0)
+        self.nu = np.zeros((n, 7))
+        self.vb = np.zeros(3)
+        self.wb = np.zeros(3)
+        self.theta = np.zeros(n)
+        # outputs of the last substep
+        self.ab = np.zeros(3)
+        self.f_strut = np.zeros((n, 6))
+        self.fn = np.zeros(n)
+        self.ft = np.zeros(n)
+        self.support = np.zeros(n)
+        self.wheel_x = np.zeros(n)
+        self._steps = 0
+        rows = 6 + (3 if contacts is not None else 0)
+        self._G = np.zeros((n, rows, 7))
+        self._bias = np.zeros((n, rows))
+        self._f = np.zeros((n, rows))
+        self._c = np.zeros((n, rows))
+        self._q = np.zeros((n, 7))
+        self._mnu = np.zeros((n, 7))
+        self._M = np.zeros((n, 7, 7))
+        self._M[:, [0, 1, 2], [0, 1, 2]] = self.m_p
+        self._M[:, 6, 6] = self.i_w
+        if contacts is not None:
+            self._G[:, 6, 6] = -self.r_w  # constant parts of the slip and rolling rows
+            self._G[:, 8, 4] = -self.r_w
+            self._G[:, 8, 6] = self.r_w
+            self._dirs = np.zeros((n, 3, 3))  # rows: ground normal, tangent, world Y
+            self._dirs[:, 2, 1] = 1.0
+        self.kinematics()
+
+    # views used by the plant wrappers and ground truth
+    @property
+    def pp(self) -> np.ndarray:
+        return self.P[: self.n_legs]
+
+    @property
+    def pb(self) -> np.ndarray:
+        return self.P[self.n_legs]
+
+    @property
+    def Rp(self) -> np.ndarray:
+        return self.R[: self.n_legs]
+
+    @property
+    def Rb(self) -> np.ndarray:
+        return self.R[self.n_legs]
+
+    @property
+    def vp(self) -> np.ndarray:
+        return self.nu[:, 0:3]
+
+    @property
+    def wp(self) -> np.ndarray:
+        return self.nu[:, 3:6]
+
+    @property
+    def ww(self) -> np.ndarray:
+        return self.nu[:, 6]
+
+    # -- kinematics ------------------------------------------------------------------------------
+    def kinematics(self) -> None:
+        """Strut lengths, unit vectors, Jacobian rows and rates of the current state (cached)."""
+        n = self.n_legs
+        rb_mat = self.R[n]
+        self.ra = self.a_body @ rb_mat.T  # base joints relative to the body CoM, world axes
+        self.rb = self.b @ self.R[:n].transpose(0, 2, 1)  # plate joints relative to the plate CoM
+        lvec = (self.P[:n, None, :] - self.P[n]) + (self.rb - self.ra)
+        self.lengths = np.sqrt((lvec * lvec).sum(axis=2))
+        s = lvec / self.lengths[..., None]
+        self.s = s
+        g = self._G
+        g[:, :6, 0:3] = s
+        g[:, :6, 3:6] = cross(self.rb, s)
+        v_base = self.ra @ skew(self.wb).T + self.vb
+        self._bias[:, :6] = -(s * v_base).sum(axis=2)
+        self.rates = (g[:, :6, :6] @ self.nu[:, :6, None])[..., 0] + self._bias[:, :6]
+
+    # -- one substep -----------------------------------------------------------------------------
+    def step(self, t_ns: int, dt: float) -> None:
+        """Advance the state by dt seconds; t_ns is the substep's start (for the drives' command queue)."""
+        n = self.n_legs
+        self.act.update(t_ns, dt, self.lengths)
+        f_ax, c_ax = self.act.axial(self.lengths, self.rates)
+        G, bias, frow, crow, M, q = self._G, self._bias, self._f, self._c, self._M, self._q
+        frow[:, :6] = f_ax
+        crow[:, :6] = c_ax
+
+        rp = self.R[:n]
+        i_world = (rp * self.i_p) @ rp.transpose(0, 2, 1)
+        M[:, 3:6, 3:6] = i_world
+        nu = self.nu
+        mnu = self._mnu
+        mnu[:, 0:3] = self.m_p * nu[:, 0:3]
+        mnu[:, 3:6] = (i_world @ nu[:, 3:6, None])[..., 0]
+        mnu[:, 6] = self.i_w * nu[:, 6]
+        q[:, 0:3] = self.m_p * self.g_vec
+        q[:, 3:6] = -cross(nu[:, 3:6], mnu[:, 3:6])  # gyroscopic term of Euler's equation
+        q[:, 6] = 0.0
+        if self.contacts is not None:
+            self._contact_rows(q)
+
+        gt = G.transpose(0, 2, 1)
+        a_mat = M + dt * ((gt * crow[:, None, :]) @ G)
+        rhs = mnu + dt * (q + (gt @ (frow - crow * bias)[..., None])[..., 0])
+        nu_new = np.linalg.solve(a_mat, rhs[..., None])
+        row_force = frow - crow * ((G @ nu_new)[..., 0] + bias)
+        nu_new = nu_new[..., 0]
+        self.f_strut = f = row_force[:, :6]
+        if self.contacts is not None:
+            self.ft = row_force[:, 6]
+            self.support = self.fn * self._dirs[:, 0, 2] + self.ft * self._dirs[:, 1, 2]
+
+        P, R = self.P, self.R
+        if self.fixed_base:
+            self.nu = nu_new
+            P[:n] += dt * nu_new[:, 0:3]
+            R[:n] = rotvec_matrix(nu_new[:, 3:6] * dt) @ R[:n]
+        else:
+            # The struts' wrench on the body: minus their wrench on each plate, moved to the body CoM.
+            wrench = -(f[:, None, :] @ G[:, :6, :6])[:, 0, :]  # (n, 6) force and torque about each B
+            force = wrench[:, 0:3].sum(axis=0)
+            torque = (cross(P[:n] - P[n], wrench[:, 0:3]) + wrench[:, 3:6]).sum(axis=0)
+            rb_mat = R[n]
+            self.ab = force / self.m_b + self.g_vec
+            wb_body = self.wb @ rb_mat
+            tq_body = torque @ rb_mat - cross(wb_body, self.i_b * wb_body)
+            self.vb = self.vb + dt * self.ab
+            self.wb = self.wb + dt * (rb_mat @ (tq_body / self.i_b))
+            self.nu = nu_new
+            P[:n] += dt * nu_new[:, 0:3]
+            P[n] += dt * self.vb
+            R[:] = rotvec_matrix(np.vstack([nu_new[:, 3:6], self.wb]) * dt) @ R
+        self.theta += dt * nu_new[:, 6]
+        self._steps += 1
+        if self._steps % REORTHO_EVERY == 0:
+            self.R[:] = orthonormalize(self.R)
+        self.kinematics()
+
+    def _contact_rows(self, q: np.ndarray) -> None:
+        """Tyre normal force (explicit) into q; slip and rolling dampers into rows 6..8."""
+        cp = self.p.contact
+        r = self.r_w
+        n = self.n_legs
+        pp = self.P[:n]
+        axle = pp - self.axle_off * self.R[:n, :, 2]
+        depth, n2 = self.contacts.query(axle[:, 0], axle[:, 2])
+        d = self._dirs
+        d[:, 0, 0] = n2[:, 0]
+        d[:, 0, 2] = n2[:, 1]
+        d[:, 1, 0] = n2[:, 1]
+        d[:, 1, 2] = -n2[:, 0]
+        point = axle - (r - depth)[:, None] * d[:, 0]  # on the ground surface
+        rc = point - pp
+        rcx = cross(rc[:, None, :], d)  # rc x (normal, tangent, Y)
+        nu = self.nu
+        vdir = (d @ nu[:, 0:3, None])[..., 0] + (rcx @ nu[:, 3:6, None])[..., 0]
+        fn = ct.normal_force(depth, -vdir[:, 0], cp)
+        spin = nu[:, 6] - nu[:, 4]  # wheel rate relative to the plate (what the motor sees)
+        c_slip = ct.friction_coefficient(fn, vdir[:, 1] - r * spin, vdir[:, 2], cp)
+        tau = ct.drive_torque(self.omega_ref, spin, self.p.wheel)
+        q[:, 0:3] += fn[:, None] * d[:, 0]
+        q[:, 3:6] += fn[:, None] * rcx[:, 0]
+        q[:, 4] -= tau  # the motor's reaction on the plate, about the axle (world Y)
+        q[:, 6] += tau
+        G, c = self._G, self._c
+        G[:, 6:8, 0:3] = d[:, 1:3]
+        G[:, 6:8, 3:6] = rcx[:, 1:3]
+        G[:, 6, 4] += r
+        c[:, 6] = c_slip
+        c[:, 7] = c_slip
+        c[:, 8] = ct.rolling_coefficient(fn, r * spin, cp)
+        self.fn = fn
+        self.wheel_x = point[:, 0]

@@ -1,0 +1,219 @@
+"""hal/rx.py + hal/health.py: every bad frame is rejected and counted by kind; timeouts are exact."""
+
+import can
+import numpy as np
+import pytest
+
+from hal.bus import open_virtual_pair
+from hal.codec import load_protocol
+from hal.hal_config import load_hal_config
+from hal.rx import BodyBusRx, LegBusRx
+
+PROTO = load_protocol()
+CFG = load_hal_config()
+PERIOD = 3_000_000
+TPDO = [PROTO.node_message(n, "TPDO") for n in PROTO.cylinders]
+
+
+@pytest.fixture
+def buses(request):
+    fw, dev = open_virtual_pair(f"rx-{request.node.name}", "leg0")
+    yield fw, dev
+    fw.shutdown()
+    dev.shutdown()
+
+
+def _send(bus, codec, data, t_ns):
+    bus.send(can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False, timestamp=t_ns / 1e9))
+
+
+def _cycle(dev, k, counters, skip=(), values=None, t0=None):
+    """All six TPDOs of cycle k with the given counters (t = k * period + 100 us)."""
+    t = (t0 if t0 is not None else k * PERIOD) + 100_000
+    for i, c in enumerate(TPDO):
+        if i in skip:
+            continue
+        v = values[i] if values is not None else (0.9 + 0.01 * i, 0.001 * i, 100.0 + i)
+        _send(dev, c, c.encode(v, counters[i]), t)
+    return t
+
+
+def _run_good_cycles(rx, fw, dev, n, start=0):
+    for k in range(start, start + n):
+        _cycle(dev, k, [k % 15] * 6)
+        rx.poll(fw, k * PERIOD + 500_000)
+
+
+def test_good_frames_give_valid_quantised_readings_with_age(buses):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    t = _cycle(dev, 0, [0] * 6, values=[(1.0000004, 0.12345, -12.34)] * 6)
+    rx.poll(fw, 600_000)
+    enc = rx.encoder.read(700_000)
+    assert enc.valid.all()
+    assert enc.lengths_m == pytest.approx(np.full(6, 1.0), abs=1e-12)  # 1 um quantum
+    assert enc.velocities_mps == pytest.approx(np.full(6, 0.1234), abs=1e-12)  # 0.2 mm/s quantum
+    assert (enc.t_ns == t).all() and (enc.age_ns == 700_000 - t).all()
+    frc = rx.force_sensor.read(700_000)
+    assert frc.valid.all() and frc.forces_n == pytest.approx(np.full(6, -12.35), abs=1e-9)
+    assert all(h.frames_ok == 1 and h.rejected == 0 for h in rx.health.values())
+    assert rx.encoder.read(800_000) is enc  # preallocated, updated in place
+
+
+def test_nothing_valid_before_the_first_frame(buses):
+    fw, _ = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    rx.poll(fw, 0)
+    assert not rx.encoder.read(0).valid.any() and not rx.force_sensor.read(0).valid.any()
+
+
+@pytest.mark.parametrize(
+    ("kind", "mangle"),
+    [
+        ("crc", lambda c, f: bytes([f[0] ^ 0x01]) + f[1:]),
+        ("crc", lambda c, f: f[:5] + bytes([f[5] ^ 0x80]) + f[6:]),
+        ("length", lambda c, f: f[:7]),
+        ("out_of_range", lambda c, f: _with_counter(c, f, 15)),
+    ],
+)
+def test_a_corrupted_frame_is_rejected_counted_and_invalidates_only_its_strut(buses, kind, mangle):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    _run_good_cycles(rx, fw, dev, 2)
+    t = 2 * PERIOD + 100_000
+    for i, c in enumerate(TPDO):
+        frame = c.encode((1.0, 0.0, 0.0), 2)
+        _send(dev, c, mangle(c, frame) if i == 3 else frame, t)
+    rx.poll(fw, t + 400_000)
+    enc = rx.encoder.read(t + 400_000)
+    assert enc.valid.tolist() == [True, True, True, False, True, True]
+    assert not rx.force_sensor.read(t + 400_000).valid[3]
+    h = rx.health[4]
+    assert getattr(h, kind) == 1 and h.rejected == 1
+    assert sum(x.rejected for x in rx.health.values()) == 1
+
+
+def _with_counter(codec, frame, counter):
+    # re-protect with an invalid counter value, so only the counter is wrong (CRC is right)
+    v = int.from_bytes(frame, "little") & ~(0xF << 8) | (counter << 8)
+    data = bytearray(v.to_bytes(8, "little"))
+    from hal.e2e import e2e_crc
+
+    data[0] = e2e_crc(data, codec.seed, 0)
+    return bytes(data)
+
+
+def test_repeated_and_skipped_counters_are_rejected_then_resynchronised(buses):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    _run_good_cycles(rx, fw, dev, 2)  # counters 0, 1
+    _cycle(dev, 2, [1, 3, 2, 2, 2, 2])  # node 1 repeats 1, node 2 skips 2
+    rx.poll(fw, 2 * PERIOD + 500_000)
+    assert rx.encoder.read(0).valid.tolist() == [False, False, True, True, True, True]
+    assert rx.health[1].repeated == 1 and rx.health[2].skipped == 1
+    _cycle(dev, 3, [2, 4, 3, 3, 3, 3])  # both continue correctly from where they are
+    rx.poll(fw, 3 * PERIOD + 500_000)
+    assert rx.encoder.read(0).valid.all()
+    assert rx.health[1].rejected == 1 and rx.health[2].rejected == 1
+
+
+def test_a_late_frame_is_rejected(buses):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    _run_good_cycles(rx, fw, dev, 1)
+    # node 6's frame of cycle 1 arrives only at cycle 2's poll: older than one period
+    _cycle(dev, 1, [1] * 6, skip=(0, 1, 2, 3, 4))
+    rx.poll(fw, 2 * PERIOD + 500_000)
+    assert rx.health[6].late == 1
+    assert not rx.encoder.read(0).valid[5]
+
+
+def test_unknown_and_foreign_identifiers_are_counted_per_bus(buses):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    dev.send(can.Message(arbitration_id=0x123, data=b"\0" * 8, is_extended_id=False))
+    dev.send(can.Message(arbitration_id=0x181, data=b"\0" * 8, is_extended_id=True))
+    dev.send(can.Message(arbitration_id=0x190, data=b"\0" * 8, is_extended_id=False))  # IMU: other bus
+    dev.send(can.Message(arbitration_id=0x201, data=b"\0" * 4, is_extended_id=False))  # an RPDO
+    rx.poll(fw, 0)
+    assert rx.bus_health.unknown_id == 3 and rx.bus_health.not_for_us == 1
+    assert all(h.rejected == 0 for h in rx.health.values())
+
+
+def test_out_of_range_force_invalidates_the_force_not_the_encoder(buses):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    values = [(1.0, 0.0, 10.0)] * 5 + [(1.0, 0.0, 1630.0)]  # beyond the 1600 N plausible range
+    _cycle(dev, 0, [0] * 6, values=values)
+    rx.poll(fw, 500_000)
+    assert rx.encoder.read(0).valid.all()
+    assert rx.force_sensor.read(0).valid.tolist() == [True] * 5 + [False]
+    assert rx.health[6].out_of_range == 1
+
+
+@pytest.mark.parametrize("n", [1, 3, 5])
+def test_a_silent_node_times_out_after_exactly_n_cycles(buses, n):
+    fw, dev = buses
+    cfg = load_hal_config(overrides=[f"rx.timeout_cycles={n}"])
+    rx = LegBusRx(PROTO, cfg, PERIOD)
+    _run_good_cycles(rx, fw, dev, 2)
+    for k in range(2, 2 + n):
+        _cycle(dev, k, [k] * 6, skip=(1,))  # node 2 goes silent
+        rx.poll(fw, k * PERIOD + 500_000)
+        h = rx.health[2]
+        if k - 2 + 1 < n:
+            assert not h.timed_out and h.missed_cycles == k - 1
+            assert rx.encoder.read(0).valid[1]  # stale but inside the tolerance: age shows it
+        else:
+            assert h.timed_out and h.timeouts == 1
+            assert not rx.encoder.read(0).valid[1]
+    assert not any(rx.health[i].timed_out for i in (1, 3, 4, 5, 6))
+    # it comes back with any counter (resynchronised), valid again at once
+    k = 2 + n
+    _cycle(dev, k, [k % 15, 9, k % 15, k % 15, k % 15, k % 15])
+    rx.poll(fw, k * PERIOD + 500_000)
+    assert not rx.health[2].timed_out and rx.encoder.read(0).valid.all()
+    assert rx.health[2].timeouts == 1 and rx.health[2].skipped == 0
+
+
+def test_heartbeat_and_emcy_are_recorded(buses):
+    fw, dev = buses
+    rx = LegBusRx(PROTO, CFG, PERIOD)
+    node = PROTO.cylinders[2]
+    hb, emcy = PROTO.node_message(node, "HB"), PROTO.node_message(node, "EMCY")
+    _send(dev, hb, hb.encode((5,)), 0)
+    _send(dev, emcy, emcy.encode((0x2310, 1, 0)), 0)
+    _send(dev, hb, hb.encode((200,)), 0)  # not an NMT state
+    rx.poll(fw, 0)
+    h = rx.health[3]
+    assert h.heartbeats == 1 and h.nmt_state == 5
+    assert h.emcy == 1 and h.last_emcy_code == 0x2310
+    assert h.out_of_range == 1
+    assert rx.as_dict()["nodes"][3]["nmt_state"] == 5
+
+
+def test_imu_is_valid_only_while_both_its_frames_are():
+    fw, dev = open_virtual_pair("rx-imu", "body")
+    try:
+        rx = BodyBusRx(PROTO, CFG, PERIOD)
+        g, a = PROTO.message("IMU_GYRO"), PROTO.message("IMU_ACCEL")
+        for k in range(3):
+            t = k * PERIOD + 50_000
+            _send(dev, g, g.encode((0.01, -0.02, 0.5), k), t)
+            if k < 1:
+                _send(dev, a, a.encode((0.1, 0.0, 9.81), k), t + 135_000)
+            rx.poll(fw, k * PERIOD + 500_000)
+            r = rx.imu.read(k * PERIOD + 500_000)
+            if k == 0:
+                assert r.valid and r.t_ns == t
+                assert r.gyro_radps == pytest.approx([0.01, -0.02, 0.5], abs=1e-12)
+                assert r.accel_mps2 == pytest.approx([0.1, 0.0, 9.81], abs=1e-12)
+        # accel silent for two polls < 3: still valid (stale); at the third it times out
+        assert r.valid
+        _send(dev, g, g.encode((0.0, 0.0, 0.0), 3), 3 * PERIOD)
+        rx.poll(fw, 3 * PERIOD + 500_000)
+        assert not rx.imu.read(3 * PERIOD + 500_000).valid
+        assert rx.health[PROTO.imu.node_id].timeouts == 1
+    finally:
+        fw.shutdown()
+        dev.shutdown()

@@ -1,0 +1,72 @@
+"""hal/tx.py: SYNC and force commands on the wire, decoded by cantools."""
+
+import math
+
+import cantools
+import pytest
+
+from hal.bus import open_virtual_pair, timestamp_ns
+from hal.codec import load_protocol
+from hal.errors import ProtocolError
+from hal.spec import DEFAULT_DBC
+from hal.timeline import BusTimeline
+from hal.tx import Actuator, SyncSender
+
+PROTO = load_protocol()
+DB = cantools.database.load_file(DEFAULT_DBC)
+
+
+@pytest.fixture
+def buses(request):
+    fw, dev = open_virtual_pair(f"tx-{request.node.name}", "leg0")
+    yield fw, dev
+    fw.shutdown()
+    dev.shutdown()
+
+
+def _drain(bus):
+    out = []
+    while (m := bus.recv(timeout=0)) is not None:
+        out.append(m)
+    return out
+
+
+def test_sync_then_commands_in_arbitration_order_with_counters(buses):
+    fw, dev = buses
+    tl = BusTimeline(1_000_000)
+    SyncSender(PROTO).send(fw, 0, tl)
+    act = Actuator(PROTO)
+    forces = [10.0, -20.0, 30.05, -700.0, 0.0, 699.95]
+    act.write(fw, forces, 1, 1_000_000, tl)
+    act.write(fw, forces, 0, 4_000_000, tl)
+    frames = _drain(dev)
+    assert [m.arbitration_id for m in frames] == [0x080] + list(range(0x201, 0x207)) * 2
+    assert frames[0].dlc == 0 and timestamp_ns(frames[0]) == 52_000
+    for k, m in enumerate(frames[1:]):
+        d = DB.decode_message(m.arbitration_id, m.data, decode_choices=False)
+        assert d["force_cmd"] == pytest.approx(forces[k % 6], abs=1e-9)
+        assert d["drive_mode"] == (1 if k < 6 else 0)
+        assert d["e2e_counter"] == k // 6
+        assert PROTO.by_id[m.arbitration_id].crc_ok(m.data)
+    t = [timestamp_ns(m) for m in frames[1:7]]
+    assert t[0] == 1_000_000 + 92_000 and all(b - a == 95_000 for a, b in zip(t, t[1:], strict=False))
+
+
+def test_forces_are_saturated_and_nonfinite_means_brake(buses):
+    fw, dev = buses
+    act = Actuator(PROTO)
+    act.write(fw, [5000.0, -5000.0, math.nan, math.inf, 1.0, 2.0], 1, 0)
+    frames = _drain(dev)
+    dec = [DB.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in frames]
+    assert [d["force_cmd"] for d in dec[:4]] == [1600.0, -1600.0, 0.0, 0.0]
+    assert [d["drive_mode"] for d in dec] == [1, 1, 0, 0, 1, 1]
+    assert act.saturated == 2 and act.nonfinite == 2
+
+
+def test_bad_mode_or_shape_is_a_protocol_error(buses):
+    fw, _ = buses
+    act = Actuator(PROTO)
+    with pytest.raises(ProtocolError, match="drive mode"):
+        act.write(fw, [0.0] * 6, 2, 0)
+    with pytest.raises(ProtocolError, match="expected 6 forces"):
+        act.write(fw, [0.0] * 5, 1, 0)

@@ -1,0 +1,236 @@
+"""plant/devices.py: the plant's cylinder drives and IMU on the buses, against a small fake plant."""
+
+import can
+import numpy as np
+import pytest
+
+from hal.bus import open_bus, timestamp_ns, virtual_channel
+from hal.codec import load_protocol
+from hal.errors import BusError
+from hal.hal_config import load_hal_config
+from hal.rx import BodyBusRx, LegBusRx
+from hal.timeline import BusTimeline
+from hal.tx import Actuator, SyncSender
+from plant.devices import PlantGateway
+
+PROTO = load_protocol()
+CFG = load_hal_config()
+PERIOD = 3_000_000
+LATENCY = 400_000
+
+
+class FakePlant:
+    """The plant interface of DESIGN.md with trivial, deterministic 'physics'."""
+
+    def __init__(self, n_legs=4, imu=True, imu_period_ns=1_000_000):
+        self.n_legs = n_legs
+        self.t_ns = 0
+        self.imu_period_ns = imu_period_ns
+        self._imu = imu
+        self.lengths = np.full((n_legs, 6), 1.0) + 0.001 * np.arange(6)
+        self.force = np.zeros((n_legs, 6))
+        self.mode = np.zeros((n_legs, 6), dtype=int)
+        self.commands = []
+
+    def command_strut(self, leg, strut, force_n, mode, t_apply_ns):
+        self.commands.append((leg, strut, force_n, mode, t_apply_ns))
+        self.force[leg, strut] = force_n
+        self.mode[leg, strut] = mode
+
+    def sample_struts(self, leg):
+        return self.lengths[leg].copy(), 1e-4 * self.force[leg], self.force[leg].copy()
+
+    def sample_imu(self):
+        if not self._imu:
+            return None
+        return np.array([0.01, 0.02, 1e-12 * self.t_ns]), np.array([0.0, 0.1, 9.81])
+
+    def advance(self, t_ns):
+        self.lengths += 1e-7 * self.force * self.mode
+        self.t_ns = t_ns
+
+
+class Rig:
+    """Firmware-side drivers, plant gateway and a listening endpoint on every bus of one run."""
+
+    def __init__(self, run_id, plant, cfg=CFG):
+        names = [f"leg{i}" for i in range(plant.n_legs)] + (["body"] if plant.sample_imu() is not None else [])
+        ch = {n: virtual_channel(run_id, n) for n in names}
+        self.fw = {n: open_bus(n, "virtual", ch[n]) for n in names}
+        self.dev = {n: open_bus(n, "virtual", ch[n]) for n in names}
+        self.tap = {n: open_bus(n, "virtual", ch[n]) for n in names}
+        self.tl = {n: BusTimeline(cfg.bitrate_bps) for n in names}
+        self.plant = plant
+        self.gw = PlantGateway(plant, self.dev, PROTO, cfg, self.tl)
+        self.sync = SyncSender(PROTO)
+        self.legs = [LegBusRx(PROTO, cfg, PERIOD, f"leg{i}") for i in range(plant.n_legs)]
+        self.act = [Actuator(PROTO) for _ in range(plant.n_legs)]
+        self.body = BodyBusRx(PROTO, cfg, PERIOD) if "body" in names else None
+
+    def cycle(self, k, target=1.0):
+        t = k * PERIOD
+        for i in range(self.plant.n_legs):
+            self.sync.send(self.fw[f"leg{i}"], t, self.tl[f"leg{i}"])
+        self.gw.service(t)
+        # the firmware reads once every TPDO has arrived, and computes for LATENCY after that
+        t_rx = max(tl.busy_until_ns for tl in self.tl.values())
+        t_tx = t_rx + LATENCY
+        for i, rx in enumerate(self.legs):
+            rx.poll(self.fw[f"leg{i}"], t_rx)
+            enc = rx.encoder.read(t_rx)
+            forces = np.where(enc.valid, -1000.0 * (enc.lengths_m - target), 0.0)
+            self.act[i].write(self.fw[f"leg{i}"], forces, 1, t_tx, self.tl[f"leg{i}"])
+        if self.body is not None:
+            self.body.poll(self.fw["body"], t_rx)
+        self.gw.service(t_tx)
+        self.plant.advance(t + PERIOD)
+
+    def tapped(self):
+        out = []
+        for name, bus in self.tap.items():
+            while (m := bus.recv(timeout=0)) is not None:
+                out.append((name, m.arbitration_id, bytes(m.data), timestamp_ns(m)))
+        return out
+
+    def close(self):
+        for d in (self.fw, self.dev, self.tap):
+            for b in d.values():
+                b.shutdown()
+
+
+@pytest.fixture
+def rig(request):
+    r = Rig(f"dev-{request.node.name}", FakePlant())
+    yield r
+    r.close()
+
+
+def test_one_cycle_is_arbitration_ordered_with_serialisation_spacing(rig):
+    rig.cycle(0)
+    frames = [f for f in rig.tapped() if f[0] == "leg1"]
+    ids = [f[1] for f in frames]
+    # SYNC, six TPDOs, six RPDOs, then the heartbeats due at t = 0 (lowest priority, so last)
+    assert ids == [0x080, *range(0x181, 0x187), *range(0x201, 0x207), *range(0x701, 0x707)]
+    t = [f[3] for f in frames]
+    assert t[0] == 52_000  # SYNC: 55 bits minus the 3-bit interframe space
+    gaps = [b - a for a, b in zip(t, t[1:], strict=False)]
+    assert gaps[:6] == [135_000] * 6  # each TPDO: 135 bits at 1 Mbit/s
+    assert t[7] == t[6] + 3_000 + LATENCY + 92_000 and gaps[7:12] == [95_000] * 5
+    assert gaps[12:] == [65_000] * 6
+
+
+def test_tpdos_carry_the_plant_sample_taken_at_the_sync(rig):
+    rig.cycle(0)
+    enc = rig.legs[2].encoder.read(LATENCY)
+    assert enc.valid.all()
+    assert enc.lengths_m == pytest.approx(1.0 + 0.001 * np.arange(6), abs=1e-12)
+    assert (enc.t_ns == 52_000 + 135_000 * np.arange(1, 7)).all()  # end of each TPDO frame
+    assert (rig.legs[2].force_sensor.read(LATENCY).forces_n == 0.0).all()
+
+
+def test_polling_before_the_frames_arrived_rejects_them_as_early(rig):
+    rig.sync.send(rig.fw["leg0"], 0, rig.tl["leg0"])
+    rig.gw.service(0)
+    rx = rig.legs[0]
+    rx.poll(rig.fw["leg0"], 460_000)  # TPDO k ends at 52 + 135 k us: 4..6 have not arrived
+    assert rx.encoder.read(460_000).valid.tolist() == [True] * 3 + [False] * 3
+    assert [rx.health[n].early for n in range(1, 7)] == [0, 0, 0, 1, 1, 1]
+
+
+def test_commands_are_applied_at_their_frame_time(rig):
+    rig.cycle(0)
+    cmds = [c for c in rig.plant.commands if c[0] == 3]
+    assert [c[1] for c in cmds] == list(range(6))
+    t_tx = 52_000 + 3_000 + 6 * 135_000 + LATENCY  # after the TPDO burst and the compute time
+    assert [c[4] for c in cmds] == [t_tx + 92_000 + 95_000 * i for i in range(6)]
+    expected = -1000.0 * (0.001 * np.arange(6))
+    assert [c[2] for c in cmds] == pytest.approx(expected, abs=0.05)
+    assert all(c[3] == 1 for c in cmds)
+
+
+def _rpdo(strut, counter, mode=1, force=10.0):
+    c = PROTO.node_message(PROTO.cylinders[strut], "RPDO")
+    return c, c.encode((mode, force), counter)
+
+
+def test_a_bad_command_frame_is_ignored_and_counted(rig):
+    bus = rig.fw["leg0"]
+
+    def send(c, data, t):
+        bus.send(can.Message(arbitration_id=c.frame_id, data=data, is_extended_id=False, timestamp=t / 1e9))
+
+    c, good = _rpdo(0, 0)
+    send(c, good, 10)
+    send(c, bytes([good[0] ^ 0xFF]) + good[1:], 20)  # CRC
+    send(c, good, 30)  # repeated counter
+    send(c, good[:3], 40)  # short
+    c, bad_mode = _rpdo(0, 1, mode=7)
+    send(c, bad_mode, 50)
+    c, good2 = _rpdo(0, 2, force=20.0)
+    send(c, good2, 60)
+    rig.gw.service(100)
+    assert [(x[2], x[4]) for x in rig.plant.commands] == [(10.0, 10), (20.0, 60)]
+    h = rig.gw.legs[0].health[1]
+    assert (h.crc, h.repeated, h.length, h.out_of_range) == (1, 1, 1, 1)
+
+
+def test_a_drive_without_commands_brakes_after_the_timeout(rig):
+    n = CFG.command_timeout_cycles
+    for k in range(n):
+        rig.sync.send(rig.fw["leg0"], k * PERIOD, rig.tl["leg0"])
+        rig.gw.service(k * PERIOD)
+        brakes = [c for c in rig.plant.commands if c[0] == 0]
+        assert len(brakes) == (6 if k == n - 1 else 0)
+    assert all(c[2] == 0.0 and c[3] == 0 for c in brakes)
+    assert rig.gw.legs[0].health[4].timeouts == 1
+
+
+def test_imu_and_heartbeats_at_their_rates(rig):
+    for k in range(40):  # 120 ms
+        rig.cycle(k)
+    frames = rig.tapped()
+    body = [f for f in frames if f[0] == "body"]
+    gyro = [f for f in body if f[1] == 0x190]
+    # service() runs at t and t + ~1.27 ms each 3 ms cycle: samples due at t and t + 1 ms get
+    # out, the one due at t + 2 ms cannot (the plant is not sampled then): one overrun a cycle
+    assert [f[3] for f in gyro[:4]] == [132_000, 1_132_000, 3_132_000, 4_132_000]
+    assert len(gyro) == 80 and rig.gw.imu.overruns == 39
+    assert len([f for f in body if f[1] == 0x710]) == 2  # at 0 and 100 ms
+    assert len([f for f in frames if f[0] == "leg0" and f[1] == 0x704]) == 2
+    assert rig.body.imu.read(40 * PERIOD).valid
+    assert rig.body.health[PROTO.imu.node_id].heartbeats == 2
+    assert rig.body.health[PROTO.imu.node_id].rejected == 0
+    assert all(h.rejected == 0 and not h.timed_out for rx in rig.legs for h in rx.health.values())
+
+
+def test_imu_at_full_rate_when_serviced_every_substep(rig):
+    for k in range(12):
+        rig.gw.service(k * 250_000)
+    gyro = [f for f in rig.tapped() if f[1] == 0x190]
+    assert [f[3] for f in gyro] == [k * 1_000_000 + 132_000 for k in range(3)]
+    assert rig.gw.imu.overruns == 0
+
+
+def test_two_identical_runs_exchange_identical_frames():
+    runs = []
+    for r in ("det-a", "det-b"):
+        rig = Rig(r, FakePlant())
+        try:
+            for k in range(20):
+                rig.cycle(k, target=1.002)
+            runs.append(rig.tapped())
+        finally:
+            rig.close()
+    assert len(runs[0]) > 20 * (13 * 4 + 2)
+    assert runs[0] == runs[1]
+
+
+def test_single_leg_rig_has_no_body_bus_and_a_missing_bus_is_an_error():
+    rig = Rig("dev-rig", FakePlant(n_legs=1, imu=False))
+    try:
+        rig.cycle(0)
+        assert set(rig.gw.buses) == {"leg0"} and rig.gw.imu is None
+    finally:
+        rig.close()
+    with pytest.raises(BusError, match="no bus for leg1, body"):
+        PlantGateway(FakePlant(n_legs=2), {"leg0": None}, PROTO, CFG)

@@ -1,0 +1,181 @@
+"""tools/recorder.py: the log opens with the mcap reader, every message validates, flushes land."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+
+from tools.errors import LogFileError
+from tools.logtools.reader import Scanner, chunk_payload, iter_chunk_messages, parse_chunk
+from tools.logtools.schema import integer, nested, number, object_schema, string, vector
+from tools.logtools.synthetic import SyntheticRobot, record_cycles
+from tools.recorder import NONDETERMINISTIC_KEY, Recorder, RecorderError, encode_message
+
+META = {"scenario": "unit", "seed": "7", "overrides": "[]"}
+
+
+def _record(path, cycles=40, **kw):
+    with Recorder(path, metadata=META, attachments=[("params.toml", b"a = 1\n", "text/x-toml")],
+                  **kw) as rec:
+        n = record_cycles(rec, SyntheticRobot(seed=7), cycles)
+    return n
+
+
+def test_log_opens_with_mcap_reader_and_every_message_validates(tmp_path):
+    path = tmp_path / "run.mcap"
+    n = _record(path, cycles=40)
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == n
+        validators = {}
+        seen = 0
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert channel.message_encoding == "json"
+            assert schema.encoding == "jsonschema"
+            doc = json.loads(schema.data)
+            assert doc["$schema"].endswith("2020-12/schema")
+            v = validators.setdefault(channel.id, jsonschema.Draft202012Validator(doc))
+            v.validate(json.loads(message.data))
+            assert message.log_time == message.publish_time
+            seen += 1
+        assert seen == n
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["run"] == META
+        (att,) = list(reader.iter_attachments())
+        assert (att.name, att.data, att.media_type) == ("params.toml", b"a = 1\n", "text/x-toml")
+    topics = {c.topic: c for c in summary.channels.values()}
+    assert topics["/fw/leg0/control"].metadata[NONDETERMINISTIC_KEY] == "mpc_solve_time_s"
+    assert topics["/can/leg0"].metadata[NONDETERMINISTIC_KEY] == ""
+    assert {"/can/leg0", "/can/leg3", "/can/body", "/plant/truth", "/fw/executive"} <= set(topics)
+
+
+def test_metadata_and_attachments_precede_the_first_chunk(tmp_path):
+    path = tmp_path / "run.mcap"
+    _record(path, cycles=5)
+    ops = [op for _, op, _ in Scanner(path, keep=())]
+    first_chunk = ops.index(Opcode.CHUNK)
+    assert ops.index(Opcode.METADATA) < first_chunk
+    assert ops.index(Opcode.ATTACHMENT) < first_chunk
+
+
+def test_sequence_counts_each_channel_and_frame_fields_match(tmp_path):
+    path = tmp_path / "f.mcap"
+    schema = object_schema({"x": number("m")})
+    with Recorder(path, metadata={}) as rec:
+        cid = rec.channel("/a", schema)
+        for k in range(5):
+            rec.write(cid, k * 10, {"x": k})
+            rec.frame("leg1", k * 10 + 1, 0x181, bytes([k, 0xAB]), "rx")
+    with path.open("rb") as fh:
+        msgs = [(c.topic, m.sequence, m.log_time, json.loads(m.data))
+                for _, c, m in make_reader(fh).iter_messages(log_time_order=False)]
+    assert [s for t, s, _, _ in msgs if t == "/a"] == [0, 1, 2, 3, 4]
+    frames = [(s, t, d) for topic, s, t, d in msgs if topic == "/can/leg1"]
+    assert [s for s, _, _ in frames] == [0, 1, 2, 3, 4]
+    assert frames[2][2] == {"bus": "leg1", "id": 0x181, "dlc": 2, "data": "02ab", "dir": "rx",
+                            "t_ns": 21}
+    assert frames[2][1] == 21
+
+
+def test_numpy_values_and_nan_encode_as_plain_json():
+    msg = {"v": np.array([1.5, np.nan, 3.0]), "i": np.int64(4), "b": np.bool_(True),
+           "f": float("inf"), "m": np.zeros((2, 2)), "s": "NaN is a word"}
+    out = json.loads(encode_message(msg))
+    assert out == {"v": [1.5, None, 3.0], "i": 4, "b": True, "f": None,
+                   "m": [[0.0, 0.0], [0.0, 0.0]], "s": "NaN is a word"}
+    assert json.loads(encode_message({"x": 0.1 + 0.2}))["x"] == 0.1 + 0.2  # exact round trip
+
+
+def test_nan_message_still_validates_against_number_schema(tmp_path):
+    schema = object_schema({"p": vector(3, "m"), "q": number("N")})
+    body = json.loads(encode_message({"p": np.array([np.nan, 1, 2]), "q": math.nan}))
+    jsonschema.Draft202012Validator(schema).validate(body)
+
+
+def test_fast_path_writes_the_same_bytes_as_the_library(tmp_path):
+    blobs = []
+    for fast in (True, False):
+        path = tmp_path / f"{fast}.mcap"
+        with Recorder(path, metadata=META, chunk_size=4096) as rec:
+            rec._writer.fast = fast and rec._writer.fast
+            record_cycles(rec, SyntheticRobot(seed=3), 30)
+        blobs.append(path.read_bytes())
+    assert blobs[0] == blobs[1]
+
+
+def test_flush_cadence_puts_everything_before_the_boundary_on_disk(tmp_path):
+    path = tmp_path / "live.mcap"
+    period = 30_000_000  # 10 cycles of 3 ms
+    rec = Recorder(path, metadata=META, flush_period_ns=period)
+    robot = SyntheticRobot(seed=1)
+    record_cycles(rec, robot, 25)  # cycles 0..24 -> t up to 72 ms; boundaries at 0, 30, 60 ms
+    on_disk = []
+    for _, op, body in Scanner(path):  # read while the recorder is still open
+        if op == Opcode.CHUNK:
+            on_disk += [t for _, t, _, _ in iter_chunk_messages(chunk_payload(parse_chunk(body)),
+                                                                None)]
+    assert on_disk, "nothing flushed"
+    assert max(on_disk) < 60_000_000 <= max(on_disk) + 3_000_000  # chunk [30, 60) ms is complete
+    per_cycle = 53 + 8 + 2 + 1  # frames, 4 x (estimate, control), imu + executive, truth
+    assert len(on_disk) == 20 * per_cycle + 2 + 1  # + /fw/mode at k=0 and 1, /fw/hal at k=0
+    rec.close()
+    rec.close()  # idempotent
+
+
+def test_refuses_what_a_log_cannot_hold(tmp_path):
+    rec = Recorder(tmp_path / "e.mcap", metadata={})
+    cid = rec.channel("/a", object_schema({"x": number("m"), "s": string()}))
+    rec.write(cid, 100, {"x": 1.0, "s": "a"})
+    with pytest.raises(RecorderError, match="before the previous"):
+        rec.write(cid, 99, {"x": 1.0, "s": "a"})
+    with pytest.raises(RecorderError, match="unknown channel"):
+        rec.write(42, 200, {"x": 1.0})
+    with pytest.raises(RecorderError, match="already registered"):
+        rec.channel("/a", object_schema({"x": number("m")}))
+    with pytest.raises(RecorderError, match="must start with '/'"):
+        rec.channel("b", object_schema({"x": number("m")}))
+    with pytest.raises(RecorderError, match="nondeterministic field 'y'"):
+        rec.channel("/c", object_schema({"x": number("m")}), nondeterministic_fields=["y"])
+    with pytest.raises(RecorderError, match="direction"):
+        rec.frame("leg0", 5, 0x10, b"", "both")
+    with pytest.raises(RecorderError, match="bus name"):
+        rec.frame("leg 0", 5, 0x10, b"", "tx")
+    with pytest.raises(RecorderError, match="cannot log a value of type object"):
+        rec.write(cid, 300, {"x": object(), "s": ""})
+    rec.close()
+    with pytest.raises(RecorderError, match="closed"):
+        rec.write(cid, 400, {"x": 1.0, "s": "a"})
+
+
+def test_bad_metadata_is_refused_before_any_file_is_created(tmp_path):
+    path = tmp_path / "m.mcap"
+    with pytest.raises(RecorderError, match="'seed'"):
+        Recorder(path, metadata={"seed": 7})  # type: ignore[dict-item]
+    assert not path.exists()
+    with pytest.raises(LogFileError, match="cannot create log"):
+        Recorder(tmp_path / "no" / "dir.mcap", metadata={})
+
+
+def test_declare_publish_is_the_firmware_telemetry_protocol(tmp_path):
+    from firmware.telemetry import Telemetry
+
+    path = tmp_path / "t.mcap"
+    schema = object_schema({"tick": integer(), "exec": nested({"a": integer("ns")})})
+    with Recorder(path, metadata={}) as rec:
+        assert isinstance(rec, Telemetry)
+        rec.declare("/fw/x", schema, ("exec",))
+        rec.declare("/fw/x", schema, ("exec",))  # identical redeclaration: fine
+        rec.publish("/fw/x", 5, {"tick": 1, "exec": {"a": 3}})
+        with pytest.raises(RecorderError, match="before it was declared"):
+            rec.publish("/fw/y", 5, {})
+    with path.open("rb") as fh:
+        (msg,) = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages()]
+    assert msg == {"tick": 1, "exec": {"a": 3}}
+

@@ -1,0 +1,38 @@
+"""`wheelleg log SUBVERB ...`: inspect MCAP logs (info, cat, plot, candump, report, compare,
+doctor, recover). Each sub-verb lives in its own module of `tools/logtools/`, which exposes
+`HELP`, `add_arguments(parser)` and `run(args) -> int`; all of them read through
+`tools.logtools.reader`, so a bad file gets the same one-line `LogFileError` everywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+NAME = "log"
+HELP = "inspect MCAP logs: info, cat, plot, candump, report, compare, doctor, recover"
+SUBVERBS = ("info", "cat", "plot", "candump", "report", "compare", "doctor", "recover")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(NAME, help=HELP, description=HELP)
+    verbs = p.add_subparsers(dest="log_verb", metavar="SUBVERB")
+    for name in SUBVERBS:
+        mod = importlib.import_module(f"tools.logtools.{name}")
+        doc = (mod.__doc__ or "").strip()
+        sp = verbs.add_parser(
+            name, help=mod.HELP, description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        mod.add_arguments(sp)
+        sp.set_defaults(_log_run=mod.run)
+    p.set_defaults(_log_parser=p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    handler = getattr(args, "_log_run", None)
+    if handler is None:
+        args._log_parser.print_help()
+        return 2
+    return int(handler(args) or 0)

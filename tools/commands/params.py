@@ -1,0 +1,29 @@
+"""`wheelleg params [--json] [--set KEY=VALUE ...]`: every firmware parameter with its value and unit."""
+
+from __future__ import annotations
+
+import argparse
+
+from firmware.params import load_params
+from tools.output import print_json
+
+NAME = "params"
+HELP = "list every firmware parameter key with its value and unit"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(NAME, help=HELP, description=HELP)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    params = load_params(None, args.overrides)
+    rows = [(r.key, r.value, r.unit) for r in params.records]
+    width = max(len(k) for k, _, _ in rows)
+    for key, value, unit in rows:
+        print(f"{key:{width}s}  {value!s:24s} {unit}")
+    if args.json:
+        print_json({key: {"value": value, "unit": unit} for key, value, unit in rows})
+    return 0

@@ -1,0 +1,84 @@
+"""`wheelleg run [SCENARIO] [...]`: run a scenario on the virtual CAN plant, log it, print its metrics."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tools.output import print_json
+from tools.runner import RunRequest, run_scenario
+from tools.scenarios import DEFAULT_SCENARIO, get_scenario
+
+NAME = "run"
+HELP = "run a scenario against the virtual CAN plant and write its MCAP log"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(NAME, help=HELP, description=HELP)
+    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                   help=f"scenario name (default {DEFAULT_SCENARIO}; see `wheelleg scenarios`)")
+    p.add_argument("--controller", choices=("mpc", "pi"), default="mpc", help="inner loop")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter: firmware key, plant.KEY, hal.KEY or scenario.KEY")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
+    p.add_argument("--seed", type=int, default=1, help="seed of every noise source (default 1)")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="log file")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    add_robot_options(p)
+    return p
+
+
+def add_robot_options(p: argparse.ArgumentParser) -> None:
+    """The whole-robot options (speed-bumps); each maps onto a scenario.KEY override."""
+    g = p.add_argument_group("whole-robot scenarios (speed-bumps)")
+    g.add_argument("--impedance", choices=("adaptive", "constant", "off"), default=None)
+    g.add_argument("--legs", choices=("left", "all"), default=None)
+    g.add_argument("--terrain", default=None, metavar="FILE", help="terrain CSV (x_m,z_left_m,z_right_m)")
+    g.add_argument("--speed", type=float, default=None, metavar="M_S", help="commanded speed, m/s")
+
+
+def robot_overrides(args: argparse.Namespace) -> list[str]:
+    out = []
+    if getattr(args, "impedance", None):
+        out.append(f'impedance="{args.impedance}"')
+    if getattr(args, "legs", None):
+        out.append(f'legs="{args.legs}"')
+    if getattr(args, "terrain", None):
+        out.append(f'terrain="{args.terrain}"')
+    if getattr(args, "speed", None) is not None:
+        out.append(f"speed_mps={args.speed!r}")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    scen = get_scenario(args.scenario)
+    req = RunRequest(
+        scenario=scen.name,
+        controller=args.controller,
+        overrides=args.overrides,
+        duration_s=args.duration,
+        seed=args.seed,
+        out=args.out,
+        progress=True,
+        extra_scenario_options=robot_overrides(args),
+    )
+    res = run_scenario(req)
+    print_summary(scen, res)
+    if args.json:
+        print_json({"scenario": scen.name, "log": str(res.log_path), **res.metrics})
+    return 0
+
+
+def print_summary(scen, res) -> None:
+    m = res.metrics
+    print(f"scenario {scen.name}")
+    keys = [k for k in scen.headline if k in m] + [k for k in m if k not in scen.headline]
+    for k in keys:
+        v = m[k]
+        if isinstance(v, float):
+            print(f"  {k:32s} {v:.6g}")
+        else:
+            print(f"  {k:32s} {v}")
+    print(f"log: {res.log_path}")
+    if res.timing.get("png"):
+        print(f"plot: {res.timing['png']}")

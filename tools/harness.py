@@ -1,0 +1,156 @@
+"""The lockstep harness: plant + python-can virtual buses + firmware, deterministic.
+
+The firmware and the plant meet only through CAN frames on python-can `virtual` buses (one channel
+per bus name and run, so parallel runs never cross-talk). A third bus instance on every channel is
+the recorder's sniffer: it sees every frame either side sends, with its bus timestamp.
+
+One tick k (t_k = k·T, integer ns), in this order:
+
+1. clock := t_k; firmware phase "sync": SYNC on every bus.
+2. plant devices service the buses at t_k: each cylinder node samples the true state and answers
+   SYNC; frames are stamped in arbitration order with their serialisation time.
+3. clock := t_k + sensor window; firmware phase "compute": HAL receive, estimate, control.
+4. clock := t_k + sensor window + compute latency; firmware phase "write": commands on the bus;
+   the plant devices take them (each applies at its frame's timestamp).
+5. the plant integrates to t_{k+1} in fixed substeps, stopping at every device event (command
+   frame timestamps take effect at the first substep at or after them; IMU samples at its rate).
+6. the recorder drains the sniffers and writes the firmware telemetry and the plant ground truth.
+
+Nothing here reads the wall clock except the progress bar and the real-time-factor figure.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from firmware.clock import SimClock
+from hal.bus import open_bus
+from plant.devices import PlantGateway
+from tools.profiles import Profile
+
+_RUN_IDS = itertools.count()
+
+
+@dataclass
+class RunTiming:
+    """Wall-clock figures of one run (not part of the deterministic log)."""
+
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    ticks: int = 0
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+@dataclass
+class VirtualNetwork:
+    """One python-can virtual channel per bus name: firmware, plant and sniffer ends."""
+
+    names: tuple[str, ...]
+    firmware: dict[str, can.BusABC] = field(default_factory=dict)
+    plant: dict[str, can.BusABC] = field(default_factory=dict)
+    sniffer: dict[str, can.BusABC] = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, names: tuple[str, ...], bitrate: int) -> VirtualNetwork:
+        run = f"wheelleg-{id(object())}-{next(_RUN_IDS)}"
+        net = cls(names)
+        for name in names:
+            channel = f"{run}:{name}"
+            for end in (net.firmware, net.plant, net.sniffer):
+                end[name] = open_bus(name, "virtual", channel, bitrate=bitrate)
+        return net
+
+    def shutdown(self) -> None:
+        for end in (self.firmware, self.plant, self.sniffer):
+            for bus in end.values():
+                bus.shutdown()
+
+
+class Lockstep:
+    """Drive firmware and plant tick by tick; see the module docstring for the step order."""
+
+    def __init__(
+        self,
+        *,
+        plant: Any,
+        network: VirtualNetwork,
+        gateway: PlantGateway,
+        firmware: Any,
+        clock: SimClock,
+        profile: Profile,
+        on_frame: Callable[[str, can.Message], None] | None = None,
+        on_tick: Callable[[int, int], None] | None = None,
+    ) -> None:
+        self.plant = plant
+        self.net = network
+        self.gateway = gateway
+        self.fw = firmware
+        self.clock = clock
+        self.profile = profile
+        self._on_frame = on_frame
+        self._on_tick = on_tick
+        self.tick = 0
+        self.timing = RunTiming()
+        event_period = getattr(plant, "imu_period_ns", 0) or profile.period_ns
+        self._event_period_ns = event_period
+
+    @property
+    def t_ns(self) -> int:
+        return self.tick * self.profile.period_ns
+
+    def step(self) -> None:
+        """One tick (steps 1-6 of the module docstring)."""
+        p = self.profile
+        t_k = self.t_ns
+        self.clock.set(t_k)
+        self.fw.run_phase("sync")
+        self.gateway.service(t_k)
+        self.clock.set(t_k + p.sensor_window_ns)
+        self.fw.run_phase("compute")
+        self.clock.set(t_k + p.sensor_window_ns + p.compute_latency_ns)
+        self.fw.run_phase("write")
+        self.fw.end_tick()
+        self.gateway.service(t_k + p.sensor_window_ns + p.compute_latency_ns)
+        t_next = t_k + p.period_ns
+        t = self.plant.t_ns
+        ev = self._event_period_ns
+        while t < t_next:
+            t = min(t_next, (t // ev + 1) * ev)
+            self.plant.advance_to(t)
+            if t < t_next:
+                self.gateway.service(t)
+        self._drain_sniffers()
+        self.tick += 1
+        if self._on_tick is not None:
+            self._on_tick(self.tick, t_next)
+
+    def run(self, n_ticks: int, progress: Callable[[int], None] | None = None) -> RunTiming:
+        """Run `n_ticks` ticks; `progress(k)` is called every 100 ticks."""
+        wall0 = time.perf_counter()
+        for i in range(n_ticks):
+            self.step()
+            if progress is not None and (i + 1) % 100 == 0:
+                progress(100)
+        self.timing.wall_s += time.perf_counter() - wall0
+        self.timing.ticks += n_ticks
+        self.timing.sim_s = self.t_ns * 1e-9
+        return self.timing
+
+    def _drain_sniffers(self) -> None:
+        if self._on_frame is None:
+            for bus in self.net.sniffer.values():
+                while bus.recv(timeout=0) is not None:
+                    pass
+            return
+        for name, bus in self.net.sniffer.items():
+            while (msg := bus.recv(timeout=0)) is not None:
+                self._on_frame(name, msg)

@@ -1,0 +1,1 @@
+"""`wheelleg log` implementation: one module per sub-verb, all reading through `reader`."""

@@ -1,0 +1,51 @@
+"""Timing profiles of the lockstep simulation (`tools/profiles.toml`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from hal.config import Table, load_toml
+from hal.errors import ConfigError
+
+PROFILES_PATH = Path(__file__).with_name("profiles.toml")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One control-cycle timing: period, bus bitrate, sensor window, modelled compute latency (ns)."""
+
+    name: str
+    period_ns: int
+    bitrate_bps: int
+    sensor_window_ns: int
+    compute_latency_ns: int
+
+    @property
+    def period_s(self) -> float:
+        return self.period_ns * 1e-9
+
+    @property
+    def actuation_delay_s(self) -> float:
+        """From SYNC to the command on the bus: what the controller compensates."""
+        return (self.sensor_window_ns + self.compute_latency_ns) * 1e-9
+
+
+def load_profile(name: str, path: Path = PROFILES_PATH) -> Profile:
+    doc = load_toml(path)
+    if name not in doc:
+        raise ConfigError(f"unknown profile '{name}' (known: {', '.join(doc)})")
+    t = Table(doc[name], str(path), name)
+    p = Profile(
+        name=name,
+        period_ns=t.int("period_us", "µs", min=100) * 1000,
+        bitrate_bps=t.int("bitrate_bps", "bit/s", min=10_000),
+        sensor_window_ns=t.int("sensor_window_us", "µs", min=0) * 1000,
+        compute_latency_ns=t.int("compute_latency_us", "µs", min=0) * 1000,
+    )
+    t.done()
+    if p.sensor_window_ns + p.compute_latency_ns >= p.period_ns:
+        raise ConfigError(
+            f"{path}: profile '{name}': sensor window + compute latency must fit in the period"
+        )
+    return p

@@ -1,0 +1,176 @@
+"""The paper's single-leg rig scenarios (DESIGN.md table): leg-step, leg-sine, leg-attitude, leg-bezier.
+
+The rig is the ADAMS set-up of Sec. 4: base fixed, moving plate hanging free. Metrics use the
+plant's ground truth (the plate's true pose in A), never the firmware's own estimate, and the
+reference the firmware logged (`/fw/leg0/control.ref`) or the scenario's own reference function.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from firmware.app import LegMission
+from firmware.references import NEUTRAL_POSE, BezierSwing, ShapedStep, Sine, Step
+from hal.config import Table
+from tools import metrics as metric_registry
+from tools.geometry_report import accel_limits, min_step_time
+from tools.logtools.series import LogSeries
+from tools.scenarios.base import Scenario, Setup
+from tools.scenarios.signals import interp_rows, sine_metrics, step_metrics, tracking_error
+
+TRUTH = "/plant/truth"
+CONTROL = "/fw/leg0/control"
+TOPICS = (TRUTH, CONTROL)
+
+
+def _ns(s: float) -> int:
+    return round(s * 1e9)
+
+
+def _common(t: Table) -> tuple[str, float, float, tuple[str, ...]]:
+    t.str("summary")
+    profile = t.str("profile", choices=("hardware", "paper-sim"))
+    duration = t.float("duration_s", "s", positive=True)
+    enable = t.float("enable_at_s", "s", nonneg=True)
+    return profile, duration, enable, t.strs("firmware_overrides")
+
+
+def _setup(t: Table, ctx: dict[str, Any], reference, context: dict | None = None) -> Setup:
+    profile, duration, enable, over = _common(t)
+    t.done()
+    mission = LegMission(controller=ctx["controller"], outer="off", reference=reference)
+    return Setup("rig", profile, duration, enable, (mission,), over, context=context or {})
+
+
+def _truth_pose(series: LogSeries) -> tuple[np.ndarray, np.ndarray]:
+    t = series.t_s(TRUTH)
+    poses = series.field(TRUTH, "plate_poses")
+    return t, poses.reshape(len(t), -1)[:, :6]
+
+
+def _opts(meta: dict[str, str]) -> dict[str, Any]:
+    return json.loads(meta.get("scenario_options", "{}"))
+
+
+# -- leg-step -------------------------------------------------------------------------------------
+def _build_step(t: Table, ctx: dict[str, Any]) -> Setup:
+    axis = t.str("axis", choices=("x", "y", "z"))
+    amp = t.float("amplitude_m", "m")
+    t0 = _ns(t.float("step_at_s", "s", nonneg=True))
+    shaped = t.bool("shaped")
+    frac = t.float("shape_accel_fraction", "-", positive=True, max=1.0)
+    v_max = t.float("shape_vel_max_mps", "m/s", positive=True)
+    if shaped:
+        geom, plate = ctx["geometry"], ctx["plate"]
+        limit = ctx["force_limit_n"]
+        worst = min(
+            min(-lo, hi)
+            for x in np.linspace(0.0, amp, 7)
+            for lo, hi, _ in [accel_limits(geom, plate, float(x), limit)]
+        )
+        ref = ShapedStep(axis, amp, frac * worst, v_max, t0_ns=t0)
+    else:
+        ref = Step(axis, amp, t0_ns=t0)
+    context = {}
+    if axis == "x":
+        lim = min_step_time(ctx["geometry"], ctx["plate"], abs(amp), ctx["force_limit_n"])
+        context["min_rise_time_10_90_s"] = lim["rise_time_10_90_s"]
+        context["min_step_time_s"] = lim["min_time_s"]
+    return _setup(t, ctx, ref, context)
+
+
+def _metrics_step(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
+    o = _opts(meta)
+    axis = ("x", "y", "z").index(o["axis"])
+    t, pose = _truth_pose(series)
+    y = pose[:, axis] - NEUTRAL_POSE[axis]
+    out = step_metrics(t, y, o["step_at_s"], o["amplitude_m"])
+    ctx = json.loads(meta.get("scenario_context", "{}"))
+    t_min = ctx.get("min_rise_time_10_90_s")
+    out["min_step_time_s"] = ctx.get("min_step_time_s")
+    if t_min:
+        out["min_rise_time_10_90_s"] = t_min
+        out["rise_time_ratio"] = out["rise_time_s"] / t_min
+    out.update(_qp_metrics(series))
+    return out
+
+
+# -- leg-sine / leg-attitude ----------------------------------------------------------------------
+def _build_sine(t: Table, ctx: dict[str, Any]) -> Setup:
+    t.float("settle_s", "s", nonneg=True)
+    axis = t.str("axis", choices=("roll", "pitch", "yaw"))
+    amp = t.float("amplitude_rad", "rad")
+    freq = t.float("frequency_hz", "Hz", positive=True, max=50.0)
+    return _setup(t, ctx, Sine(axis, amp, freq, t0_ns=0))
+
+
+def _metrics_sine(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
+    o = _opts(meta)
+    axis = ("x", "y", "z", "roll", "pitch", "yaw").index(o["axis"])
+    t, pose = _truth_pose(series)
+    ref = Sine(o["axis"], o["amplitude_rad"], o["frequency_hz"])
+    ref_y = np.array([ref.sample(round(s * 1e9))[axis] for s in t])
+    out = sine_metrics(t, pose[:, axis], ref_y, o["frequency_hz"], o["settle_s"])
+    out["frequency_hz"] = o["frequency_hz"]
+    out.update(_qp_metrics(series))
+    return out
+
+
+# -- leg-bezier -----------------------------------------------------------------------------------
+def _build_bezier(t: Table, ctx: dict[str, Any]) -> Setup:
+    start = _ns(t.float("start_at_s", "s", nonneg=True))
+    chord = t.float("chord_m", "m", positive=True)
+    arch = t.float("arch_m", "m", nonneg=True)
+    swing = _ns(t.float("swing_s", "s", positive=True))
+    return _setup(t, ctx, BezierSwing(chord, arch, swing, t0_ns=start))
+
+
+def _metrics_bezier(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
+    o = _opts(meta)
+    t, pose = _truth_pose(series)
+    ref = BezierSwing(o["chord_m"], o["arch_m"], _ns(o["swing_s"]), t0_ns=_ns(o["start_at_s"]))
+    ref_p = np.array([ref.sample(round(s * 1e9))[:3] for s in t])
+    keep = t >= o["start_at_s"]
+    out = tracking_error(ref_p[keep], pose[keep, :3])
+    out = {
+        "max_error_mm": out["max_error_m"] * 1e3,
+        "rms_error_mm": out["rms_error_m"] * 1e3,
+        "max_axis_error_mm": out["max_axis_error_m"] * 1e3,
+    }
+    out.update(_qp_metrics(series))
+    return out
+
+
+def _qp_metrics(series: LogSeries) -> dict[str, Any]:
+    if not series.has(CONTROL):
+        return {}
+    status = [m["mpc_status"] for m in series.messages(CONTROL)]
+    active = [s for s in status if s != "none"]
+    if not active:
+        return {}
+    solved = sum(s == "solved" for s in active)
+    return {"qp_solved_pct": 100.0 * solved / len(active)}
+
+
+LEG_SCENARIOS = (
+    Scenario("leg-step", _build_step, _metrics_step, TOPICS,
+             (f"{TRUTH}.plate_poses.0.0", f"{CONTROL}.ref.0", f"{CONTROL}.command.0"),
+             ("rise_time_s", "overshoot_pct", "steady_state_error_pct")),
+    Scenario("leg-sine", _build_sine, _metrics_sine, TOPICS,
+             (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
+             ("amplitude_error", "delay_s")),
+    Scenario("leg-attitude", _build_sine, _metrics_sine, TOPICS,
+             (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
+             ("amplitude_error", "delay_s")),
+    Scenario("leg-bezier", _build_bezier, _metrics_bezier, TOPICS,
+             (f"{TRUTH}.plate_poses.0.0", f"{TRUTH}.plate_poses.0.2", f"{CONTROL}.ref.0",
+              f"{CONTROL}.ref.2"),
+             ("max_error_mm", "rms_error_mm")),
+)
+
+for _s in LEG_SCENARIOS:
+    metric_registry.register(_s.name, _s.metrics, topics=_s.topics, key_signals=_s.key_signals)
+

@@ -1,0 +1,90 @@
+"""Signal metrics shared by the scenarios: step response, sine fit, tracking error.
+
+Pure functions of sampled arrays (time in s, values in SI), so that `wheelleg run` and
+`wheelleg log report` compute the same numbers from the same log.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, t0: float, amplitude: float) -> dict[str, float]:
+    """Rise time 10-90 % (s), overshoot (%), steady-state relative error (%) of a step response.
+
+    `y` is the response measured from its value before the step; the steady state is the mean of the
+    last 10 % of the samples (at least 20 samples). The steady-state error is signed like the paper's
+    Table 2 (negative = short of the target).
+    """
+    after = t >= t0
+    ts, ys = t[after], y[after] / amplitude
+    rise = float("nan")
+    i10 = np.flatnonzero(ys >= 0.1)
+    i90 = np.flatnonzero(ys >= 0.9)
+    if i10.size and i90.size:
+        rise = float(ts[i90[0]] - ts[i10[0]])
+    n_tail = max(20, ys.size // 10)
+    steady = float(np.mean(ys[-n_tail:])) if ys.size else float("nan")
+    overshoot = max(0.0, float(np.max(ys)) - 1.0) * 100.0 if ys.size else float("nan")
+    return {
+        "rise_time_s": rise,
+        "overshoot_pct": overshoot,
+        "steady_state_error_pct": (steady - 1.0) * 100.0,
+    }
+
+
+def sine_fit(t: np.ndarray, y: np.ndarray, freq_hz: float) -> tuple[float, float, float]:
+    """Least-squares fit y ~ a sin(wt) + b cos(wt) + c; returns (amplitude, phase_rad, offset).
+
+    The phase is that of `amplitude * sin(w t + phase)`.
+    """
+    w = 2.0 * math.pi * freq_hz
+    X = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    (a, b, c), *_ = np.linalg.lstsq(X, y, rcond=None)
+    return float(math.hypot(a, b)), float(math.atan2(b, a)), float(c)
+
+
+def sine_metrics(
+    t: np.ndarray, y: np.ndarray, ref: np.ndarray, freq_hz: float, settle_s: float
+) -> dict[str, float]:
+    """Amplitude error (response minus reference, in the signal's unit) and delay (s, positive = lag).
+
+    Both signals are fitted at the known frequency over whole periods after `settle_s`.
+    """
+    period = 1.0 / freq_hz
+    keep = t >= t[0] + settle_s
+    t_k = t[keep]
+    n_periods = math.floor((t_k[-1] - t_k[0]) / period) if t_k.size > 1 else 0
+    if n_periods < 1:
+        return {"amplitude_error": float("nan"), "delay_s": float("nan")}
+    window = t_k <= t_k[0] + n_periods * period
+    tw = t_k[window]
+    a_y, ph_y, _ = sine_fit(tw, y[keep][window], freq_hz)
+    a_r, ph_r, _ = sine_fit(tw, ref[keep][window], freq_hz)
+    dphi = (ph_r - ph_y + math.pi) % (2.0 * math.pi) - math.pi
+    return {
+        "amplitude_error": a_y - a_r,
+        "amplitude_ref": a_r,
+        "delay_s": dphi / (2.0 * math.pi * freq_hz),
+    }
+
+
+def tracking_error(ref: np.ndarray, actual: np.ndarray) -> dict[str, float]:
+    """Max and RMS of the Euclidean error between two (n, k) trajectories, plus the signed
+    per-axis error of largest magnitude (as the paper's "-0.3 mm")."""
+    err = actual - ref
+    norm = np.linalg.norm(err, axis=1)
+    flat = err.reshape(-1)
+    i = int(np.argmax(np.abs(flat))) if flat.size else 0
+    return {
+        "max_error_m": float(norm.max()) if norm.size else float("nan"),
+        "rms_error_m": float(np.sqrt(np.mean(norm**2))) if norm.size else float("nan"),
+        "max_axis_error_m": float(flat[i]) if flat.size else float("nan"),
+    }
+
+
+def interp_rows(t_src: np.ndarray, rows: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
+    """Linear interpolation of each column of `rows` (n, k) from `t_src` onto `t_dst`."""
+    return np.column_stack([np.interp(t_dst, t_src, rows[:, j]) for j in range(rows.shape[1])])
