@@ -128,17 +128,18 @@ class Firmware:
         for topic, schema in schemas(n, config.use_imu).items():
             telemetry.declare(topic, schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
         b = params.executive
+        T = config.period_ns
         tasks = [
-            Task("sync", "sync", 1, 0, b.sync_ns, self._task_sync),
-            Task("hal_rx", "compute", 1, 0, b.hal_rx_ns, self._task_rx),
-            Task("estimate", "compute", 1, 0, b.estimate_ns, self._task_estimate),
-            Task("supervise", "compute", 1, 0, b.supervise_ns, self._task_supervise),
+            Task("sync", "sync", 1, 0, b.ns("sync", T), self._task_sync),
+            Task("hal_rx", "compute", 1, 0, b.ns("hal_rx", T), self._task_rx),
+            Task("estimate", "compute", 1, 0, b.ns("estimate", T), self._task_estimate),
+            Task("supervise", "compute", 1, 0, b.ns("supervise", T), self._task_supervise),
             *(
-                Task(f"ctrl{i}", "compute", 1, 0, b.control_ns, self._control_task(i))
+                Task(f"ctrl{i}", "compute", 1, 0, b.ns("control", T), self._control_task(i))
                 for i in range(n)
             ),
-            Task("hal_tx", "write", 1, 0, b.hal_tx_ns, self._task_tx),
-            Task("telemetry", "write", 1, 0, b.telemetry_ns, self._task_telemetry),
+            Task("hal_tx", "write", 1, 0, b.ns("hal_tx", T), self._task_tx),
+            Task("telemetry", "write", 1, 0, b.ns("telemetry", T), self._task_telemetry),
         ]
         schedule = validate_schedule(tasks, config.period_ns, utilisation=b.utilisation)
         self.executive = Executive(

@@ -3,11 +3,13 @@
 From the six encoder lengths the platform pose is found by warm-started Newton-Raphson forward
 kinematics; the platform twist follows from the drive-reported strut velocities through the
 Jacobian (L_dot = J_p^T nu, paper Eq. 10); the strut forces measured by the load cells give the
-wrench the struts put on the plate (J_p f), and the Newton-Euler balance of Eq. (2)-(3) in quasi-
-static form gives the external wrench at the wheel:
+wrench the struts put on the plate (J_p f), and the Newton-Euler balance of Eq. (10) gives the
+external wrench at the wheel:
 
-    w_ext = M_p a - J_p f - w_g  ~=  -J_p f - w_g      (a neglected: the plate's 6.4 kg against
-                                                        ~600 N of support makes m_p a small)
+    w_ext = M_p a + C_p nu - J_p f - w_g,     a = (nu_k - nu_{k-1}) / T
+
+The inertial term matters: without it, every acceleration the controller commands would come
+back as a "disturbance" of -M_p a, which the MPC (which predicts with w_ext) would then cancel.
 
 Its Z force component is the leg's support force along A's Z, N, positive when the ground pushes
 up. The external wrench is low-pass filtered (first order, `estimator.wrench_cutoff_hz`) because
@@ -21,7 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from firmware.dynamics import gravity_wrench
+from firmware.dynamics import coriolis_matrix, gravity_wrench, mass_matrix
+from firmware.rotation import rotation_matrix
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.kinematics import FkStatus, forward_kinematics, jacobian
 from hal.config import Table
@@ -64,7 +67,9 @@ class LegEstimator:
 
     def __init__(self, geom: LegGeometry, plate: PlateParams, p: EstimatorParams) -> None:
         self._geom = geom
+        self._plate = plate
         self._p = p
+        self._twist_prev: np.ndarray | None = None
         self._w_g = gravity_wrench(plate)
         self._guess = geom.neutral_pose().copy()
         self._wrench_f: np.ndarray | None = None
@@ -74,6 +79,7 @@ class LegEstimator:
         """Forget the filter state; warm-start FK from `guess` (default: the neutral pose)."""
         self._guess = (self._geom.neutral_pose() if guess is None else np.asarray(guess)).copy()
         self._wrench_f = None
+        self._twist_prev = None
         self.est = LegEstimate(pose=self._guess.copy())
 
     def update(
@@ -100,10 +106,17 @@ class LegEstimator:
             return est
         pose = fk.pose
         self._guess = pose
-        J = jacobian(self._geom, pose)
+        R = rotation_matrix(pose[3], pose[4], pose[5])
+        J = jacobian(self._geom, pose, R)
+        twist = np.linalg.solve(J.T, velocities)
         est.pose = pose
-        est.twist = np.linalg.solve(J.T, velocities)
+        est.twist = twist
         w_ext = -(J @ forces) - self._w_g
+        if self._twist_prev is not None:
+            accel = (twist - self._twist_prev) / dt_s
+            w_ext += mass_matrix(self._plate, R) @ accel
+            w_ext += coriolis_matrix(self._plate, R, twist[3:]) @ twist
+        self._twist_prev = twist
         if self._wrench_f is None:
             self._wrench_f = w_ext
         else:

@@ -107,7 +107,7 @@ class AdaptiveImpedanceParams:
 
     mass_kg: float = 20.0
     damping_n_s_per_m: float = 3000.0
-    eta: float = 0.05
+    eta: float = 0.01
     period_s: float = 0.003
     max_offset_m: float = 0.12
     max_rate_m_per_s: float = 0.5

@@ -11,8 +11,12 @@ Per cycle, in this order (all in the leg base frame A, SI):
    estimated state with the measured external wrench as a known disturbance; or the PI baseline.
 
 Actuation delay: a command computed at t_k reaches the drives `delay_s` later (sensor window,
-compute, bus). The MPC's initial state is the estimate predicted over that delay with the
-previous command (one explicit Euler step of Eq. 11), the usual dead-time compensation.
+compute, bus), and the drives' current loop follows it with a first-order lag
+(`control.actuator_lag_s`). The MPC's initial state is the estimate predicted over delay + lag
+with the previous command (one explicit Euler step of Eq. 11; a first-order lag acts like a dead
+time of its time constant at the loop's frequencies), the usual dead-time compensation, and the
+reference preview is sampled at the instants the predicted outputs y_1..y_Np refer to
+(t_k + delay + i·T). Without this the loop is unstable at the 3 ms hardware period (measured).
 """
 
 from __future__ import annotations
@@ -34,15 +38,30 @@ from firmware.model import continuous_model, discretize
 from firmware.mpc import Mpc, MpcParams
 from firmware.pi import PiController, PiParams
 from firmware.references import Reference
+from hal.config import Table
 
 CONTROLLERS = ("mpc", "pi")
 OUTER_LOOPS = ("adaptive", "constant", "off")
 
 
 @dataclass(frozen=True)
+class ControlParams:
+    """`[control]`: what the inner loop knows about the actuation path."""
+
+    actuator_lag_s: float  # nominal current-loop time constant of the drives
+
+    @classmethod
+    def from_table(cls, t: Table) -> ControlParams:
+        p = cls(actuator_lag_s=t.float("actuator_lag_s", "s", nonneg=True, max=0.05))
+        t.done()
+        return p
+
+
+@dataclass(frozen=True)
 class ControllerParams:
     """Every controller parameter set of firmware/params.toml, as parsed by their owners."""
 
+    control: ControlParams
     mpc: MpcParams
     gs: GsParams
     constant: ConstantImpedanceParams
@@ -76,11 +95,12 @@ class LegController:
         self._reference = reference
         self._dt = period_s
         self._dt_ns = round(period_s * 1e9)
-        self._delay = delay_s
+        self._delay = delay_s + params.control.actuator_lag_s
+        self._preview_shift_ns = round(delay_s * 1e9) + self._dt_ns
         self._np = params.mpc.np
         self.mpc = Mpc(params.mpc)
         self.gs = GsModule(params.gs)
-        self.pi = PiController(params.pi, geom)
+        self.pi = PiController(params.pi, geom, plate)
         self.impedance = (
             AdaptiveImpedance(params.adaptive)
             if outer == "adaptive"
@@ -117,7 +137,7 @@ class LegController:
             self._u_prev = u
             return u
         correction = self.gs.step(ref_now - est.pose, self._dt)
-        preview = self._reference.preview(t_ns + self._dt_ns, self._dt_ns, self._np).copy()
+        preview = self._reference.preview(t_ns + self._preview_shift_ns, self._dt_ns, self._np)
         preview[:, 2] += self.z_offset
         preview += correction
         model_c = continuous_model(

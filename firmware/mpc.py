@@ -36,7 +36,7 @@ Numerics (a lean, well-scaled QP; piqp's dense interior-point solver, set up onc
   "full" (adds σ and the 12·Np soft output rows). Each cycle a reachability test over the hard
   box decides: if no point of the box can bring any y_i to a limit, σ = 0 at the optimum and the
   lean QP has exactly the same solution, so it is solved; otherwise the full one. Away from the
-  workspace limits (the normal case) the solve is ~3x cheaper (measured: docs/controllers.md).
+  workspace limits (the normal case) piqp is ~5x faster (measured: docs/controllers.md).
 
 Fallback: a solve whose status is not `solved` (or any non-finite input or output) never reaches
 the actuators as a solution. The command is then the next input of the last solved plan (the
@@ -106,7 +106,7 @@ class MpcParams:
     np: int = 5
     nc: int = 2
     q_diag: tuple[float, ...] = (1e6, 1e6, 1e6, 1e5, 1e5, 1e5)
-    r_diag: tuple[float, ...] = (1e-7,) * 6
+    r_diag: tuple[float, ...] = (1e-8,) * 6
     r_period_s: float = 0.5e-3
     rho: float = 1e8
     u_min_n: float = -700.0
@@ -230,6 +230,7 @@ class _DenseQp:
         self.h_u = np.full(ng, 1.0) if ng else None
         self.x_l = np.full(n, -1.0)
         self.x_u = np.full(n, 1.0)
+        self.x = np.zeros(n)
         self.solver = piqp.DenseSolver()
         s = self.solver.settings
         s.max_iter = p.max_iter
@@ -251,7 +252,8 @@ class _DenseQp:
         status = sol.solve()
         r = sol.result
         info = r.info
-        return _STATUS_NAMES.get(status, "unsolved"), r.x, int(info.iter), float(info.run_time)
+        self.x[:] = r.x  # r.x is a view into piqp's memory, overwritten by the next solve
+        return _STATUS_NAMES.get(status, "unsolved"), self.x, int(info.iter), float(info.run_time)
 
 
 class Mpc:
@@ -460,7 +462,11 @@ class Mpc:
         name, zs, iters, run_time = (self._full if full else self._lean).solve()
         if name != "solved":
             return self._fallback(u_prev, name, iters, run_time)
-        if not np.isfinite(zs).all():
+        # the objective from ζ (piqp's primal_obj is reported in its own equilibrated scaling);
+        # it is also the finiteness check of the whole solution
+        qp = self._full if full else self._lean
+        obj = 0.5 * float(zs @ (qp.P @ zs)) + float(qp.c @ zs)
+        if not math.isfinite(obj):
             return self._fallback(u_prev, "non_finite_solution", iters, run_time)
         self.counters["solved"] += 1
         plan = self._plan
@@ -468,13 +474,11 @@ class Mpc:
         plan *= self._su
         plan += u_prev
         # piqp meets the box to its tolerance: clip so that rounding never leaves the limits
-        np.clip(plan, self._u_min, self._u_max, out=plan)
+        np.maximum(plan, self._u_min, out=plan)
+        np.minimum(plan, self._u_max, out=plan)
         self._have_plan = True
         self._since_plan = 0
         slack = max(float(zs[-1]) * self._s_sigma, 0.0) if full else 0.0
-        # the objective from ζ (piqp's primal_obj is reported in its own equilibrated scaling)
-        qp = self._full if full else self._lean
-        obj = 0.5 * float(zs @ (qp.P @ zs)) + float(qp.c @ zs)
         return MpcResult(
             u=plan[0].copy(), ok=True, status="solved", iterations=iters, solve_time_s=run_time,
             cost=self._kappa * obj + self._const, slack=slack, fallback=False,

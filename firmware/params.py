@@ -1,9 +1,8 @@
 """Loading the firmware's nominal parameters, `firmware/params.toml`, through `hal.config.Table`.
 
-This module parses the tables the kinematics owns, `[geometry]` and `[plate]` (keys of
-docs/conventions.md), validating each at load. Other top-level tables (`[mpc]`, `[impedance]`,
-...) belong to other modules: they are left untouched in `FirmwareParams.doc` for their owners to
-parse with their own `Table`, so they are neither read nor refused here.
+Every table is parsed by the module that owns it (`from_table` classmethods), all through one
+`Table` tree, so any unknown key anywhere is refused and `records` lists every value with its unit
+(what `wheelleg params` prints).
 """
 
 from __future__ import annotations
@@ -13,7 +12,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from firmware.app_params import BudgetParams, SupervisorParams
+from firmware.attitude import AttitudeParams
+from firmware.estimator import EstimatorParams
 from firmware.geometry import LegGeometry, PlateParams, geometry_from_table, plate_from_table
+from firmware.gs import GsParams
+from firmware.impedance import impedance_from_table
+from firmware.leg_controller import ControllerParams, ControlParams
+from firmware.mpc import MpcParams
+from firmware.pi import PiParams
 from hal.config import ParamRecord, Table, apply_overrides, load_toml
 
 DEFAULT_PATH = Path(__file__).with_name("params.toml")
@@ -30,29 +37,57 @@ class FirmwareParams:
 
     geometry: LegGeometry
     plate: PlateParams
+    controllers: ControllerParams
+    estimator: EstimatorParams
+    attitude: AttitudeParams
+    executive: BudgetParams
+    supervisor: SupervisorParams
     records: tuple[ParamRecord, ...]
     source: str
     doc: dict[str, Any]
 
 
 def load_params(
-    path: str | Path | None = None, overrides: Sequence[str] = ()
+    path: str | Path | None = None,
+    overrides: Sequence[str] = (),
+    *,
+    period_s: float | None = None,
 ) -> FirmwareParams:
     """Read and validate `path` (default: the packaged firmware/params.toml).
 
     overrides: "key=value" strings (e.g. "plate.mass_kg=7.0") applied before validation, so they
     pass the same checks. Raises `hal.errors.ConfigError` with one line naming file and key.
+    period_s: the control period the firmware will run at; the adaptive impedance gain is checked
+    against Eq. (40) at it (default: `impedance.adaptive.period_s` of the file).
     """
     p = DEFAULT_PATH if path is None else Path(path)
     source = str(p)
     doc = apply_overrides(load_toml(p), overrides, source)
     root = Table(doc, source)
-    # root.done() is deliberately not called: other owners' tables live beside ours
     geometry = geometry_from_table(root.table("geometry"))
     plate = plate_from_table(root.table("plate"))
+    constant, adaptive = impedance_from_table(root.table("impedance"), period_s=period_s)
+    controllers = ControllerParams(
+        control=ControlParams.from_table(root.table("control")),
+        mpc=MpcParams.from_table(root.table("mpc")),
+        gs=GsParams.from_table(root.table("gs")),
+        constant=constant,
+        adaptive=adaptive,
+        pi=PiParams.from_table(root.table("pi")),
+    )
+    estimator = EstimatorParams.from_table(root.table("estimator"))
+    attitude = AttitudeParams.from_table(root.table("attitude"))
+    executive = BudgetParams.from_table(root.table("executive"))
+    supervisor = SupervisorParams.from_table(root.table("supervisor"))
+    root.done()
     return FirmwareParams(
         geometry=geometry,
         plate=plate,
+        controllers=controllers,
+        estimator=estimator,
+        attitude=attitude,
+        executive=executive,
+        supervisor=supervisor,
         records=tuple(root.records),
         source=source,
         doc=doc,

@@ -86,7 +86,9 @@ def bus_load(protocol: Protocol, kind: str, bus: str, period_s: float, bitrate: 
     return BusLoad(bus, tuple(frames), int(bitrate))
 
 
-def all_bus_loads(protocol: Protocol, period_s: float, bitrate: int, n_legs: int = 4) -> list[BusLoad]:
+def all_bus_loads(
+    protocol: Protocol, period_s: float, bitrate: int, n_legs: int = 4
+) -> list[BusLoad]:
     """leg0..leg{n_legs-1} (identical layout) and body."""
     out = [bus_load(protocol, "leg", f"leg{i}", period_s, bitrate) for i in range(n_legs)]
     out.append(bus_load(protocol, "body", "body", period_s, bitrate))

@@ -24,8 +24,66 @@ from hal.spec import COUNTER_SIGNAL, CRC_SIGNAL, MessageSpec, parse_specs, read_
 def _field(s) -> tuple:
     mask = (1 << s.length) - 1
     sign = 1 << (s.length - 1) if s.signed else 0
-    return (s.start, mask, sign, mask + 1, s.scale, s.offset, s.raw_min, s.raw_max,
-            s.field_min, s.field_max)
+    return (
+        s.start,
+        mask,
+        sign,
+        mask + 1,
+        s.scale,
+        s.offset,
+        s.raw_min,
+        s.raw_max,
+        s.field_min,
+        s.field_max,
+    )
+
+
+def _source(name: str, pay, dlc: int, crc_byte: int, ctr_shift: int, seed: int) -> str:
+    """Python source of `encode` and `decode_payload` for one message, every constant inlined.
+
+    The same arithmetic as `MessageCodec.pack` / `decode` (which stay the loop-based reference),
+    unrolled: about twice as fast, and the tests check it bit for bit against cantools.
+    """
+    xs = [f"x{i}" for i in range(len(pay))]
+    enc = [f"def encode(payload, counter=0):  # {name}"]
+    enc.append(
+        f"    {', '.join(xs)}, = payload"
+        if xs
+        else "    if len(payload):\n        raise ValueError('no payload signals')"
+    )
+    parts = []
+    for i, s in enumerate(pay):
+        mask = (1 << s.length) - 1
+        num = f"x{i} - {s.offset!r}" if s.offset else f"x{i}"
+        enc.append(f"    r{i} = round(({num}) / {s.scale!r})")
+        enc.append(
+            f"    r{i} = {s.field_min} if r{i} < {s.field_min} else "
+            f"{s.field_max} if r{i} > {s.field_max} else r{i}"
+        )
+        parts.append(f"((r{i} & {mask}) << {s.start})")
+    if crc_byte >= 0:
+        parts.append(f"((counter & 15) << {ctr_shift})")
+    enc.append(f"    d = ({' | '.join(parts) or '0'}).to_bytes({dlc}, 'little')")
+    if crc_byte >= 0:
+        enc.append(f"    crc = {seed}")
+        head = f"d[:{crc_byte}] + " if crc_byte else ""
+        if crc_byte:
+            enc.append(f"    for b in d[:{crc_byte}]:\n        crc = CRC8_TABLE[crc ^ b]")
+        enc.append(f"    for b in d[{crc_byte + 1}:]:\n        crc = CRC8_TABLE[crc ^ b]")
+        enc.append(f"    return {head}bytes((crc,)) + d[{crc_byte + 1}:]")
+    else:
+        enc.append("    return d")
+    dec = [f"def decode_payload(data):  # {name}", "    v = int.from_bytes(data, 'little')"]
+    vals, bads = [], []
+    for i, s in enumerate(pay):
+        mask = (1 << s.length) - 1
+        dec.append(f"    r{i} = (v >> {s.start}) & {mask}")
+        if s.signed:
+            dec.append(f"    if r{i} & {1 << (s.length - 1)}:\n        r{i} -= {mask + 1}")
+        vals.append(f"r{i} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else ""))
+        bads.append(f"(0 if {s.raw_min} <= r{i} <= {s.raw_max} else {1 << i})")
+    dec.append(f"    return [{', '.join(vals)}], {' | '.join(bads) or '0'}")
+    return "\n".join(enc) + "\n\n\n" + "\n".join(dec) + "\n"
 
 
 class MessageCodec:
@@ -34,6 +92,8 @@ class MessageCodec:
     __slots__ = (
         "_all",
         "_ctr_shift",
+        "_dec",
+        "_enc",
         "_pay",
         "crc_byte",
         "dlc",
@@ -43,6 +103,7 @@ class MessageCodec:
         "names",
         "payload_names",
         "seed",
+        "source",
         "spec",
     )
 
@@ -66,6 +127,10 @@ class MessageCodec:
             self.crc_byte = -1
             self._ctr_shift = 0
             self.seed = 0
+        self.source = _source(self.name, pay, spec.dlc, self.crc_byte, self._ctr_shift, self.seed)
+        scope: dict = {"CRC8_TABLE": CRC8_TABLE}
+        exec(compile(self.source, f"<codec {self.name}>", "exec"), scope)
+        self._enc, self._dec = scope["encode"], scope["decode_payload"]
 
     def __repr__(self) -> str:
         return f"MessageCodec({self.name}, 0x{self.frame_id:03X}, dlc={self.dlc})"
@@ -74,7 +139,9 @@ class MessageCodec:
     def pack_raw(self, raws: Sequence[int]) -> bytes:
         """All signals' raw counts, in `names` order, into `dlc` bytes (saturating)."""
         v = 0
-        for (shift, mask, _s, _m, _k, _o, _lo, _hi, fmin, fmax), r in zip(self._all, raws, strict=True):
+        for (shift, mask, _s, _m, _k, _o, _lo, _hi, fmin, fmax), r in zip(
+            self._all, raws, strict=True
+        ):
             r = fmin if r < fmin else fmax if r > fmax else r
             v |= (r & mask) << shift
         return v.to_bytes(self.dlc, "little")
@@ -110,63 +177,35 @@ class MessageCodec:
             out.append(r * scale + offset)
         return out
 
-    # -- the hot path -------------------------------------------------------------------------------
+    # -- the hot path: straight-line functions generated from the spec (see `_compile`) -----------
     def encode(self, payload: Sequence[float], counter: int = 0) -> bytes:
         """Payload signals (`payload_names` order, physical); E2E messages get counter and CRC."""
-        v = 0
-        for (shift, mask, _s, _m, scale, offset, _lo, _hi, fmin, fmax), x in zip(
-            self._pay, payload, strict=True
-        ):
-            r = round((x - offset) / scale)
-            r = fmin if r < fmin else fmax if r > fmax else r
-            v |= (r & mask) << shift
-        if not self.e2e:
-            return v.to_bytes(self.dlc, "little")
-        data = bytearray((v | ((counter & 0xF) << self._ctr_shift)).to_bytes(self.dlc, "little"))
-        t = CRC8_TABLE
-        crc = self.seed
-        cb = self.crc_byte
-        for i, b in enumerate(data):
-            if i != cb:
-                crc = t[crc ^ b]
-        data[cb] = crc
-        return bytes(data)
-
-    def crc_ok(self, data: bytes | bytearray) -> bool:
-        """True if the E2E CRC matches (always True for unprotected messages)."""
-        if not self.e2e:
-            return True
-        t = CRC8_TABLE
-        crc = self.seed
-        cb = self.crc_byte
-        for i, b in enumerate(data):
-            if i != cb:
-                crc = t[crc ^ b]
-        return crc == data[cb]
-
-    def counter(self, data: bytes | bytearray) -> int:
-        """The alive counter field (0..15 as sent; 15 is not a valid profile 1 counter)."""
-        return (int.from_bytes(data, "little") >> self._ctr_shift) & 0xF
+        return self._enc(payload, counter)
 
     def decode_payload(self, data: bytes | bytearray) -> tuple[list[float], int]:
         """Payload signals (physical, `payload_names` order) and a bit mask of the signals whose
         raw value lies outside their DBC [min, max] (bit i = payload signal i; 0 = all plausible).
         """
-        v = int.from_bytes(data, "little")
-        out = []
-        bad = 0
-        bit = 1
-        for shift, mask, sign, mod, scale, offset, lo, hi, _fmin, _fmax in self._pay:
-            r = (v >> shift) & mask
-            if r & sign:
-                r -= mod
-            if r < lo or r > hi:
-                bad |= bit
-            out.append(r * scale + offset)
-            bit <<= 1
-        return out, bad
+        return self._dec(data)
 
-    # -- conveniences for tools and tests (not for the cycle) ---------------------------------------
+    def crc_ok(self, data: bytes | bytearray) -> bool:
+        """True if the E2E CRC matches (always True for unprotected messages)."""
+        if not self.e2e:
+            return True
+        cb = self.crc_byte
+        t = CRC8_TABLE
+        crc = self.seed
+        for b in data[:cb]:
+            crc = t[crc ^ b]
+        for b in data[cb + 1 :]:
+            crc = t[crc ^ b]
+        return crc == data[cb]
+
+    def counter(self, data: bytes | bytearray) -> int:
+        """The alive counter field (0..15 as sent; 15 is not a valid profile 1 counter)."""
+        return (data[self._ctr_shift >> 3] >> (self._ctr_shift & 7)) & 0xF
+
+    # -- conveniences for tools and tests (not for the cycle) -------------------------------------
     def encode_dict(self, values: Mapping[str, float], counter: int = 0) -> bytes:
         missing = [n for n in self.payload_names if n not in values]
         extra = [n for n in values if n not in self.payload_names]
@@ -220,8 +259,12 @@ class Protocol:
 
     def bus_messages(self, kind: str) -> tuple[MessageCodec, ...]:
         """Codecs of the messages that live on a bus of `kind` ('leg' or 'body'), by frame id."""
-        return tuple(sorted((c for c in self.messages.values() if kind in c.spec.buses),
-                            key=lambda c: c.frame_id))
+        return tuple(
+            sorted(
+                (c for c in self.messages.values() if kind in c.spec.buses),
+                key=lambda c: c.frame_id,
+            )
+        )
 
 
 _CACHE: dict[tuple[Path, str], Protocol] = {}

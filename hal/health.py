@@ -25,7 +25,6 @@ from dataclasses import asdict, dataclass
 
 import can
 
-from hal.bus import timestamp_ns
 from hal.codec import MessageCodec
 from hal.e2e import SEQ_REPEATED, SEQ_SKIPPED, CounterCheck
 
@@ -55,8 +54,15 @@ class NodeHealth:
     @property
     def rejected(self) -> int:
         """Frames rejected for any reason."""
-        return (self.length + self.crc + self.repeated + self.skipped + self.late + self.early
-                + self.out_of_range)
+        return (
+            self.length
+            + self.crc
+            + self.repeated
+            + self.skipped
+            + self.late
+            + self.early
+            + self.out_of_range
+        )
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -144,7 +150,7 @@ class RxStream:
             h.skipped += 1
             self.ok = False
             return False
-        t = timestamp_ns(msg)
+        t = round(msg.timestamp * 1e9)  # = hal.bus.timestamp_ns, inlined on the hot path
         if now_ns - t > self.late_ns:
             h.late += 1
             self.ok = False

@@ -1,4 +1,4 @@
-"""Firmware-side receive drivers: strut encoders, strut force sensors (leg buses) and the IMU (body bus).
+"""Firmware-side receive drivers: strut encoders and force sensors (leg buses), the IMU (body bus).
 
 Use, once per control cycle, after the plant has answered the SYNC:
 
@@ -58,13 +58,20 @@ class ImuReading:
 
 
 def _empty_strut_arrays(n: int) -> tuple[np.ndarray, ...]:
-    return np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool)
+    return (
+        np.zeros(n),
+        np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=bool),
+    )
 
 
 class _BusRx:
     """Drains a bus and routes each frame by identifier; owns the per-node and per-bus counters."""
 
-    def __init__(self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str) -> None:
+    def __init__(
+        self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str
+    ) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns must be positive (got {period_ns})")
         self.protocol = protocol
@@ -86,7 +93,9 @@ class _BusRx:
         self._node_streams.append((h, []))
         return h
 
-    def _add_stream(self, h: NodeHealth, kind: str, node: NodeInfo, timeout_cycles: int) -> RxStream:
+    def _add_stream(
+        self, h: NodeHealth, kind: str, node: NodeInfo, timeout_cycles: int
+    ) -> RxStream:
         codec = self.protocol.node_message(node, kind)
         s = RxStream(
             codec,
@@ -147,7 +156,11 @@ class _BusRx:
             if msg.is_error_frame:
                 bh.error_frames += 1
                 continue
-            route = None if (msg.is_remote_frame or msg.is_extended_id) else routes.get(msg.arbitration_id)
+            route = (
+                None
+                if (msg.is_remote_frame or msg.is_extended_id)
+                else routes.get(msg.arbitration_id)
+            )
             if route is None:
                 bh.unknown_id += 1
                 continue
@@ -162,7 +175,10 @@ class _BusRx:
 
     def as_dict(self) -> dict:
         """All counters: {'bus': {...}, 'nodes': {node_id: {...}}}."""
-        return {"bus": self.bus_health.as_dict(), "nodes": {k: v.as_dict() for k, v in self.health.items()}}
+        return {
+            "bus": self.bus_health.as_dict(),
+            "nodes": {k: v.as_dict() for k, v in self.health.items()},
+        }
 
 
 class StrutEncoder:
@@ -213,7 +229,9 @@ class StrutForceSensor:
 class LegBusRx(_BusRx):
     """Receiver of one leg bus (leg0..leg3): six cylinder nodes, their TPDOs, heartbeats, EMCYs."""
 
-    def __init__(self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "leg0") -> None:
+    def __init__(
+        self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "leg0"
+    ) -> None:
         super().__init__(protocol, config, period_ns, bus_name)
         streams = []
         for node in protocol.cylinders:
@@ -221,7 +239,9 @@ class LegBusRx(_BusRx):
             streams.append(self._add_stream(h, "TPDO", node, config.timeout_cycles))
         self._ignore("leg")
         names = streams[0].codec.payload_names
-        self.encoder = StrutEncoder(streams, names.index("strut_length"), names.index("strut_velocity"))
+        self.encoder = StrutEncoder(
+            streams, names.index("strut_length"), names.index("strut_velocity")
+        )
         self.force_sensor = StrutForceSensor(streams, names.index("strut_force"))
 
 
@@ -248,7 +268,9 @@ class Imu:
 class BodyBusRx(_BusRx):
     """Receiver of the body bus: the IMU node."""
 
-    def __init__(self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "body") -> None:
+    def __init__(
+        self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "body"
+    ) -> None:
         super().__init__(protocol, config, period_ns, bus_name)
         node = protocol.imu
         h = self._add_node(node)

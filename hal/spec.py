@@ -117,7 +117,9 @@ def _signal_spec(msg_name: str, sig) -> SignalSpec:
     fmin = -(1 << (sig.length - 1)) if sig.is_signed else 0
     fmax = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
     if lo < fmin or hi > fmax or lo > hi:
-        raise ProtocolError(f"{where}: range [{sig.minimum}, {sig.maximum}] does not fit {sig.length} bits")
+        raise ProtocolError(
+            f"{where}: range [{sig.minimum}, {sig.maximum}] does not fit {sig.length} bits"
+        )
     return SignalSpec(
         name=sig.name,
         start=sig.start,
@@ -169,12 +171,18 @@ def _message_spec(msg) -> MessageSpec:
     if spec.e2e:
         names = [s.name for s in signals]
         if CRC_SIGNAL not in names or COUNTER_SIGNAL not in names:
-            raise ProtocolError(f"{where}: E2E message needs signals {CRC_SIGNAL} and {COUNTER_SIGNAL}")
+            raise ProtocolError(
+                f"{where}: E2E message needs signals {CRC_SIGNAL} and {COUNTER_SIGNAL}"
+            )
         crc, ctr = spec.signal(CRC_SIGNAL), spec.signal(COUNTER_SIGNAL)
         if crc.length != 8 or crc.start % 8 or crc.signed:
-            raise ProtocolError(f"{where}: {CRC_SIGNAL} must be an unsigned, byte-aligned 8-bit field")
-        if ctr.length != 4 or ctr.signed or ctr.raw_max != 14:
-            raise ProtocolError(f"{where}: {COUNTER_SIGNAL} must be 4 bits, range 0..14 (E2E profile 1)")
+            raise ProtocolError(
+                f"{where}: {CRC_SIGNAL} must be an unsigned, byte-aligned 8-bit field"
+            )
+        if ctr.length != 4 or ctr.signed or ctr.raw_max != 14 or ctr.start % 8 not in (0, 4):
+            raise ProtocolError(
+                f"{where}: {COUNTER_SIGNAL} must be a 4-bit nibble, range 0..14 (E2E profile 1)"
+            )
     return spec
 
 

@@ -29,7 +29,7 @@ INTERFRAME_BITS = 3
 
 
 def frame_bits(dlc: int, extended: bool = False, worst_case: bool = True) -> int:
-    """Bits one classic CAN data frame of `dlc` bytes occupies, including the 3-bit interframe space.
+    """Bits a classic CAN data frame of `dlc` bytes occupies, including the 3-bit interframe space.
 
     `worst_case=False` gives the length without any stuff bits (the lower bound).
     """
@@ -60,6 +60,7 @@ class BusTimeline:
         # duration of a frame of each DLC and of its interframe space, in integer ns (rounded up)
         self._dur = tuple(self.bits_ns(frame_bits(n)) for n in range(9))
         self._ifs = self.bits_ns(INTERFRAME_BITS)
+        self._bits = tuple(frame_bits(n) for n in range(9))
 
     def bits_ns(self, bits: int) -> int:
         """Time of `bits` bits on this bus, ns, rounded up."""
@@ -74,17 +75,23 @@ class BusTimeline:
         `messages`.
         """
         order = sorted(range(len(messages)), key=lambda i: messages[i].arbitration_id)
+        bits_of = self._bits
         stamps = [0] * len(messages)
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
         for i in order:
             msg = messages[i]
-            dur = self.bits_ns(frame_bits(msg.dlc, True)) if msg.is_extended_id else self._dur[msg.dlc]
+            if msg.is_extended_id:
+                bits = frame_bits(msg.dlc, True)
+                dur = self.bits_ns(bits)
+            else:
+                bits = bits_of[msg.dlc]
+                dur = self._dur[msg.dlc]
             end = t + dur - self._ifs
             msg.timestamp = end / 1e9
             stamps[i] = end
             t = end + self._ifs
             bus.send(msg)
             self.frames += 1
-            self.bits += frame_bits(msg.dlc, msg.is_extended_id)
+            self.bits += bits
         self.busy_until_ns = t
         return stamps

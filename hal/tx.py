@@ -20,7 +20,9 @@ MODE_BRAKE = 0  # hold / brake: the safe state
 MODE_FORCE = 1  # track the commanded axial force
 
 
-def _send(bus: can.BusABC, msgs: list[can.Message], now_ns: int, timeline: BusTimeline | None) -> None:
+def _send(
+    bus: can.BusABC, msgs: list[can.Message], now_ns: int, timeline: BusTimeline | None
+) -> None:
     if timeline is not None:
         timeline.stamp_and_send(bus, msgs, now_ns)
         return
@@ -35,7 +37,9 @@ class SyncSender:
 
     def __init__(self, protocol: Protocol) -> None:
         c = protocol.sync
-        self._msg = can.Message(arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=b"")
+        self._msg = can.Message(
+            arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=b""
+        )
         self.sent = 0
 
     def send(self, bus: can.BusABC, now_ns: int, timeline: BusTimeline | None = None) -> None:
@@ -56,12 +60,16 @@ class Actuator:
         self._codecs = [protocol.node_message(n, "RPDO") for n in protocol.cylinders]
         c0 = self._codecs[0]
         if c0.payload_names != ("drive_mode", "force_cmd"):
-            raise ProtocolError(f"RPDO payload must be (drive_mode, force_cmd), got {c0.payload_names}")
+            raise ProtocolError(
+                f"RPDO payload must be (drive_mode, force_cmd), got {c0.payload_names}"
+            )
         spec = c0.spec.signal("force_cmd")
         self.force_min_n = spec.minimum
         self.force_max_n = spec.maximum
         self._msgs = [
-            can.Message(arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=bytes(c.dlc))
+            can.Message(
+                arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=bytes(c.dlc)
+            )
             for c in self._codecs
         ]
         self._counters = [0] * len(self._codecs)

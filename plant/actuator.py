@@ -2,16 +2,20 @@
 
 Per strut (docs/plant.md has the sources):
 - MODE_FORCE: the commanded force, saturated at +/-force_limit, passes a first-order lag of time
-  constant tau (the drive's current loop; exact discretisation `F += (1 - exp(-dt/tau)) (F_cmd - F)`).
+  constant tau (the drive's current loop; exact discretisation `F += (1 - exp(-dt/tau)) (F_cmd -
+  F)`).
   The rod transmits `F_m - F_pre - F_fric`: the pretension F_pre (paper Table 1, 10 N) is an axial
   tension that is always present; friction (paper Table 1 coefficients) is a Stribeck curve whose
   normal load is the motor force magnitude:
   `F_c(v) = mu_d |F_m| + F_0 + (mu_s - mu_d) |F_m| exp(-(v/v_s)^2)` opposing the strut rate v,
-  regularised as `F_c(v) v / sqrt(v^2 + v_eps^2)`; returned as a secant damper for the implicit solve.
+  regularised as `F_c(v) v / sqrt(v^2 + v_eps^2)`; returned as a secant damper for the implicit
+  solve.
 - MODE_BRAKE: the holding brake locks the screw at the length the strut had when it braked: a stiff,
-  damped position hold `-k_b (L - L_hold) - c_b L_dot` (plus the decaying motor force and pretension).
+  damped position hold `-k_b (L - L_hold) - c_b L_dot` (plus the decaying motor force and
+  pretension).
 - End-stops at the stroke limits: `k_es` penetration spring plus a damper, in both modes.
-- A drive whose last command is older than the command timeout brakes; at start every drive is braked.
+- A drive whose last command is older than the command timeout brakes; at start every drive is
+  braked.
 
 Commands carry the time they take effect (`t_apply_ns`); they are queued and applied at the first
 substep that starts at or after it, in arrival order for equal times.
@@ -33,7 +37,9 @@ MODE_FORCE = 1
 class ActuatorBank:
     """Drive state for `n_legs` x 6 struts. Arrays are (n_legs, 6)."""
 
-    def __init__(self, n_legs: int, act: ActuatorParams, strut: StrutParams, hold_m: np.ndarray) -> None:
+    def __init__(
+        self, n_legs: int, act: ActuatorParams, strut: StrutParams, hold_m: np.ndarray
+    ) -> None:
         self.p = act
         self.stroke = strut
         shape = (n_legs, 6)
@@ -42,53 +48,89 @@ class ActuatorBank:
         self.force_cmd_n = np.zeros(shape)
         self.motor_force_n = np.zeros(shape)
         self.last_cmd_ns = np.zeros(shape, dtype=np.int64)
+        self._dmu = act.static_friction_coeff - act.dynamic_friction_coeff
+        self._inv_vs2 = -1.0 / act.stribeck_velocity_mps**2
+        self._eps2 = act.friction_reg_velocity_mps**2
+        self._target = np.zeros(shape)  # what the current loop tracks: the command, 0 when braked
+        self._deadline_ns = 2**62  # no driven strut: nothing can time out
+        self._alpha, self._alpha_dt = 1.0, -1.0
         self._queue: list[tuple[int, int, int, int, float, int]] = []
         self._seq = 0
 
     def command(self, leg: int, strut: int, force_n: float, mode: int, t_apply_ns: int) -> None:
         """Queue one drive command (validated by the caller)."""
-        heapq.heappush(self._queue, (int(t_apply_ns), self._seq, leg, strut, float(force_n), int(mode)))
+        heapq.heappush(
+            self._queue, (int(t_apply_ns), self._seq, leg, strut, float(force_n), int(mode))
+        )
         self._seq += 1
 
     def update(self, t_ns: int, dt_s: float, lengths_m: np.ndarray) -> None:
-        """At the start of the substep at t_ns: apply due commands, brake timed-out drives, advance the lag."""
+        """At the start of the substep at t_ns: apply due commands, brake timed-out drives, advance
+        the lag.
+        """
         q = self._queue
+        changed = False
         while q and q[0][0] <= t_ns:
             _, _, leg, strut, force, mode = heapq.heappop(q)
+            changed = True
             if mode == MODE_BRAKE:
                 if self.mode[leg, strut] != MODE_BRAKE:
                     self.hold_m[leg, strut] = lengths_m[leg, strut]
                 self.mode[leg, strut] = MODE_BRAKE
+                self._target[leg, strut] = 0.0
             else:
                 self.mode[leg, strut] = MODE_FORCE
                 lim = self.p.force_limit_n
-                self.force_cmd_n[leg, strut] = min(max(force, -lim), lim)
+                self.force_cmd_n[leg, strut] = self._target[leg, strut] = min(max(force, -lim), lim)
             self.last_cmd_ns[leg, strut] = t_ns
-        stale = (self.mode == MODE_FORCE) & (t_ns - self.last_cmd_ns > self.p.command_timeout_ns)
-        if stale.any():
+        if changed:
+            self._update_deadline()
+        # The timeout test runs only once the oldest driven strut's command can have expired.
+        if t_ns > self._deadline_ns:
+            stale = (self.mode == MODE_FORCE) & (t_ns - self.last_cmd_ns > self.p.command_timeout_ns)
             self.hold_m[stale] = lengths_m[stale]
             self.mode[stale] = MODE_BRAKE
-        target = np.where(self.mode == MODE_FORCE, self.force_cmd_n, 0.0)
-        tau = self.p.current_loop_tau_s
-        alpha = 1.0 if tau == 0.0 else -math.expm1(-dt_s / tau)
-        self.motor_force_n += alpha * (target - self.motor_force_n)
+            self._target[stale] = 0.0
+            self._update_deadline()
+        if dt_s != self._alpha_dt:
+            tau = self.p.current_loop_tau_s
+            self._alpha = 1.0 if tau == 0.0 else -math.expm1(-dt_s / tau)
+            self._alpha_dt = dt_s
+        self.motor_force_n += self._alpha * (self._target - self.motor_force_n)
+
+    def _update_deadline(self) -> None:
+        driven = self.mode == MODE_FORCE
+        if driven.any():
+            self._deadline_ns = int(self.last_cmd_ns[driven].min()) + self.p.command_timeout_ns
+        else:
+            self._deadline_ns = 2**62
 
     def axial(self, lengths_m: np.ndarray, rates_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Axial strut force split for the integrator: `f = f_explicit - c * L_dot` (N, N s/m), f > 0 pushes."""
+        """Axial strut force split for the integrator: `f = f_explicit - c * L_dot` (N, N s/m).
+
+        f > 0 pushes. Braked struts: brake spring explicit, brake damper in c; driven struts: motor
+        force less pretension explicit, friction as its secant damper in c; end-stops add to both.
+        """
         p = self.p
         fm = self.motor_force_n
         braked = self.mode == MODE_BRAKE
-        mag = np.abs(fm)
-        v = rates_mps
-        f_c = (p.dynamic_friction_coeff * mag + p.friction_floor_n) + (
-            p.static_friction_coeff - p.dynamic_friction_coeff
-        ) * mag * np.exp(-((v / p.stribeck_velocity_mps) ** 2))
-        c_fric = f_c / np.sqrt(v * v + p.friction_reg_velocity_mps**2)
-        f = fm - p.pretension_n + np.where(braked, -p.brake_stiffness * (lengths_m - self.hold_m), 0.0)
-        c = np.where(braked, p.brake_damping, c_fric)
-        lo = self.stroke.min_length_m - lengths_m
-        hi = lengths_m - self.stroke.max_length_m
-        k_es = self.stroke.endstop_stiffness
-        f += k_es * np.maximum(lo, 0.0) - k_es * np.maximum(hi, 0.0)
-        c = c + np.where((lo > 0.0) | (hi > 0.0), self.stroke.endstop_damping, 0.0)
+        f = fm - p.pretension_n
+        if braked.all():
+            f -= p.brake_stiffness * (lengths_m - self.hold_m)
+            c = np.full(f.shape, p.brake_damping)
+        else:
+            v2 = rates_mps * rates_mps
+            mag = np.abs(fm)
+            # Stribeck: mu_d |F| + F_0, rising to mu_s |F| + F_0 at standstill (Table 1 coefficients)
+            f_c = mag * (p.dynamic_friction_coeff + self._dmu * np.exp(v2 * self._inv_vs2))
+            c = (f_c + p.friction_floor_n) / np.sqrt(v2 + self._eps2)
+            if braked.any():
+                f -= np.where(braked, p.brake_stiffness * (lengths_m - self.hold_m), 0.0)
+                c = np.where(braked, p.brake_damping, c)
+        st = self.stroke
+        if lengths_m.min() < st.min_length_m or lengths_m.max() > st.max_length_m:
+            lo = np.maximum(st.min_length_m - lengths_m, 0.0)
+            hi = np.maximum(lengths_m - st.max_length_m, 0.0)
+            f = f + st.endstop_stiffness * (lo - hi)
+            c = c + np.where((lo > 0.0) | (hi > 0.0), st.endstop_damping, 0.0)
         return f, c

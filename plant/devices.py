@@ -51,8 +51,9 @@ NMT_OPERATIONAL = 5
 
 
 def _message(codec) -> can.Message:
-    return can.Message(arbitration_id=codec.frame_id, is_extended_id=False, dlc=codec.dlc,
-                       data=bytes(codec.dlc))
+    return can.Message(
+        arbitration_id=codec.frame_id, is_extended_id=False, dlc=codec.dlc, data=bytes(codec.dlc)
+    )
 
 
 class _Heartbeats:
@@ -93,8 +94,13 @@ class _LegDevices:
         self._rpdo: dict[int, tuple[int, RxStream]] = {}
         for n in self.nodes:
             c = protocol.node_message(n, "RPDO")
-            s = RxStream(c, self.health[n.node_id], timeout_cycles=config.command_timeout_cycles,
-                         late_ns=1 << 62, max_counter_delta=config.max_counter_delta)
+            s = RxStream(
+                c,
+                self.health[n.node_id],
+                timeout_cycles=config.command_timeout_cycles,
+                late_ns=1 << 62,
+                max_counter_delta=config.max_counter_delta,
+            )
             self._rpdo[c.frame_id] = (n.strut, s)
         self._known = {c.frame_id for c in protocol.bus_messages("leg")}
         self.syncs_since_cmd = [0] * len(self.nodes)
@@ -102,7 +108,9 @@ class _LegDevices:
         self.braked_on_timeout = [False] * len(self.nodes)
         self.heartbeats = _Heartbeats(protocol, self.nodes, config.heartbeat_period_ns)
 
-    def on_frame(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, msg: can.Message) -> bool:
+    def on_frame(
+        self, plant: Any, bus: can.BusABC, timeline: BusTimeline, msg: can.Message
+    ) -> bool:
         """Act on one received frame; True if it was a SYNC (answered)."""
         fid = msg.arbitration_id
         if msg.is_error_frame:
@@ -140,10 +148,15 @@ class _LegDevices:
         timeline.stamp_and_send(bus, self._tpdo_msgs, t_sync)
         for i in range(len(self.nodes)):
             self.syncs_since_cmd[i] += 1
-            if self.syncs_since_cmd[i] >= self.command_timeout_cycles and not self.braked_on_timeout[i]:
+            if (
+                self.syncs_since_cmd[i] >= self.command_timeout_cycles
+                and not self.braked_on_timeout[i]
+            ):
                 self.braked_on_timeout[i] = True
                 self.health[self.nodes[i].node_id].timeouts += 1
-                self._rpdo[self.protocol.node_message(self.nodes[i], "RPDO").frame_id][1].check.reset()
+                self._rpdo[self.protocol.node_message(self.nodes[i], "RPDO").frame_id][
+                    1
+                ].check.reset()
                 plant.command_strut(self.leg, i, 0.0, 0, t_sync)
 
 
@@ -209,7 +222,9 @@ class PlantGateway:
         names = [f"leg{i}" for i in range(plant.n_legs)] + (["body"] if self.has_imu else [])
         missing = [n for n in names if n not in buses]
         if missing:
-            raise BusError(f"plant gateway: no bus for {', '.join(missing)} (have {', '.join(buses)})")
+            raise BusError(
+                f"plant gateway: no bus for {', '.join(missing)} (have {', '.join(buses)})"
+            )
         self.buses = {n: buses[n] for n in names}
         tl = dict(timelines or {})
         self.timelines = {n: tl.get(n) or BusTimeline(config.bitrate_bps) for n in names}
@@ -238,8 +253,10 @@ class PlantGateway:
         """Drive-side counters: per leg bus, per node (rejected commands, command timeouts)."""
         out = {}
         for i, dev in enumerate(self.legs):
-            out[f"leg{i}"] = {"bus": dev.bus_health.as_dict(),
-                              "nodes": {k: v.as_dict() for k, v in dev.health.items()}}
+            out[f"leg{i}"] = {
+                "bus": dev.bus_health.as_dict(),
+                "nodes": {k: v.as_dict() for k, v in dev.health.items()},
+            }
         if self.imu is not None:
             out["body"] = {"bus": self.imu.bus_health.as_dict(), "imu_overruns": self.imu.overruns}
         return out

@@ -10,8 +10,10 @@ class PlantError(WheellegError):
 
 
 class TerrainError(PlantError, ValueError):
-    """A terrain spec or CSV file is malformed; the message names the file, the row and the problem."""
+    """A terrain spec or CSV file is malformed; the message names the file, row and problem."""
 
 
 class CommandError(PlantError, ValueError):
-    """A call into the plant broke its contract (bad leg/strut index, mode, time not on the substep grid)."""
+    """A call into the plant broke its contract (bad leg/strut index, mode, time not on the substep
+    grid).
+    """

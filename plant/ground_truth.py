@@ -1,4 +1,4 @@
-"""What the plant knows for sure, for the recorder: one frozen snapshot per call (or per substep)."""
+"""What the plant knows for sure, for the recorder: a frozen snapshot per call (or per substep)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """True state at t_ns. Units SI; poses are (x, y, z, roll, pitch, yaw) with ZYX angles (paper Eq. 1).
+    """True state at t_ns. Units SI; poses are (x, y, z, roll, pitch, yaw) with ZYX angles (paper
+    Eq. 1).
 
     body_pose (6,) body CoM in W; body_twist (6,) (v, omega) in W; body_accel_z world vertical
     acceleration of the body CoM (m/s^2); plate_poses (n_legs, 6) pose of B in A; plate_twists

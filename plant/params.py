@@ -60,6 +60,7 @@ class WheelParams:
     reduction_ratio: float
     motor_torque_limit_nm: float
     speed_gain_nm_s_per_rad: float
+    speed_ramp_mps2: float
 
     @property
     def wheel_torque_limit_nm(self) -> float:
@@ -152,10 +153,14 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
     base_ang = np.radians(g.floats("base_joint_angles_deg", "deg", length=6))
     plate_ang = np.radians(g.floats("plate_joint_angles_deg", "deg", length=6))
     g.done()
-    geo = LegGeometry(geometry.joint_points(base_d, base_ang), geometry.joint_points(plate_d, plate_ang), height)
+    geo = LegGeometry(
+        geometry.joint_points(base_d, base_ang), geometry.joint_points(plate_d, plate_ang), height
+    )
     p0, r0 = np.array([0.0, 0.0, -height]), np.eye(3)
     if np.linalg.cond(geometry.jacobian(geo.a, geo.b, p0, r0)) > 1e4:
-        raise g.error("plate_joint_angles_deg", "with the base joint angles makes the leg singular at neutral")
+        raise g.error(
+            "plate_joint_angles_deg", "with the base joint angles makes the leg singular at neutral"
+        )
 
     pl = root.table("plate")
     plate_mass = pl.float("mass_kg", "kg", positive=True)
@@ -166,7 +171,9 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
     bt = root.table("body")
     total = bt.float("total_mass_kg", "kg", positive=True)
     if total <= 4 * plate_mass:
-        raise bt.error("total_mass_kg", f"must exceed the four plates' {4 * plate_mass:.3f} kg (got {total})")
+        raise bt.error(
+            "total_mass_kg", f"must exceed the four plates' {4 * plate_mass:.3f} kg (got {total})"
+        )
     body = BodyParams(
         total_mass_kg=total,
         mass_kg=total - 4 * plate_mass,
@@ -189,6 +196,7 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
         reduction_ratio=w.float("reduction_ratio", "-", positive=True),
         motor_torque_limit_nm=w.float("motor_torque_limit_nm", "N m", nonneg=True),
         speed_gain_nm_s_per_rad=w.float("speed_gain_nm_s_per_rad", "N m s/rad", nonneg=True),
+        speed_ramp_mps2=w.float("speed_ramp_mps2", "m/s^2", positive=True),
     )
     w.done()
 
@@ -236,9 +244,13 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
         velocity_window_s=se.float("velocity_window_s", "s", positive=True),
         load_cell_noise_n=se.float("load_cell_noise_n", "N", nonneg=True),
         load_cell_bias_n=se.float("load_cell_bias_n", "N", nonneg=True),
-        gyro_noise_density=se.float("gyro_noise_density_radps_per_rthz", "rad/s/sqrt(Hz)", nonneg=True),
+        gyro_noise_density=se.float(
+            "gyro_noise_density_radps_per_rthz", "rad/s/sqrt(Hz)", nonneg=True
+        ),
         gyro_bias_radps=se.float("gyro_bias_radps", "rad/s", nonneg=True),
-        accel_noise_density=se.float("accel_noise_density_mps2_per_rthz", "m/s^2/sqrt(Hz)", nonneg=True),
+        accel_noise_density=se.float(
+            "accel_noise_density_mps2_per_rthz", "m/s^2/sqrt(Hz)", nonneg=True
+        ),
         accel_bias_mps2=se.float("accel_bias_mps2", "m/s^2", nonneg=True),
         imu_rate_hz=se.int("imu_rate_hz", "Hz", min=1, max=100_000),
     )
@@ -250,12 +262,16 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
     substep_us = sim.float("substep_us", "us", positive=True)
     substep_ns = round(substep_us * 1e3)
     if abs(substep_ns - substep_us * 1e3) > 1e-6 or any(t % substep_ns for t in CONTROL_PERIODS_NS):
-        raise sim.error("substep_us", f"must divide the control periods 3 ms and 0.5 ms (got {substep_us})")
+        raise sim.error(
+            "substep_us", f"must divide the control periods 3 ms and 0.5 ms (got {substep_us})"
+        )
     gravity = sim.float("gravity_mps2", "m/s^2", nonneg=True)
     sim.done()
     root.done()
 
-    omega = _max_strut_omega(geo, plate_mass, plate_inertia, act.brake_stiffness + strut.endstop_stiffness)
+    omega = _max_strut_omega(
+        geo, plate_mass, plate_inertia, act.brake_stiffness + strut.endstop_stiffness
+    )
     if omega * substep_ns * 1e-9 > MAX_OMEGA_DT:
         raise sim.error(
             "substep_us",
@@ -284,7 +300,10 @@ def _check_inertia(table: Table, diag: np.ndarray) -> None:
     # Principal moments of a real body obey the triangle inequality (I1 <= I2 + I3, ...).
     s = diag.sum()
     if np.any(2.0 * diag > s + 1e-12):
-        raise table.error("inertia_kgm2", f"is not physically possible (triangle inequality fails: {diag.tolist()})")
+        raise table.error(
+            "inertia_kgm2",
+            f"is not physically possible (triangle inequality fails: {diag.tolist()})",
+        )
 
 
 def _check_stroke(table: Table, geo: LegGeometry, strut: StrutParams) -> None:
@@ -294,13 +313,19 @@ def _check_stroke(table: Table, geo: LegGeometry, strut: StrutParams) -> None:
         p = np.array([0.0, 0.0, -geo.neutral_height_m + dz])
         lengths, _, _ = geometry.strut_vectors(geo.a, geo.b, p, np.eye(3))
         if lengths.min() <= strut.min_length_m:
-            raise table.error("min_length_m", f"leaves no room for {Z_TRAVEL_M} m of Z travel (needs < {lengths.min():.4f} m)")
+            raise table.error(
+                "min_length_m",
+                f"leaves no room for {Z_TRAVEL_M} m of Z travel (needs < {lengths.min():.4f} m)",
+            )
         if lengths.max() >= strut.max_length_m:
-            raise table.error("max_length_m", f"leaves no room for {Z_TRAVEL_M} m of Z travel (needs > {lengths.max():.4f} m)")
+            raise table.error(
+                "max_length_m",
+                f"leaves no room for {Z_TRAVEL_M} m of Z travel (needs > {lengths.max():.4f} m)",
+            )
 
 
 def _max_strut_omega(geo: LegGeometry, mass: float, inertia: np.ndarray, k_strut: float) -> float:
-    """Highest natural frequency (rad/s) of a plate on six struts of stiffness k_strut, base fixed."""
+    """Highest natural frequency (rad/s) of a plate on six struts of stiffness k_strut."""
     jac = geometry.jacobian(geo.a, geo.b, np.array([0.0, 0.0, -geo.neutral_height_m]), np.eye(3))
     m_isqrt = 1.0 / np.sqrt(np.r_[mass, mass, mass, inertia])
     k = k_strut * (jac @ jac.T)

@@ -1,11 +1,14 @@
-"""Rigid-body dynamics of the robot: body (6 DOF), n_legs plates with wheel groups (6 DOF each), wheel spins.
+"""Rigid-body dynamics of the robot: body (6 DOF), n_legs plates with wheel groups (6 DOF each),
+wheel spins.
 
 Integrator (one fixed substep dt), written down in the order it runs:
 
 1. Kinematics of the current state are cached from the previous substep: strut vectors between the
-   base joints (on the body) and the plate joints (on the plates), lengths L, unit vectors s, rates L_dot.
+   base joints (on the body) and the plate joints (on the plates), lengths L, unit vectors s, rates
+   L_dot.
 2. Forces. Every force is split into an explicit part and, where it depends on a velocity, a damper
-   `-c * u` along a "row" `u = G nu + b` of the leg's generalised velocity nu = (v_p, omega_p, omega_w)
+   `-c * u` along a "row" `u = G nu + b` of the leg's generalised velocity nu = (v_p, omega_p,
+   omega_w)
    (world frame; b = the body's share, taken at its old velocity). Rows: the 6 struts
    (G = [s ; (R b_i) x s ; 0], paper Eq. 10's Jacobian columns), and for a wheel in contact the
    longitudinal slip, lateral slip and rolling speed.
@@ -14,8 +17,10 @@ Integrator (one fixed substep dt), written down in the order it runs:
    The stiff velocity terms (friction near stiction, brake and end-stop dampers, tyre slip) are thus
    unconditionally stable; row forces are then evaluated at nu'.
 4. The body receives the opposite strut forces at its base joints (Newton-Euler, paper Eqs. 2-3 with
-   the gyroscopic term) and is advanced explicitly; it is 35x heavier than a plate, so its modes are slow.
-5. Positions: semi-implicit (symplectic) Euler, `x' = x + dt v'`; orientations `R' = exp([omega' dt]x) R`
+   the gyroscopic term) and is advanced explicitly; it is 35x heavier than a plate, so its modes are
+   slow.
+5. Positions: semi-implicit (symplectic) Euler, `x' = x + dt v'`; orientations `R' = exp([omega'
+  dt]x) R`
    (Rodrigues, exactly orthonormal; re-orthonormalised every 256 substeps against round-off).
 
 Stability: the explicit stiffnesses (brake hold, end-stops, tyre) are checked at load time against
@@ -31,14 +36,15 @@ import numpy as np
 
 from plant import contact as ct
 from plant.actuator import ActuatorBank
-from plant.geometry import cross, orthonormalize, rotvec_matrix, skew
+from plant.geometry import cross, cross_cols, orthonormalize, rotvec_matrix, skew
 from plant.params import RobotParams
 
 REORTHO_EVERY = 256
 
 
 class Mechanism:
-    """State and substep of one body carrying n_legs Stewart legs (fixed_base: the rig, body = world).
+    """State and substep of one body carrying n_legs Stewart legs (fixed_base: the rig, body =
+    world).
 
     State, world frame: `P` (n+1, 3) positions and `R` (n+1, 3, 3) orientations, rows 0..n-1 the
     plates (B origin = plate CoM), row n the body (CoM); `nu` (n, 7) plate (v, omega) and wheel spin
@@ -60,7 +66,9 @@ class Mechanism:
         self.fixed_base = fixed_base
         self.act = actuators
         self.contacts = contacts
-        self.a_body = leg_offsets[:, None, :] + geo.a[None]  # base joints in the body frame (n, 6, 3)
+        self.a_body = (
+            leg_offsets[:, None, :] + geo.a[None]
+        )  # base joints in the body frame (n, 6, 3)
         self.b = geo.b
         self.g_vec = np.array([0.0, 0.0, -params.gravity_mps2])
         self.m_p = params.plate_mass_kg
@@ -70,7 +78,9 @@ class Mechanism:
         self.i_w = params.wheel.inertia_kgm2
         self.r_w = params.wheel.radius_m
         self.axle_off = params.wheel.axle_offset_m
+        self.omega_target = 0.0  # wheel speed setpoint (rad/s) and its ramped value the loop tracks
         self.omega_ref = 0.0
+        self._dt = params.substep_ns * 1e-9
         self.P = np.zeros((n + 1, 3))
         self.R = np.repeat(np.eye(3)[None], n + 1, axis=0)
         self.nu = np.zeros((n, 7))
@@ -86,7 +96,10 @@ class Mechanism:
         self.wheel_x = np.zeros(n)
         self._steps = 0
         rows = 6 + (3 if contacts is not None else 0)
-        self._G = np.zeros((n, rows, 7))
+        self._a_cols = np.ascontiguousarray(self.a_body.reshape(-1, 3).T)  # (3, n*6)
+        self._b_cols = np.ascontiguousarray(geo.b.T)  # (3, 6)
+        self._weight = self.m_p * self.g_vec
+        self._GT = np.zeros((n, 7, rows))  # transposed row Jacobians: column k = row k
         self._bias = np.zeros((n, rows))
         self._f = np.zeros((n, rows))
         self._c = np.zeros((n, rows))
@@ -96,9 +109,9 @@ class Mechanism:
         self._M[:, [0, 1, 2], [0, 1, 2]] = self.m_p
         self._M[:, 6, 6] = self.i_w
         if contacts is not None:
-            self._G[:, 6, 6] = -self.r_w  # constant parts of the slip and rolling rows
-            self._G[:, 8, 4] = -self.r_w
-            self._G[:, 8, 6] = self.r_w
+            self._GT[:, 6, 6] = -self.r_w  # constant parts of the slip and rolling rows
+            self._GT[:, 4, 8] = -self.r_w
+            self._GT[:, 6, 8] = self.r_w
             self._dirs = np.zeros((n, 3, 3))  # rows: ground normal, tangent, world Y
             self._dirs[:, 2, 1] = 1.0
         self.kinematics()
@@ -134,29 +147,41 @@ class Mechanism:
 
     # -- kinematics ------------------------------------------------------------------------------
     def kinematics(self) -> None:
-        """Strut lengths, unit vectors, Jacobian rows and rates of the current state (cached)."""
+        """Strut lengths, unit vectors, Jacobian rows and rates of the current state (cached).
+
+        Column layout: s, rb are (n, 3, 6), axis 1 = x, y, z and axis 2 = strut; the Jacobian is
+        kept
+        transposed, `GT[:, 0:6, 0:6]` = J_p (paper Eq. 10) of each leg, in world axes.
+        """
         n = self.n_legs
         rb_mat = self.R[n]
-        self.ra = self.a_body @ rb_mat.T  # base joints relative to the body CoM, world axes
-        self.rb = self.b @ self.R[:n].transpose(0, 2, 1)  # plate joints relative to the plate CoM
-        lvec = (self.P[:n, None, :] - self.P[n]) + (self.rb - self.ra)
-        self.lengths = np.sqrt((lvec * lvec).sum(axis=2))
-        s = lvec / self.lengths[..., None]
-        self.s = s
-        g = self._G
-        g[:, :6, 0:3] = s
-        g[:, :6, 3:6] = cross(self.rb, s)
-        v_base = self.ra @ skew(self.wb).T + self.vb
-        self._bias[:, :6] = -(s * v_base).sum(axis=2)
-        self.rates = (g[:, :6, :6] @ self.nu[:, :6, None])[..., 0] + self._bias[:, :6]
+        ra = rb_mat @ self._a_cols  # (3, n*6) base joints relative to the body CoM, world axes
+        rb = self.R[:n] @ self._b_cols  # (n, 3, 6) plate joints relative to the plate CoM
+        ra = ra.reshape(3, n, 6).transpose(1, 0, 2)
+        lvec = rb - ra + (self.P[:n] - self.P[n])[:, :, None]
+        self.lengths = np.sqrt((lvec * lvec).sum(axis=1))
+        s = lvec / self.lengths[:, None, :]
+        self.s, self.rb = s, rb
+        gt = self._GT
+        gt[:, 0:3, :6] = s
+        gt[:, 3:6, :6] = cross_cols(rb, s)
+        rates = (self.nu[:, None, :6] @ gt[:, :6, :6])[:, 0, :]
+        if not self.fixed_base:
+            v_base = skew(self.wb) @ ra + self.vb[:, None]  # velocity of each base joint
+            self._bias[:, :6] = -(s * v_base).sum(axis=1)
+            rates += self._bias[:, :6]
+        self.rates = rates
 
     # -- one substep -----------------------------------------------------------------------------
     def step(self, t_ns: int, dt: float) -> None:
-        """Advance the state by dt seconds; t_ns is the substep's start (for the drives' command queue)."""
+        """Advance the state by dt seconds; t_ns is the substep's start (for the drives' command
+        queue).
+        """
         n = self.n_legs
+        self._dt = dt
         self.act.update(t_ns, dt, self.lengths)
         f_ax, c_ax = self.act.axial(self.lengths, self.rates)
-        G, bias, frow, crow, M, q = self._G, self._bias, self._f, self._c, self._M, self._q
+        gt, bias, frow, crow, M, q = self._GT, self._bias, self._f, self._c, self._M, self._q
         frow[:, :6] = f_ax
         crow[:, :6] = c_ax
 
@@ -168,17 +193,17 @@ class Mechanism:
         mnu[:, 0:3] = self.m_p * nu[:, 0:3]
         mnu[:, 3:6] = (i_world @ nu[:, 3:6, None])[..., 0]
         mnu[:, 6] = self.i_w * nu[:, 6]
-        q[:, 0:3] = self.m_p * self.g_vec
+        q[:, 0:3] = self._weight
         q[:, 3:6] = -cross(nu[:, 3:6], mnu[:, 3:6])  # gyroscopic term of Euler's equation
         q[:, 6] = 0.0
         if self.contacts is not None:
             self._contact_rows(q)
 
-        gt = G.transpose(0, 2, 1)
-        a_mat = M + dt * ((gt * crow[:, None, :]) @ G)
+        g = gt.transpose(0, 2, 1)
+        a_mat = M + dt * ((gt * crow[:, None, :]) @ g)
         rhs = mnu + dt * (q + (gt @ (frow - crow * bias)[..., None])[..., 0])
         nu_new = np.linalg.solve(a_mat, rhs[..., None])
-        row_force = frow - crow * ((G @ nu_new)[..., 0] + bias)
+        row_force = frow - crow * ((g @ nu_new)[..., 0] + bias)
         nu_new = nu_new[..., 0]
         self.f_strut = f = row_force[:, :6]
         if self.contacts is not None:
@@ -191,10 +216,11 @@ class Mechanism:
             P[:n] += dt * nu_new[:, 0:3]
             R[:n] = rotvec_matrix(nu_new[:, 3:6] * dt) @ R[:n]
         else:
-            # The struts' wrench on the body: minus their wrench on each plate, moved to the body CoM.
-            wrench = -(f[:, None, :] @ G[:, :6, :6])[:, 0, :]  # (n, 6) force and torque about each B
-            force = wrench[:, 0:3].sum(axis=0)
-            torque = (cross(P[:n] - P[n], wrench[:, 0:3]) + wrench[:, 3:6]).sum(axis=0)
+            # The struts' wrench on the body: minus their wrench on each plate, moved to the body
+            # CoM.
+            wrench = (gt[:, :6, :6] @ f[..., None])[..., 0]  # (n, 6) on each plate, about its B
+            force = -wrench[:, 0:3].sum(axis=0)
+            torque = -(cross(P[:n] - P[n], wrench[:, 0:3]) + wrench[:, 3:6]).sum(axis=0)
             rb_mat = R[n]
             self.ab = force / self.m_b + self.g_vec
             wb_body = self.wb @ rb_mat
@@ -232,15 +258,17 @@ class Mechanism:
         fn = ct.normal_force(depth, -vdir[:, 0], cp)
         spin = nu[:, 6] - nu[:, 4]  # wheel rate relative to the plate (what the motor sees)
         c_slip = ct.friction_coefficient(fn, vdir[:, 1] - r * spin, vdir[:, 2], cp)
+        ramp = self.p.wheel.speed_ramp_mps2 / r * self._dt
+        self.omega_ref += min(max(self.omega_target - self.omega_ref, -ramp), ramp)
         tau = ct.drive_torque(self.omega_ref, spin, self.p.wheel)
         q[:, 0:3] += fn[:, None] * d[:, 0]
         q[:, 3:6] += fn[:, None] * rcx[:, 0]
         q[:, 4] -= tau  # the motor's reaction on the plate, about the axle (world Y)
         q[:, 6] += tau
-        G, c = self._G, self._c
-        G[:, 6:8, 0:3] = d[:, 1:3]
-        G[:, 6:8, 3:6] = rcx[:, 1:3]
-        G[:, 6, 4] += r
+        gt, c = self._GT, self._c
+        gt[:, 0:3, 6:8] = d[:, 1:3].transpose(0, 2, 1)
+        gt[:, 3:6, 6:8] = rcx[:, 1:3].transpose(0, 2, 1)
+        gt[:, 4, 6] += r
         c[:, 6] = c_slip
         c[:, 7] = c_slip
         c[:, 8] = ct.rolling_coefficient(fn, r * spin, cp)

@@ -1,8 +1,10 @@
 """The two plant configurations the firmware can be connected to, behind one interface.
 
-- `make_robot(params, terrain, seed)`: the whole robot (body + 4 legs + wheels) on a terrain, starting
+- `make_robot(params, terrain, seed)`: the whole robot (body + 4 legs + wheels) on a terrain,
+  starting
   at rest on flat ground in static equilibrium with every drive braked.
-- `make_rig(params, seed)`: the paper's ADAMS set-up (Sec. 4): one leg, base fixed in the world with A's
+- `make_rig(params, seed)`: the paper's ADAMS set-up (Sec. 4): one leg, base fixed in the world with
+  A's
   Z up, the plate hanging free at its neutral pose, no ground, no IMU, drives braked.
 
 Both provide: n_legs, t_ns, substep_ns, imu_period_ns, advance_to, command_strut, sample_struts,
@@ -55,7 +57,9 @@ class _Plant:
     def advance_to(self, t_ns: int) -> None:
         """Integrate fixed substeps up to t_ns (a multiple of substep_ns, not in the past)."""
         if t_ns % self.substep_ns:
-            raise CommandError(f"advance_to({t_ns}): not a multiple of the substep {self.substep_ns} ns")
+            raise CommandError(
+                f"advance_to({t_ns}): not a multiple of the substep {self.substep_ns} ns"
+            )
         if t_ns < self.t_ns:
             raise CommandError(f"advance_to({t_ns}): the plant is already at {self.t_ns} ns")
         mech, dt = self.mech, self._dt
@@ -66,20 +70,28 @@ class _Plant:
             if self.listener is not None:
                 self.listener(self.ground_truth())
 
-    def command_strut(self, leg: int, strut: int, force_n: float, mode: int, t_apply_ns: int) -> None:
-        """Queue a drive command; it takes effect at the first substep starting at or after t_apply_ns."""
+    def command_strut(
+        self, leg: int, strut: int, force_n: float, mode: int, t_apply_ns: int
+    ) -> None:
+        """Queue a drive command; it takes effect at the first substep starting at or after
+        t_apply_ns.
+        """
         if not 0 <= leg < self.n_legs:
             raise CommandError(f"command_strut: leg {leg} out of range 0..{self.n_legs - 1}")
         if not 0 <= strut < 6:
             raise CommandError(f"command_strut: strut {strut} out of range 0..5")
         if mode not in (MODE_BRAKE, MODE_FORCE):
-            raise CommandError(f"command_strut: mode {mode} is neither MODE_BRAKE (0) nor MODE_FORCE (1)")
+            raise CommandError(
+                f"command_strut: mode {mode} is neither MODE_BRAKE (0) nor MODE_FORCE (1)"
+            )
         if not np.isfinite(force_n):
             raise CommandError(f"command_strut: force {force_n} is not finite")
         self.mech.act.command(leg, strut, force_n, mode, t_apply_ns)
 
     def sample_struts(self, leg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(lengths m, velocities m/s, forces N) of `leg`'s six struts as the drives report them now."""
+        """(lengths m, velocities m/s, forces N) of `leg`'s six struts as the drives report them
+        now.
+        """
         if not 0 <= leg < self.n_legs:
             raise CommandError(f"sample_struts: leg {leg} out of range 0..{self.n_legs - 1}")
         return self.strut_sensors.sample(leg, self.mech.lengths[leg], self.mech.f_strut[leg])
@@ -130,8 +142,11 @@ class Robot(_Plant):
         return self.imu.sample(m.Rb.T @ m.wb, m.Rb.T @ (m.ab - m.g_vec))
 
     def set_drive_speed(self, v_mps: float) -> None:
-        """Wheel motors' speed setpoint, as a ground speed (m/s) at the wheel radius."""
-        self.mech.omega_ref = float(v_mps) / self.params.wheel.radius_m
+        """Wheel motors' speed setpoint, as a ground speed (m/s) at the wheel radius.
+
+        The drives ramp their setpoint at `wheel.speed_ramp_mps2`, as wheel drives do.
+        """
+        self.mech.omega_target = float(v_mps) / self.params.wheel.radius_m
 
     def _leg_offsets_world(self) -> np.ndarray:
         return self._offsets @ self.mech.Rb.T
@@ -155,12 +170,14 @@ class Rig(_Plant):
 
 
 def make_robot(params: RobotParams, terrain: Terrain, seed: int) -> Robot:
-    """The whole robot standing at rest on `terrain` at x = 0, in static equilibrium, drives braked."""
+    """The whole robot at rest on `terrain` at x = 0, in static equilibrium, drives braked."""
     return Robot(params, terrain, seed)
 
 
 def make_rig(params: RobotParams, seed: int) -> Rig:
-    """The single-leg rig of the paper's Sec. 4, plate at neutral in equilibrium on its braked struts."""
+    """The single-leg rig of the paper's Sec. 4, plate at neutral in equilibrium on its braked
+    struts.
+    """
     return Rig(params, seed)
 
 
@@ -202,7 +219,9 @@ def _standing_robot(params: RobotParams, terrain: Terrain, offsets: np.ndarray) 
     for i in range(4):
         p_ab = mech.pp[i] - (mech.pb + offsets[i])
         f0[i] = _plate_strut_forces(params, p_ab, np.array([0.0, 0.0, -share[i], 0.0, 0.0, 0.0]))
-    mech.act = ActuatorBank(4, params.actuator, params.strut, _brake_holds(params, mech.lengths, f0))
+    mech.act = ActuatorBank(
+        4, params.actuator, params.strut, _brake_holds(params, mech.lengths, f0)
+    )
     mech.f_strut = f0
     mech.fn = wheel_load.copy()
     mech.support = wheel_load.copy()
@@ -213,12 +232,18 @@ def _standing_robot(params: RobotParams, terrain: Terrain, offsets: np.ndarray) 
 def _hanging_rig(params: RobotParams) -> Mechanism:
     geo = params.geometry
     holds = np.zeros((1, 6))
-    mech = Mechanism(params, np.zeros((1, 3)), ActuatorBank(1, params.actuator, params.strut, holds), None, True)
+    mech = Mechanism(
+        params, np.zeros((1, 3)), ActuatorBank(1, params.actuator, params.strut, holds), None, True
+    )
     p_ab = np.array([0.0, 0.0, -geo.neutral_height_m])
     mech.P[1] = (0.0, 0.0, RIG_BASE_HEIGHT_M)
     mech.P[0] = mech.P[1] + p_ab
     mech.kinematics()
-    f0 = _plate_strut_forces(params, p_ab, np.array([0.0, 0.0, params.plate_mass_kg * params.gravity_mps2, 0, 0, 0]))
-    mech.act = ActuatorBank(1, params.actuator, params.strut, _brake_holds(params, mech.lengths, f0[None]))
+    f0 = _plate_strut_forces(
+        params, p_ab, np.array([0.0, 0.0, params.plate_mass_kg * params.gravity_mps2, 0, 0, 0])
+    )
+    mech.act = ActuatorBank(
+        1, params.actuator, params.strut, _brake_holds(params, mech.lengths, f0[None])
+    )
     mech.f_strut = f0[None].copy()
     return mech

@@ -3,12 +3,14 @@
 Each noisy sensor draws from its own numpy Generator (spawned from the run seed by the caller), so
 adding a reading somewhere does not shift another sensor's noise. Values and sources: docs/plant.md.
 
-- Strut encoder: length quantised to the resolution (round to the nearest count); velocity as a drive
+- Strut encoder: length quantised to the resolution (round to the nearest count); velocity as a
+  drive
   computes it, the difference of two quantised positions `velocity_window` apart divided by that
   window (rounded to whole substeps, at least one).
 - Strut load cell: the axial force the rod transmits, plus a per-cell constant bias drawn uniformly
   in +/-bias at start, plus white Gaussian noise of sigma per sample.
-- IMU (at the body CoM, axes = body frame R): gyro = body angular rate, accelerometer = specific force
+- IMU (at the body CoM, axes = body frame R): gyro = body angular rate, accelerometer = specific
+  force
   `R_b^T (a - g)`; each axis has a constant bias (uniform in +/-bias) and white noise of sigma
   `density * sqrt(rate / 2)` (noise density over the Nyquist bandwidth).
 """
@@ -23,7 +25,9 @@ from plant.params import SensorParams
 class StrutSensors:
     """Encoders and load cells of n_legs x 6 struts; `push` records each substep's true lengths."""
 
-    def __init__(self, p: SensorParams, substep_ns: int, rng: np.random.Generator, lengths0: np.ndarray) -> None:
+    def __init__(
+        self, p: SensorParams, substep_ns: int, rng: np.random.Generator, lengths0: np.ndarray
+    ) -> None:
         self.res = p.encoder_resolution_m
         self.window = max(1, round(p.velocity_window_s * 1e9 / substep_ns))
         self.window_s = self.window * substep_ns * 1e-9
@@ -34,12 +38,16 @@ class StrutSensors:
         self._i = 0
 
     def push(self, lengths_m: np.ndarray) -> None:
-        """Record the true lengths at the end of a substep (the ring keeps the last `window` + 1)."""
+        """Record the true lengths at the end of a substep (the ring keeps `window` + 1)."""
         self._ring[self._i] = lengths_m
         self._i = (self._i + 1) % (self.window + 1)
 
-    def sample(self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(lengths m, velocities m/s, forces N), each (6,), for `leg` given its true lengths and forces now."""
+    def sample(
+        self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lengths m, velocities m/s, forces N), each (6,), for `leg` given its true lengths and
+        forces now.
+        """
         q_now = np.round(lengths_m / self.res) * self.res
         # The slot about to be overwritten holds the length `window` substeps ago.
         q_old = np.round(self._ring[self._i, leg] / self.res) * self.res
@@ -60,8 +68,12 @@ class Imu:
         self.gyro_bias = rng.uniform(-p.gyro_bias_radps, p.gyro_bias_radps, size=3)
         self.accel_bias = rng.uniform(-p.accel_bias_mps2, p.accel_bias_mps2, size=3)
 
-    def sample(self, omega_body: np.ndarray, specific_force_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(gyro rad/s, accel m/s^2) in the body frame from the true rate and specific force (body frame)."""
+    def sample(
+        self, omega_body: np.ndarray, specific_force_body: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(gyro rad/s, accel m/s^2) in the body frame from the true rate and specific force (body
+        frame).
+        """
         n = self.rng.standard_normal(6)
         gyro = omega_body + self.gyro_bias + self.gyro_sigma * n[:3]
         accel = specific_force_body + self.accel_bias + self.accel_sigma * n[3:]

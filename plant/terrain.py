@@ -1,19 +1,23 @@
 """Terrain: one height profile per side (left, right), piecewise linear in world x.
 
 CSV format (users bring their own), header exactly `x_m,z_left_m,z_right_m`, then at least two rows;
-x strictly increasing, heights in metres above flat ground, linear between points, flat z = 0 before the
+x strictly increasing, heights in metres above flat ground, linear between points, flat z = 0 before
+the
 first and after the last point. World X is the direction of travel; the body centre starts at x = 0.
 
-Built-in profiles: "flat" and "speed-bumps" (plant/terrain/speed-bumps.csv: the paper's Sec. 5.2 bumps,
+Built-in profiles: "flat" and "speed-bumps" (plant/terrain/speed-bumps.csv: the paper's Sec. 5.2
+bumps,
 8 cm x 80 cm then 11 cm x 68 cm, under the LEFT wheels; cosine humps, see docs/plant.md).
 
-Each side becomes a pymunk.Space of static segments in the wheel's rolling plane (pymunk x = world x,
+Each side becomes a pymunk.Space of static segments in the wheel's rolling plane (pymunk x = world
+x,
 pymunk y = world z), queried by plant/contact.py.
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +35,7 @@ FLAT_EXTENT_M = 10_000.0  # the flat run-in/run-out segments reach this far from
 
 @dataclass(frozen=True)
 class Terrain:
-    """Height profiles z_left(x), z_right(x) (m) sampled at x (m); sides index 0 = left, 1 = right."""
+    """Height profiles z_left(x), z_right(x) (m) sampled at x (m); side 0 = left, 1 = right."""
 
     name: str
     x_m: np.ndarray
@@ -39,34 +43,38 @@ class Terrain:
     _spaces: list[pymunk.Space] = field(default_factory=list, repr=False, compare=False)
 
     def height(self, x_m: float | np.ndarray, side: int) -> np.ndarray:
-        """Ground height (m) under world x on `side` (0 left, 1 right): linear, 0 outside the profile."""
+        """Ground height (m) under world x on `side` (0 left, 1 right): linear, 0 outside the
+        profile.
+        """
         return np.interp(x_m, self.x_m, self.z_m[side], left=0.0, right=0.0)
 
     def max_height(self, side: int) -> float:
         return float(max(self.z_m[side].max(), 0.0))
 
+    def polyline(self, side: int) -> list[tuple[float, float]]:
+        """The side's profile as (x, z) vertices including the flat run-in and run-out, m."""
+        pts = [(-FLAT_EXTENT_M, 0.0)] + [
+            (float(a), float(b)) for a, b in zip(self.x_m, self.z_m[side], strict=True)
+        ]
+        pts.append((float(self.x_m[-1]) + FLAT_EXTENT_M, 0.0))
+        # A profile that starts or ends off the ground steps vertically to z = 0 there: the format
+        # says "flat z = 0 outside", and the vertical segment is exactly that step.
+        if pts[1][1] != 0.0:
+            pts.insert(1, (pts[1][0], 0.0))
+        if pts[-2][1] != 0.0:
+            pts.insert(-1, (pts[-2][0], 0.0))
+        return pts
+
     def space(self, side: int) -> pymunk.Space:
         """The pymunk Space holding this side's static segments (built on first use)."""
         if not self._spaces:
-            self._spaces.extend(_build_space(self.x_m, self.z_m[s]) for s in (0, 1))
+            self._spaces.extend(_build_space(self.polyline(s)) for s in (0, 1))
         return self._spaces[side]
 
 
-def _build_space(x: np.ndarray, z: np.ndarray) -> pymunk.Space:
+def _build_space(pts: list[tuple[float, float]]) -> pymunk.Space:
     space = pymunk.Space()
-    pts = [(-FLAT_EXTENT_M, 0.0)] + [(float(a), float(b)) for a, b in zip(x, z, strict=True)]
-    pts.append((float(x[-1]) + FLAT_EXTENT_M, 0.0))
-    # Steps to z = 0 at the ends are allowed by the format (the profile is "flat outside"); a
-    # vertical segment there is exactly what the user described.
-    if pts[1][1] != 0.0:
-        pts.insert(1, (pts[1][0], 0.0))
-    if pts[-2][1] != 0.0:
-        pts.insert(-1, (pts[-2][0], 0.0))
-    segs = [
-        pymunk.Segment(space.static_body, p0, p1, 0.0)
-        for p0, p1 in zip(pts[:-1], pts[1:], strict=True)
-        if p0 != p1
-    ]
+    segs = [pymunk.Segment(space.static_body, p0, p1, 0.0) for p0, p1 in itertools.pairwise(pts)]
     space.add(*segs)
     return space
 
@@ -77,7 +85,7 @@ def flat() -> Terrain:
 
 
 def load_terrain(spec: str) -> Terrain:
-    """`spec` = "flat", "speed-bumps" or the path of a CSV file; raises TerrainError with one line."""
+    """`spec` = "flat", "speed-bumps" or a CSV path; raises TerrainError with one line."""
     if spec == "flat":
         return flat()
     path = BUILTIN.get(spec, Path(spec))
@@ -90,7 +98,9 @@ def read_csv(path: Path, name: str | None = None) -> Terrain:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise TerrainError(f"{path}: terrain file not found (or use 'flat', 'speed-bumps')") from None
+        raise TerrainError(
+            f"{path}: terrain file not found (or use 'flat', 'speed-bumps')"
+        ) from None
     except IsADirectoryError:
         raise TerrainError(f"{path}: is a directory, expected a terrain CSV file") from None
     except (OSError, UnicodeDecodeError) as e:
@@ -98,7 +108,9 @@ def read_csv(path: Path, name: str | None = None) -> Terrain:
     rows = [r for r in csv.reader(text.splitlines())]
     if not rows or [c.strip() for c in rows[0]] != HEADER:
         got = ",".join(rows[0]) if rows else "<empty file>"
-        raise TerrainError(f"{label}: row 1: header must be exactly '{','.join(HEADER)}' (got '{got}')")
+        raise TerrainError(
+            f"{label}: row 1: header must be exactly '{','.join(HEADER)}' (got '{got}')"
+        )
     xs: list[float] = []
     zl: list[float] = []
     zr: list[float] = []
@@ -112,7 +124,9 @@ def read_csv(path: Path, name: str | None = None) -> Terrain:
             try:
                 v = float(cell)
             except ValueError:
-                raise TerrainError(f"{label}: row {i}: {col} is not a number ('{cell.strip()}')") from None
+                raise TerrainError(
+                    f"{label}: row {i}: {col} is not a number ('{cell.strip()}')"
+                ) from None
             if not math.isfinite(v):
                 raise TerrainError(f"{label}: row {i}: {col} must be finite (got {cell.strip()})")
             vals.append(v)

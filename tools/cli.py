@@ -37,10 +37,23 @@ def build_parser() -> argparse.ArgumentParser:
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue
-        module = importlib.import_module(f"tools.commands.{info.name}")
+        try:
+            module = importlib.import_module(f"tools.commands.{info.name}")
+        except ImportError as e:  # a verb whose dependency is missing disables only itself
+            p = sub.add_parser(info.name, help=f"(unavailable: {e})")
+            p.set_defaults(_run=_unavailable(info.name, e))
+            continue
         p = module.add_parser(sub)
         p.set_defaults(_run=module.run)
     return parser
+
+
+def _unavailable(name: str, err: Exception):
+    def run(args: argparse.Namespace) -> int:
+        print(f"wheelleg {name}: unavailable: {err}", file=sys.stderr)
+        return 2
+
+    return run
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -87,7 +87,8 @@ def run_scenario(req: RunRequest) -> RunResult:
     scen_over = [*req.extra_scenario_options, *routed["scenario"]]
     opts_doc = scen.options_doc(scen_over)
     fw_over = [*opts_doc.get("firmware_overrides", []), *routed["firmware"]]
-    params = load_params(None, fw_over)
+    profile_name = str(opts_doc.get("profile", "hardware"))
+    params = load_params(None, fw_over, period_s=load_profile(profile_name).period_s)
     plant_params = load_robot(None, routed["plant"])
     hal_cfg = load_hal_config(None, routed["hal"])
     protocol = load_protocol()
@@ -96,7 +97,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         "controller": req.controller,
         "geometry": params.geometry,
         "plate": params.plate,
-        "force_limit_n": float(min(-np.max(mpc.u_min), np.min(mpc.u_max))),
+        "force_limit_n": float(min(-mpc.u_min_n, mpc.u_max_n)),
     }
     setup = scen.build(scen.options(scen_over), ctx)
     profile = load_profile(setup.profile)
@@ -106,13 +107,12 @@ def run_scenario(req: RunRequest) -> RunResult:
     n_ticks = round(duration_s * 1e9) // profile.period_ns
 
     plant = _make_plant(setup, plant_params, req.seed)
-    bus_names = tuple(f"leg{i}" for i in range(plant.n_legs)) + (("body",) if setup.use_imu else ())
+    has_imu = plant.sample_imu() is not None
+    bus_names = tuple(f"leg{i}" for i in range(plant.n_legs)) + (("body",) if has_imu else ())
     net = VirtualNetwork.open(bus_names, profile.bitrate_bps)
-    fw_timelines = {b: BusTimeline(profile.bitrate_bps) for b in bus_names}
-    gateway = PlantGateway(
-        plant, net.plant, protocol, hal_cfg,
-        timelines={b: BusTimeline(profile.bitrate_bps) for b in bus_names},
-    )
+    # one timeline per bus shared by both ends: a frame cannot start while another is on the wire
+    timelines = {b: BusTimeline(profile.bitrate_bps) for b in bus_names}
+    gateway = PlantGateway(plant, net.plant, protocol, hal_cfg, timelines=timelines)
     log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
     _check_writable(log_path)
     meta = run_metadata(
@@ -141,10 +141,10 @@ def run_scenario(req: RunRequest) -> RunResult:
             period_ns=profile.period_ns,
             actuation_delay_ns=profile.sensor_window_ns + profile.compute_latency_ns,
             missions=setup.missions,
-            use_imu=setup.use_imu,
+            use_imu=has_imu,
             enable_at_ns=round(setup.enable_at_s * 1e9),
         )
-        fw = Firmware(params, protocol, hal_cfg, net.firmware, clock, tel, fw_cfg, fw_timelines)
+        fw = Firmware(params, protocol, hal_cfg, net.firmware, clock, tel, fw_cfg, timelines)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         tx_ids = _firmware_ids(protocol)
 

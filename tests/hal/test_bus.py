@@ -11,7 +11,11 @@ def test_virtual_pair_preserves_sim_time_stamps_to_the_ns():
     a, b = open_virtual_pair("bus-test-1", "leg0")
     try:
         t_ns = 123_456_789_012_345  # ~34 h of sim time
-        a.send(can.Message(arbitration_id=0x181, data=b"\x01", timestamp=t_ns / 1e9, is_extended_id=False))
+        a.send(
+            can.Message(
+                arbitration_id=0x181, data=b"\x01", timestamp=t_ns / 1e9, is_extended_id=False
+            )
+        )
         msg = b.recv(timeout=0)
         assert timestamp_ns(msg) == t_ns and msg.data == b"\x01"
         assert a.recv(timeout=0) is None  # no echo of own frames
@@ -34,7 +38,9 @@ def test_runs_on_different_channels_never_cross_talk():
 
 
 def test_unknown_interface_is_one_bus_error_line():
-    with pytest.raises(BusError, match=r"bus leg0 \(nosuchcan:can0\): unknown interface 'nosuchcan'") as e:
+    with pytest.raises(
+        BusError, match=r"bus leg0 \(nosuchcan:can0\): unknown interface 'nosuchcan'"
+    ) as e:
         open_bus("leg0", "nosuchcan", "can0", 1_000_000)
     assert "\n" not in str(e.value)
 

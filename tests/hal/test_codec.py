@@ -35,11 +35,19 @@ def test_raw_pack_and_decode_equal_cantools(name, data):
     codec = PROTO.message(name)
     raws = data.draw(_raw_strategy(codec))
     ours = codec.pack_raw(raws)
-    theirs = DB.encode_message(name, dict(zip(codec.names, raws, strict=True)), scaling=False, strict=False)
+    theirs = DB.encode_message(
+        name, dict(zip(codec.names, raws, strict=True)), scaling=False, strict=False
+    )
     assert ours == theirs
     assert codec.decode_raw(ours) == list(raws)
     dec = DB.decode_message(name, ours, decode_choices=False, scaling=True)
     assert codec.decode(ours) == [dec[n] for n in codec.names]
+    # the generated hot-path decoder agrees too, and flags exactly the implausible signals
+    values, bad = codec.decode_payload(ours)
+    assert values == [dec[n] for n in codec.payload_names]
+    for i, n in enumerate(codec.payload_names):
+        s = codec.spec.signal(n)
+        assert bool(bad >> i & 1) == (not s.minimum - 1e-9 <= dec[n] <= s.maximum + 1e-9)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -60,6 +68,7 @@ def test_e2e_encode_places_counter_and_profile1_crc(name, data, counter):
     payload = data.draw(_phys_strategy(codec, codec.payload_names))
     frame = codec.encode(payload, counter)
     dec = DB.decode_message(name, frame, decode_choices=False)
+    assert frame == DB.encode_message(name, dec)  # the generated encoder lays out like cantools
     assert dec["e2e_counter"] == counter
     assert [dec[n] for n in codec.payload_names] == list(payload)
     # the CRC recomputed independently: data ID low, high, then every byte but the CRC byte
@@ -97,6 +106,13 @@ def test_out_of_range_values_are_flagged_per_signal():
     assert bad == 0
 
 
+def test_generated_encoder_saturates_like_the_reference_packer():
+    c = PROTO.message("IMU_ACCEL")
+    for v in ((100.0, -100.0, 0.0005), (-65.6, 65.535, -0.0005), (0.0, 1e9, -1e9)):
+        ref = c.pack((0, 4, *v))
+        assert c.encode(v, 4)[1:] == ref[1:]
+
+
 def test_frame_ids_follow_canopen_and_specs_are_frozen():
     assert PROTO.sync.frame_id == 0x080
     for n in PROTO.cylinders:
@@ -113,7 +129,9 @@ def test_frame_ids_follow_canopen_and_specs_are_frozen():
 def test_bad_dbc_is_one_protocol_error(tmp_path):
     p = tmp_path / "bad.dbc"
     text = DEFAULT_DBC.read_text()
-    p.write_text(text.replace("e2e_counter : 8|4@1+ (1,0) [0|14]", "e2e_counter : 8|4@1+ (1,0) [0|15]", 1))
+    p.write_text(
+        text.replace("e2e_counter : 8|4@1+ (1,0) [0|14]", "e2e_counter : 8|4@1+ (1,0) [0|15]", 1)
+    )
     with pytest.raises(ProtocolError, match=r"CYL1_TPDO.*0\.\.14"):
         load_protocol(p)
     p.write_text(text.replace('BA_ "WlBus" BO_ 385 "leg";', 'BA_ "WlBus" BO_ 385 "lag";'))

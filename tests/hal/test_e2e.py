@@ -18,7 +18,7 @@ from hal.e2e import (
 def test_crc8_matches_the_catalogue_check_value():
     # CRC-8/GSM-A: poly 0x1D, init 0x00, no reflection, no final XOR
     assert crc8(b"123456789") == 0x37
-    # and SAE J1850 proper (init 0xFF, xorout 0xFF) from the same table, as AUTOSAR's Crc_CalculateCRC8
+    # SAE J1850 proper (init 0xFF, xorout 0xFF) from the same table, as AUTOSAR's Crc_CalculateCRC8
     assert crc8(b"123456789", 0xFF) ^ 0xFF == 0x4B
 
 

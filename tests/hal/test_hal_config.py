@@ -16,9 +16,9 @@ def test_defaults_load_in_si_and_ns():
 
 def test_override_goes_through_the_same_checks():
     assert load_hal_config(overrides=["rx.timeout_cycles=7"]).timeout_cycles == 7
-    with pytest.raises(ConfigError, match="'rx.timeout_cycles' must be >= 1"):
+    with pytest.raises(ConfigError, match=r"'rx\.timeout_cycles' must be >= 1"):
         load_hal_config(overrides=["rx.timeout_cycles=0"])
-    with pytest.raises(ConfigError, match="'bus.interface' must be one of"):
+    with pytest.raises(ConfigError, match=r"'bus\.interface' must be one of"):
         load_hal_config(overrides=["bus.interface=canbus9000"])
 
 

@@ -1,4 +1,4 @@
-"""hal/rx.py + hal/health.py: every bad frame is rejected and counted by kind; timeouts are exact."""
+"""hal/rx.py, hal/health.py: every bad frame is rejected and counted by kind; exact timeouts."""
 
 import can
 import numpy as np
@@ -24,7 +24,11 @@ def buses(request):
 
 
 def _send(bus, codec, data, t_ns):
-    bus.send(can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False, timestamp=t_ns / 1e9))
+    bus.send(
+        can.Message(
+            arbitration_id=codec.frame_id, data=data, is_extended_id=False, timestamp=t_ns / 1e9
+        )
+    )
 
 
 def _cycle(dev, k, counters, skip=(), values=None, t0=None):
@@ -133,7 +137,9 @@ def test_unknown_and_foreign_identifiers_are_counted_per_bus(buses):
     rx = LegBusRx(PROTO, CFG, PERIOD)
     dev.send(can.Message(arbitration_id=0x123, data=b"\0" * 8, is_extended_id=False))
     dev.send(can.Message(arbitration_id=0x181, data=b"\0" * 8, is_extended_id=True))
-    dev.send(can.Message(arbitration_id=0x190, data=b"\0" * 8, is_extended_id=False))  # IMU: other bus
+    dev.send(
+        can.Message(arbitration_id=0x190, data=b"\0" * 8, is_extended_id=False)
+    )  # IMU: other bus
     dev.send(can.Message(arbitration_id=0x201, data=b"\0" * 4, is_extended_id=False))  # an RPDO
     rx.poll(fw, 0)
     assert rx.bus_health.unknown_id == 3 and rx.bus_health.not_for_us == 1

@@ -1,5 +1,7 @@
 """hal/timeline.py: frame length with worst-case bit stuffing and the busy-until time stamps."""
 
+import itertools
+
 import can
 import pytest
 
@@ -8,7 +10,7 @@ from hal.timeline import BusTimeline, frame_bits
 
 
 def test_frame_bits_match_the_hand_calculation():
-    # 8 bytes: 34 + 64 + 13 + floor(97 / 4) = 135 (1 SOF+11 ID+RTR+IDE+r0+4 DLC+15 CRC = 34 stuffable)
+    # 8 bytes: 34 + 64 + 13 + floor(97 / 4) = 135 (SOF+11 ID+RTR+IDE+r0+4 DLC+15 CRC = 34 stuffed)
     assert frame_bits(8) == 135
     assert frame_bits(0) == 34 + 13 + 33 // 4 == 55
     assert frame_bits(4) == 34 + 32 + 13 + 65 // 4 == 95
@@ -22,19 +24,28 @@ def test_batch_goes_in_arbitration_order_spaced_by_serialisation_time():
     fw, rx = open_virtual_pair("timeline-test", "leg0")
     try:
         tl = BusTimeline(1_000_000)
-        msgs = [can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in (0x186, 0x181, 0x183)]
+        msgs = [
+            can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False)
+            for i in (0x186, 0x181, 0x183)
+        ]
         msgs.append(can.Message(arbitration_id=0x201, data=bytes(4), is_extended_id=False))
         stamps = tl.stamp_and_send(fw, msgs, 1_000_000)
         # returned in the caller's order; the wire order is by identifier
-        assert stamps == [1_000_000 + 132_000 + 270_000, 1_000_000 + 132_000,
-                          1_000_000 + 132_000 + 135_000, 1_000_000 + 405_000 + 92_000]
+        assert stamps == [
+            1_000_000 + 132_000 + 270_000,
+            1_000_000 + 132_000,
+            1_000_000 + 132_000 + 135_000,
+            1_000_000 + 405_000 + 92_000,
+        ]
         got = [rx.recv(timeout=0) for _ in range(4)]
         assert [m.arbitration_id for m in got] == [0x181, 0x183, 0x186, 0x201]
         t = [timestamp_ns(m) for m in got]
-        assert [b - a for a, b in zip(t, t[1:], strict=False)] == [135_000, 135_000, 95_000]
+        assert [b - a for a, b in itertools.pairwise(t)] == [135_000, 135_000, 95_000]
         assert tl.busy_until_ns == t[-1] + 3_000
         # a batch ready before the bus is idle waits for it
-        later = tl.stamp_and_send(fw, [can.Message(arbitration_id=0x80, dlc=0, is_extended_id=False)], 0)
+        later = tl.stamp_and_send(
+            fw, [can.Message(arbitration_id=0x80, dlc=0, is_extended_id=False)], 0
+        )
         assert later == [t[-1] + 3_000 + 52_000]
         assert tl.frames == 5 and tl.bits == 3 * 135 + 95 + 55
     finally:

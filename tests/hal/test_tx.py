@@ -1,5 +1,6 @@
 """hal/tx.py: SYNC and force commands on the wire, decoded by cantools."""
 
+import itertools
 import math
 
 import cantools
@@ -49,7 +50,7 @@ def test_sync_then_commands_in_arbitration_order_with_counters(buses):
         assert d["e2e_counter"] == k // 6
         assert PROTO.by_id[m.arbitration_id].crc_ok(m.data)
     t = [timestamp_ns(m) for m in frames[1:7]]
-    assert t[0] == 1_000_000 + 92_000 and all(b - a == 95_000 for a, b in zip(t, t[1:], strict=False))
+    assert t[0] == 1_000_000 + 92_000 and all(b - a == 95_000 for a, b in itertools.pairwise(t))
 
 
 def test_forces_are_saturated_and_nonfinite_means_brake(buses):

@@ -1,4 +1,6 @@
-"""plant/devices.py: the plant's cylinder drives and IMU on the buses, against a small fake plant."""
+"""plant/devices.py: the plant's cylinder drives and IMU on the buses, with a small fake plant."""
+
+import itertools
 
 import can
 import numpy as np
@@ -54,7 +56,9 @@ class Rig:
     """Firmware-side drivers, plant gateway and a listening endpoint on every bus of one run."""
 
     def __init__(self, run_id, plant, cfg=CFG):
-        names = [f"leg{i}" for i in range(plant.n_legs)] + (["body"] if plant.sample_imu() is not None else [])
+        names = [f"leg{i}" for i in range(plant.n_legs)] + (
+            ["body"] if plant.sample_imu() is not None else []
+        )
         ch = {n: virtual_channel(run_id, n) for n in names}
         self.fw = {n: open_bus(n, "virtual", ch[n]) for n in names}
         self.dev = {n: open_bus(n, "virtual", ch[n]) for n in names}
@@ -113,7 +117,7 @@ def test_one_cycle_is_arbitration_ordered_with_serialisation_spacing(rig):
     assert ids == [0x080, *range(0x181, 0x187), *range(0x201, 0x207), *range(0x701, 0x707)]
     t = [f[3] for f in frames]
     assert t[0] == 52_000  # SYNC: 55 bits minus the 3-bit interframe space
-    gaps = [b - a for a, b in zip(t, t[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(t)]
     assert gaps[:6] == [135_000] * 6  # each TPDO: 135 bits at 1 Mbit/s
     assert t[7] == t[6] + 3_000 + LATENCY + 92_000 and gaps[7:12] == [95_000] * 5
     assert gaps[12:] == [65_000] * 6
@@ -157,7 +161,11 @@ def test_a_bad_command_frame_is_ignored_and_counted(rig):
     bus = rig.fw["leg0"]
 
     def send(c, data, t):
-        bus.send(can.Message(arbitration_id=c.frame_id, data=data, is_extended_id=False, timestamp=t / 1e9))
+        bus.send(
+            can.Message(
+                arbitration_id=c.frame_id, data=data, is_extended_id=False, timestamp=t / 1e9
+            )
+        )
 
     c, good = _rpdo(0, 0)
     send(c, good, 10)

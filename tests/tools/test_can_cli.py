@@ -22,7 +22,9 @@ def test_dbc_to_stdout_is_the_same_text(tmp_path, capsys):
     assert main(["dbc"]) == 0
     text = capsys.readouterr().out
     assert text.startswith('VERSION "wheelleg-protocol-1"')
-    assert cantools.database.load_string(text, database_format="dbc").get_message_by_name("IMU_GYRO")
+    assert cantools.database.load_string(text, database_format="dbc").get_message_by_name(
+        "IMU_GYRO"
+    )
 
 
 def test_dbc_to_a_missing_folder_is_one_error_line(tmp_path, capsys):

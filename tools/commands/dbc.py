@@ -1,4 +1,4 @@
-"""`wheelleg dbc [-o FILE]`: write the protocol DBC (hal/wheelleg.dbc), the single source of the frame layout."""
+"""`wheelleg dbc [-o FILE]`: write the protocol DBC, the one source of every frame layout."""
 
 from __future__ import annotations
 

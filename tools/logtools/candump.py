@@ -98,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
             for n, line in enumerate(lines, 1):  # noqa: B007 (n is the count afterwards)
                 fh.write(line + "\n")
         tmp.replace(out)
+    except LogFileError:  # an OSError too: the input's own message, unchanged
+        raise
     except OSError as e:
         raise LogFileError(f"{out}: cannot write: {e.strerror}") from e
     finally:

@@ -121,6 +121,8 @@ def recover(path: str | Path, out: str | Path) -> dict[str, Any]:
                 raise LogFileError(f"{src}: nothing to recover (no record after the magic)")
             writer.finish()
         os.replace(tmp, dst)
+    except LogFileError:  # an OSError too: the input's own message, unchanged
+        raise
     except OSError as e:
         raise LogFileError(f"{dst}: cannot write: {e.strerror}") from e
     finally:

@@ -31,7 +31,6 @@ class Setup:
     terrain: str = "flat"
     drive_speed_mps: float = 0.0
     drive_start_s: float = 0.0
-    use_imu: bool = False
     context: dict[str, Any] = field(default_factory=dict)  # extra figures for the log's metadata
 
 

@@ -1,0 +1,93 @@
+"""firmware/pi.py: the per-strut PI baseline (P = 25 N/mm, I = 0.1 N/mm per sample)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from firmware.dynamics import forward_dynamics
+from firmware.estimator import LegEstimate
+from firmware.geometry import PlateParams
+from firmware.kinematics import inverse_kinematics, jacobian
+from firmware.params import load_params
+from firmware.pi import PiController, PiParams
+from firmware.rotation import euler_rate_matrix_inv
+from hal.config import Table
+from hal.errors import ConfigError
+
+
+def run_rig(p: PiParams, target, steps, dt=0.003, friction_n=0.0, mass_factor=1.0):
+    """Hanging rig: the plate under Eq. (10), strut friction opposing the strut rates; the true
+    plate is `mass_factor` times heavier than the nominal one the PI's feedforward uses."""
+    fp = load_params()
+    geom, plate = fp.geometry, fp.plate
+    true_plate = PlateParams(plate.mass_kg * mass_factor, plate.inertia)
+    pi = PiController(p, geom, plate)
+    q, nu = geom.neutral_pose(), np.zeros(6)
+    est = LegEstimate()
+    hist = []
+    for _ in range(steps):
+        est.pose, est.twist = q.copy(), nu.copy()
+        est.lengths = inverse_kinematics(geom, q)[0]
+        u = pi.step(target, est, dt)
+        assert np.all(np.abs(u) <= p.u_max_n)
+        for _ in range(6):
+            l_dot = jacobian(geom, q).T @ nu
+            f = u - friction_n * np.tanh(l_dot / 1e-3)
+            nu = nu + forward_dynamics(geom, true_plate, q, nu, f) * dt / 6
+            q = q + np.concatenate([nu[:3], euler_rate_matrix_inv(*q[3:]) @ nu[3:]]) * dt / 6
+        hist.append(q.copy())
+    return np.array(hist), pi
+
+
+def test_tracks_constant_setpoint_with_friction_and_mass_mismatch():
+    step = np.array([0.004, -0.002, 0.005, 0.0, 0.02, 0.0])
+    target = load_params().geometry.neutral_pose() + step
+    hist, pi = run_rig(PiParams(), target, 1500, friction_n=5.0, mass_factor=1.2)
+    early = np.abs(hist[100] - target).max()
+    assert early > 2e-5  # after the transient, P alone leaves the 12.6 N gravity mismatch
+    err = np.abs(hist[-1] - target)
+    assert err.max() < 2e-6  # the integral removes it
+    assert np.abs(pi.integral_n).max() > 1.0
+
+
+def test_literal_pi_without_damping_is_not_stable_but_damped_is():
+    target = load_params().geometry.neutral_pose() + np.array([0.0, 0.0, 0.002, 0.0, 0.0, 0.0])
+    h_damped, _ = run_rig(PiParams(), target, 300)
+    h_literal, _ = run_rig(PiParams(d_n_s_per_m=0.0), target, 300)
+    tail = slice(200, 300)
+    step_damped = np.abs(np.diff(h_damped[tail, 2])).max()
+    step_literal = np.abs(np.diff(h_literal[tail, 2])).max()
+    assert step_damped < 1e-7  # settled (only the integral's slow creep remains)
+    assert step_literal > 100 * step_damped  # the literal PI keeps ringing
+
+
+def test_from_table_and_limits():
+    d = dict(p_n_per_mm=25.0, i_n_per_mm=0.1, integral_mode="per_sample", d_n_s_per_m=200.0,
+             max_integral_n=200.0, u_min_n=-700.0, u_max_n=700.0, gravity_feedforward=True)
+    assert PiParams.from_table(Table(d, "p.toml", "pi")) == PiParams()
+    with pytest.raises(ConfigError, match=r"'pi.u_max_n'"):
+        PiParams.from_table(Table(dict(d, u_max_n=-800.0), "p.toml", "pi"))
+    with pytest.raises(ConfigError, match=r"'pi.integral_mode'"):
+        PiParams.from_table(Table(dict(d, integral_mode="x"), "p.toml", "pi"))
+
+
+def test_packaged_toml_tables_parse_and_pi_limits_equal_mpc():
+    from firmware.gs import GsParams
+    from firmware.impedance import impedance_from_table
+    from firmware.mpc import MpcParams
+    from firmware.params import DEFAULT_PATH
+    from hal.config import load_toml
+
+    doc = load_toml(DEFAULT_PATH)
+    src = str(DEFAULT_PATH)
+    mpc = MpcParams.from_table(Table(doc["mpc"], src, "mpc"))
+    pi = PiParams.from_table(Table(doc["pi"], src, "pi"))
+    gs = GsParams.from_table(Table(doc["gs"], src, "gs"))
+    const, adapt = impedance_from_table(Table(doc["impedance"], src, "impedance"))
+    assert (pi.u_min_n, pi.u_max_n) == (mpc.u_min_n, mpc.u_max_n) == (-700.0, 700.0)
+    assert (mpc.np, mpc.nc, gs.gain, pi.p_n_per_mm, pi.i_n_per_mm) == (5, 2, 0.12, 25.0, 0.1)
+    assert const == type(const)() and adapt == type(adapt)()  # file and code defaults agree
+    assert mpc == MpcParams() and pi == PiParams() and gs == GsParams()
+    # the adaptive gain also passes Eq. (40) at the paper-sim period
+    impedance_from_table(Table(doc["impedance"], src, "impedance"), period_s=0.0005)

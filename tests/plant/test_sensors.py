@@ -1,0 +1,85 @@
+"""plant/sensors.py: encoder resolution and drive-style velocity, load-cell bias/noise, IMU."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant.actuator import MODE_FORCE
+from plant.params import load_robot
+from plant.robot import make_rig, make_robot
+from plant.sensors import Imu, StrutSensors
+from plant.terrain import load_terrain
+
+
+def test_encoder_quantises_and_differences_over_the_window(params):
+    p = params.sensors
+    sensors = StrutSensors(p, 250_000, np.random.default_rng(0), np.full((1, 6), 1.0))
+    assert sensors.window == 4  # 1 ms at 250 us
+    true = 1.0
+    for _ in range(10):  # moving at 0.1 m/s
+        true += 0.1 * 250e-6
+        sensors.push(np.full((1, 6), true))
+    lengths, vel, _ = sensors.sample(0, np.full(6, true + 3e-7), np.zeros(6))
+    np.testing.assert_allclose(
+        lengths / p.encoder_resolution_m, np.round(lengths / p.encoder_resolution_m), atol=1e-6
+    )
+    assert abs(lengths[0] - (true + 3e-7)) <= 0.5 * p.encoder_resolution_m + 1e-12
+    np.testing.assert_allclose(vel, 0.1, atol=2 * p.encoder_resolution_m / 1e-3)
+
+
+def test_load_cells_have_bounded_bias_and_the_stated_noise(params):
+    p = params.sensors
+    sensors = StrutSensors(p, 250_000, np.random.default_rng(1), np.ones((4, 6)))
+    assert np.abs(sensors.bias_n).max() <= p.load_cell_bias_n
+    samples = np.array([sensors.sample(2, np.ones(6), np.full(6, 100.0))[2] for _ in range(4000)])
+    np.testing.assert_allclose(samples.mean(axis=0), 100.0 + sensors.bias_n[2], atol=0.2)
+    np.testing.assert_allclose(samples.std(axis=0), p.load_cell_noise_n, rtol=0.1)
+
+
+def test_imu_at_rest_reads_minus_gravity_in_the_body_frame_plus_bias(params):
+    robot = make_robot(params, load_terrain("flat"), seed=3)
+    robot.advance_to(3_000_000)
+    readings = [robot.sample_imu() for _ in range(3000)]
+    gyro = np.array([r[0] for r in readings])
+    accel = np.array([r[1] for r in readings])
+    imu: Imu = robot.imu
+    np.testing.assert_allclose(
+        gyro.mean(0), imu.gyro_bias, atol=3 * imu.gyro_sigma / np.sqrt(3000) + 1e-9
+    )
+    np.testing.assert_allclose(
+        accel.mean(0), np.array([0, 0, params.gravity_mps2]) + imu.accel_bias, atol=1e-3
+    )
+    np.testing.assert_allclose(
+        accel.std(0), params.sensors.accel_noise_density * np.sqrt(500), rtol=0.1
+    )
+    assert robot.imu_period_ns == 1_000_000
+
+
+def test_each_source_has_its_own_stream():
+    """Reading the IMU does not change the load-cell noise that follows (separate generators)."""
+    p = load_robot()
+    a = make_robot(p, load_terrain("flat"), seed=9)
+    b = make_robot(p, load_terrain("flat"), seed=9)
+    for _ in range(5):
+        b.sample_imu()
+    np.testing.assert_array_equal(a.sample_struts(1)[2], b.sample_struts(1)[2])
+
+
+def test_rig_sensors_follow_a_moving_strut(frictionless):
+    rig = make_rig(frictionless, seed=0)
+    for k in range(4):
+        for i in range(6):
+            rig.command_strut(0, i, 0.0, MODE_FORCE, k * 3_000_000)
+        rig.advance_to((k + 1) * 3_000_000)
+    lengths, vel, forces = rig.sample_struts(0)
+    gt = rig.ground_truth()
+    np.testing.assert_allclose(lengths, gt.strut_lengths[0], atol=0.5e-6 + 1e-12)
+    # falling freely: strut rate = g t projected on the strut, from a 1 ms position difference, i.e.
+    # the rate ~0.5 ms ago (0.375 ms with symplectic Euler's positions leading by one substep)
+    s_z = 0.976 / gt.strut_lengths[0]
+    t_mid = gt.t_ns * 1e-9 - 0.375e-3
+    np.testing.assert_allclose(vel, frictionless.gravity_mps2 * t_mid * s_z, rtol=0.01)
+    assert (
+        np.abs(forces).max()
+        < 6 * frictionless.sensors.load_cell_noise_n + frictionless.sensors.load_cell_bias_n
+    )

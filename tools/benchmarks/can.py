@@ -1,0 +1,126 @@
+"""Benchmark group `can`: codec cost per frame (ours vs cantools), one lockstep cycle of frames.
+
+The cycle case runs the real drivers and plant devices over python-can virtual buses: per leg
+1 SYNC + 6 TPDO + 6 RPDO (sent, received, checked, decoded) x 4 legs, plus the IMU's 2 frames.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import cantools
+import numpy as np
+
+from hal.bus import open_bus, virtual_channel
+from hal.codec import load_protocol
+from hal.hal_config import load_hal_config
+from hal.rx import BodyBusRx, LegBusRx
+from hal.timeline import BusTimeline
+from hal.tx import Actuator, SyncSender
+from plant.devices import PlantGateway
+from tools.benchmarks.timing import measure
+
+NAME = "can"
+HELP = (
+    "CAN codec encode/decode per frame (ours vs cantools) and one 4-leg cycle through virtual buses"
+)
+
+PERIOD_NS = 3_000_000
+
+
+class _Plant:
+    """Just enough plant for the devices: constant samples, commands stored."""
+
+    def __init__(self) -> None:
+        self.n_legs = 4
+        self.t_ns = 0
+        self.imu_period_ns = PERIOD_NS  # one IMU sample per cycle, as the cycle case counts
+        self.lengths = np.full(6, 1.0) + 0.001 * np.arange(6)
+        self.zeros = np.zeros(6)
+
+    def command_strut(self, leg, strut, force_n, mode, t_apply_ns) -> None:
+        pass
+
+    def sample_struts(self, leg):
+        return self.lengths, self.zeros, self.zeros
+
+    def sample_imu(self):
+        return (0.01, 0.02, 0.03), (0.0, 0.0, 9.81)
+
+
+def _codec_cases(repeat: int) -> dict:
+    proto = load_protocol()
+    db = cantools.database.load_file(proto.path)
+    tpdo = proto.message("CYL1_TPDO")
+    frame = tpdo.encode((1.0, 0.1, -100.0), 3)
+    values = {
+        "e2e_crc": 0,
+        "e2e_counter": 3,
+        "strut_length": 1.0,
+        "strut_velocity": 0.1,
+        "strut_force": -100.0,
+    }
+    fid = tpdo.frame_id
+    return {
+        "encode TPDO (ours, incl. E2E CRC)": measure(
+            lambda: tpdo.encode((1.0, 0.1, -100.0), 3), repeat=repeat
+        ),
+        "encode TPDO (cantools, no CRC)": measure(
+            lambda: db.encode_message(fid, values), repeat=repeat
+        ),
+        "decode TPDO (ours, range-checked)": measure(
+            lambda: tpdo.decode_payload(frame), repeat=repeat
+        ),
+        "check CRC TPDO (ours)": measure(lambda: tpdo.crc_ok(frame), repeat=repeat),
+        "decode TPDO (cantools)": measure(lambda: db.decode_message(fid, frame), repeat=repeat),
+    }
+
+
+def _cycle_case(repeat: int) -> dict:
+    proto = load_protocol()
+    cfg = load_hal_config()
+    plant = _Plant()
+    names = [f"leg{i}" for i in range(4)] + ["body"]
+    run = f"bench-{id(plant)}"
+    fw = {n: open_bus(n, "virtual", virtual_channel(run, n)) for n in names}
+    dev = {n: open_bus(n, "virtual", virtual_channel(run, n)) for n in names}
+    tl = {n: BusTimeline(cfg.bitrate_bps) for n in names}
+    gw = PlantGateway(plant, dev, proto, cfg, tl)
+    sync = SyncSender(proto)
+    legs = [LegBusRx(proto, cfg, PERIOD_NS, f"leg{i}") for i in range(4)]
+    acts = [Actuator(proto) for _ in range(4)]
+    body = BodyBusRx(proto, cfg, PERIOD_NS)
+    forces = np.full(6, 10.0)
+    ticks = itertools.count()
+
+    def cycle() -> None:
+        t = next(ticks) * PERIOD_NS
+        for i in range(4):
+            sync.send(fw[names[i]], t, tl[names[i]])
+        gw.service(t)
+        t_rx = t + 1_000_000
+        for i in range(4):
+            legs[i].poll(fw[names[i]], t_rx)
+            legs[i].encoder.read(t_rx)
+            legs[i].force_sensor.read(t_rx)
+            acts[i].write(fw[names[i]], forces, 1, t_rx, tl[names[i]])
+        body.poll(fw["body"], t_rx)
+        body.imu.read(t_rx)
+        gw.service(t_rx + 500_000)
+
+    try:
+        fig = measure(cycle, repeat=repeat, warmup=20)
+        bad = sum(h.rejected for rx in legs for h in rx.health.values())
+        fig["frames"] = 4 * 13 + 2
+        fig["rejected"] = bad
+        return {"one cycle: 4 legs x (SYNC+6 TPDO+6 RPDO) + IMU": fig}
+    finally:
+        for d in (fw, dev):
+            for b in d.values():
+                b.shutdown()
+
+
+def run(quick: bool = False) -> dict:
+    out = _codec_cases(200 if quick else 5000)
+    out.update(_cycle_case(50 if quick else 1000))
+    return out

@@ -1,0 +1,106 @@
+"""Benchmark group "log": what full logging costs per whole-robot cycle, and how big logs get.
+
+A realistic cycle (`tools.logtools.synthetic`: 53 frames + 4 x estimate/control, IMU, executive,
+plant truth, HAL counters every 100 cycles) is generated up front; then each case is timed per
+cycle. "sink only" calls a sink that drops everything (the calling loop's own cost); "recorder"
+writes a real MCAP file with zstd chunks and the 1 s flush cadence. Their difference is the
+recorder's cost per simulated cycle. Sizes are measured on a recorded file, scaled to one minute
+of sim time at the 3 ms profile.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from tools.benchmarks.timing import measure, summarize_ns
+from tools.logtools.synthetic import SyntheticRobot, record_cycles, schemas
+from tools.recorder import Recorder, encode_message
+
+NAME = "log"
+HELP = "MCAP recorder: µs per whole-robot cycle (with/without), encoding, MB per sim minute"
+PERIOD_NS = 3_000_000
+POOL = 400  # distinct cycles generated; reused with shifted times
+
+
+class _NullSink:
+    def declare(self, *a: Any) -> None: ...
+    def frame(self, *a: Any) -> None: ...
+    def publish(self, *a: Any) -> None: ...
+
+
+def _pool(n: int) -> list[tuple[list, list]]:
+    return list(SyntheticRobot(seed=0).cycles(n))
+
+
+def _cycle_runner(sink: Any, pool: list[tuple[list, list]]) -> Any:
+    state = {"k": 0}
+    span = len(pool) * PERIOD_NS
+
+    def one_cycle() -> None:
+        k = state["k"]
+        state["k"] = k + 1
+        shift = (k // len(pool)) * span
+        frames, msgs = pool[k % len(pool)]
+        for bus, t, cid, data, d in frames:
+            sink.frame(bus, t + shift, cid, data, d)
+        for topic, t, msg in msgs:
+            sink.publish(topic, t + shift, msg)
+
+    return one_cycle
+
+
+def run(quick: bool = False) -> dict[str, dict[str, float]]:
+    repeat = 300 if quick else 3000
+    pool = _pool(POOL)
+    frames_per_cycle = len(pool[1][0])
+    msgs_per_cycle = sum(len(f) + len(m) for f, m in pool) / len(pool)
+    out: dict[str, dict[str, float]] = {}
+
+    sink = _NullSink()
+    out["cycle, sink only (no recorder)"] = measure(_cycle_runner(sink, pool), repeat=repeat)
+
+    with tempfile.TemporaryDirectory() as d:
+        with Recorder(Path(d) / "bench.mcap", metadata={"scenario": "bench"}) as rec:
+            for topic, (schema, nondet) in schemas().items():
+                rec.declare(topic, schema, nondet)
+            res = measure(_cycle_runner(rec, pool), repeat=repeat, warmup=100)
+        base = out["cycle, sink only (no recorder)"]["median_us"]
+        res["recorder_only_us"] = res["median_us"] - base
+        res["messages_per_cycle"] = msgs_per_cycle
+        res["frames_per_cycle"] = frames_per_cycle
+        out["cycle, recorder (53 frames + telemetry)"] = res
+
+        # where the time goes: JSON encoding of one cycle's non-frame messages
+        msgs = pool[1][1]
+        out["encode one cycle's telemetry (JSON)"] = measure(
+            lambda: [encode_message(m) for _, _, m in msgs], repeat=repeat
+        )
+        # the mcap library's own add_message path, for comparison with the fast append
+        with Recorder(Path(d) / "slow.mcap", metadata={}) as slow:
+            slow._writer.fast = False
+            for topic, (schema, nondet) in schemas().items():
+                slow.declare(topic, schema, nondet)
+            out["cycle, recorder via Writer.add_message"] = measure(
+                _cycle_runner(slow, pool), repeat=repeat, warmup=100
+            )
+
+        # size: record a stretch of sim time, scale to a minute
+        cycles = 500 if quick else 2000
+        path = Path(d) / "size.mcap"
+        t0 = time.perf_counter_ns()
+        with Recorder(path, metadata={"scenario": "size"}) as rec:
+            record_cycles(rec, SyntheticRobot(seed=1), cycles)
+        wall = time.perf_counter_ns() - t0
+        sim_s = cycles * PERIOD_NS * 1e-9
+        size = path.stat().st_size
+        fig = summarize_ns([wall / cycles])
+        fig.update({
+            "sim_s": sim_s,
+            "mb_per_sim_minute": size / 1e6 * 60.0 / sim_s,
+            "bytes_per_cycle": size / cycles,
+        })
+        out["file size at the 3 ms profile"] = fig
+    return out

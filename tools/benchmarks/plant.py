@@ -1,0 +1,71 @@
+"""Plant benchmarks: cost of one substep (whole robot, rig) and the plant's real-time factor.
+
+Cases (all with the packaged plant/robot.toml, 250 us substeps, drives braked):
+- `robot_substep_flat`: one whole-robot substep, rolling at 0.5 m/s on flat ground.
+- `robot_substep_bump`: one whole-robot substep with the left wheels on bump 1 (pymunk path).
+- `rig_substep`: one single-leg rig substep (no contact).
+- `rtf_flat`, `rtf_speed_bumps`: the plant alone advanced in 3 ms cycles at 0.5 m/s; figures per
+  cycle, `rtf` = simulated time / wall time (speed-bumps covers both bumps: 25 s, quick 8 s).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from plant.params import load_robot
+from plant.robot import make_rig, make_robot
+from plant.terrain import load_terrain
+from tools.benchmarks.timing import measure, summarize_ns
+
+NAME = "plant"
+HELP = "plant substep cost (robot, rig) and real-time factor on flat ground and the speed bumps"
+CYCLE_NS = 3_000_000
+
+
+def _rolling(terrain: str):
+    robot = make_robot(load_robot(), load_terrain(terrain), seed=0)
+    robot.set_drive_speed(0.5)
+    return robot
+
+
+def _substep(plant) -> dict[str, float]:
+    dt = plant.substep_ns
+    return measure(lambda: plant.advance_to(plant.t_ns + dt), repeat=2000, warmup=100)
+
+
+def _rtf(terrain: str, seconds: float) -> dict[str, float]:
+    robot = _rolling(terrain)
+    n = round(seconds * 1e9 / CYCLE_NS)
+    samples = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        t0 = time.perf_counter_ns()
+        robot.advance_to((i + 1) * CYCLE_NS)
+        samples[i] = time.perf_counter_ns() - t0
+    fig = summarize_ns(samples)
+    fig["rtf"] = n * CYCLE_NS / float(samples.sum())
+    fig["distance_m"] = robot.ground_truth().distance_m
+    return fig
+
+
+def _on_bump():
+    """A robot rolled forward until its left-front wheel is on bump 1's rising flank (x ~ 2.6 m)."""
+    robot = _rolling("speed-bumps")
+    t = 0
+    while robot.ground_truth().wheel_x_m[0] < 2.6:
+        t += CYCLE_NS
+        robot.advance_to(t)
+    return robot
+
+
+def run(quick: bool) -> dict[str, dict]:
+    out: dict[str, dict] = {}
+    robot = _rolling("flat")
+    robot.advance_to(300 * CYCLE_NS)  # up to speed
+    out["robot_substep_flat"] = _substep(robot)
+    out["robot_substep_bump"] = _substep(_on_bump())
+    out["rig_substep"] = _substep(make_rig(load_robot(), seed=0))
+    out["rtf_flat"] = _rtf("flat", 2.0 if quick else 10.0)
+    out["rtf_speed_bumps"] = _rtf("speed-bumps", 8.0 if quick else 25.0)
+    return out
