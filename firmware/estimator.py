@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware.dynamics import coriolis_matrix, gravity_wrench, mass_matrix
-from firmware.rotation import rotation_matrix
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.kinematics import FkStatus, forward_kinematics, jacobian
+from firmware.rotation import rotation_matrix
 from hal.config import Table
 
 
@@ -70,6 +70,7 @@ class LegEstimator:
         self._plate = plate
         self._p = p
         self._twist_prev: np.ndarray | None = None
+        self._w_struts_prev = np.zeros(6)
         self._w_g = gravity_wrench(plate)
         self._guess = geom.neutral_pose().copy()
         self._wrench_f: np.ndarray | None = None
@@ -111,12 +112,19 @@ class LegEstimator:
         twist = np.linalg.solve(J.T, velocities)
         est.pose = pose
         est.twist = twist
-        w_ext = -(J @ forces) - self._w_g
+        w_struts = J @ forces
         if self._twist_prev is not None:
+            # the finite-difference acceleration is the mean over the last period: balance it
+            # against the struts' mean wrench over the same period, not the latest sample
             accel = (twist - self._twist_prev) / dt_s
-            w_ext += mass_matrix(self._plate, R) @ accel
+            w_ext = mass_matrix(self._plate, R) @ accel
             w_ext += coriolis_matrix(self._plate, R, twist[3:]) @ twist
+            w_ext -= 0.5 * (w_struts + self._w_struts_prev)
+            w_ext -= self._w_g
+        else:
+            w_ext = -w_struts - self._w_g
         self._twist_prev = twist
+        self._w_struts_prev = w_struts
         if self._wrench_f is None:
             self._wrench_f = w_ext
         else:

@@ -10,13 +10,17 @@ Per cycle, in this order (all in the leg base frame A, SI):
 4. inner loop: the MPC (Eq. 13) on the prediction model of Eqs. (11)-(12), re-linearised at the
    estimated state with the measured external wrench as a known disturbance; or the PI baseline.
 
-Actuation delay: a command computed at t_k reaches the drives `delay_s` later (sensor window,
-compute, bus), and the drives' current loop follows it with a first-order lag
-(`control.actuator_lag_s`). The MPC's initial state is the estimate predicted over delay + lag
-with the previous command (one explicit Euler step of Eq. 11; a first-order lag acts like a dead
-time of its time constant at the loop's frequencies), the usual dead-time compensation, and the
-reference preview is sampled at the instants the predicted outputs y_1..y_Np refer to
-(t_k + delay + i·T). Without this the loop is unstable at the 3 ms hardware period (measured).
+Actuation path (what the inner loop predicts over): the sensors are sampled at SYNC (t_k); the
+command computed from them reaches the drives `delay_s` later (sensor window + compute, from the
+timing profile, plus `control.command_transport_s` for the frames on the bus) and is held there
+for a period; each drive's current loop follows its command with a first-order lag
+(`control.actuator_lag_s`). With `control.lag_model` (default) the prediction model carries the
+six actual strut forces as states (firmware/model.py `with_actuator_lag`; the load cells give
+their value at t_k), and the MPC's initial state is the estimate propagated over the dead time
+with the previous command, exactly (zero-order hold, `propagate`). The MPC's outputs y_1..y_Np
+then refer to t_k + delay + i·T, and the reference preview is sampled at those instants. Without
+`lag_model` the lag is treated as extra dead time (the crude approximation this replaced; kept
+for comparison, docs/controllers.md).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from firmware.impedance import (
     ConstantImpedance,
     ConstantImpedanceParams,
 )
-from firmware.model import continuous_model, discretize
+from firmware.model import continuous_model, discretize, propagate, with_actuator_lag
 from firmware.mpc import Mpc, MpcParams
 from firmware.pi import PiController, PiParams
 from firmware.references import Reference
@@ -46,13 +50,32 @@ OUTER_LOOPS = ("adaptive", "constant", "off")
 
 @dataclass(frozen=True)
 class ControlParams:
-    """`[control]`: what the inner loop knows about the actuation path."""
+    """`[control]`: what the inner loop knows about the actuation path.
 
-    actuator_lag_s: float  # nominal current-loop time constant of the drives
+    actuator_lag_s: the drives' current-loop time constant, s. lag_model: carry the strut forces
+    as states (else the lag counts as dead time). pretension_n: the rods' constant tension the
+    load cells see on top of the motor force (paper Table 1), N. command_transport_s: mean time
+    of the command frames on the bus after the compute phase, s. use_external_wrench: feed the
+    estimated external wrench into the prediction (the rig has none; the robot's wheels do).
+    """
+
+    actuator_lag_s: float = 0.0015
+    lag_model: bool = True
+    pretension_n: float = 10.0
+    command_transport_s: float = 0.0
+    use_external_wrench: bool = True
 
     @classmethod
     def from_table(cls, t: Table) -> ControlParams:
-        p = cls(actuator_lag_s=t.float("actuator_lag_s", "s", nonneg=True, max=0.05))
+        p = cls(
+            actuator_lag_s=t.float("actuator_lag_s", "s", nonneg=True, max=0.05),
+            lag_model=t.bool("lag_model"),
+            pretension_n=t.float("pretension_n", "N", nonneg=True, max=200.0),
+            command_transport_s=t.float("command_transport_s", "s", nonneg=True, max=0.01),
+            use_external_wrench=t.bool("use_external_wrench"),
+        )
+        if p.lag_model and p.actuator_lag_s == 0.0:
+            raise t.error("lag_model", "needs actuator_lag_s > 0 (or set lag_model = false)")
         t.done()
         return p
 
@@ -95,10 +118,15 @@ class LegController:
         self._reference = reference
         self._dt = period_s
         self._dt_ns = round(period_s * 1e9)
-        self._delay = delay_s + params.control.actuator_lag_s
-        self._preview_shift_ns = round(delay_s * 1e9) + self._dt_ns
+        cp = params.control
+        self._cp = cp
+        dead = delay_s + cp.command_transport_s
+        # the lag as extra dead time only when the model does not carry it
+        self._delay = dead if cp.lag_model else dead + cp.actuator_lag_s
+        self._preview_shift_ns = round(self._delay * 1e9) + self._dt_ns
         self._np = params.mpc.np
-        self.mpc = Mpc(params.mpc)
+        self._nx = 18 if cp.lag_model else 12
+        self.mpc = Mpc(params.mpc, nx=self._nx)
         self.gs = GsModule(params.gs)
         self.pi = PiController(params.pi, geom, plate)
         self.impedance = (
@@ -109,7 +137,7 @@ class LegController:
             else None
         )
         self._u_prev = np.zeros(6)
-        self._x0 = np.zeros(12)
+        self._x0 = np.zeros(self._nx)
         self.f_target = 0.0
         self.z_offset = 0.0
         self.last_result = None
@@ -125,11 +153,18 @@ class LegController:
         if self.impedance is not None:
             self.impedance.reset()
 
-    def step(self, est: LegEstimate, t_ns: int) -> np.ndarray:
-        """Six strut force commands (N) for the cycle starting at `t_ns`."""
+    def step(self, est: LegEstimate, t_ns: int, t_sample_ns: int | None = None) -> np.ndarray:
+        """Six strut force commands (N), computed at `t_ns` from sensors sampled at `t_sample_ns`.
+
+        t_sample_ns: the cycle's SYNC instant t_k (the estimate's time, which the dead time
+        `delay_s` counts from). None: the start of the period containing t_ns, which is t_k when
+        the ticks sit on multiples of the period (the lockstep harness); the executive's
+        `tick_start_ns(tick)` is the general answer.
+        """
+        t_k = t_ns - t_ns % self._dt_ns if t_sample_ns is None else int(t_sample_ns)
         if self.impedance is not None:
             self.z_offset = self.impedance.step(est.support_force, self.f_target, self._dt)
-        ref_now = self._reference.sample(t_ns).copy()
+        ref_now = self._reference.sample(t_k).copy()
         ref_now[2] += self.z_offset
         self.last_ref = ref_now
         if self.kind == "pi":
@@ -137,16 +172,21 @@ class LegController:
             self._u_prev = u
             return u
         correction = self.gs.step(ref_now - est.pose, self._dt)
-        preview = self._reference.preview(t_ns + self._preview_shift_ns, self._dt_ns, self._np)
+        preview = self._reference.preview(t_k + self._preview_shift_ns, self._dt_ns, self._np)
         preview[:, 2] += self.z_offset
         preview += correction
+        cp = self._cp
         model_c = continuous_model(
-            self._geom, self._plate, est.pose, est.twist, wrench_ext=est.wrench_ext
+            self._geom, self._plate, est.pose, est.twist,
+            wrench_ext=est.wrench_ext if cp.use_external_wrench else None,
         )
         x0 = self._x0
         x0[:6] = est.pose
-        x0[6:] = est.twist
-        x0 += self._delay * (model_c.A @ x0 + model_c.B @ self._u_prev + model_c.c)
+        x0[6:12] = est.twist
+        if cp.lag_model:
+            model_c = with_actuator_lag(model_c, cp.actuator_lag_s, cp.pretension_n)
+            x0[12:] = est.strut_forces
+        x0 = propagate(model_c, x0, self._u_prev, self._delay)
         model_d = discretize(model_c, self._dt)
         res = self.mpc.solve(model_d, x0, preview, self._u_prev)
         self.last_result = res

@@ -13,6 +13,11 @@ external wrench) in the affine term c, so input limits (+-700 N) apply to u dire
 At the linearisation point A x + B f + c equals the nonlinear Eq. (10) exactly (U_p and C_p are
 evaluated there); the model's error over a horizon comes only from J_p, R, T and omega drifting.
 
+`with_actuator_lag` appends the drives' current loops (deviation, documented there): the state
+becomes [p, euler, v, omega, f] (18) with f the six actual strut forces and u the force commands.
+`propagate` advances one state over a short interval with the input held (exact zero-order hold,
+the action of the matrix exponential on one vector: the dead-time prediction of the controller).
+
 `discretize` is the exact zero-order hold of (A, B, c) at a period dt: the exponential of the
 augmented matrix [[A, B, c], [0, 0, 0]] dt. `expm` is scaling-and-squaring with Pade
 approximants (Higham 2005, "The scaling and squaring method for the matrix exponential
@@ -33,6 +38,7 @@ from firmware.kinematics import jacobian
 from firmware.rotation import euler_rate_matrix_inv, rotation_matrix, skew
 
 N_STATE = 12
+N_STATE_LAG = 18
 N_INPUT = 6
 N_OUTPUT = 6
 
@@ -98,6 +104,63 @@ def continuous_model(
     c[6:9] = inv_m * w[:3]
     c[9:12] = I_A_inv @ w[3:]
     return LtvModel(A, B, c)
+
+
+def with_actuator_lag(model: LtvModel, tau_s: float, offset_n: float = 0.0) -> LtvModel:
+    """Eq. (11) with the drives' first-order current loop in front of it (18 states).
+
+    x = [p, euler, v, omega, f], u = the force commands (N):
+
+        x_dot = [[A, B], [0, -I/tau]] x + [[0], [I/tau]] u + [c; -offset/tau]
+
+    so f follows the command with time constant `tau_s` (s) and settles at u - offset_n (N; e.g.
+    the rods' pretension, paper Table 1, which the load cells see and the command does not).
+    Deviation from Eq. (11), whose input is the force itself: at the 3 ms hardware period the
+    drives' lag is half a period and a model that lets forces jump makes the loop ring (measured,
+    docs/controllers.md). tau_s = 0 is refused (use Eq. 11 itself).
+    """
+    if not (tau_s > 0.0 and math.isfinite(tau_s)):
+        raise ValueError(f"tau_s must be a positive finite time constant in s (got {tau_s})")
+    n, m = model.B.shape
+    A = np.zeros((n + m, n + m))
+    A[:n, :n] = model.A
+    A[:n, n:] = model.B
+    k = 1.0 / tau_s
+    A[n:, n:] = -k * np.eye(m)
+    B = np.zeros((n + m, m))
+    B[n:] = k * np.eye(m)
+    c = np.zeros(n + m)
+    c[:n] = model.c
+    c[n:] = -k * offset_n
+    return LtvModel(A, B, c)
+
+
+def propagate(model: LtvModel, x: np.ndarray, u: np.ndarray, dt_s: float) -> np.ndarray:
+    """The state dt_s seconds after x with u held: exact zero-order hold of (A, B, c).
+
+    e^{M dt} [x; u; 1] with M = [[A, B, c], [0, 0, 0]], evaluated as a Taylor series on the vector
+    (a matrix-vector product per term, no matrix exponential): for the sub-period dead times it is
+    used for, |M dt| is about 1-2 and the series is summed until a term no longer changes the sum.
+    dt_s = 0 returns x.
+    """
+    if not (dt_s >= 0.0 and math.isfinite(dt_s)):
+        raise ValueError(f"dt_s must be a non-negative finite time in s (got {dt_s})")
+    n = model.A.shape[0]
+    x = np.asarray(x, dtype=float)
+    if dt_s == 0.0:
+        return x.copy()
+    # v = [x; u; 1]: u and 1 stay constant, so only the x part evolves; M v = A x + B u + c
+    drive = model.B @ np.asarray(u, dtype=float) + model.c
+    A = model.A
+    term = dt_s * (A @ x + drive)  # first term of the series for the state part
+    out = x + term
+    # higher terms: M^k v has x-part A^{k-1} (A x + B u + c) (the u, 1 rows of M are zero)
+    for k in range(2, 40):
+        term = (dt_s / k) * (A @ term)
+        out += term
+        if float(np.abs(term).max()) <= 1e-17 * (1.0 + float(np.abs(out).max())):
+            break
+    return out[:n]
 
 
 def discretize(model: LtvModel, dt_s: float) -> DiscreteModel:

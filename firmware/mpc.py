@@ -1,8 +1,11 @@
 """The inner loop: model predictive control of the plate pose with strut forces (paper Eq. 13).
 
 Condensed Δu formulation over the discrete LTV model that the caller re-linearises every cycle
-(any object with `Ad` (12,12), `Bd` (12,6), `cd` (12,): x+ = Ad x + Bd u + cd, y = x[:6], Eqs.
-11-12). Inputs u are the six strut forces in N; outputs y the pose (m, rad) in frame A.
+(any object with `Ad` (nx,nx), `Bd` (nx,6), `cd` (nx,): x+ = Ad x + Bd u + cd, y = x[:6], Eqs.
+11-12). Inputs u are the six strut force commands in N; outputs y the pose (m, rad) in frame A.
+The state size nx is fixed at construction: 12 for Eq. (11)'s [p, ε, v, ω], 18 when the caller
+appends the drives' six actual forces (firmware/model.py `with_actuator_lag`); the MPC only needs
+the outputs to come first.
 
 Decision z = [Δu_0 … Δu_{Nc-1}, σ]; inputs are held after the control horizon
 (u_i = u_{Nc-1} for i ≥ Nc). With u_i = u_prev + Σ_{j≤i} Δu_j the predicted outputs are
@@ -259,8 +262,11 @@ class _DenseQp:
 class Mpc:
     """Eq. (13) as a dense QP; piqp set up once at construction, updated each cycle."""
 
-    def __init__(self, p: MpcParams) -> None:
+    def __init__(self, p: MpcParams, nx: int = NX) -> None:
+        if nx < NY:
+            raise ValueError(f"the state must contain the {NY} outputs first (got nx={nx})")
         self.p = p
+        self.nx = nx
         n_p, n_c = p.np, p.nc
         self._nzu = nzu = NU * n_c
         self._nyr = nyr = NY * n_p
@@ -287,12 +293,12 @@ class Mpc:
         # free state and step responses in one product per step (drift and input as constants):
         # Z_i = [[x_i, S_i], [1, 0], [0, I]],  Z_{i+1} = [[Ad, Bd u_prev + cd, Bd], [0, 1, 0],
         # [0, 0, I]] Z_i, so x_i is the free response and S_i = Σ_{k<i} Ad^k Bd (S_0 = 0)
-        na = NX + 1 + NU
+        na = nx + 1 + NU
         self._Z = np.zeros((n_p + 1, na, 1 + NU))
-        self._Z[:, NX, 0] = 1.0
-        self._Z[:, NX + 1 :, 1:] = np.eye(NU)
+        self._Z[:, nx, 0] = 1.0
+        self._Z[:, nx + 1 :, 1:] = np.eye(NU)
         self._A_aug = np.zeros((na, na))
-        self._A_aug[NX:, NX:] = np.eye(1 + NU)
+        self._A_aug[nx:, nx:] = np.eye(1 + NU)
         # Θ block (i, m) = C S_{i-m} (S_0 = 0 for i ≤ m) and y_free,i = C x_i, gathered from Z
         r, c = np.meshgrid(np.arange(nyr), np.arange(nzu), indexing="ij")
         blk = np.maximum(r // NY + 1 - c // NU, 0)
@@ -346,13 +352,13 @@ class Mpc:
         if dt is not None and dt != self._r_dt:
             self._r_dt = dt
             self._r2 = self._r2_ref * (dt / p.r_period_s) ** 4
-        Z, A = self._Z, self._A_aug
+        Z, A, nx = self._Z, self._A_aug, self.nx
         Bd = model.Bd
-        A[:NX, :NX] = model.Ad
-        np.matmul(Bd, u_prev, out=A[:NX, NX])
-        A[:NX, NX] += model.cd
-        A[:NX, NX + 1 :] = Bd
-        Z[0, :NX, 0] = x0
+        A[:nx, :nx] = model.Ad
+        np.matmul(Bd, u_prev, out=A[:nx, nx])
+        A[:nx, nx] += model.cd
+        A[:nx, nx + 1 :] = Bd
+        Z[0, :nx, 0] = x0
         for i in range(n_p):
             np.matmul(A, Z[i], out=Z[i + 1])
         yfree, theta = self._yfree, self._theta
@@ -443,7 +449,7 @@ class Mpc:
     def solve(
         self, model: DiscreteModelLike, x0: np.ndarray, y_ref: np.ndarray, u_prev: np.ndarray
     ) -> MpcResult:
-        """One cycle: x0 (12,) state, y_ref (np,6) references for y_1..y_Np, u_prev (6,) N.
+        """One cycle: x0 (nx,) state, y_ref (np,6) references for y_1..y_Np, u_prev (6,) N.
 
         Returns the first input of the optimal plan, or the documented fallback (module docstring).
         No I/O, no clock (piqp's own timer only feeds `solve_time_s`).

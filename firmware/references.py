@@ -21,6 +21,9 @@ result does not drift with the absolute time.
   Bezier P0 = A, P1 = A + h ẑ, P2 = C + h ẑ, P3 = C with h = arch / 0.75 (a cubic with raised
   inner control points peaks at 3/4 of their height, at s = ½), timed by the quintic
   s(τ) = 10τ³ - 15τ⁴ + 6τ⁵, so velocity and acceleration are zero at A and at C.
+- `PreMove`: a combinator: from `start_pose` to where another reference is at `t1_ns`, along the
+  same quintic over [t0_ns, t1_ns], then that reference (e.g. neutral → A before a swing, so the
+  leg is never asked to jump 0.16 m).
 """
 
 from __future__ import annotations
@@ -241,3 +244,33 @@ class BezierSwing(_Base):
         d[0] = x
         d[2] = z
         return d
+
+
+class PreMove:
+    """`start_pose` until t0, a quintic rest-to-rest move to `inner.sample(t1_ns)` over
+    [t0_ns, t1_ns], then `inner` itself (which should be at rest at t1 for a smooth joint)."""
+
+    def __init__(
+        self, inner: Reference, t0_ns: int, t1_ns: int,
+        start_pose: Sequence[float] = NEUTRAL_POSE,
+    ) -> None:
+        if not int(t1_ns) > int(t0_ns):
+            raise ValueError(f"t1_ns must be after t0_ns (got {t0_ns} .. {t1_ns})")
+        self.inner = inner
+        self.t0_ns = int(t0_ns)
+        self.t1_ns = int(t1_ns)
+        self.start = _base(start_pose)
+        self._delta = np.asarray(inner.sample(self.t1_ns), dtype=float) - self.start
+        self._span_s = (self.t1_ns - self.t0_ns) * 1e-9
+
+    def sample(self, t_ns: int) -> np.ndarray:
+        t = int(t_ns)
+        if t >= self.t1_ns:
+            return self.inner.sample(t)
+        return self.start + _quintic((t - self.t0_ns) * 1e-9 / self._span_s) * self._delta
+
+    def preview(self, t_ns: int, dt_ns: int, n: int) -> np.ndarray:
+        out = np.empty((n, 6))
+        for k in range(n):
+            out[k] = self.sample(int(t_ns) + k * int(dt_ns))
+        return out

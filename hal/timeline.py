@@ -18,7 +18,7 @@ the same stamps, which keeps runs deterministic and cheap.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import can
 
@@ -61,6 +61,10 @@ class BusTimeline:
         self._dur = tuple(self.bits_ns(frame_bits(n)) for n in range(9))
         self._ifs = self.bits_ns(INTERFRAME_BITS)
         self._bits = tuple(frame_bits(n) for n in range(9))
+        # an optional observer of every frame put on this bus: tap(msg, t_ns). The lockstep
+        # harness records from here instead of a third bus endpoint, which would cost one more
+        # deep copy of every frame in python-can's virtual bus.
+        self.tap: Callable[[can.Message, int], None] | None = None
 
     def bits_ns(self, bits: int) -> int:
         """Time of `bits` bits on this bus, ns, rounded up."""
@@ -91,6 +95,8 @@ class BusTimeline:
             stamps[i] = end
             t = end + self._ifs
             bus.send(msg)
+            if self.tap is not None:
+                self.tap(msg, end)
             self.frames += 1
             self.bits += bits
         self.busy_until_ns = t

@@ -87,7 +87,9 @@ class ActuatorBank:
             self._update_deadline()
         # The timeout test runs only once the oldest driven strut's command can have expired.
         if t_ns > self._deadline_ns:
-            stale = (self.mode == MODE_FORCE) & (t_ns - self.last_cmd_ns > self.p.command_timeout_ns)
+            stale = (self.mode == MODE_FORCE) & (
+                t_ns - self.last_cmd_ns > self.p.command_timeout_ns
+            )
             self.hold_m[stale] = lengths_m[stale]
             self.mode[stale] = MODE_BRAKE
             self._target[stale] = 0.0
@@ -121,7 +123,7 @@ class ActuatorBank:
         else:
             v2 = rates_mps * rates_mps
             mag = np.abs(fm)
-            # Stribeck: mu_d |F| + F_0, rising to mu_s |F| + F_0 at standstill (Table 1 coefficients)
+            # Stribeck: mu_d |F| + F_0, rising to mu_s |F| + F_0 at standstill (Table 1)
             f_c = mag * (p.dynamic_friction_coeff + self._dmu * np.exp(v2 * self._inv_vs2))
             c = (f_c + p.friction_floor_n) / np.sqrt(v2 + self._eps2)
             if braked.any():

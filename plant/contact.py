@@ -57,16 +57,22 @@ class WheelContacts:
         self.pymunk_queries = 0  # how often pymunk was asked (the fast path is not counted)
 
     def query(self, cx: np.ndarray, cz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Penetration depth (n,) m (>= 0) and ground normal (n, 2) (x, z), pointing out of the
-        ground.
+        """Penetration depth (n,) m (>= 0) and ground normal (n, 2) (x, z), out of the ground.
 
-        `cx`, `cz`: wheel centre world x and z (m). A wheel not in contact reports depth 0, normal
-        (0, 1).
+        `cx`, `cz`: wheel centre world x and z (m). A wheel not in contact reports depth 0 and
+        normal (0, 1).
         """
+        depth, normal = self.query_lists(cx.tolist(), cz.tolist())
+        return np.array(depth), np.array(normal)
+
+    def query_lists(
+        self, cx: Sequence[float], cz: Sequence[float]
+    ) -> tuple[list[float], list[tuple[float, float]]]:
+        """`query` on plain floats: depths and (nx, nz) normals as lists."""
         r = self.radius_m
         out_d: list[float] = []
         out_n: list[tuple[float, float]] = []
-        for i, (x, z) in enumerate(zip(cx.tolist(), cz.tolist(), strict=True)):
+        for i, (x, z) in enumerate(zip(cx, cz, strict=True)):
             d, nrm = 0.0, (0.0, 1.0)
             if z - r <= self._ceiling[i]:
                 xs, lines = self._lines[i]
@@ -80,7 +86,7 @@ class WheelContacts:
                     d, nrm = self._pymunk_query(i, x, z)
             out_d.append(d)
             out_n.append(nrm)
-        return np.array(out_d), np.array(out_n)
+        return out_d, out_n
 
     def query_pymunk(self, i: int, x: float, z: float) -> tuple[float, tuple[float, float]]:
         """Contact of wheel i at centre (x, z) from pymunk alone (deepest contact), for checks."""
@@ -111,39 +117,36 @@ def _segment_lines(pts: list[tuple[float, float]]) -> tuple[list[float], list[tu
     return xs, lines
 
 
-def normal_force(depth: np.ndarray, depth_rate: np.ndarray, p: ContactParams) -> np.ndarray:
-    """Kelvin-Voigt tyre force (N) from penetration (m) and its rate (m/s), zero out of contact,
+def normal_force(depth: float, depth_rate: float, p: ContactParams) -> float:
+    """Kelvin-Voigt tyre force (N) from penetration (m) and its rate (m/s); 0 out of contact and
     never pulling.
     """
-    f = p.tire_stiffness * depth + p.tire_damping * depth_rate
-    return np.maximum(f, 0.0) * (depth > 0.0)
+    if depth <= 0.0:
+        return 0.0
+    return max(p.tire_stiffness * depth + p.tire_damping * depth_rate, 0.0)
 
 
-def friction_coefficient(
-    fn: np.ndarray, slip_t: np.ndarray, slip_y: np.ndarray, p: ContactParams
-) -> np.ndarray:
-    """Secant damping (N s/m) of the regularised Coulomb friction: F = -c u, |F| -> mu F_n for |u|
-    >> v_eps.
+def friction_coefficient(fn: float, slip_t: float, slip_y: float, p: ContactParams) -> float:
+    """Secant damping (N s/m) of regularised Coulomb friction: F = -c u, |F| -> mu F_n for
+    |u| >> v_eps.
     """
     return (
         p.friction_coeff
         * fn
-        / np.sqrt(slip_t * slip_t + slip_y * slip_y + p.slip_reg_velocity_mps**2)
+        / math.sqrt(slip_t * slip_t + slip_y * slip_y + p.slip_reg_velocity_mps**2)
     )
 
 
-def rolling_coefficient(fn: np.ndarray, roll_speed: np.ndarray, p: ContactParams) -> np.ndarray:
+def rolling_coefficient(fn: float, roll_speed: float, p: ContactParams) -> float:
     """Secant damping (N s/m) of rolling resistance: F = -c (r omega), |F| -> C_rr F_n rolling."""
     return (
         p.rolling_resistance_coeff
         * fn
-        / np.sqrt(roll_speed * roll_speed + p.slip_reg_velocity_mps**2)
+        / math.sqrt(roll_speed * roll_speed + p.slip_reg_velocity_mps**2)
     )
 
 
-def drive_torque(omega_ref: float, omega: np.ndarray, w: WheelParams) -> np.ndarray:
-    """Speed-loop torque at the wheel shaft (N m), limited by the motor torque times the reduction
-    ratio.
-    """
+def drive_torque(omega_ref: float, omega: float, w: WheelParams) -> float:
+    """Speed-loop torque at the wheel shaft (N m), limited to motor torque x reduction ratio."""
     lim = w.wheel_torque_limit_nm
-    return np.minimum(np.maximum(w.speed_gain_nm_s_per_rad * (omega_ref - omega), -lim), lim)
+    return min(max(w.speed_gain_nm_s_per_rad * (omega_ref - omega), -lim), lim)

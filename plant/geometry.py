@@ -76,7 +76,7 @@ def skew(w: np.ndarray) -> np.ndarray:
 def rotvec_matrix(phi: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation matrices of rotation vectors `phi` (n, 3) rad -> (n, 3, 3).
 
-    `exp([phi]x) = I + a K + b K^2` with `a = sin t / t`, `b = (1 - cos t) / t^2`, t = |phi|. A substep
+    `exp([phi]x) = I + a K + b K^2`, `a = sin t / t`, `b = (1 - cos t) / t^2`, t = |phi|. A substep
     turns a body by far less than 0.01 rad, where `a = 1 - t^2/6`, `b = 1/2 - t^2/24` are exact to
     1e-10 relative (the result stays orthonormal to ~1e-12 per step, which the periodic
     re-orthonormalisation removes); larger angles take the closed form. Used to advance an

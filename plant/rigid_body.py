@@ -112,8 +112,6 @@ class Mechanism:
             self._GT[:, 6, 6] = -self.r_w  # constant parts of the slip and rolling rows
             self._GT[:, 4, 8] = -self.r_w
             self._GT[:, 6, 8] = self.r_w
-            self._dirs = np.zeros((n, 3, 3))  # rows: ground normal, tangent, world Y
-            self._dirs[:, 2, 1] = 1.0
         self.kinematics()
 
     # views used by the plant wrappers and ground truth
@@ -208,7 +206,7 @@ class Mechanism:
         self.f_strut = f = row_force[:, :6]
         if self.contacts is not None:
             self.ft = row_force[:, 6]
-            self.support = self.fn * self._dirs[:, 0, 2] + self.ft * self._dirs[:, 1, 2]
+            self.support = self.fn * self._nz + self.ft * self._tz
 
         P, R = self.P, self.R
         if self.fixed_base:
@@ -216,17 +214,7 @@ class Mechanism:
             P[:n] += dt * nu_new[:, 0:3]
             R[:n] = rotvec_matrix(nu_new[:, 3:6] * dt) @ R[:n]
         else:
-            # The struts' wrench on the body: minus their wrench on each plate, moved to the body
-            # CoM.
-            wrench = (gt[:, :6, :6] @ f[..., None])[..., 0]  # (n, 6) on each plate, about its B
-            force = -wrench[:, 0:3].sum(axis=0)
-            torque = -(cross(P[:n] - P[n], wrench[:, 0:3]) + wrench[:, 3:6]).sum(axis=0)
-            rb_mat = R[n]
-            self.ab = force / self.m_b + self.g_vec
-            wb_body = self.wb @ rb_mat
-            tq_body = torque @ rb_mat - cross(wb_body, self.i_b * wb_body)
-            self.vb = self.vb + dt * self.ab
-            self.wb = self.wb + dt * (rb_mat @ (tq_body / self.i_b))
+            self._body_step(dt, (gt[:, :6, :6] @ f[..., None])[..., 0])
             self.nu = nu_new
             P[:n] += dt * nu_new[:, 0:3]
             P[n] += dt * self.vb
@@ -237,40 +225,104 @@ class Mechanism:
             self.R[:] = orthonormalize(self.R)
         self.kinematics()
 
-    def _contact_rows(self, q: np.ndarray) -> None:
-        """Tyre normal force (explicit) into q; slip and rolling dampers into rows 6..8."""
-        cp = self.p.contact
-        r = self.r_w
+    def _body_step(self, dt: float, wrench: np.ndarray) -> None:
+        """Newton-Euler for the body (paper Eqs. 2-3, Euler's equation in the body frame).
+
+        `wrench` (n, 6): the struts' force and moment on each plate about its B; the body gets the
+        opposite, moved to its CoM. Plain floats: for a handful of 3-vectors they beat numpy calls.
+        """
         n = self.n_legs
-        pp = self.P[:n]
-        axle = pp - self.axle_off * self.R[:n, :, 2]
-        depth, n2 = self.contacts.query(axle[:, 0], axle[:, 2])
-        d = self._dirs
-        d[:, 0, 0] = n2[:, 0]
-        d[:, 0, 2] = n2[:, 1]
-        d[:, 1, 0] = n2[:, 1]
-        d[:, 1, 2] = -n2[:, 0]
-        point = axle - (r - depth)[:, None] * d[:, 0]  # on the ground surface
-        rc = point - pp
-        rcx = cross(rc[:, None, :], d)  # rc x (normal, tangent, Y)
-        nu = self.nu
-        vdir = (d @ nu[:, 0:3, None])[..., 0] + (rcx @ nu[:, 3:6, None])[..., 0]
-        fn = ct.normal_force(depth, -vdir[:, 0], cp)
-        spin = nu[:, 6] - nu[:, 4]  # wheel rate relative to the plate (what the motor sees)
-        c_slip = ct.friction_coefficient(fn, vdir[:, 1] - r * spin, vdir[:, 2], cp)
-        ramp = self.p.wheel.speed_ramp_mps2 / r * self._dt
+        px0, py0, pz0 = self.P[n].tolist()
+        fx = fy = fz = tx = ty = tz = 0.0
+        for (wx, wy, wz, mx, my, mz), (px, py, pz) in zip(
+            wrench.tolist(), self.P[:n].tolist(), strict=True
+        ):
+            dx, dy, dz = px - px0, py - py0, pz - pz0
+            fx -= wx
+            fy -= wy
+            fz -= wz
+            tx -= dy * wz - dz * wy + mx
+            ty -= dz * wx - dx * wz + my
+            tz -= dx * wy - dy * wx + mz
+        m = self.m_b
+        gx, gy, gz = self.g_vec.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.R[n].tolist()
+        wx, wy, wz = self.wb.tolist()
+        # body-frame rate and torque: R^T w, R^T tau
+        bx = r00 * wx + r10 * wy + r20 * wz
+        by = r01 * wx + r11 * wy + r21 * wz
+        bz = r02 * wx + r12 * wy + r22 * wz
+        qx = r00 * tx + r10 * ty + r20 * tz
+        qy = r01 * tx + r11 * ty + r21 * tz
+        qz = r02 * tx + r12 * ty + r22 * tz
+        ix, iy, iz = self.i_b.tolist()
+        # Euler: I dw/dt = tau - w x (I w)
+        ax = (qx - (iz - iy) * by * bz) / ix
+        ay = (qy - (ix - iz) * bz * bx) / iy
+        az = (qz - (iy - ix) * bx * by) / iz
+        self.ab = np.array([fx / m + gx, fy / m + gy, fz / m + gz])
+        self.vb = self.vb + dt * self.ab
+        self.wb = np.array(
+            [
+                wx + dt * (r00 * ax + r01 * ay + r02 * az),
+                wy + dt * (r10 * ax + r11 * ay + r12 * az),
+                wz + dt * (r20 * ax + r21 * ay + r22 * az),
+            ]
+        )
+
+    def _contact_rows(self, q: np.ndarray) -> None:
+        """Tyre normal force (explicit) into q; slip and rolling dampers into rows 6..8.
+
+        Per wheel, in plain floats (four wheels: cheaper than a dozen numpy calls). Directions in
+        the rolling plane: ground normal n = (nx, 0, nz), tangent t = (nz, 0, -nx), lateral Y.
+        """
+        cp, wh = self.p.contact, self.p.wheel
+        r, n = self.r_w, self.n_legs
+        pp = self.P[:n].tolist()
+        zaxis = self.R[:n, :, 2].tolist()
+        off = self.axle_off
+        axle = [
+            [p[0] - off * z[0], p[1] - off * z[1], p[2] - off * z[2]]
+            for p, z in zip(pp, zaxis, strict=True)
+        ]
+        depth, normal = self.contacts.query_lists([a[0] for a in axle], [a[2] for a in axle])
+        ramp = wh.speed_ramp_mps2 / r * self._dt
         self.omega_ref += min(max(self.omega_target - self.omega_ref, -ramp), ramp)
-        tau = ct.drive_torque(self.omega_ref, spin, self.p.wheel)
-        q[:, 0:3] += fn[:, None] * d[:, 0]
-        q[:, 3:6] += fn[:, None] * rcx[:, 0]
-        q[:, 4] -= tau  # the motor's reaction on the plate, about the axle (world Y)
-        q[:, 6] += tau
-        gt, c = self._GT, self._c
-        gt[:, 0:3, 6:8] = d[:, 1:3].transpose(0, 2, 1)
-        gt[:, 3:6, 6:8] = rcx[:, 1:3].transpose(0, 2, 1)
-        gt[:, 4, 6] += r
-        c[:, 6] = c_slip
-        c[:, 7] = c_slip
-        c[:, 8] = ct.rolling_coefficient(fn, r * spin, cp)
-        self.fn = fn
-        self.wheel_x = point[:, 0]
+        w_ref = self.omega_ref
+        q_add, g6, g7, coef, fns, xs, nzs, tzs = [], [], [], [], [], [], [], []
+        for i, nu in enumerate(self.nu.tolist()):
+            vx, vy, vz, wx, wy, wz, ww = nu
+            d, (nx, nz) = depth[i], normal[i]
+            ax, ay, az = axle[i]
+            px, py, pz = pp[i]
+            # contact point on the ground surface, lever arm from the plate CoM
+            cx, cy, cz = ax - (r - d) * nx, ay, az - (r - d) * nz
+            rx, ry, rz = cx - px, cy - py, cz - pz
+            rn = (ry * nz, rz * nx - rx * nz, -ry * nx)  # rc x n
+            rt = (-ry * nx, rz * nz + rx * nx, -ry * nz)  # rc x t
+            ry_ = (-rz, 0.0, rx)  # rc x Y
+            v_n = nx * vx + nz * vz + rn[0] * wx + rn[1] * wy + rn[2] * wz
+            v_t = nz * vx - nx * vz + rt[0] * wx + rt[1] * wy + rt[2] * wz
+            v_y = vy + ry_[0] * wx + ry_[2] * wz
+            fn = ct.normal_force(d, -v_n, cp)
+            spin = ww - wy  # wheel rate relative to the plate (what the motor sees)
+            c_slip = ct.friction_coefficient(fn, v_t - r * spin, v_y, cp)
+            c_roll = ct.rolling_coefficient(fn, r * spin, cp)
+            tau = ct.drive_torque(w_ref, spin, wh)
+            # normal force on the plate, motor reaction about the axle (Y), torque on the wheel
+            q_add.append((fn * nx, 0.0, fn * nz, fn * rn[0], fn * rn[1] - tau, fn * rn[2], tau))
+            g6.append((nz, 0.0, -nx, rt[0], rt[1] + r, rt[2]))
+            g7.append((0.0, 1.0, 0.0, ry_[0], 0.0, ry_[2]))
+            coef.append((c_slip, c_slip, c_roll))
+            fns.append(fn)
+            xs.append(cx)
+            nzs.append(nz)
+            tzs.append(-nx)
+        q += np.array(q_add)
+        gt = self._GT
+        gt[:, 0:6, 6] = g6
+        gt[:, 0:6, 7] = g7
+        self._c[:, 6:9] = coef
+        self.fn = np.array(fns)
+        self.wheel_x = np.array(xs)
+        self._nz, self._tz = np.array(nzs), np.array(tzs)

@@ -1,8 +1,10 @@
 """The lockstep harness: plant + python-can virtual buses + firmware, deterministic.
 
 The firmware and the plant meet only through CAN frames on python-can `virtual` buses (one channel
-per bus name and run, so parallel runs never cross-talk). A third bus instance on every channel is
-the recorder's sniffer: it sees every frame either side sends, with its bus timestamp.
+per bus name and run, so parallel runs never cross-talk). Both ends of a bus stamp their frames
+through one shared `hal.timeline.BusTimeline`, whose `tap` is the recorder's view of the wire:
+every frame either side sends, with its bus timestamp (a third bus endpoint would cost a deep copy
+of every frame).
 
 One tick k (t_k = k·T, integer ns), in this order:
 
@@ -14,7 +16,8 @@ One tick k (t_k = k·T, integer ns), in this order:
    the plant devices take them (each applies at its frame's timestamp).
 5. the plant integrates to t_{k+1} in fixed substeps, stopping at every device event (command
    frame timestamps take effect at the first substep at or after them; IMU samples at its rate).
-6. the recorder drains the sniffers and writes the firmware telemetry and the plant ground truth.
+6. `on_tick` (the recorder) writes the plant ground truth; frames and firmware telemetry were
+   recorded as they happened.
 
 Nothing here reads the wall clock except the progress bar and the real-time-factor figure.
 """
@@ -52,12 +55,11 @@ class RunTiming:
 
 @dataclass
 class VirtualNetwork:
-    """One python-can virtual channel per bus name: firmware, plant and sniffer ends."""
+    """One python-can virtual channel per bus name: the firmware's and the plant's ends."""
 
     names: tuple[str, ...]
     firmware: dict[str, can.BusABC] = field(default_factory=dict)
     plant: dict[str, can.BusABC] = field(default_factory=dict)
-    sniffer: dict[str, can.BusABC] = field(default_factory=dict)
 
     @classmethod
     def open(cls, names: tuple[str, ...], bitrate: int) -> VirtualNetwork:
@@ -65,12 +67,12 @@ class VirtualNetwork:
         net = cls(names)
         for name in names:
             channel = f"{run}:{name}"
-            for end in (net.firmware, net.plant, net.sniffer):
+            for end in (net.firmware, net.plant):
                 end[name] = open_bus(name, "virtual", channel, bitrate=bitrate)
         return net
 
     def shutdown(self) -> None:
-        for end in (self.firmware, self.plant, self.sniffer):
+        for end in (self.firmware, self.plant):
             for bus in end.values():
                 bus.shutdown()
 
@@ -87,7 +89,6 @@ class Lockstep:
         firmware: Any,
         clock: SimClock,
         profile: Profile,
-        on_frame: Callable[[str, can.Message], None] | None = None,
         on_tick: Callable[[int, int], None] | None = None,
     ) -> None:
         self.plant = plant
@@ -96,7 +97,6 @@ class Lockstep:
         self.fw = firmware
         self.clock = clock
         self.profile = profile
-        self._on_frame = on_frame
         self._on_tick = on_tick
         self.tick = 0
         self.timing = RunTiming()
@@ -128,7 +128,6 @@ class Lockstep:
             self.plant.advance_to(t)
             if t < t_next:
                 self.gateway.service(t)
-        self._drain_sniffers()
         self.tick += 1
         if self._on_tick is not None:
             self._on_tick(self.tick, t_next)
@@ -144,13 +143,3 @@ class Lockstep:
         self.timing.ticks += n_ticks
         self.timing.sim_s = self.t_ns * 1e-9
         return self.timing
-
-    def _drain_sniffers(self) -> None:
-        if self._on_frame is None:
-            for bus in self.net.sniffer.values():
-                while bus.recv(timeout=0) is not None:
-                    pass
-            return
-        for name, bus in self.net.sniffer.items():
-            while (msg := bus.recv(timeout=0)) is not None:
-                self._on_frame(name, msg)

@@ -24,7 +24,7 @@ from tools.logtools.series import LogSeries
 
 MetricFn = Callable[[LogSeries, dict[str, str]], dict[str, Any]]
 
-PLUGIN_MODULES: list[str] = []  # e.g. "tools.scenarios_metrics"; imported once by `load_plugins`
+PLUGIN_MODULES: list[str] = ["tools.scenarios"]  # importing it registers every scenario's metrics
 
 
 @dataclass(frozen=True)

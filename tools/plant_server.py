@@ -33,6 +33,7 @@ slower than real time it falls behind; `lag_max_ms` in the status says by how mu
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -52,6 +53,9 @@ from hal.errors import BusError, WheellegError
 LOOPBACK = "127.0.0.1"
 HANDSHAKE_GRACE_NS = 1_000_000_000
 """How long frames are held back from a new connection that has not sent a frame yet, ns."""
+_QUICKACK = getattr(socket, "TCP_QUICKACK", None)
+MAX_CATCHUP_SUBSTEPS = 4
+"""Substeps a plant that fell behind real time integrates before it looks at its sockets again."""
 MAX_OUTBUF = 1 << 20
 """A client that lets this many bytes pile up unread is disconnected (it is not reading)."""
 
@@ -74,7 +78,8 @@ def format_frame(msg: can.Message, t_ns: int) -> bytes:
     """``< frame ID SECONDS.USEC HEXDATA >`` for `msg`, stamped `t_ns` (ns)."""
     ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
     data = bytes(msg.data[: msg.dlc]).hex().upper()
-    return f"< frame {ident} {t_ns // 1_000_000_000}.{t_ns % 1_000_000_000 // 1000:06d} {data} >".encode()
+    sec, usec = t_ns // 1_000_000_000, t_ns % 1_000_000_000 // 1000
+    return f"< frame {ident} {sec}.{usec:06d} {data} >".encode()
 
 
 def parse_send(command: str) -> can.Message:
@@ -241,10 +246,8 @@ class SocketcandServer:
     def _drop(self, c: _Client) -> None:
         if c in self.clients:
             self.clients.remove(c)
-        try:
+        with contextlib.suppress(OSError):
             c.sock.close()
-        except OSError:
-            pass
 
     def _reply(self, c: _Client, text: str) -> None:
         c.outbuf += text.encode()
@@ -260,6 +263,11 @@ class SocketcandServer:
         if not data:
             self._drop(c)
             return
+        if _QUICKACK is not None:
+            # ack at once: a client with Nagle on (python-can's default) holds its next small
+            # frame until this ack, and Linux's delayed ack would make that ~40 ms
+            with contextlib.suppress(OSError):
+                c.sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
         commands, c.inbuf = split_commands(c.inbuf + data)
         for cmd in commands:
             self._command(c, cmd)
@@ -341,7 +349,7 @@ class DriveMonitor:
 
 # -- the plant, paced in real time -----------------------------------------------------------
 class PlantServer:
-    """The plant + its CAN devices (`PlantGateway`) + the socketcand server, paced on the monotonic clock.
+    """Plant + its CAN devices (`PlantGateway`) + the socketcand server, on the monotonic clock.
 
     `make_gateway(buses)` builds the `PlantGateway` on the server's buses (so this module needs
     no plant construction details). `run(duration_ns, should_stop)` serves until either.
@@ -386,10 +394,14 @@ class PlantServer:
         return {n: f"socketcand:{self.server.address()}" for n in self.server.names}
 
     def step(self, max_wait_ns: int) -> None:
-        """One pass: advance the plant to now, service the devices, flush, wait for sockets."""
+        """One pass: advance the plant towards now, service the devices, flush, wait for sockets.
+
+        A pass advances at most `MAX_CATCHUP_SUBSTEPS`, so that a plant running behind (the
+        machine was busy) still answers a SYNC within about a millisecond, from its state then.
+        """
         plant, sub = self.plant, self.plant.substep_ns
         now = self.now_ns()
-        target = now - now % sub
+        target = min(now - now % sub, plant.t_ns + MAX_CATCHUP_SUBSTEPS * sub)
         if target > plant.t_ns:
             plant.advance_to(target)
         self.lag_max_ns = max(self.lag_max_ns, self.now_ns() - plant.t_ns - sub)
@@ -402,7 +414,8 @@ class PlantServer:
         self.server.flush()
 
     def run(self, duration_ns: int | None, should_stop: Callable[[], str | None]) -> str:
-        """Serve until `duration_ns` of plant time or `should_stop()` returns a reason; return it."""
+        """Serve until `duration_ns` of plant time or `should_stop()` gives a reason; return it."""
+        self._t0 = time.monotonic_ns() - self.plant.t_ns  # plant time starts now
         next_status = 0
         reason = None
         while reason is None:

@@ -38,6 +38,7 @@ collection is off for the run, and generation 0 is collected only in slack.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 import signal
@@ -203,7 +204,9 @@ class DeferredLog:
         self._pending: deque[tuple] = deque()
         self.transitions: list[tuple[int, str | None, str, str]] = []
 
-    def declare(self, topic: str, schema: dict, nondeterministic_fields: Sequence[str] = ()) -> None:
+    def declare(
+        self, topic: str, schema: dict, nondeterministic_fields: Sequence[str] = ()
+    ) -> None:
         if self.recorder is not None:
             self.recorder.declare(topic, schema, nondeterministic_fields)
 
@@ -249,7 +252,7 @@ def jitter_schema() -> dict:
         overruns=integer("cycles so far that ended after their deadline"),
         skipped=integer("deadlines skipped so far (overrun policy)"),
         window_timeouts=integer("cycles so far whose sensor frames were not all in by the window"),
-        late_frames=map_of(integer("count"), "frames so far that arrived after their window, per bus"),
+        late_frames=map_of(integer("count"), "frames so far that missed their window, per bus"),
         gc_collections=integer("young-generation collections run in slack so far"),
         mode=string("firmware mode at the end of the window"),
     )
@@ -430,7 +433,7 @@ class RealtimeRunner:
             missing.pump(min(100_000, until_ns - now) * 1e-9)
 
     def _begin_stop(self, stop: tuple[str, str]) -> None:
-        kind, reason = stop
+        reason = stop[1]
         self._lines.append(f"deploy: stopping: {reason}")
         self.fw.request_stop(reason)
         for b in self.legs:
@@ -577,20 +580,16 @@ class RtScheduling:
                 self.notes.append(f"pinned to CPU {self.cpu}")
             except (OSError, AttributeError, ValueError) as e:
                 self._old_affinity = None
-                self.notes.append(f"CPU pinning to {self.cpu} not permitted ({_why(e)}): not pinned")
+                self.notes.append(f"CPU pinning to {self.cpu} not permitted ({_why(e)})")
         return self
 
     def __exit__(self, *exc: object) -> None:
         if self._old_policy is not None:
-            try:
+            with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, self._old_policy[0], os.sched_param(self._old_policy[1]))
-            except OSError:
-                pass
         if self._old_affinity is not None:
-            try:
+            with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, self._old_affinity)
-            except OSError:
-                pass
 
 
 def _why(e: Exception) -> str:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +28,16 @@ from firmware.params import load_params
 from hal.codec import load_protocol
 from hal.hal_config import DEFAULT_HAL_TOML, load_hal_config
 from hal.timeline import BusTimeline
+from plant.devices import PlantGateway
 from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from plant.params import load_robot
-from plant.devices import PlantGateway
 from tools.errors import UsageError
 from tools.harness import Lockstep, VirtualNetwork
+from tools.logtools.plot import plot_log
+from tools.logtools.report import SUMMARY_TOPIC
+from tools.logtools.schema import anything, object_schema
 from tools.logtools.series import LogSeries
+from tools.output import to_jsonable
 from tools.profiles import load_profile
 from tools.recorder import Recorder, run_metadata
 from tools.scenarios import get_scenario
@@ -53,13 +57,14 @@ class RunRequest:
     out: Path | None = None
     progress: bool = False
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
+    plot: bool = False  # write a PNG of the scenario's key signals next to the log
 
 
 @dataclass
 class RunResult:
-    metrics: dict[str, Any]
+    metrics: dict[str, Any]  # the scenario's metrics, then the run's timing figures
     log_path: Path
-    timing: dict[str, Any] = field(default_factory=dict)
+    png: Path | None = None
 
 
 def split_overrides(overrides: Sequence[str]) -> dict[str, list[str]]:
@@ -148,32 +153,44 @@ def run_scenario(req: RunRequest) -> RunResult:
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         tx_ids = _firmware_ids(protocol)
 
-        def on_frame(bus: str, msg) -> None:
-            t_ns = round(msg.timestamp * 1e9)
-            d = "tx" if msg.arbitration_id in tx_ids else "rx"
-            recorder.frame(bus, t_ns, msg.arbitration_id, bytes(msg.data), d)
+        for bus_name, timeline in timelines.items():
+            timeline.tap = _frame_tap(recorder, bus_name, tx_ids)
+
+        drive_at_ns = round(setup.drive_start_s * 1e9) if setup.drive_speed_mps else None
 
         def on_tick(tick: int, t_ns: int) -> None:
+            nonlocal drive_at_ns
+            if drive_at_ns is not None and t_ns >= drive_at_ns:
+                plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's
+                drive_at_ns = None
             tel.publish(TRUTH_TOPIC, t_ns, plant.ground_truth().to_dict())
-
-        if setup.drive_speed_mps:
-            plant.set_drive_speed(setup.drive_speed_mps)
         lock = Lockstep(
             plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
-            profile=profile, on_frame=on_frame, on_tick=on_tick,
+            profile=profile, on_tick=on_tick,
         )
         bar = _progress(n_ticks, req.progress, req.scenario)
         timing = lock.run(n_ticks, progress=bar.update if bar else None)
         if bar:
             bar.close()
-        series = capture.series()
-        metrics = scen.metrics(series, meta)
-        metrics.update(_run_figures(capture, fw, timing))
-        recorder.summary(metrics) if hasattr(recorder, "summary") else None
+        metrics = to_jsonable(scen.metrics(capture.series(), meta))
+        figures = to_jsonable(_run_figures(capture, fw, timing))
+        # the run's own figures depend on wall time: `compare` must not see them as a difference
+        recorder.channel(SUMMARY_TOPIC, _SUMMARY_SCHEMA, nondeterministic_fields=("run",))
+        recorder.publish(SUMMARY_TOPIC, lock.t_ns, {**metrics, "run": figures})
     finally:
         recorder.close()
         net.shutdown()
-    return RunResult(metrics=metrics, log_path=log_path, timing={"rtf": timing.real_time_factor})
+    png = None
+    if req.plot and scen.key_signals:
+        png = plot_log(log_path, list(scen.key_signals), log_path.with_suffix(".png"))[0]
+    return RunResult(metrics={**metrics, **figures}, log_path=log_path, png=png)
+
+
+_SUMMARY_SCHEMA = object_schema(
+    {"run": anything("timing figures of the run (wall clock: nondeterministic)")},
+    title="run summary: the scenario's metrics (top level) and the run's figures",
+    closed=False,
+)
 
 
 def _make_plant(setup, plant_params, seed: int):
@@ -183,6 +200,14 @@ def _make_plant(setup, plant_params, seed: int):
     if setup.plant == "rig":
         return make_rig(plant_params, seed)
     return make_robot(plant_params, load_terrain(setup.terrain), seed)
+
+
+def _frame_tap(recorder: Recorder, bus: str, tx_ids: set[int]):
+    def tap(msg, t_ns: int) -> None:
+        d = "tx" if msg.arbitration_id in tx_ids else "rx"
+        recorder.frame(bus, t_ns, msg.arbitration_id, bytes(msg.data), d)
+
+    return tap
 
 
 def _firmware_ids(protocol) -> set[int]:

@@ -1,4 +1,4 @@
-"""firmware/params.py: loading and validating [geometry] and [plate] of firmware/params.toml."""
+"""firmware/params.py: loading and validating firmware/params.toml ([geometry] and [plate] in detail)."""
 
 import numpy as np
 import pytest
@@ -25,8 +25,13 @@ def _write(tmp_path, extra="", drop=(), **changes):
     lines += ["", "[plate]"]
     lines += [f"{k} = {values[k]}" for k in ("mass_kg", "inertia_kgm2") if k not in drop]
     path = tmp_path / "params.toml"
-    path.write_text("\n".join(lines) + "\n" + extra)
+    path.write_text("\n".join(lines) + "\n" + _OTHER_TABLES + extra)
     return path
+
+
+# every table after [plate] of the packaged file (other owners' tables), unchanged
+_DEFAULT_TEXT = DEFAULT_PATH.read_text()
+_OTHER_TABLES = _DEFAULT_TEXT[_DEFAULT_TEXT.index("\n[", _DEFAULT_TEXT.index("[plate]")):]
 
 
 def _refused(path, *fragments):
@@ -55,11 +60,11 @@ def test_packaged_file_loads_table1_values():
     assert keys["plate.mass_kg"] == "kg"
 
 
-def test_other_tables_are_kept_not_refused(tmp_path):
-    path = _write(tmp_path, extra="\n[mpc]\nnp = 5\nweird_key = true\n")
-    p = load_params(path)
-    assert p.doc["mpc"] == {"np": 5, "weird_key": True}
-    assert p.geometry.neutral_pose()[2] == pytest.approx(-0.976)
+def test_unknown_table_and_key_are_refused(tmp_path):
+    _refused(_write(tmp_path, extra="\n[mpcc]\nnp = 5\n"), "'mpcc' is not a known parameter")
+    bad = _write(tmp_path).read_text().replace("[mpc]", "[mpc]\nweird_key = true", 1)
+    (tmp_path / "params.toml").write_text(bad)
+    _refused(tmp_path / "params.toml", "'mpc.weird_key' is not a known parameter")
 
 
 def test_overrides_pass_through_validation(tmp_path):

@@ -55,15 +55,20 @@ def test_normal_on_a_ramp_tilts_back_and_depth_is_geometric(terrain):
 
 def test_force_law(params):
     cp = params.contact
-    fn = ct.normal_force(np.array([0.0, 0.003, 0.003, 0.003]), np.array([0.0, 0.0, 0.1, -10.0]), cp)
-    np.testing.assert_allclose(
-        fn, [0.0, cp.tire_stiffness * 0.003, cp.tire_stiffness * 0.003 + cp.tire_damping * 0.1, 0.0]
-    )
-    c = ct.friction_coefficient(np.array([600.0]), np.array([2.0]), np.array([0.0]), cp)
-    assert c[0] * 2.0 == pytest.approx(cp.friction_coeff * 600.0, rel=1e-4)  # saturates at mu F_n
+    k, c = cp.tire_stiffness, cp.tire_damping
+    assert ct.normal_force(0.0, 0.0, cp) == 0.0
+    assert ct.normal_force(-0.001, -5.0, cp) == 0.0  # out of contact
+    assert ct.normal_force(0.003, 0.0, cp) == pytest.approx(k * 0.003)
+    assert ct.normal_force(0.003, 0.1, cp) == pytest.approx(k * 0.003 + c * 0.1)
+    assert ct.normal_force(0.003, -10.0, cp) == 0.0  # separating fast: the ground never pulls
+    c_f = ct.friction_coefficient(600.0, 2.0, 0.0, cp)
+    assert c_f * 2.0 == pytest.approx(cp.friction_coeff * 600.0, rel=1e-4)  # saturates at mu F_n
+    c_r = ct.rolling_coefficient(600.0, 0.5, cp)
+    assert c_r * 0.5 == pytest.approx(cp.rolling_resistance_coeff * 600.0, rel=1e-3)
     w = params.wheel
-    tau = ct.drive_torque(10.0, np.array([0.0, 9.9, 10.0]), w)
-    np.testing.assert_allclose(tau, [w.wheel_torque_limit_nm, w.speed_gain_nm_s_per_rad * 0.1, 0.0])
+    assert ct.drive_torque(10.0, 0.0, w) == w.wheel_torque_limit_nm
+    assert ct.drive_torque(10.0, 9.9, w) == pytest.approx(w.speed_gain_nm_s_per_rad * 0.1)
+    assert ct.drive_torque(0.0, 30.0, w) == -w.wheel_torque_limit_nm
 
 
 def test_wheel_pushed_over_a_bump_rises_by_its_height_and_is_pushed_back(terrain, params):
@@ -76,7 +81,7 @@ def test_wheel_pushed_over_a_bump_rises_by_its_height_and_is_pushed_back(terrain
     log = []
     for _ in range(int(1.6 / dt)):
         d, n = wc.query(np.array([x]), np.array([z]))
-        fn = ct.normal_force(d, np.array([-vz * n[0, 1]]), cp)[0]
+        fn = ct.normal_force(d[0], -vz * n[0, 1], cp)
         vz += dt * (fn * n[0, 1] / m - g)
         z += dt * vz
         x += dt * v

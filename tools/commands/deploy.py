@@ -54,7 +54,8 @@ class BusSpec:
 
     def describe(self) -> str:
         if self.interface == "socketcand":
-            return f"socketcand {self.options['host']}:{self.options['port']} channel {self.channel}"
+            o = self.options
+            return f"socketcand {o['host']}:{o['port']} channel {self.channel}"
         rate = f" at {self.bitrate} bit/s" if self.bitrate else ""
         return f"{self.interface} {self.channel}{rate}"
 
@@ -82,8 +83,11 @@ def parse_bus_spec(text: str) -> BusSpec:
         addr, _, channel = rest.partition("/")
         host, _, port = addr.rpartition(":")
         if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise UsageError(f"{where}: socketcand takes HOST:PORT[/CHANNEL] (e.g. 127.0.0.1:29536)")
-        return BusSpec(name, interface, channel or name, None, {"host": host, "port": int(port)})
+            raise UsageError(
+                f"{where}: socketcand takes HOST:PORT[/CHANNEL] (e.g. 127.0.0.1:29536)")
+        # tcp_tune: TCP_NODELAY + QUICKACK, or Nagle holds each small frame for an ack
+        opts = {"host": host, "port": int(port), "tcp_tune": True}
+        return BusSpec(name, interface, channel or name, None, opts)
     channel, bitrate = rest, None
     head, _, tail = rest.rpartition(":")
     if head and tail.isdigit():
@@ -117,21 +121,20 @@ def load_can_config(path: Path) -> dict[str, BusSpec]:
     for section in cp.sections():
         if section not in BUS_NAMES:
             raise ConfigError(f"{path}: section [{section}] is not a bus ({', '.join(BUS_NAMES)})")
-        t = Table({k: _ini_value(v) for k, v in cp.items(section)}, str(path), section)
+        # channel stays text ("0" is a Kvaser channel name, not a number)
+        t = Table({k: v if k == "channel" else _ini_value(v) for k, v in cp.items(section)},
+                  str(path), section)
         interface = t.str("interface")
         _check_interface(f"{path}: '{section}.interface'", interface)
         opts: dict[str, Any] = {}
         if interface == "socketcand":
             opts["host"] = t.str("host")
             opts["port"] = t.int("port", min=1, max=65535)
-            if t.has("tcp_tune"):
-                opts["tcp_tune"] = t.bool("tcp_tune")
+            opts["tcp_tune"] = t.bool("tcp_tune", default=True)
             channel = str(t.str("channel", default=section))
             bitrate = None
         else:
-            channel = str(t._get("channel", None) or "")
-            if not channel:
-                raise t.error("channel", "is missing")
+            channel = t.str("channel")
             bitrate = t.int("bitrate", "bit/s", min=1) if t.has("bitrate") else None
             for k in ("fd",):
                 if t.has(k):
@@ -162,8 +165,6 @@ def build_mission(scenario: str, controller: str, overrides: Sequence[str]):
 
     Mirrors tools/runner.py's set-up (the same scenario table builds the same mission).
     """
-    import numpy as np
-
     from firmware.app import LegMission
     from firmware.params import load_params
     from firmware.references import Hold
@@ -188,22 +189,23 @@ def build_mission(scenario: str, controller: str, overrides: Sequence[str]):
     params = load_params(None, [*doc.get("firmware_overrides", []), *routed["firmware"]])
     mpc = params.controllers.mpc
     ctx = {"controller": controller, "geometry": params.geometry, "plate": params.plate,
-           "force_limit_n": float(min(-np.max(mpc.u_min), np.min(mpc.u_max)))}
+           "force_limit_n": float(min(-mpc.u_min_n, mpc.u_max_n))}
     setup = scen.build(scen.options(routed["scenario"]), ctx)
     if setup.plant != "rig" or setup.profile != "hardware":
         raise UsageError(
-            f"scenario '{scenario}' ({setup.plant}, {setup.profile} profile) is not deployable yet: "
-            f"deploy runs single-leg hardware-profile (3 ms) missions: hold, "
+            f"scenario '{scenario}' ({setup.plant}, {setup.profile} profile) is not deployable "
+            f"yet: deploy runs single-leg hardware-profile (3 ms) missions: hold, "
             + ", ".join(n for n in sorted(SCENARIOS) if _deployable(SCENARIOS[n]))
         )
     return setup, params, hal_cfg, protocol, doc
 
 
 def _deployable(scen) -> bool:
-    from tools.scenarios.base import SCENARIOS_TOML
     from hal.config import load_toml
+    from tools.scenarios.base import SCENARIOS_TOML
 
-    return load_toml(SCENARIOS_TOML)[scen.name].get("profile") == "hardware" and scen.name.startswith("leg-")
+    doc = load_toml(SCENARIOS_TOML)[scen.name]
+    return doc.get("profile") == "hardware" and scen.name.startswith("leg-")
 
 
 # -- buses -------------------------------------------------------------------------------------
@@ -227,7 +229,9 @@ def open_buses(specs: dict[str, BusSpec], default_bitrate: int) -> dict[str, can
         for name, s in specs.items():
             if s.interface == "socketcand":
                 _probe_socketcand(s)
-            rate = None if s.interface in ("socketcand", "virtual") else (s.bitrate or default_bitrate)
+            rate = s.bitrate or default_bitrate
+            if s.interface in ("socketcand", "virtual"):
+                rate = None  # set by the server / not modelled
             opened[name] = open_bus(name, s.interface, s.channel, bitrate=rate, **s.options)
     except BaseException:
         for b in opened.values():
@@ -280,7 +284,13 @@ def run(args: argparse.Namespace) -> int:
     from firmware.clock import MonotonicClock
     from tools.profiles import load_profile
     from tools.realtime import (
-        DeferredLog, RealtimeRunner, RtBus, RtOptions, RtScheduling, default_cpu, leg_bus_ids,
+        DeferredLog,
+        RealtimeRunner,
+        RtBus,
+        RtOptions,
+        RtScheduling,
+        default_cpu,
+        leg_bus_ids,
     )
 
     if args.safe_cycles < 1:
@@ -291,7 +301,9 @@ def run(args: argparse.Namespace) -> int:
     duration_s = setup.duration_s if args.duration is None else args.duration
     if not duration_s > 0:
         raise UsageError(f"--duration must be positive (got {duration_s})")
-    needed = tuple(f"leg{i}" for i in range(len(setup.missions))) + (("body",) if setup.use_imu else ())
+    use_imu = setup.plant == "robot"  # the rig has no IMU; the whole robot does (as the runner)
+    needed = tuple(f"leg{i}" for i in range(len(setup.missions)))
+    needed += ("body",) if use_imu else ()
     specs = _bus_specs(args, needed)
     out = args.out if args.out is not None else Path("logs") / f"deploy-{args.scenario}.mcap"
     if not args.dry_run:
@@ -302,6 +314,7 @@ def run(args: argparse.Namespace) -> int:
     raw = open_buses(specs, hal_cfg.bitrate_bps)
     tpdo, rpdo = leg_bus_ids(protocol)
     recorder = None
+    buses: dict[str, RtBus] = {}
     clock = MonotonicClock()
     epoch_offset = time.time_ns() - clock.now_ns()
     try:
@@ -316,7 +329,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = FirmwareConfig(
             period_ns=profile.period_ns,
             actuation_delay_ns=profile.sensor_window_ns + profile.compute_latency_ns,
-            missions=setup.missions, use_imu=setup.use_imu,
+            missions=setup.missions, use_imu=use_imu,
             enable_at_ns=round(setup.enable_at_s * 1e9),
         )
         fw = Firmware(params, protocol, hal_cfg, buses, clock, log, cfg)
@@ -336,7 +349,8 @@ def run(args: argparse.Namespace) -> int:
             for note in rt.notes:
                 say(f"deploy: {note}")
             say(f"deploy: {args.scenario} ({args.controller}) for {duration_s:g} s, period "
-                f"{profile.period_ns / 1e6:g} ms, sensor window {profile.sensor_window_ns / 1e6:g} ms")
+                f"{profile.period_ns / 1e6:g} ms, sensor window "
+                f"{profile.sensor_window_ns / 1e6:g} ms")
             outcome = runner.run()
         log.drain()
         summary = _summary(outcome, rt.notes, buses, out)
@@ -345,8 +359,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-        for b in raw.values():
-            b.shutdown()
+        for b in (*buses.values(), *raw.values()):
+            b.shutdown()  # safe twice
     _report(outcome, summary, say)
     if args.json:
         print_json(summary)
@@ -422,10 +436,10 @@ def _report(outcome, summary: dict[str, Any], say) -> None:
     safe = (f"safe state (BRAKE) confirmed on {', '.join(legs)}" if outcome.safe_confirmed
             else "safe state NOT confirmed on " + ", ".join(
                 f"{n} ({f['buses'][n]['first_error'] or 'BRAKE not sent'})" for n in legs))
-    say(f"deploy: stopped ({outcome.kind}): {outcome.reason}; final mode {f['final_mode']}; {safe}; "
-        f"{f['cycles']} cycles, lateness p50 {f['lateness_p50_us']:.0f} µs p99 "
-        f"{f['lateness_p99_us']:.0f} µs max {f['lateness_max_us']:.0f} µs, overruns "
-        f"{f['overruns']} (skipped {f['skipped_cycles']}), compute p50 {f['compute_p50_us']:.0f} µs "
-        f"p99 {f['compute_p99_us']:.0f} µs; log {f['log']}")
+    say(f"deploy: stopped ({outcome.kind}): {outcome.reason}; final mode {f['final_mode']}; "
+        f"{safe}; {f['cycles']} cycles, lateness p50 {f['lateness_p50_us']:.1f} µs "
+        f"p99 {f['lateness_p99_us']:.1f} µs max {f['lateness_max_us']:.0f} µs, overruns "
+        f"{f['overruns']} (skipped {f['skipped_cycles']}), compute p50 "
+        f"{f['compute_p50_us']:.0f} µs p99 {f['compute_p99_us']:.0f} µs; log {f['log']}")
     if outcome.exit_status != 0:
         print(f"wheelleg deploy: {outcome.kind}: {outcome.reason}", file=sys.stderr, flush=True)

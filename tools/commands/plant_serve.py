@@ -1,4 +1,4 @@
-"""`wheelleg plant-serve`: the plant in real time, its buses served on 127.0.0.1 (socketcand protocol).
+"""`wheelleg plant-serve`: the plant in real time, its buses served on 127.0.0.1 (socketcand).
 
 Prints the bus → address mapping (the `--bus` values for `wheelleg deploy`) on start, serves until
 SIGINT/SIGTERM or `--duration`, then prints the drive modes it last received. See docs/deploy.md.
@@ -23,7 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--plant", choices=("rig", "robot"), default="rig",
                    help="single-leg rig (default) or the whole robot on flat ground")
     p.add_argument("--host", default="127.0.0.1", help="bind address: 127.0.0.1 only (default)")
-    p.add_argument("--port", type=int, default=29536, help="TCP port (0 = any free port; default 29536)")
+    p.add_argument("--port", type=int, default=29536,
+                   help="TCP port (0 = any free port; default 29536)")
     p.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override plant/robot.toml (KEY) or hal/hal.toml (hal.KEY)")
@@ -31,6 +32,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--status", type=Path, default=None, metavar="FILE.json",
                    help="write the server's status (clients, frames, last drive modes) here, 10 Hz")
+    p.add_argument("--cpu", type=int, default=None,
+                   help="pin the server to this CPU (keep it off the CPU `deploy` runs on)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
 
@@ -42,8 +45,8 @@ def _build(args: argparse.Namespace):
     from plant.params import load_robot
     from plant.robot import make_rig, make_robot
     from plant.terrain import load_terrain
-    from tools.plant_server import PlantServer, check_loopback
     from tools.errors import UsageError
+    from tools.plant_server import PlantServer, check_loopback
 
     check_loopback(args.host)
     if not 0 <= args.port <= 65535:
@@ -74,6 +77,11 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        if args.cpu is not None:
+            from tools.realtime import RtScheduling
+
+            for note in RtScheduling(None, args.cpu).__enter__().notes:
+                print(f"plant-serve: {note}", flush=True)
         print(f"plant-serve: {server.label} ({server.plant.n_legs} leg"
               f"{'s' if server.plant.n_legs > 1 else ''}) serving on {server.server.address()} "
               f"(socketcand protocol, loopback only)", flush=True)

@@ -23,6 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
     p.add_argument("--seed", type=int, default=1, help="seed of every noise source (default 1)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="log file")
+    p.add_argument("--no-plot", action="store_true", help="do not write the PNG of key signals")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     add_robot_options(p)
     return p
@@ -60,12 +61,14 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         out=args.out,
         progress=True,
+        plot=not args.no_plot,
         extra_scenario_options=robot_overrides(args),
     )
     res = run_scenario(req)
     print_summary(scen, res)
     if args.json:
-        print_json({"scenario": scen.name, "log": str(res.log_path), **res.metrics})
+        print_json({"scenario": scen.name, "log": str(res.log_path),
+                    "png": str(res.png) if res.png else None, **res.metrics})
     return 0
 
 
@@ -80,5 +83,5 @@ def print_summary(scen, res) -> None:
         else:
             print(f"  {k:32s} {v}")
     print(f"log: {res.log_path}")
-    if res.timing.get("png"):
-        print(f"plot: {res.timing['png']}")
+    if res.png is not None:
+        print(f"plot: {res.png}")

@@ -13,13 +13,13 @@ from typing import Any
 import numpy as np
 
 from firmware.app import LegMission
-from firmware.references import NEUTRAL_POSE, BezierSwing, ShapedStep, Sine, Step
+from firmware.references import NEUTRAL_POSE, BezierSwing, PreMove, ShapedStep, Sine, Step
 from hal.config import Table
 from tools import metrics as metric_registry
 from tools.geometry_report import accel_limits, min_step_time
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
-from tools.scenarios.signals import interp_rows, sine_metrics, step_metrics, tracking_error
+from tools.scenarios.signals import sine_metrics, step_metrics, tracking_error
 
 TRUTH = "/plant/truth"
 CONTROL = "/fw/leg0/control"
@@ -125,7 +125,12 @@ def _build_bezier(t: Table, ctx: dict[str, Any]) -> Setup:
     chord = t.float("chord_m", "m", positive=True)
     arch = t.float("arch_m", "m", nonneg=True)
     swing = _ns(t.float("swing_s", "s", positive=True))
-    return _setup(t, ctx, BezierSwing(chord, arch, swing, t0_ns=start))
+    pre = _ns(t.float("premove_at_s", "s", nonneg=True))
+    if not pre < start:
+        raise t.error("premove_at_s", f"must be before start_at_s ({start * 1e-9} s)")
+    # the swing starts at A = neutral - chord/2 in X: get there smoothly from the neutral pose
+    ref = PreMove(BezierSwing(chord, arch, swing, t0_ns=start), pre, start)
+    return _setup(t, ctx, ref)
 
 
 def _metrics_bezier(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:

@@ -1,0 +1,169 @@
+"""tools/plant_server.py: the socketcand-protocol server, against python-can's own socketcand client."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import pytest
+from can.interfaces.socketcand.socketcand import (
+    convert_ascii_message_to_can_message,
+    convert_can_message_to_ascii_message,
+)
+
+from hal.codec import load_protocol
+from hal.hal_config import load_hal_config
+from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
+from plant.devices import PlantGateway
+from plant.params import load_robot
+from plant.robot import make_rig
+from tools.cli import main
+from tools.plant_server import (
+    PlantServer,
+    ServeError,
+    check_loopback,
+    format_frame,
+    parse_send,
+    split_commands,
+)
+
+PROTOCOL = load_protocol()
+TPDO_IDS = {PROTOCOL.node_message(n, "TPDO").frame_id for n in PROTOCOL.cylinders}
+
+
+# -- the text protocol, checked against the python-can client's own converters ---------------
+@pytest.mark.parametrize("data", [b"", b"\x01", bytes(range(8))])
+def test_send_command_of_the_client_parses_back_to_the_same_frame(data):
+    msg = can.Message(arbitration_id=0x201, is_extended_id=False, dlc=len(data), data=data)
+    text = convert_can_message_to_ascii_message(msg)
+    (cmd,), rest = split_commands(text.encode())
+    back = parse_send(cmd)
+    assert rest == b""
+    assert (back.arbitration_id, back.dlc, bytes(back.data), back.is_extended_id) == (
+        0x201, len(data), data, False)
+
+
+def test_extended_ids_keep_their_width_both_ways():
+    msg = can.Message(arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\xff")
+    back = parse_send(split_commands(convert_can_message_to_ascii_message(msg).encode())[0][0])
+    assert back.is_extended_id and back.arbitration_id == 0x1ABCDE
+    client = convert_ascii_message_to_can_message(format_frame(msg, 5).decode())
+    assert client.is_extended_id and client.arbitration_id == 0x1ABCDE
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00\x10", bytes(range(8))])
+def test_frames_the_server_formats_are_what_the_client_parses(data):
+    msg = can.Message(arbitration_id=0x181, is_extended_id=False, dlc=len(data), data=data)
+    got = convert_ascii_message_to_can_message(format_frame(msg, 12_345_678_901).decode())
+    assert got is not None
+    assert (got.arbitration_id, bytes(got.data), got.is_extended_id) == (0x181, data, False)
+    assert got.timestamp == pytest.approx(12.345678)
+
+
+def test_split_commands_keeps_an_incomplete_tail_for_the_next_read():
+    cmds, rest = split_commands(b"< send 080 0  >< send 201 4 1 2")
+    assert cmds == ["send 080 0"] and rest == b"< send 201 4 1 2"
+    cmds, rest = split_commands(rest + b" 3 4 >")
+    assert cmds == ["send 201 4 1 2 3 4"] and rest == b""
+
+
+def test_a_send_whose_dlc_disagrees_with_its_bytes_is_refused():
+    with pytest.raises(ValueError, match="DLC"):
+        parse_send("send 201 4 1 2")
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.5", "::1", "localhost"])
+def test_only_the_loopback_address_is_served(host):
+    with pytest.raises(ServeError, match="loopback"):
+        check_loopback(host)
+
+
+def test_plant_serve_refuses_a_public_bind_address_in_one_line(capsys):
+    assert main(["plant-serve", "--host", "0.0.0.0", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wheelleg plant-serve: error:") and err.count("\n") == 1
+    assert "127.0.0.1" in err
+
+
+# -- the server with the real rig, in a thread, and python-can clients -----------------------
+@pytest.fixture
+def served_rig():
+    hal = load_hal_config(None, [])
+    plant = make_rig(load_robot(None, []), 1)
+    srv = PlantServer(plant, PROTOCOL, lambda buses: PlantGateway(plant, buses, PROTOCOL, hal),
+                      port=0)
+    stop: list[str] = []
+    th = threading.Thread(target=srv.run, args=(None, lambda: stop[0] if stop else None))
+    th.start()
+    clients: list[can.BusABC] = []
+
+    def connect(channel: str = "leg0") -> can.BusABC:
+        b = can.Bus(interface="socketcand", channel=channel, host="127.0.0.1",
+                    port=srv.server.port, tcp_tune=True)
+        clients.append(b)
+        return b
+
+    yield srv, connect
+    stop.append("test over")
+    th.join(timeout=5)
+    for b in clients:
+        b.shutdown()
+    srv.close()
+
+
+def _collect(bus: can.BusABC, want: set[int], timeout_s: float = 2.0) -> list[can.Message]:
+    got, end = [], time.monotonic() + timeout_s
+    while time.monotonic() < end and not want <= {m.arbitration_id for m in got}:
+        m = bus.recv(0.01)
+        if m is not None:
+            got.append(m)
+    return got
+
+
+def _wait_for(cond, timeout_s: float = 2.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not cond():
+        time.sleep(0.005)
+
+
+def test_every_sync_is_answered_with_the_six_tpdos(served_rig):
+    srv, connect = served_rig
+    bus = connect()
+    sync, act = SyncSender(PROTOCOL), Actuator(PROTOCOL)
+    for _ in range(3):  # the commands between SYNCs must not hold the next answer back
+        sync.send(bus, 0)
+        got = _collect(bus, TPDO_IDS)
+        assert TPDO_IDS <= {m.arbitration_id for m in got}
+        act.write(bus, [0.0] * 6, MODE_BRAKE, 0)
+    _wait_for(lambda: srv.server.frames_in["leg0"] >= 21)
+    assert srv.server.frames_in["leg0"] == 3 + 18
+
+
+def test_the_drive_monitor_sees_the_modes_commanded(served_rig):
+    srv, connect = served_rig
+    bus = connect()
+    act = Actuator(PROTOCOL)
+    act.write(bus, [10.0] * 6, MODE_FORCE, 0)
+    act.write(bus, [0.0] * 6, MODE_BRAKE, 0)
+    _wait_for(lambda: srv.monitor.brake_frames["leg0"] >= 6)
+    d = srv.status()["drives"]["leg0"]
+    assert d["last_modes"] == [0] * 6
+    assert d["force_frames"] == 6 and d["brake_frames_since_force"] == 6
+
+
+def test_a_second_client_on_the_bus_sees_the_first_ones_frames(served_rig):
+    srv, connect = served_rig
+    a, sniffer = connect(), connect()
+    # a new connection gets frames once it has sent one (or after the handshake grace)
+    sniffer.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b""))
+    _wait_for(lambda: srv.server.frames_in["leg0"] >= 1)
+    a.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x42"))
+    got = _collect(sniffer, {0x123})
+    assert any(m.arbitration_id == 0x123 and bytes(m.data) == b"\x42" for m in got)
+
+
+def test_opening_a_bus_the_plant_does_not_have_is_refused(served_rig):
+    _srv, connect = served_rig
+    with pytest.raises(can.CanError, match="no bus 'leg3'"):
+        connect("leg3")
