@@ -227,7 +227,7 @@ class Firmware:
                 return
             if not (self._sensors_ok[i] and est.est.valid):
                 return  # repeat the previous command this cycle
-            self.commands[i] = ctrl.step(est.est, now)
+            self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick))
             res = ctrl.last_result
             if res is not None and res.fallback:
                 self._fallback_run[i] += 1

@@ -91,7 +91,7 @@ class LegEstimator:
         sensors_valid: bool,
         dt_s: float,
     ) -> LegEstimate:
-        """One estimate step; `est.valid` is False unless every sensor and the FK solve succeeded."""
+        """One estimate step; `est.valid` is False unless every sensor and FK succeeded."""
         est = self.est
         est.lengths = lengths
         est.strut_forces = forces

@@ -17,10 +17,14 @@ for a period; each drive's current loop follows its command with a first-order l
 (`control.actuator_lag_s`). With `control.lag_model` (default) the prediction model carries the
 six actual strut forces as states (firmware/model.py `with_actuator_lag`; the load cells give
 their value at t_k), and the MPC's initial state is the estimate propagated over the dead time
-with the previous command, exactly (zero-order hold, `propagate`). The MPC's outputs y_1..y_Np
-then refer to t_k + delay + i·T, and the reference preview is sampled at those instants. Without
-`lag_model` the lag is treated as extra dead time (the crude approximation this replaced; kept
-for comparison, docs/controllers.md).
+with the previous command, exactly (zero-order hold, `discretize_with_delay`). The MPC's
+outputs y_1..y_Np then refer to t_k + delay + i·T, and the reference preview is sampled at those
+instants (with twist references from its differences when the MPC weights the twist). Without
+`lag_model` the lag is treated as extra dead time (kept for comparison, docs/controllers.md).
+
+Time base: the reference is sampled at the SYNC instant t_k the estimate belongs to, not at the
+compute-phase time the task runs at (t_k + sensor window): reading it 1 ms late made both
+controllers look 1 ms faster than they are (measured: a constant -0.97 ms "delay").
 """
 
 from __future__ import annotations
@@ -38,10 +42,11 @@ from firmware.impedance import (
     ConstantImpedance,
     ConstantImpedanceParams,
 )
-from firmware.model import continuous_model, discretize, propagate, with_actuator_lag
+from firmware.model import continuous_model, discretize_with_delay, with_actuator_lag
 from firmware.mpc import Mpc, MpcParams
 from firmware.pi import PiController, PiParams
 from firmware.references import Reference
+from firmware.rotation import euler_rate_matrix
 from hal.config import Table
 
 CONTROLLERS = ("mpc", "pi")
@@ -138,6 +143,7 @@ class LegController:
         )
         self._u_prev = np.zeros(6)
         self._x0 = np.zeros(self._nx)
+        self._y_ref = np.zeros((self._np, self.mpc.ny))
         self.f_target = 0.0
         self.z_offset = 0.0
         self.last_result = None
@@ -172,9 +178,7 @@ class LegController:
             self._u_prev = u
             return u
         correction = self.gs.step(ref_now - est.pose, self._dt)
-        preview = self._reference.preview(t_k + self._preview_shift_ns, self._dt_ns, self._np)
-        preview[:, 2] += self.z_offset
-        preview += correction
+        preview = self._preview(t_k, correction)
         cp = self._cp
         model_c = continuous_model(
             self._geom, self._plate, est.pose, est.twist,
@@ -186,9 +190,31 @@ class LegController:
         if cp.lag_model:
             model_c = with_actuator_lag(model_c, cp.actuator_lag_s, cp.pretension_n)
             x0[12:] = est.strut_forces
-        x0 = propagate(model_c, x0, self._u_prev, self._delay)
-        model_d = discretize(model_c, self._dt)
+        model_d, dead = discretize_with_delay(model_c, self._dt, self._delay)
+        x0 = dead.Ad @ x0 + dead.Bd @ self._u_prev + dead.cd
         res = self.mpc.solve(model_d, x0, preview, self._u_prev)
         self.last_result = res
         self._u_prev = res.u
         return res.u
+
+    def _preview(self, t_k: int, correction: np.ndarray) -> np.ndarray:
+        """References of y_1..y_Np at t_k + delay + i·T: poses (np, 6), plus twists (np, 12)
+        when the MPC weights them (central differences of the pose preview, ω = T(ε) ε̇)."""
+        n, dt_ns = self._np, self._dt_ns
+        t1 = t_k + self._preview_shift_ns
+        if self.mpc.ny == 6:
+            pv = self._reference.preview(t1, dt_ns, n)
+            pv[:, 2] += self.z_offset
+            pv += correction
+            return pv
+        ext = self._reference.preview(t1 - dt_ns, dt_ns, n + 2)
+        out = self._y_ref
+        out[:, :6] = ext[1:-1]
+        out[:, 2] += self.z_offset
+        out[:, :6] += correction
+        rates = (ext[2:] - ext[:-2]) * (0.5 / self._dt)
+        out[:, 6:9] = rates[:, :3]
+        for i in range(n):
+            e = ext[i + 1]
+            out[i, 9:] = euler_rate_matrix(e[3], e[4], e[5]) @ rates[i, 3:]
+        return out

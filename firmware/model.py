@@ -15,8 +15,8 @@ evaluated there); the model's error over a horizon comes only from J_p, R, T and
 
 `with_actuator_lag` appends the drives' current loops (deviation, documented there): the state
 becomes [p, euler, v, omega, f] (18) with f the six actual strut forces and u the force commands.
-`propagate` advances one state over a short interval with the input held (exact zero-order hold,
-the action of the matrix exponential on one vector: the dead-time prediction of the controller).
+`discretize_with_delay` gives the hold over the period and over the dead time together (the
+controller predicts its initial state over the dead time with the previous command).
 
 `discretize` is the exact zero-order hold of (A, B, c) at a period dt: the exponential of the
 augmented matrix [[A, B, c], [0, 0, 0]] dt. `expm` is scaling-and-squaring with Pade
@@ -135,34 +135,6 @@ def with_actuator_lag(model: LtvModel, tau_s: float, offset_n: float = 0.0) -> L
     return LtvModel(A, B, c)
 
 
-def propagate(model: LtvModel, x: np.ndarray, u: np.ndarray, dt_s: float) -> np.ndarray:
-    """The state dt_s seconds after x with u held: exact zero-order hold of (A, B, c).
-
-    e^{M dt} [x; u; 1] with M = [[A, B, c], [0, 0, 0]], evaluated as a Taylor series on the vector
-    (a matrix-vector product per term, no matrix exponential): for the sub-period dead times it is
-    used for, |M dt| is about 1-2 and the series is summed until a term no longer changes the sum.
-    dt_s = 0 returns x.
-    """
-    if not (dt_s >= 0.0 and math.isfinite(dt_s)):
-        raise ValueError(f"dt_s must be a non-negative finite time in s (got {dt_s})")
-    n = model.A.shape[0]
-    x = np.asarray(x, dtype=float)
-    if dt_s == 0.0:
-        return x.copy()
-    # v = [x; u; 1]: u and 1 stay constant, so only the x part evolves; M v = A x + B u + c
-    drive = model.B @ np.asarray(u, dtype=float) + model.c
-    A = model.A
-    term = dt_s * (A @ x + drive)  # first term of the series for the state part
-    out = x + term
-    # higher terms: M^k v has x-part A^{k-1} (A x + B u + c) (the u, 1 rows of M are zero)
-    for k in range(2, 40):
-        term = (dt_s / k) * (A @ term)
-        out += term
-        if float(np.abs(term).max()) <= 1e-17 * (1.0 + float(np.abs(out).max())):
-            break
-    return out[:n]
-
-
 def discretize(model: LtvModel, dt_s: float) -> DiscreteModel:
     """Exact zero-order hold of (A, B, c) over dt_s seconds.
 
@@ -180,6 +152,58 @@ def discretize(model: LtvModel, dt_s: float) -> DiscreteModel:
     return DiscreteModel(
         Ad=E[:n, :n].copy(), Bd=E[:n, n : n + m].copy(), cd=E[:n, n + m].copy(), dt_s=float(dt_s)
     )
+
+
+def discretize_with_delay(
+    model: LtvModel, dt_s: float, delay_s: float, max_split: int = 8
+) -> tuple[DiscreteModel, DiscreteModel]:
+    """Exact zero-order holds over the period dt_s and over the dead time delay_s, s.
+
+    Both are exponentials of the same augmented matrix (see `discretize`). When delay_s is a
+    multiple m of dt_s / n for some n ≤ max_split (the timing profiles: delay = T/2), one
+    exponential over h = dt_s / n gives both as powers, e^{M dt} = (e^{M h})^n and
+    e^{M delay} = (e^{M h})^m, for the price of a few products instead of a second expm.
+    """
+    if not (dt_s > 0.0 and math.isfinite(dt_s)):
+        raise ValueError(f"dt_s must be a positive finite period in s (got {dt_s})")
+    if not (delay_s >= 0.0 and math.isfinite(delay_s)):
+        raise ValueError(f"delay_s must be a non-negative finite time in s (got {delay_s})")
+    n_x, n_u = model.B.shape
+    aug = np.zeros((n_x + n_u + 1, n_x + n_u + 1))
+    aug[:n_x, :n_x] = model.A
+    aug[:n_x, n_x : n_x + n_u] = model.B
+    aug[:n_x, n_x + n_u] = model.c
+    split = next(
+        (n for n in range(1, max_split + 1)
+         if abs(delay_s * n / dt_s - round(delay_s * n / dt_s)) < 1e-9),
+        None,
+    )  # fmt: skip
+    if split is None:
+        E_T, E_d = expm(aug * dt_s), expm(aug * delay_s)
+    else:
+        E_h = expm(aug * (dt_s / split))
+        powers = {1: E_h}
+        E_T = _power(E_h, split, powers)
+        m = round(delay_s * split / dt_s)
+        E_d = _power(E_h, m, powers) if m else np.eye(aug.shape[0])
+
+    def cut(E: np.ndarray, t: float) -> DiscreteModel:
+        return DiscreteModel(
+            Ad=E[:n_x, :n_x].copy(), Bd=E[:n_x, n_x : n_x + n_u].copy(),
+            cd=E[:n_x, n_x + n_u].copy(), dt_s=float(t),
+        )
+
+    return cut(E_T, dt_s), cut(E_d, delay_s)
+
+
+def _power(E: np.ndarray, k: int, memo: dict[int, np.ndarray]) -> np.ndarray:
+    """E^k by repeated squaring, reusing the powers already in `memo`."""
+    if k in memo:
+        return memo[k]
+    half = _power(E, k // 2, memo)
+    out = half @ half if k % 2 == 0 else half @ half @ E
+    memo[k] = out
+    return out
 
 
 # Pade coefficients b_k and the 1-norm bounds theta_m below which degree m is accurate to unit

@@ -97,9 +97,14 @@ class MpcParams:
 
     np, nc: prediction and control horizons (samples), nc < np (paper: Np = 5, Nc = 2).
     q_diag: output weights (x, y, z in m⁻², roll, pitch, yaw in rad⁻²).
-    r_diag: Δu weights per strut, N⁻², at the period `r_period_s`. Θ grows like T², so the
-        Δu weight giving the same closed-loop poles grows like T⁴: a model with `dt_s` = T uses
-        R = r_diag · (T / r_period_s)⁴ (models without `dt_s` use r_diag as is).
+    qv_diag: twist-error weights (v in (m/s)⁻², ω in (rad/s)⁻²); all zero = Eq. (13) as printed
+        (outputs = pose only). Any positive entry makes the twist an output too (deviation,
+        docs/controllers.md): y = x[:12], y_ref (np, 12).
+    r_diag: Δu weights per strut, N⁻², at the period `r_period_s`; a model with `dt_s` = T uses
+        R = r_diag · (T / r_period_s)^r_period_exponent (models without `dt_s`: r_diag as is).
+        Θ grows like T² (T³ while T is short against the drives' lag), so "the same poles"
+        would ask for 4 or more; but the horizon Np·T shrinks with T too and sensor noise does not,
+        and the measured trade-off (docs/controllers.md) is a smaller exponent.
     rho: slack weight, m⁻² (σ is in m or rad).
     u_min_n/u_max_n: strut force limits, N (paper ±700 N).   du_min_n/du_max_n: N per sample.
     y_min/y_max: pose workspace limits (m, rad), softened by σ.
@@ -109,8 +114,10 @@ class MpcParams:
     np: int = 5
     nc: int = 2
     q_diag: tuple[float, ...] = (1e6, 1e6, 1e6, 1e5, 1e5, 1e5)
-    r_diag: tuple[float, ...] = (1e-8,) * 6
+    qv_diag: tuple[float, ...] = (0.0,) * 6
+    r_diag: tuple[float, ...] = (1e-6,) * 6
     r_period_s: float = 0.5e-3
+    r_period_exponent: float = 2.5
     rho: float = 1e8
     u_min_n: float = -700.0
     u_max_n: float = 700.0
@@ -129,12 +136,14 @@ class MpcParams:
         """Cross-field checks; with `t` the error names the file's dotted key."""
         if not 1 <= self.nc < self.np:
             raise _fail(t, "nc", f"must satisfy 1 <= nc < np (got nc={self.nc}, np={self.np})")
-        for name in ("q_diag", "r_diag", "y_min", "y_max"):
+        for name in ("q_diag", "qv_diag", "r_diag", "y_min", "y_max"):
             v = getattr(self, name)
             if len(v) != 6 or not all(math.isfinite(x) for x in v):
                 raise _fail(t, name, f"must be 6 finite numbers (got {v!r})")
         if any(q < 0 for q in self.q_diag):
             raise _fail(t, "q_diag", "must not be negative")
+        if any(q < 0 for q in self.qv_diag):
+            raise _fail(t, "qv_diag", "must not be negative")
         if any(r <= 0 for r in self.r_diag):
             raise _fail(t, "r_diag", "must be positive (P must be positive definite)")
         if not self.r_period_s > 0:
@@ -159,8 +168,10 @@ class MpcParams:
             np=t.int("np", "samples", min=2, max=100),
             nc=t.int("nc", "samples", min=1, max=99),
             q_diag=t.floats("q_diag", "m^-2|rad^-2", length=6, nonneg=True),
+            qv_diag=t.floats("qv_diag", "(m/s)^-2|(rad/s)^-2", length=6, nonneg=True),
             r_diag=t.floats("r_diag", "N^-2", length=6, positive=True),
             r_period_s=t.float("r_period_s", "s", positive=True),
+            r_period_exponent=t.float("r_period_exponent", "-", min=0.0, max=8.0),
             rho=t.float("rho", "m^-2", positive=True),
             u_min_n=t.float("u_min_n", "N"),
             u_max_n=t.float("u_max_n", "N"),
@@ -263,13 +274,15 @@ class Mpc:
     """Eq. (13) as a dense QP; piqp set up once at construction, updated each cycle."""
 
     def __init__(self, p: MpcParams, nx: int = NX) -> None:
-        if nx < NY:
-            raise ValueError(f"the state must contain the {NY} outputs first (got nx={nx})")
+        # outputs: the pose (Eq. 12), plus the twist when it is weighted (p.qv_diag)
+        self.ny = ny = 2 * NY if any(q > 0 for q in p.qv_diag) else NY
+        if nx < ny:
+            raise ValueError(f"the state must contain the {ny} outputs first (got nx={nx})")
         self.p = p
         self.nx = nx
         n_p, n_c = p.np, p.nc
         self._nzu = nzu = NU * n_c
-        self._nyr = nyr = NY * n_p
+        self._nyr = nyr = ny * n_p
         self._nr = nr = NU * (n_c - 1)
         self._u_min = np.full(NU, p.u_min_n)
         self._u_max = np.full(NU, p.u_max_n)
@@ -278,18 +291,22 @@ class Mpc:
         self._su = su = float(max(-p.du_min_n, p.du_max_n))  # Δu scale: |ζ| ≤ 1 on the box
         self._inv_su = 1.0 / su
         self._su_vec = np.full(nzu, su)
-        sqrt_2q = np.sqrt(2.0 * np.tile(np.asarray(p.q_diag, float), n_p))
+        q_all = np.concatenate([p.q_diag, p.qv_diag])[:ny]
+        sqrt_2q = np.sqrt(2.0 * np.tile(q_all, n_p))
         self._sqrt_2q = sqrt_2q
         self._th_w_col = (sqrt_2q * su)[:, None]
         self._diag = (np.arange(nzu), np.arange(nzu))
         self._r2_ref = 2.0 * np.tile(np.asarray(p.r_diag, float), n_c) * su**2
         self._r2 = self._r2_ref.copy()
         self._r_dt = p.r_period_s
-        y_min = np.tile(np.asarray(p.y_min, float), n_p)
-        y_max = np.tile(np.asarray(p.y_max, float), n_p)
+        # workspace limits on the pose only: the twist rows get bounds that are never reached
+        free = np.full(ny - NY, 1e3)  # a bound no twist reaches (piqp warns on ±inf rows)
+        y_min = np.tile(np.concatenate([p.y_min, -free]), n_p)
+        y_max = np.tile(np.concatenate([p.y_max, free]), n_p)
         self._y_min, self._y_max = y_min, y_max
-        self._y_mid = 0.5 * (y_min + y_max)
-        self._y_half = 0.5 * (y_max - y_min)
+        mid = 0.5 * np.add(p.y_min, p.y_max)
+        self._y_mid = np.tile(np.concatenate([mid, np.zeros(ny - NY)]), n_p)
+        self._y_half = np.tile(np.concatenate([0.5 * np.subtract(p.y_max, p.y_min), free]), n_p)
         # free state and step responses in one product per step (drift and input as constants):
         # Z_i = [[x_i, S_i], [1, 0], [0, I]],  Z_{i+1} = [[Ad, Bd u_prev + cd, Bd], [0, 1, 0],
         # [0, 0, I]] Z_i, so x_i is the free response and S_i = Σ_{k<i} Ad^k Bd (S_0 = 0)
@@ -301,9 +318,9 @@ class Mpc:
         self._A_aug[nx:, nx:] = np.eye(1 + NU)
         # Θ block (i, m) = C S_{i-m} (S_0 = 0 for i ≤ m) and y_free,i = C x_i, gathered from Z
         r, c = np.meshgrid(np.arange(nyr), np.arange(nzu), indexing="ij")
-        blk = np.maximum(r // NY + 1 - c // NU, 0)
-        self._theta_idx = (blk * na + r % NY) * (1 + NU) + 1 + c % NU
-        self._yfree_idx = ((np.arange(nyr) // NY + 1) * na + np.arange(nyr) % NY) * (1 + NU)
+        blk = np.maximum(r // ny + 1 - c // NU, 0)
+        self._theta_idx = (blk * na + r % ny) * (1 + NU) + 1 + c % NU
+        self._yfree_idx = ((np.arange(nyr) // ny + 1) * na + np.arange(nyr) % ny) * (1 + NU)
         self._theta = np.zeros((nyr, nzu))
         self._yfree = np.zeros(nyr)
         self._e = np.zeros(nyr)
@@ -351,7 +368,7 @@ class Mpc:
         dt = getattr(model, "dt_s", None)
         if dt is not None and dt != self._r_dt:
             self._r_dt = dt
-            self._r2 = self._r2_ref * (dt / p.r_period_s) ** 4
+            self._r2 = self._r2_ref * (dt / p.r_period_s) ** p.r_period_exponent
         Z, A, nx = self._Z, self._A_aug, self.nx
         Bd = model.Bd
         A[:nx, :nx] = model.Ad
@@ -449,7 +466,7 @@ class Mpc:
     def solve(
         self, model: DiscreteModelLike, x0: np.ndarray, y_ref: np.ndarray, u_prev: np.ndarray
     ) -> MpcResult:
-        """One cycle: x0 (nx,) state, y_ref (np,6) references for y_1..y_Np, u_prev (6,) N.
+        """One cycle: x0 (nx,) state, y_ref (np, ny) references for y_1..y_Np, u_prev (6,) N.
 
         Returns the first input of the optimal plan, or the documented fallback (module docstring).
         No I/O, no clock (piqp's own timer only feeds `solve_time_s`).

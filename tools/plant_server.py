@@ -28,7 +28,10 @@ the plant to the last substep boundary not after now (`advance_to`), lets the `P
 act on the frames received (SYNC answered by sampling the plant now, commands applied from their
 receive time) and send what is due, then waits on the sockets until the next substep boundary.
 A received SYNC therefore is answered within one substep's compute. If the plant computes
-slower than real time it falls behind; `lag_max_ms` in the status says by how much.
+slower than real time it falls behind; `lag_max_ms` in the status says by how much, and beyond
+`MAX_LAG_NS` the plant's time base slips (`slips`, `slipped_s`): a starved plant runs slower than
+real time rather than in bursts. Received frames are stamped with plant time, so a command takes
+effect at the plant's next substep whatever the lag.
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ LOOPBACK = "127.0.0.1"
 HANDSHAKE_GRACE_NS = 1_000_000_000
 """How long frames are held back from a new connection that has not sent a frame yet, ns."""
 _QUICKACK = getattr(socket, "TCP_QUICKACK", None)
+MAX_LAG_NS = 20_000_000
+"""A plant this far behind real time slips its time base (counted) instead of catching up."""
 MAX_CATCHUP_SUBSTEPS = 4
 """Substeps a plant that fell behind real time integrates before it looks at its sockets again."""
 MAX_OUTBUF = 1 << 20
@@ -144,22 +149,23 @@ class SocketcandServer:
     """A socketcand-protocol TCP server for a set of bus names, on 127.0.0.1 (single-threaded).
 
     `poll(timeout_s)` waits for socket activity and handles it: new connections, commands,
-    frames from clients (stamped `now_ns()` and queued on the `ServerBus` of their channel, and
-    copied to the channel's other clients; `on_frame(bus, msg)` is told of each). `flush()` writes
-    what is queued for the clients.
+    frames from clients (stamped `stamp_ns()`, the plant's time, queued on the `ServerBus` of
+    their channel and copied to the channel's other clients; `on_frame(bus, msg)` is told of
+    each). `flush()` writes what is queued for the clients.
     """
 
     def __init__(
         self,
         names: tuple[str, ...],
-        now_ns: Callable[[], int],
+        stamp_ns: Callable[[], int],
         host: str = LOOPBACK,
         port: int = 0,
         on_frame: Callable[[str, can.Message], None] | None = None,
     ) -> None:
         check_loopback(host)
         self.names = names
-        self._now = now_ns
+        self._stamp = stamp_ns
+        self._now = time.monotonic_ns  # handshake grace only
         self._on_frame = on_frame
         self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -279,7 +285,7 @@ class SocketcandServer:
             except ValueError:
                 self.protocol_errors += 1
                 return
-            now = self._now()
+            now = self._stamp()
             msg.timestamp = now / 1e9
             c.hold_until_ns = 0  # it is past its handshake: frames may flow
             name = c.channel
@@ -374,7 +380,8 @@ class PlantServer:
             names += ("body",)
         self._t0 = time.monotonic_ns()
         self.monitor = DriveMonitor(protocol, plant.n_legs)
-        self.server = SocketcandServer(names, self.now_ns, host, port, self.monitor.on_frame)
+        self.server = SocketcandServer(names, lambda: self.plant.t_ns, host, port,
+                                       self.monitor.on_frame)
         try:
             self.gateway = make_gateway(self.server.buses)
         except Exception:
@@ -383,6 +390,8 @@ class PlantServer:
         self.status_path = status_path
         self._status_period = status_period_ns
         self.lag_max_ns = 0
+        self.slips = 0
+        self.slipped_ns = 0
         self.stop_reason = ""
 
     def now_ns(self) -> int:
@@ -401,6 +410,14 @@ class PlantServer:
         """
         plant, sub = self.plant, self.plant.substep_ns
         now = self.now_ns()
+        lag = now - plant.t_ns
+        if lag > MAX_LAG_NS:
+            # starved (a busy machine): slip the time base rather than rush the physics through
+            # a burst; the protocol never sees it (frames carry plant time)
+            self._t0 += lag - sub
+            self.slips += 1
+            self.slipped_ns += lag - sub
+            now = self.now_ns()
         target = min(now - now % sub, plant.t_ns + MAX_CATCHUP_SUBSTEPS * sub)
         if target > plant.t_ns:
             plant.advance_to(target)
@@ -437,6 +454,8 @@ class PlantServer:
             "address": s.address(),
             "t_s": self.plant.t_ns * 1e-9,
             "lag_max_ms": max(0, self.lag_max_ns) * 1e-6,
+            "slips": self.slips,
+            "slipped_s": self.slipped_ns * 1e-9,
             "connections": s.connections,
             "clients": {n: s.clients_on(n) for n in s.names},
             "frames_from_clients": dict(s.frames_in),

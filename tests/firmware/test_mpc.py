@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -213,7 +214,7 @@ def test_drives_simple_model_to_setpoint():
     rng = np.random.default_rng(9)
     m = double_integrator(rng, mix=0.2)
     m = Model(np.eye(12) + np.pad(DT * np.eye(6), ((0, 6), (6, 0))), m.Bd, m.cd)
-    p = MpcParams()
+    p = MpcParams(r_diag=(1e-8,) * 6)  # stiff: settles to 1e-6 within the loop below
     mpc = Mpc(p)
     x = np.zeros(12)
     x[2] = -0.976
@@ -240,7 +241,7 @@ def test_real_stewart_model_tracks_setpoint_from_neutral():
     from firmware.dynamics import forward_dynamics, inverse_dynamics
     from firmware.rotation import euler_rate_matrix_inv
 
-    p = MpcParams()
+    p = MpcParams(r_diag=(1e-8,) * 6)  # stiff: settles to 1e-6 within the loop below
     mpc = Mpc(p)
     q = geom.neutral_pose()
     nu = np.zeros(6)
@@ -275,3 +276,147 @@ def test_params_from_packaged_toml_and_refusals(tmp_path):
         MpcParams.from_table(Table(dict(doc["mpc"], typo=1), "params.toml", "mpc"))
     with pytest.raises(ConfigError):
         replace(p, du_min_n=1.0)
+
+
+# -- the twist as a weighted output, and an 18-state model (strut forces as states) --------------
+def lagged(m: Model, tau: float = 1.5e-3, dt: float = DT) -> Model:
+    """The 12-state model behind a discrete first-order lag per input: 18 states [x, f]."""
+    a = math.exp(-dt / tau)
+    Ad = np.zeros((18, 18))
+    Ad[:12, :12] = m.Ad
+    Ad[:12, 12:] = m.Bd  # force of this sample drives the plate (a crude but valid LTI model)
+    Ad[12:, 12:] = a * np.eye(6)
+    Bd = np.zeros((18, 6))
+    Bd[12:] = (1.0 - a) * np.eye(6)
+    return Model(Ad, Bd, np.concatenate([m.cd, np.zeros(6)]))
+
+
+def eq13v_cost(p: MpcParams, m, x0, y_ref, u_prev, dU, sigma) -> float:
+    """Eq. (13) with the twist weighted too: y = x[:12], weights q_diag ++ qv_diag."""
+    x, u, cost = x0.copy(), u_prev.copy(), 0.0
+    w = np.concatenate([p.q_diag, p.qv_diag])
+    for i in range(p.np):
+        if i < len(dU):
+            u = u + dU[i]
+        x = m.Ad @ x + m.Bd @ u + m.cd
+        e = x[:12] - y_ref[i]
+        cost += float(np.sum(w * e * e))
+    return cost + float(np.sum(dU * dU * np.array(p.r_diag))) + p.rho * sigma**2
+
+
+@pytest.mark.parametrize("n_c", [1, 2])
+def test_twist_weight_and_18_states_equal_brute_force_cost(n_c):
+    rng = np.random.default_rng(40 + n_c)
+    p = MpcParams(np=5, nc=n_c, qv_diag=(1e2, 2e2, 3e2, 1e1, 2e1, 3e1), r_diag=(1e-7,) * 6)
+    mpc = Mpc(p, nx=18)
+    assert mpc.ny == 12
+    m = lagged(double_integrator(rng))
+    x0 = np.concatenate([random_problem(rng)[0], 40.0 * rng.standard_normal(6)])
+    y_ref = np.hstack([x0[:6] + 0.005 * rng.standard_normal((5, 6)),
+                       0.1 * rng.standard_normal((5, 6))])
+    u_prev = 30.0 * rng.standard_normal(6)
+    qp = mpc.build_qp(m, x0, y_ref, u_prev)
+    for _ in range(4):
+        dU = 80.0 * rng.standard_normal((n_c, 6))
+        sigma = abs(rng.standard_normal()) * 1e-3
+        zs = np.concatenate([dU.ravel(), [sigma]]) / qp.scale
+        got = qp.cost_scale * (0.5 * zs @ qp.P @ zs + qp.c @ zs) + qp.const
+        assert got == pytest.approx(eq13v_cost(p, m, x0, y_ref, u_prev, dU, sigma), rel=1e-9)
+    res = mpc.solve(m, x0, y_ref, u_prev)
+    assert res.ok and mpc.counters["full_qp"] == 0  # twist rows never trigger the full QP
+    # a pose-only reference is refused (fallback), not silently padded with zero twists
+    assert mpc.solve(m, x0, y_ref[:, :6], u_prev).status == "invalid_input"
+
+
+def test_twist_rows_never_bind_but_pose_limits_still_do():
+    rng = np.random.default_rng(13)
+    m = double_integrator(rng)
+    x0, _, u_prev = random_problem(rng)
+    u_prev = np.clip(u_prev, -60.0, 60.0)
+    y_max = (x0[0] + 1e-6, 50.0, 50.0, 50.0, 50.0, 50.0)
+    p = MpcParams(u_min_n=-150.0, u_max_n=150.0, y_min=(-50.0,) * 6, y_max=y_max, rho=1e6,
+                  qv_diag=(1.0,) * 6)
+    mpc = Mpc(p)
+    y_ref = np.hstack([np.tile(x0[:6], (5, 1)) + 0.05, np.zeros((5, 6))])
+    res = mpc.solve(m, x0, y_ref, u_prev)
+    assert res.ok and mpc.counters["full_qp"] == 1
+    ys, _ = simulate(m, x0, u_prev, np.diff(np.vstack([u_prev, mpc.plan()]), axis=0), p.np)
+    assert np.all(ys[:, 0] <= y_max[0] + res.slack + 1e-7)
+
+
+def test_lagged_model_beats_force_model_on_a_lagged_plant():
+    """With the drives' lag in the plant, the 18-state MPC settles where the 12-state one rings."""
+    rng = np.random.default_rng(21)
+    base = double_integrator(rng, dt=3e-3, mix=0.2)
+    # pure integrators; the drift is exactly held by u_hold (a drift of the position rows alone
+    # would need a steady velocity, which the twist weight trades against the pose)
+    u_hold = np.linalg.solve(base.Bd[6:], -base.cd[6:])
+    base = Model(np.eye(12) + np.pad(3e-3 * np.eye(6), ((0, 6), (6, 0))), base.Bd,
+                 -(base.Bd @ u_hold))
+    plant = lagged(base, dt=3e-3)
+    target = np.array([0.002, -0.001, -0.973, 0.01, -0.01, 0.005])
+    p = MpcParams(qv_diag=(1e2,) * 3 + (1e1,) * 3, r_diag=(1e-5,) * 6)
+    ref = np.hstack([np.tile(target, (p.np, 1)), np.zeros((p.np, 6))])
+
+    def run(mpc, nx):
+        x = np.concatenate([np.zeros(12), u_hold])
+        x[2] = -0.976
+        u = u_hold.copy()
+        du = []
+        for _ in range(600):
+            u_new = mpc.solve(plant if nx == 18 else base, x[:nx], ref, u).u
+            du.append(np.abs(u_new - u).max())
+            u = u_new
+            x = plant.Ad @ x + plant.Bd @ u + plant.cd
+        return x, np.array(du)
+
+    x18, du18 = run(Mpc(p, nx=18), 18)
+    np.testing.assert_allclose(x18[:6], target, atol=1e-6)
+    assert du18[-50:].max() < 1e-3
+    x12, du12 = run(Mpc(p), 12)
+    assert du12[-50:].max() > 100.0  # forces that cannot jump, commanded as if they could: rings
+    assert np.abs(x12[:6] - target).max() > 1e-3
+
+
+# -- firmware/model.py: the drives' lag in the prediction model, exact dead-time propagation ------
+def test_lag_model_structure_and_its_exact_hold():
+    model, geom, plate = _stewart()
+    q = geom.neutral_pose() + np.array([0.01, -0.02, 0.03, 0.05, -0.04, 0.03])
+    nu = np.array([0.1, -0.2, 0.1, 0.5, -0.3, 0.4])
+    base = model.continuous_model(geom, plate, q, nu)
+    lag = model.with_actuator_lag(base, 1.5e-3, offset_n=10.0)
+    assert lag.A.shape == (18, 18) and lag.B.shape == (18, 6)
+    u = np.array([30.0, -20.0, 10.0, 5.0, -15.0, 25.0])
+    f = np.array([-5.0, 4.0, 3.0, -2.0, 1.0, 0.0])
+    x = np.concatenate([q, nu, f])
+    xd = lag.A @ x + lag.B @ u + lag.c
+    np.testing.assert_allclose(xd[:12], base.A @ x[:12] + base.B @ f + base.c)  # f drives it
+    np.testing.assert_allclose(xd[12:], (u - 10.0 - f) / 1.5e-3)  # settles at u - offset
+    for dt in (0.25e-3, 1.9e-3, 3e-3):
+        d = model.discretize(lag, dt)
+        a = np.exp(-dt / 1.5e-3)  # the lag block of the hold is exact
+        np.testing.assert_allclose(d.Ad[12:, 12:], a * np.eye(6), rtol=1e-12)
+        np.testing.assert_allclose(d.Bd[12:], (1.0 - a) * np.eye(6), rtol=1e-12)
+        np.testing.assert_allclose(d.cd[12:], -(1.0 - a) * 10.0, rtol=1e-12)
+    with pytest.raises(ValueError):
+        model.with_actuator_lag(base, 0.0)
+    with pytest.raises(ValueError):
+        model.discretize_with_delay(lag, 3e-3, -1e-3)
+
+
+@pytest.mark.parametrize("delay", [0.0, 1.5e-3, 1.875e-3, 1.9e-3, 4.5e-3])
+def test_discretize_with_delay_equals_two_exact_holds(delay):
+    model, geom, plate = _stewart()
+    q = geom.neutral_pose() + np.array([0.01, -0.02, 0.03, 0.05, -0.04, 0.03])
+    nu = np.array([0.1, -0.2, 0.1, 0.5, -0.3, 0.4])
+    lag = model.with_actuator_lag(model.continuous_model(geom, plate, q, nu), 1.5e-3, 10.0)
+    per, dead = model.discretize_with_delay(lag, 3e-3, delay)  # split, powers or two expms
+    ref_t, ref_d = model.discretize(lag, 3e-3), (model.discretize(lag, delay) if delay else None)
+    for a, b in ((per.Ad, ref_t.Ad), (per.Bd, ref_t.Bd), (per.cd, ref_t.cd)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
+    if ref_d is None:
+        np.testing.assert_array_equal(dead.Ad, np.eye(18))
+        assert not dead.Bd.any() and not dead.cd.any()
+    else:
+        for a, b in ((dead.Ad, ref_d.Ad), (dead.Bd, ref_d.Bd), (dead.cd, ref_d.cd)):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,10 @@ def test_packaged_toml_tables_parse_and_pi_limits_equal_mpc():
     assert (pi.u_min_n, pi.u_max_n) == (mpc.u_min_n, mpc.u_max_n) == (-700.0, 700.0)
     assert (mpc.np, mpc.nc, gs.gain, pi.p_n_per_mm, pi.i_n_per_mm) == (5, 2, 0.12, 25.0, 0.1)
     assert const == type(const)() and adapt == type(adapt)()  # file and code defaults agree
-    assert mpc == MpcParams() and pi == PiParams() and gs == GsParams()
+    assert pi == PiParams() and gs == GsParams()
+    # the code's MPC defaults are Eq. (13) as printed (outputs = pose); the file adds the twist
+    # weight (the documented deviation) and agrees on everything else
+    assert any(q > 0 for q in mpc.qv_diag)
+    assert replace(mpc, qv_diag=(0.0,) * 6) == MpcParams()
     # the adaptive gain also passes Eq. (40) at the paper-sim period
     impedance_from_table(Table(doc["impedance"], src, "impedance"), period_s=0.0005)

@@ -88,3 +88,27 @@ def test_bad_arguments():
         ShapedStep("x", 0.1, 0.0, 1.0)
     with pytest.raises(ValueError):
         Sine("x", 0.1, 0.0)
+
+
+def test_premove_joins_neutral_to_the_swing_start_smoothly():
+    from firmware.references import PreMove
+
+    swing = BezierSwing(t0_ns=500 * MS)
+    ref = PreMove(swing, 50 * MS, 500 * MS)
+    np.testing.assert_array_equal(ref.sample(0), BASE)
+    np.testing.assert_array_equal(ref.sample(50 * MS), BASE)
+    a = swing.sample(500 * MS)
+    assert a[0] == pytest.approx(BASE[0] - 0.16)
+    np.testing.assert_allclose(ref.sample(500 * MS - 1), a, atol=1e-12)
+    for t in (500 * MS, 900 * MS, 3_600 * MS):
+        np.testing.assert_array_equal(ref.sample(t), swing.sample(t))
+    # rest to rest: velocity ~0 at both ends, peak 1.875 d / T at the middle (quintic)
+    ts = np.arange(50 * MS, 500 * MS + 1, MS)
+    x = np.array([ref.sample(int(t))[0] for t in ts])
+    v = np.diff(x) / 1e-3
+    assert abs(v[0]) < 1e-3 and abs(v[-1]) < 1e-3
+    assert np.abs(v).max() == pytest.approx(1.875 * 0.16 / 0.45, rel=1e-3)
+    assert np.all(np.diff(x) <= 0)  # monotonic: never overshoots A
+    np.testing.assert_allclose(ref.preview(400 * MS, MS, 3)[2], ref.sample(402 * MS))
+    with pytest.raises(ValueError):
+        PreMove(swing, 5 * MS, 5 * MS)

@@ -1,4 +1,4 @@
-"""tools/plant_server.py: the socketcand-protocol server, against python-can's own socketcand client."""
+"""tools/plant_server.py: the socketcand-protocol server, against python-can's own client."""
 
 from __future__ import annotations
 
@@ -134,7 +134,7 @@ def test_every_sync_is_answered_with_the_six_tpdos(served_rig):
     for _ in range(3):  # the commands between SYNCs must not hold the next answer back
         sync.send(bus, 0)
         got = _collect(bus, TPDO_IDS)
-        assert TPDO_IDS <= {m.arbitration_id for m in got}
+        assert {m.arbitration_id for m in got} >= TPDO_IDS
         act.write(bus, [0.0] * 6, MODE_BRAKE, 0)
     _wait_for(lambda: srv.server.frames_in["leg0"] >= 21)
     assert srv.server.frames_in["leg0"] == 3 + 18

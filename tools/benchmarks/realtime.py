@@ -51,7 +51,7 @@ class StaticPlant:
     def sample_imu(self) -> None:
         return None
 
-    def command_strut(self, leg: int, strut: int, force_n: float, mode: int, t_apply_ns: int) -> None:
+    def command_strut(self, leg: int, strut: int, force_n: float, mode: int, t_ns: int) -> None:
         self.modes[leg, strut] = mode
 
     def advance_to(self, t_ns: int) -> None:
@@ -94,11 +94,13 @@ class FakeNodes:
         self.gateway.service(now_ns)
 
     def shutdown(self) -> None:
-        for b in (*self.firmware_side.values(), *self.node_side.values()):
+        wrappers = getattr(self, "wrappers", {})
+        for b in (*wrappers.values(), *self.firmware_side.values(), *self.node_side.values()):
             b.shutdown()
 
 
-def run_fake(n_legs: int, cycles: int, *, controller: str = "pi", rt: bool = True) -> dict[str, Any]:
+def run_fake(n_legs: int, cycles: int, *, controller: str = "pi", rt: bool = True
+             ) -> dict[str, Any]:
     """The runner + the real firmware (hold) on `n_legs` fake-node buses for `cycles` cycles."""
     from firmware.app import Firmware, FirmwareConfig, LegMission
     from firmware.clock import MonotonicClock

@@ -309,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.dry_run:
         _check_writable(out)
     say = _printer()
+    _quiet_python_can()
     for name, s in specs.items():
         say(f"deploy: {name}: {s.describe()}")
     raw = open_buses(specs, hal_cfg.bitrate_bps)
@@ -365,6 +366,33 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
     return outcome.exit_status
+
+
+def _quiet_python_can() -> None:
+    """python-can's own log lines (a socketcand receive error carries a whole traceback): first
+    line only, each distinct one once; the run reports bus errors itself (RtBus counters)."""
+    import logging
+
+    seen: set[str] = set()
+
+    class _OneLine(logging.Filter):
+        def filter(self, record: logging.LogRecord) -> bool:
+            text = record.getMessage().split("Traceback (most recent call last)")[0]
+            first = text.splitlines()[0].strip()[:200] if text.strip() else ""
+            if first in seen:
+                return False
+            seen.add(first)
+            record.msg, record.args = first, None
+            return True
+
+    logger = logging.getLogger("can")
+    if not any(isinstance(f, _OneLine) for f in logger.filters):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("deploy: python-can: %(message)s"))
+        handler.addFilter(_OneLine())
+        logger.addHandler(handler)
+        logger.propagate = False
+        logger.setLevel(logging.WARNING)
 
 
 def _printer():

@@ -32,6 +32,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--status", type=Path, default=None, metavar="FILE.json",
                    help="write the server's status (clients, frames, last drive modes) here, 10 Hz")
+    p.add_argument("--priority", type=int, default=None,
+                   help="run under SCHED_FIFO at this priority, where permitted (default: no)")
     p.add_argument("--cpu", type=int, default=None,
                    help="pin the server to this CPU (keep it off the CPU `deploy` runs on)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -77,10 +79,11 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if args.cpu is not None:
+        if args.cpu is not None or args.priority is not None:
             from tools.realtime import RtScheduling
 
-            for note in RtScheduling(None, args.cpu).__enter__().notes:
+            # the process ends with the server: nothing to restore
+            for note in RtScheduling(args.priority, args.cpu).__enter__().notes:
                 print(f"plant-serve: {note}", flush=True)
         print(f"plant-serve: {server.label} ({server.plant.n_legs} leg"
               f"{'s' if server.plant.n_legs > 1 else ''}) serving on {server.server.address()} "
@@ -103,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
         for b, d in st["drives"].items()
     )
     print(f"plant-serve: stopped ({reason}) at t={st['t_s']:.3f} s, plant lag max "
-          f"{st['lag_max_ms']:.2f} ms; {modes}", flush=True)
+          f"{st['lag_max_ms']:.2f} ms, {st['slips']} time-base slips ({st['slipped_s']:.3f} s); "
+          f"{modes}", flush=True)
     if args.json:
         print_json(st)
     return 0

@@ -1,4 +1,4 @@
-"""The paper's single-leg rig scenarios (DESIGN.md table): leg-step, leg-sine, leg-attitude, leg-bezier.
+"""The paper's single-leg rig scenarios (DESIGN.md): leg-step, leg-sine, leg-attitude, leg-bezier.
 
 The rig is the ADAMS set-up of Sec. 4: base fixed, moving plate hanging free. Metrics use the
 plant's ground truth (the plate's true pose in A), never the firmware's own estimate, and the
