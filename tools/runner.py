@@ -293,4 +293,4 @@ def _progress(total: int, enabled: bool, desc: str):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="tick", file=sys.stderr, leave=False)
+    return tqdm(total=total, desc=desc, unit="tick", file=sys.stderr, leave=False, disable=None)

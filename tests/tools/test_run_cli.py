@@ -1,0 +1,139 @@
+"""`wheelleg run`, `scenarios`, `params` end to end: real runs through the lockstep harness.
+
+The log of a real run is checked with the tools the issue names: every message validates against
+its channel's schema, `log report` recomputes the metrics the run printed, the candump export
+decodes with cantools into the commands the firmware logged, `log compare` finds same-seed runs
+identical and names the first difference between two seeds.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cantools
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from hal.codec import load_protocol
+from tools.cli import main
+from tools.logtools.series import load_series
+
+RUN = ["run", "leg-attitude", "--duration", "0.6", "--no-plot"]
+
+
+def _json_tail(capsys) -> dict:
+    out = capsys.readouterr().out.strip().splitlines()
+    return json.loads(out[-1])
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs")
+    a, b, c = d / "a.mcap", d / "b.mcap", d / "c.mcap"
+    for path, seed in ((a, 1), (b, 1), (c, 2)):
+        assert main([*RUN, "--seed", str(seed), "--out", str(path)]) == 0
+    return a, b, c
+
+
+def test_scenarios_lists_every_scenario(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("leg-step", "leg-sine", "leg-attitude", "leg-bezier", "speed-bumps"):
+        assert name in out
+
+
+def test_params_lists_keys_with_units(capsys):
+    assert main(["params", "--json"]) == 0
+    p = _json_tail(capsys)
+    assert p["plate.mass_kg"] == {"value": 6.422, "unit": "kg"}
+    assert p["mpc.np"]["value"] == 5
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["run", "nope"], "unknown scenario 'nope'"),
+        (["run", "leg-attitude", "--set", "mpc.bogus=1"], "unknown key 'mpc.bogus'"),
+        (["run", "leg-attitude", "--set", "plant.body.total_mass_kg=-1"], "must be positive"),
+        (["run", "leg-attitude", "--set", "scenario.frequency_hz=0"], "frequency_hz"),
+        (["run", "leg-attitude", "--set", "mpc.np"], "expected KEY=VALUE"),
+        (["run", "leg-attitude", "--duration", "-1"], "--duration must be positive"),
+        (["run", "speed-bumps", "--terrain", "/nonexistent/terrain.csv"], "terrain.csv"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, fragment, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and fragment in err, err
+    assert not (tmp_path / "x.mcap").exists()  # nothing half-written
+
+
+def test_run_json_has_every_required_figure(tmp_path, capsys):
+    assert main([*RUN, "--out", str(tmp_path / "r.mcap"), "--json"]) == 0
+    m = _json_tail(capsys)
+    for key in ("amplitude_error", "delay_s", "mpc_solve_time_p50_us", "mpc_solve_time_p99_us",
+                "qp_status_counts", "overruns", "cycle_overruns", "real_time_factor"):
+        assert key in m, key
+    assert m["final_mode"] == "ACTIVE"
+    assert m["qp_status_counts"].get("solved", 0) > 150
+
+
+def test_every_message_validates_against_its_schema(two_runs):
+    with open(two_runs[0], "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        validators = {
+            cid: jsonschema.Draft202012Validator(json.loads(summary.schemas[ch.schema_id].data))
+            for cid, ch in summary.channels.items()
+        }
+        n = 0
+        for _, channel, message in reader.iter_messages():
+            validators[channel.id].validate(json.loads(message.data))
+            n += 1
+    assert n > 1000
+    topics = {ch.topic for ch in summary.channels.values()}
+    assert {"/can/leg0", "/fw/leg0/control", "/fw/leg0/estimate", "/plant/truth", "/fw/mode",
+            "/fw/executive", "/fw/hal", "/run/summary"} <= topics
+
+
+def test_report_recomputes_what_the_run_recorded(two_runs, capsys):
+    assert main(["log", "report", str(two_runs[0]), "--no-plot", "--json"]) == 0
+    rep = _json_tail(capsys)
+    assert rep["scenario"] == "leg-attitude" and rep["kind"] == "scenario"
+    assert rep["disagreements"] == []
+    assert rep["metrics"]["amplitude_error"] == rep["recorded_summary"]["amplitude_error"]
+
+
+def test_same_seed_is_identical_and_other_seed_is_named(two_runs, capsys):
+    a, b, c = two_runs
+    main(["log", "compare", str(a), str(b)])
+    assert "streams: identical" in capsys.readouterr().out
+    main(["log", "compare", str(a), str(c)])
+    out = capsys.readouterr().out
+    assert "first difference" in out and "/can/leg0" in out
+
+
+def test_candump_decodes_into_the_commands_the_firmware_logged(two_runs, tmp_path, capsys):
+    dump = tmp_path / "run.log"
+    dbc = tmp_path / "wheelleg.dbc"
+    assert main(["dbc", "-o", str(dbc)]) == 0
+    assert main(["log", "candump", str(two_runs[0]), "-o", str(dump)]) == 0
+    db = cantools.database.load_file(str(dbc))
+    proto = load_protocol()
+    rpdo1 = proto.node_message(proto.cylinders[0], "RPDO").frame_id
+    decoded = []
+    for line in dump.read_text().splitlines():
+        ts, bus, frame = line.split()
+        fid, data = frame.split("#")
+        if int(fid, 16) == rpdo1:
+            msg = db.decode_message(int(fid, 16), bytes.fromhex(data), decode_choices=False)
+            decoded.append((msg["drive_mode"], msg["force_cmd"]))
+    s = load_series(two_runs[0], ["/fw/leg0/control", "/fw/mode"])
+    logged = s.field("/fw/leg0/control", "command")[:, 0]
+    forces = [f for mode, f in decoded if mode == 1]
+    assert decoded and {m for m, _ in decoded} == {0, 1}, {m for m, _ in decoded}
+    assert len(forces) > 100
+    # every force-mode command on the wire is one the firmware logged, to the DBC's 0.05 N
+    tail = logged[-len(forces):]
+    assert max(abs(f - g) for f, g in zip(forces, tail, strict=True)) <= 0.05 / 2 + 1e-9
