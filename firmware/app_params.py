@@ -43,7 +43,9 @@ class SupervisorParams:
     @classmethod
     def from_table(cls, t: Table) -> SupervisorParams:
         p = cls(
-            wait_sensors_timeout_ns=round(t.float("wait_sensors_timeout_s", "s", positive=True) * 1e9),
+            wait_sensors_timeout_ns=round(
+                t.float("wait_sensors_timeout_s", "s", positive=True) * 1e9
+            ),
             fk_fault_cycles=t.int("fk_fault_cycles", "cycles", min=1),
             fallback_fault_cycles=t.int("fallback_fault_cycles", "cycles", min=1),
             hal_telemetry_every=t.int("hal_telemetry_every", "cycles", min=1),

@@ -80,7 +80,9 @@ def apply_overrides(doc: dict[str, Any], overrides: Iterable[str], source: str) 
         parts = key.split(".")
         for i, part in enumerate(parts[:-1]):
             if not isinstance(node, dict) or part not in node:
-                raise ConfigError(f"{source}: unknown key '{'.'.join(parts[: i + 1])}' in override '{text}'")
+                raise ConfigError(
+                    f"{source}: unknown key '{'.'.join(parts[: i + 1])}' in override '{text}'"
+                )
             node = node[part]
         if not isinstance(node, dict) or parts[-1] not in node:
             raise ConfigError(f"{source}: unknown key '{key}' in override '{text}'")

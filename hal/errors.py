@@ -10,7 +10,7 @@ class WheellegError(Exception):
 
 
 class ConfigError(WheellegError, ValueError):
-    """A parameter file or override is missing, malformed or out of range. The message names the key."""
+    """A parameter file or override is missing, malformed or out of range (names the key)."""
 
 
 class ProtocolError(WheellegError, ValueError):

@@ -1,4 +1,4 @@
-"""The import rules of DESIGN.md, kept by a test: only tools/ wires firmware, hal and plant together."""
+"""The import rules of DESIGN.md: only tools/ wires firmware, hal and plant together."""
 
 import ast
 import pathlib

@@ -13,7 +13,7 @@ PROFILES_PATH = Path(__file__).with_name("profiles.toml")
 
 @dataclass(frozen=True)
 class Profile:
-    """One control-cycle timing: period, bus bitrate, sensor window, modelled compute latency (ns)."""
+    """One control cycle's timing: period, bitrate, sensor window, modelled compute latency."""
 
     name: str
     period_ns: int

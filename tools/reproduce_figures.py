@@ -37,8 +37,13 @@ def _step_fig(logs, keys, labels, title, out) -> Path | None:
         s, t = _truth(logs[k])
         ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 0] * 1e3, label=lab)
     s, t = _truth(logs[have[0][0]])
-    ax.plot(s.t_s("/fw/leg0/control"), s.field("/fw/leg0/control", "ref")[:, 0] * 1e3, "k--",
-            lw=0.8, label="reference (shaped step)")
+    ax.plot(
+        s.t_s("/fw/leg0/control"),
+        s.field("/fw/leg0/control", "ref")[:, 0] * 1e3,
+        "k--",
+        lw=0.8,
+        label="reference (shaped step)",
+    )
     ax.set(xlabel="time [s]", ylabel="plate X [mm]", title=title)
     ax.legend()
     ax.grid(alpha=0.3)
@@ -47,20 +52,42 @@ def _step_fig(logs, keys, labels, title, out) -> Path | None:
 
 def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
     out: list[Path | None] = []
-    out.append(_step_fig(logs, ["step_np3", "step_np5", "step_np10"], ["Np=3", "Np=5", "Np=10"],
-                         "Fig. 4: step response for different Np (Nc=2)", out_dir / "fig4_step_np.png"))
-    out.append(_step_fig(logs, ["step_nc1", "step_nc2", "step_nc4"], ["Nc=1", "Nc=2", "Nc=4"],
-                         "Fig. 5: step response for different Nc (Np=5)", out_dir / "fig5_step_nc.png"))
+    out.append(
+        _step_fig(
+            logs,
+            ["step_np3", "step_np5", "step_np10"],
+            ["Np=3", "Np=5", "Np=10"],
+            "Fig. 4: step response for different Np (Nc=2)",
+            out_dir / "fig4_step_np.png",
+        )
+    )
+    out.append(
+        _step_fig(
+            logs,
+            ["step_nc1", "step_nc2", "step_nc4"],
+            ["Nc=1", "Nc=2", "Nc=4"],
+            "Fig. 5: step response for different Nc (Np=5)",
+            out_dir / "fig5_step_nc.png",
+        )
+    )
     sines = [k for k in logs if k.startswith("sine_p")]
     if sines:
         fig, ax = plt.subplots(figsize=(7, 4))
         for k in sorted(sines):
             s, t = _truth(logs[k])
             ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 4], label=f"P={k[6:]}")
-        ax.plot(s.t_s("/fw/leg0/control"), s.field("/fw/leg0/control", "ref")[:, 4], "k--",
-                lw=0.8, label="reference")
-        ax.set(xlabel="time [s]", ylabel="pitch [rad]",
-               title="Fig. 6: 2 Hz sine response for different G/s gains P")
+        ax.plot(
+            s.t_s("/fw/leg0/control"),
+            s.field("/fw/leg0/control", "ref")[:, 4],
+            "k--",
+            lw=0.8,
+            label="reference",
+        )
+        ax.set(
+            xlabel="time [s]",
+            ylabel="pitch [rad]",
+            title="Fig. 6: 2 Hz sine response for different G/s gains P",
+        )
         ax.legend()
         ax.grid(alpha=0.3)
         out.append(_save(fig, out_dir / "fig6_sine_gs.png"))
@@ -91,8 +118,13 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
                 if k in logs:
                     s, t = _truth(logs[k])
                     ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 4], label=ctrl.upper())
-            ax.plot(s.t_s("/fw/leg0/control"), s.field("/fw/leg0/control", "ref")[:, 4], "k--",
-                    lw=0.8, label="reference")
+            ax.plot(
+                s.t_s("/fw/leg0/control"),
+                s.field("/fw/leg0/control", "ref")[:, 4],
+                "k--",
+                lw=0.8,
+                label="reference",
+            )
             ax.set(ylabel="pitch [rad]", title=f"Fig. 8: {f} Hz")
             ax.legend(loc="upper right")
             ax.grid(alpha=0.3)
@@ -131,8 +163,11 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 3.5))
         for i, name in ((0, "LF"), (1, "LH")):
             ax.plot(t, (z[0, i] - z[:, i]) * 100, label=name)
-        ax.set(xlabel="time [s]", ylabel="Z elongation [cm]",
-               title="Fig. 12: Z elongation of the controlled legs (adaptive)")
+        ax.set(
+            xlabel="time [s]",
+            ylabel="Z elongation [cm]",
+            title="Fig. 12: Z elongation of the controlled legs (adaptive)",
+        )
         ax.legend()
         ax.grid(alpha=0.3)
         out.append(_save(fig, out_dir / "fig12_elongation.png"))

@@ -121,7 +121,10 @@ def run_scenario(req: RunRequest) -> RunResult:
     log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
     _check_writable(log_path)
     meta = run_metadata(
-        req.scenario, req.seed, list(req.overrides), "sim",
+        req.scenario,
+        req.seed,
+        list(req.overrides),
+        "sim",
         extra={
             "controller": req.controller,
             "profile": profile.name,
@@ -164,9 +167,15 @@ def run_scenario(req: RunRequest) -> RunResult:
                 plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's
                 drive_at_ns = None
             tel.publish(TRUTH_TOPIC, t_ns, plant.ground_truth().to_dict())
+
         lock = Lockstep(
-            plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
-            profile=profile, on_tick=on_tick,
+            plant=plant,
+            network=net,
+            gateway=gateway,
+            firmware=fw,
+            clock=clock,
+            profile=profile,
+            on_tick=on_tick,
         )
         bar = _progress(n_ticks, req.progress, req.scenario)
         timing = lock.run(n_ticks, progress=bar.update if bar else None)
@@ -262,7 +271,9 @@ class _Tee:
         self._rec = recorder
         self._cap = capture
 
-    def declare(self, topic: str, schema: dict, nondeterministic_fields: Sequence[str] = ()) -> None:
+    def declare(
+        self, topic: str, schema: dict, nondeterministic_fields: Sequence[str] = ()
+    ) -> None:
         self._rec.declare(topic, schema, nondeterministic_fields)
 
     def publish(self, topic: str, t_ns: int, msg: dict) -> None:

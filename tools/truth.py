@@ -1,4 +1,4 @@
-"""The plant ground-truth topic: its name and JSON Schema (fields of plant.ground_truth.GroundTruth)."""
+"""The plant ground-truth topic: name and JSON Schema (fields of plant.ground_truth.GroundTruth)."""
 
 from __future__ import annotations
 

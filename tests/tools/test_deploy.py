@@ -292,8 +292,14 @@ def plant_serve(tmp_path):
     proc.stdout.close()
 
 
+# A loopback rehearsal shares two cores with pytest and plant-serve: a 9 ms scheduling hiccup of
+# the plant process must not read as a dead node, so these runs allow 10 silent cycles (30 ms).
+TOLERANT = ("--set", "hal.rx.timeout_cycles=10")
+
+
 def _deploy(spec: str, out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(_cli("deploy", "--bus", spec, "--out", str(out), *args), cwd=REPO,
+    return subprocess.Popen(_cli("deploy", "--bus", spec, "--out", str(out), *TOLERANT, *args),
+                            cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -72,8 +72,16 @@ def test_bad_input_is_one_line_and_exit_2(argv, fragment, capsys, tmp_path):
 def test_run_json_has_every_required_figure(tmp_path, capsys):
     assert main([*RUN, "--out", str(tmp_path / "r.mcap"), "--json"]) == 0
     m = _json_tail(capsys)
-    for key in ("amplitude_error", "delay_s", "mpc_solve_time_p50_us", "mpc_solve_time_p99_us",
-                "qp_status_counts", "overruns", "cycle_overruns", "real_time_factor"):
+    for key in (
+        "amplitude_error",
+        "delay_s",
+        "mpc_solve_time_p50_us",
+        "mpc_solve_time_p99_us",
+        "qp_status_counts",
+        "overruns",
+        "cycle_overruns",
+        "real_time_factor",
+    ):
         assert key in m, key
     assert m["final_mode"] == "ACTIVE"
     assert m["qp_status_counts"].get("solved", 0) > 150
@@ -93,8 +101,16 @@ def test_every_message_validates_against_its_schema(two_runs):
             n += 1
     assert n > 1000
     topics = {ch.topic for ch in summary.channels.values()}
-    assert {"/can/leg0", "/fw/leg0/control", "/fw/leg0/estimate", "/plant/truth", "/fw/mode",
-            "/fw/executive", "/fw/hal", "/run/summary"} <= topics
+    assert {
+        "/can/leg0",
+        "/fw/leg0/control",
+        "/fw/leg0/estimate",
+        "/plant/truth",
+        "/fw/mode",
+        "/fw/executive",
+        "/fw/hal",
+        "/run/summary",
+    } <= topics
 
 
 def test_report_recomputes_what_the_run_recorded(two_runs, capsys):
@@ -124,7 +140,7 @@ def test_candump_decodes_into_the_commands_the_firmware_logged(two_runs, tmp_pat
     rpdo1 = proto.node_message(proto.cylinders[0], "RPDO").frame_id
     decoded = []
     for line in dump.read_text().splitlines():
-        ts, bus, frame = line.split()
+        _ts, _bus, frame = line.split()
         fid, data = frame.split("#")
         if int(fid, 16) == rpdo1:
             msg = db.decode_message(int(fid, 16), bytes.fromhex(data), decode_choices=False)
@@ -135,5 +151,5 @@ def test_candump_decodes_into_the_commands_the_firmware_logged(two_runs, tmp_pat
     assert decoded and {m for m, _ in decoded} == {0, 1}, {m for m, _ in decoded}
     assert len(forces) > 100
     # every force-mode command on the wire is one the firmware logged, to the DBC's 0.05 N
-    tail = logged[-len(forces):]
+    tail = logged[-len(forces) :]
     assert max(abs(f - g) for f, g in zip(forces, tail, strict=True)) <= 0.05 / 2 + 1e-9

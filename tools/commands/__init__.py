@@ -1,1 +1,1 @@
-"""One module per CLI verb: `NAME`, `HELP`, `add_parser(sub) -> ArgumentParser`, `run(args) -> int`."""
+"""One module per CLI verb: `NAME`, `HELP`, `add_parser(sub)`, `run(args) -> int`."""

@@ -55,7 +55,10 @@ def run(args: argparse.Namespace) -> int:
                     for k, v in fig.items()
                     if k not in ("median_us", "p99_us", "min_us", "max_us", "n")
                 )
-                print(f"  {case:40s} median {fig['median_us']:9.2f} µs   p99 {fig['p99_us']:9.2f} µs  {extra}")
+                print(
+                    f"  {case:40s} median {fig['median_us']:9.2f} µs"
+                    f"   p99 {fig['p99_us']:9.2f} µs  {extra}"
+                )
             else:
                 print(f"  {case:40s} {fig}")
     if args.json:

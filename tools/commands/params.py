@@ -1,4 +1,4 @@
-"""`wheelleg params [--json] [--set KEY=VALUE ...]`: every firmware parameter with its value and unit."""
+"""`wheelleg params [--json] [--set KEY=VALUE ...]`: every firmware parameter, value, unit."""
 
 from __future__ import annotations
 

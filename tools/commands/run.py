@@ -1,4 +1,4 @@
-"""`wheelleg run [SCENARIO] [...]`: run a scenario on the virtual CAN plant, log it, print its metrics."""
+"""`wheelleg run [SCENARIO] [...]`: run a scenario on the virtual CAN plant, log it, show metrics."""
 
 from __future__ import annotations
 
@@ -15,11 +15,21 @@ HELP = "run a scenario against the virtual CAN plant and write its MCAP log"
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
-    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
-                   help=f"scenario name (default {DEFAULT_SCENARIO}; see `wheelleg scenarios`)")
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"scenario name (default {DEFAULT_SCENARIO}; see `wheelleg scenarios`)",
+    )
     p.add_argument("--controller", choices=("mpc", "pi"), default="mpc", help="inner loop")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter: firmware key, plant.KEY, hal.KEY or scenario.KEY")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter: firmware key, plant.KEY, hal.KEY or scenario.KEY",
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
     p.add_argument("--seed", type=int, default=1, help="seed of every noise source (default 1)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="log file")
@@ -34,7 +44,9 @@ def add_robot_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("whole-robot scenarios (speed-bumps)")
     g.add_argument("--impedance", choices=("adaptive", "constant", "off"), default=None)
     g.add_argument("--legs", choices=("left", "all"), default=None)
-    g.add_argument("--terrain", default=None, metavar="FILE", help="terrain CSV (x_m,z_left_m,z_right_m)")
+    g.add_argument(
+        "--terrain", default=None, metavar="FILE", help="terrain CSV (x_m,z_left_m,z_right_m)"
+    )
     g.add_argument("--speed", type=float, default=None, metavar="M_S", help="commanded speed, m/s")
 
 
@@ -67,8 +79,14 @@ def run(args: argparse.Namespace) -> int:
     res = run_scenario(req)
     print_summary(scen, res)
     if args.json:
-        print_json({"scenario": scen.name, "log": str(res.log_path),
-                    "png": str(res.png) if res.png else None, **res.metrics})
+        print_json(
+            {
+                "scenario": scen.name,
+                "log": str(res.log_path),
+                "png": str(res.png) if res.png else None,
+                **res.metrics,
+            }
+        )
     return 0
 
 

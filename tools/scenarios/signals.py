@@ -15,7 +15,7 @@ def step_metrics(t: np.ndarray, y: np.ndarray, t0: float, amplitude: float) -> d
     """Rise time 10-90 % (s), overshoot (%), steady-state relative error (%) of a step response.
 
     `y` is the response measured from its value before the step; the steady state is the mean of the
-    last 10 % of the samples (at least 20 samples). The steady-state error is signed like the paper's
+    last 10 % of the samples (at least 20). The steady-state error is signed like the paper's
     Table 2 (negative = short of the target).
     """
     after = t >= t0
@@ -49,7 +49,7 @@ def sine_fit(t: np.ndarray, y: np.ndarray, freq_hz: float) -> tuple[float, float
 def sine_metrics(
     t: np.ndarray, y: np.ndarray, ref: np.ndarray, freq_hz: float, settle_s: float
 ) -> dict[str, float]:
-    """Amplitude error (response minus reference, in the signal's unit) and delay (s, positive = lag).
+    """Amplitude error (response minus reference, signal's unit) and delay (s, + = lag).
 
     Both signals are fitted at the known frequency over whole periods after `settle_s`.
     """
