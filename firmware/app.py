@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from firmware.attitude import AttitudeFilter
+from firmware.attitude import AttitudeFilter, attitude_force_corrections
 from firmware.clock import Clock
 from firmware.estimator import LegEstimator
 from firmware.executive import Executive, Task, validate_schedule
@@ -227,6 +227,8 @@ class Firmware:
                 return
             if not (self._sensors_ok[i] and est.est.valid):
                 return  # repeat the previous command this cycle
+            if ctrl.impedance is not None and self.attitude is not None:
+                ctrl.f_correction = float(self._attitude_corrections()[i])
             self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick))
             res = ctrl.last_result
             if res is not None and res.fallback:
@@ -248,6 +250,11 @@ class Firmware:
         self._publisher.publish(tick, now)
 
     # -- helpers -----------------------------------------------------------------------------
+    def _attitude_corrections(self) -> np.ndarray:
+        a = self.attitude
+        return attitude_force_corrections(
+            self.p.attitude, a.roll, a.pitch, a.roll_rate, a.pitch_rate, len(self.controllers))
+
     def _activate(self) -> None:
         for ctrl, est in zip(self.controllers, self.estimators, strict=True):
             ctrl.activate(est.est, f_target=est.est.support_force)

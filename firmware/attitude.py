@@ -8,6 +8,17 @@ the body's own acceleration is small against g), blended with time constant `tau
     theta <- a (theta + theta_dot dt) + (1 - a) atan2(-a_x, sqrt(a_y² + a_z²)),   a = tau/(tau+dt)
 
 Yaw is not observable from the accelerometer and is not estimated (the controller does not need it).
+
+Attitude feedback (`attitude_force_corrections`, docs/controllers.md "Whole robot"): a leg that
+tracks a support force has no stiffness, so a body whose CoM sits ~1.3 m above the wheels tips
+like an inverted pendulum over the legs that hold pose (measured: −13° roll within 2 s with the
+left legs force-tracking). Each force-tracking leg's target gets a virtual roll/pitch
+spring-damper (N; sx, sy = ±1 for the leg's side, +x front, +y left):
+
+    ΔF_i = −sy_i (k_r φ + d_r φ̇) + sx_i (k_p θ + d_p θ̇)
+
+(roll φ > 0 lifts the left side, so the left legs push less; pitch θ > 0 lowers the nose, so the
+front legs push more). The rates are the gyro's Euler rates, the angles the filter's.
 """
 
 from __future__ import annotations
@@ -25,12 +36,45 @@ class AttitudeParams:
     """`[attitude]` in firmware/params.toml."""
 
     tau_s: float
+    roll_stiffness_n_per_rad: float = 0.0
+    roll_damping_n_s_per_rad: float = 0.0
+    pitch_stiffness_n_per_rad: float = 0.0
+    pitch_damping_n_s_per_rad: float = 0.0
+    max_correction_n: float = 300.0
 
     @classmethod
     def from_table(cls, t: Table) -> AttitudeParams:
-        p = cls(tau_s=t.float("tau_s", "s", positive=True))
+        def gain(key: str, unit: str) -> float:
+            return t.float(key, unit, nonneg=True, max=1.0e6)
+
+        p = cls(
+            tau_s=t.float("tau_s", "s", positive=True),
+            roll_stiffness_n_per_rad=gain("roll_stiffness_n_per_rad", "N/rad"),
+            roll_damping_n_s_per_rad=gain("roll_damping_n_s_per_rad", "N s/rad"),
+            pitch_stiffness_n_per_rad=gain("pitch_stiffness_n_per_rad", "N/rad"),
+            pitch_damping_n_s_per_rad=gain("pitch_damping_n_s_per_rad", "N s/rad"),
+            max_correction_n=t.float("max_correction_n", "N", nonneg=True, max=2000.0),
+        )
         t.done()
         return p
+
+
+# leg order LF, LH, RF, RH (docs/conventions.md): +1 front / left
+LEG_SIGN_X = (1.0, -1.0, 1.0, -1.0)
+LEG_SIGN_Y = (1.0, 1.0, -1.0, -1.0)
+
+
+def attitude_force_corrections(
+    p: AttitudeParams, roll: float, pitch: float, roll_rate: float, pitch_rate: float,
+    n_legs: int = 4,
+) -> np.ndarray:
+    """ΔF_i (N) per leg from body roll/pitch (rad) and their rates (rad/s); see the module doc."""
+    mr = p.roll_stiffness_n_per_rad * roll + p.roll_damping_n_s_per_rad * roll_rate
+    mp = p.pitch_stiffness_n_per_rad * pitch + p.pitch_damping_n_s_per_rad * pitch_rate
+    sx = np.asarray(LEG_SIGN_X[:n_legs])
+    sy = np.asarray(LEG_SIGN_Y[:n_legs])
+    lim = p.max_correction_n
+    return np.clip(-sy * mr + sx * mp, -lim, lim)
 
 
 class AttitudeFilter:
@@ -40,11 +84,14 @@ class AttitudeFilter:
         self._tau = p.tau_s
         self.roll = 0.0
         self.pitch = 0.0
+        self.roll_rate = 0.0
+        self.pitch_rate = 0.0
         self._started = False
 
     def reset(self) -> None:
         self._started = False
         self.roll = self.pitch = 0.0
+        self.roll_rate = self.pitch_rate = 0.0
 
     def update(self, gyro: np.ndarray, accel: np.ndarray, dt_s: float) -> tuple[float, float]:
         ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
@@ -62,6 +109,7 @@ class AttitudeFilter:
         pitch_dot = q * cr - r * sr
         if abs(cp) < 1e-6:  # gimbal lock: hold the accelerometer's answer
             roll_dot = pitch_dot = 0.0
+        self.roll_rate, self.pitch_rate = roll_dot, pitch_dot
         a = self._tau / (self._tau + dt_s)
         self.roll = a * (self.roll + roll_dot * dt_s) + (1.0 - a) * roll_acc
         self.pitch = a * (self.pitch + pitch_dot * dt_s) + (1.0 - a) * pitch_acc

@@ -29,10 +29,11 @@ controllers look 1 ms faster than they are (measured: a constant -0.97 ms "delay
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from firmware.dynamics import GRAVITY_A
 from firmware.estimator import LegEstimate
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.gs import GsModule, GsParams
@@ -46,10 +47,16 @@ from firmware.model import continuous_model, discretize_with_delay, with_actuato
 from firmware.mpc import Mpc, MpcParams
 from firmware.pi import PiController, PiParams
 from firmware.references import Reference
-from firmware.rotation import euler_rate_matrix
+from firmware.kinematics import jacobian
+from firmware.rotation import euler_rate_matrix, rotation_matrix
 from hal.config import Table
 
 CONTROLLERS = ("mpc", "pi")
+_E_Z = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
+def _zero_z(w: tuple[float, ...]) -> tuple[float, ...]:
+    return (w[0], w[1], 0.0, *w[3:])
 OUTER_LOOPS = ("adaptive", "constant", "off")
 
 
@@ -62,6 +69,10 @@ class ControlParams:
     load cells see on top of the motor force (paper Table 1), N. command_transport_s: mean time
     of the command frames on the bus after the compute phase, s. use_external_wrench: feed the
     estimated external wrench into the prediction (the rig has none; the robot's wheels do).
+    z_force_mode: a force-tracking leg (outer loop on) commands its Z force directly instead of
+    letting the MPC hold the Z reference (docs/controllers.md "Whole robot"); then
+    z_stiffness_n_per_m (N/m) and z_damping_n_s_per_m (N s/m) are the soft spring and damper
+    that tie the plate to the outer loop's Z reference and velocity.
     """
 
     actuator_lag_s: float = 0.0015
@@ -69,6 +80,9 @@ class ControlParams:
     pretension_n: float = 10.0
     command_transport_s: float = 0.0
     use_external_wrench: bool = True
+    z_force_mode: bool = True
+    z_stiffness_n_per_m: float = 6000.0
+    z_damping_n_s_per_m: float = 0.0
 
     @classmethod
     def from_table(cls, t: Table) -> ControlParams:
@@ -78,6 +92,9 @@ class ControlParams:
             pretension_n=t.float("pretension_n", "N", nonneg=True, max=200.0),
             command_transport_s=t.float("command_transport_s", "s", nonneg=True, max=0.01),
             use_external_wrench=t.bool("use_external_wrench"),
+            z_force_mode=t.bool("z_force_mode"),
+            z_stiffness_n_per_m=t.float("z_stiffness_n_per_m", "N/m", positive=True, max=1.0e6),
+            z_damping_n_s_per_m=t.float("z_damping_n_s_per_m", "N s/m", nonneg=True, max=1.0e4),
         )
         if p.lag_model and p.actuator_lag_s == 0.0:
             raise t.error("lag_model", "needs actuator_lag_s > 0 (or set lag_model = false)")
@@ -131,7 +148,15 @@ class LegController:
         self._preview_shift_ns = round(self._delay * 1e9) + self._dt_ns
         self._np = params.mpc.np
         self._nx = 18 if cp.lag_model else 12
-        self.mpc = Mpc(params.mpc, nx=self._nx)
+        # hybrid force/position: a force-tracking leg leaves Z to the force law below, so the
+        # MPC must not fight it (zero Z weight; its other five axes are unchanged)
+        self.force_z = outer != "off" and kind == "mpc" and cp.z_force_mode
+        mp = params.mpc
+        if self.force_z:
+            mp = replace(mp, q_diag=_zero_z(mp.q_diag), qv_diag=_zero_z(mp.qv_diag))
+        self.mpc = Mpc(mp, nx=self._nx)
+        self._u_lim = (params.mpc.u_min_n, params.mpc.u_max_n)
+        self._mg = -plate.mass_kg * GRAVITY_A[2]
         self.gs = GsModule(params.gs)
         self.pi = PiController(params.pi, geom, plate)
         self.impedance = (
@@ -145,6 +170,7 @@ class LegController:
         self._x0 = np.zeros(self._nx)
         self._y_ref = np.zeros((self._np, self.mpc.ny))
         self.f_target = 0.0
+        self.f_correction = 0.0  # N, added to f_target by the caller (attitude feedback)
         self.z_offset = 0.0
         self.last_result = None
         self.last_ref = reference.sample(0).copy()
@@ -153,6 +179,7 @@ class LegController:
         """Bumpless start: previous command = measured strut forces, loops reset."""
         self._u_prev = est.strut_forces.copy()
         self.f_target = f_target
+        self.f_correction = 0.0
         self.z_offset = 0.0
         self.gs.reset()
         self.pi.reset()
@@ -169,7 +196,8 @@ class LegController:
         """
         t_k = t_ns - t_ns % self._dt_ns if t_sample_ns is None else int(t_sample_ns)
         if self.impedance is not None:
-            self.z_offset = self.impedance.step(est.support_force, self.f_target, self._dt)
+            self.z_offset = self.impedance.step(
+                est.support_force, self.f_target + self.f_correction, self._dt)
         ref_now = self._reference.sample(t_k).copy()
         ref_now[2] += self.z_offset
         self.last_ref = ref_now
@@ -194,8 +222,29 @@ class LegController:
         x0 = dead.Ad @ x0 + dead.Bd @ self._u_prev + dead.cd
         res = self.mpc.solve(model_d, x0, preview, self._u_prev)
         self.last_result = res
-        self._u_prev = res.u
-        return res.u
+        u = self._z_force(est, ref_now[2], res.u) if self.force_z else res.u
+        self._u_prev = u
+        return u
+
+    def _z_force(self, est: LegEstimate, z_ref: float, u: np.ndarray) -> np.ndarray:
+        """Replace the Z force of the MPC's command by the force law of a force-tracking leg.
+
+        Desired support force (N), with the plate's Z and Z rate predicted to when the command
+        lands (t_k + delay):  F_d = F_r + k_z (z - z_ref) + b_z (ż - ė),  ė = the outer loop's
+        Z velocity; in static balance (Eq. 10) the struts' Z force on the plate is then
+        (J_p u)_z = m_p g - F_d. Only the Z force changes: u += δ J_p⁻¹ e_z.
+        """
+        cp = self._cp
+        pose = est.pose
+        z_dot = float(est.twist[2])
+        z = float(pose[2]) + z_dot * self._delay
+        v_ref = self.impedance.state.e_dot if self.impedance is not None else 0.0
+        f_d = (self.f_target + self.f_correction + cp.z_stiffness_n_per_m * (z - z_ref)
+               + cp.z_damping_n_s_per_m * (z_dot - v_ref))
+        J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
+        delta = (self._mg - f_d) - float(J[2] @ u)
+        out = u + delta * np.linalg.solve(J, _E_Z)
+        return np.clip(out, *self._u_lim)
 
     def _preview(self, t_k: int, correction: np.ndarray) -> np.ndarray:
         """References of y_1..y_Np at t_k + delay + i·T: poses (np, 6), plus twists (np, 12)

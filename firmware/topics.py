@@ -66,7 +66,11 @@ def schemas(n_legs: int, use_imu: bool) -> dict[str, dict]:
         )
     out["/fw/hal"] = obj(
         "HAL counters per bus and node (cumulative)",
-        buses=map_of(map_of(map_of(number()))),
+        buses=map_of(
+            map_of(map_of(number())),
+            "bus -> node id (or 'bus') -> counter: frames_ok, crc, length, repeated, skipped, "
+            "late, early, out_of_range, timeouts, timed_out, ...",
+        ),
     )
     return out
 

@@ -1,4 +1,4 @@
-"""firmware/params.py: loading and validating firmware/params.toml ([geometry], [plate] in detail)."""
+"""firmware/params.py: loading and validating firmware/params.toml (geometry, plate in detail)."""
 
 import numpy as np
 import pytest

@@ -153,3 +153,34 @@ def test_candump_decodes_into_the_commands_the_firmware_logged(two_runs, tmp_pat
     # every force-mode command on the wire is one the firmware logged, to the DBC's 0.05 N
     tail = logged[-len(forces) :]
     assert max(abs(f - g) for f, g in zip(forces, tail, strict=True)) <= 0.05 / 2 + 1e-9
+
+
+@pytest.mark.slow
+def test_a_real_run_killed_with_sigkill_is_recovered(tmp_path, capsys):
+    """The synthetic version (tests/tools/test_logtools_recover.py) pins "at most one flush period
+    lost" exactly; this one checks the same tools on a real run's file."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    log = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "run", "leg-attitude", "--duration", "30",
+         "--no-plot", "--out", str(log)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 400_000):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert log.stat().st_size >= 400_000, "the run did not get far enough to test recovery"
+    assert main(["log", "info", str(log)]) == 2  # no summary: refused with one line
+    capsys.readouterr()
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["log", "recover", str(log), "-o", str(fixed)]) == 0
+    assert main(["log", "doctor", str(fixed)]) == 0
+    s = load_series(fixed, ["/plant/truth", "/fw/leg0/control"])
+    t = s.t_ns("/plant/truth")
+    assert t.size > 300 and (abs(s.t_ns("/fw/leg0/control")[-1] - t[-1]) <= 1_000_000_000)

@@ -1,4 +1,4 @@
-"""`wheelleg run [SCENARIO] [...]`: run a scenario on the virtual CAN plant, log it, show metrics."""
+"""`wheelleg run [SCENARIO] ...`: run a scenario on the virtual CAN plant, log it, show metrics."""
 
 from __future__ import annotations
 

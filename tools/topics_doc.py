@@ -1,0 +1,109 @@
+"""docs/topics.md, generated from the very JSON Schemas the producers declare.
+
+`python -m tools.topics_doc > docs/topics.md` rewrites it; `tests/tools/test_topics_doc.py` fails
+when the file and the schemas disagree, so the topic list cannot drift from the code.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from firmware.executive import executive_schema
+from firmware.modes import mode_schema
+from firmware.topics import NONDETERMINISTIC, schemas
+from tools.realtime import JITTER_TOPIC, jitter_schema
+from tools.recorder import CAN_FRAME_SCHEMA
+from tools.runner import _SUMMARY_SCHEMA
+from tools.truth import TRUTH_TOPIC, truth_schema
+
+HEADER = """\
+# Log topics
+
+Generated from the producers' JSON Schemas by `python -m tools.topics_doc > docs/topics.md`
+(a test keeps this file and the code in agreement). Every topic is a JSON channel with a JSON
+Schema (draft 2020-12) that Foxglove, Lichtblick and PlotJuggler read without ROS. `log_time` is
+sim time in integer ns (wall-clock time in a `wheelleg deploy` log, see docs/deploy.md). Units are
+in each field's description; poses, twists and signs follow docs/conventions.md. Leg i = 0..3 =
+LF, LH, RF, RH; n = number of legs. Fields marked *nondet.* depend on wall time (channel metadata
+`wheelleg.nondeterministic`); `wheelleg log compare` ignores them.
+"""
+
+# topic: (rate, producer)
+TOPICS: dict[str, tuple[str, str]] = {
+    "/can/<bus>": ("every frame (bus = leg0..leg3, body)",
+                   "the bus timeline's tap (both ends of every bus), `Recorder.frame`"),
+    "/fw/mode": ("each mode transition", "firmware mode machine (firmware/modes.py)"),
+    "/fw/executive": ("each control cycle", "firmware executive (firmware/executive.py)"),
+    "/fw/leg<i>/estimate": ("each control cycle", "firmware estimator (firmware/topics.py)"),
+    "/fw/leg<i>/control": ("each control cycle", "firmware leg controller (firmware/topics.py)"),
+    "/fw/imu": ("each control cycle (whole robot)", "firmware IMU driver + attitude filter"),
+    "/fw/hal": ("every `supervisor.hal_telemetry_every` cycles", "firmware HAL counters"),
+    TRUTH_TOPIC: ("each control cycle (simulation only)", "lockstep harness, plant ground truth"),
+    "/run/summary": ("once, at the end", "the runner: the metrics the run printed"),
+    JITTER_TOPIC: ("every N cycles (deploy only)", "real-time runner (tools/realtime.py)"),
+}
+
+
+def _schemas() -> dict[str, tuple[dict, tuple[str, ...]]]:
+    fw = schemas(1, True)
+
+    def leg(topic: str) -> str:
+        return topic.replace("/leg0/", "/leg<i>/")
+
+    out: dict[str, tuple[dict, tuple[str, ...]]] = {
+        "/can/<bus>": (CAN_FRAME_SCHEMA, ()),
+        "/fw/mode": (mode_schema(), ()),
+        "/fw/executive": (executive_schema(), ("exec_ns", "overruns", "cycle_ns", "cycle_overruns")),
+    }
+    for topic, schema in fw.items():
+        out[leg(topic)] = (schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
+    out[TRUTH_TOPIC] = (truth_schema(1), ())
+    out["/run/summary"] = (_SUMMARY_SCHEMA, ("run",))
+    out[JITTER_TOPIC] = (jitter_schema(), ("*",))
+    return out
+
+
+def _type(s: dict[str, Any]) -> str:
+    if "anyOf" in s:
+        return " or ".join(_type(x) for x in s["anyOf"])
+    t = s.get("type", "any")
+    if isinstance(t, list):
+        t = " or ".join(t)
+    if t == "array":
+        n = s.get("minItems")
+        return f"{_type(s.get('items', {}))}[{n if n is not None else ''}]"
+    if t == "object" and "additionalProperties" in s and not s.get("properties"):
+        v = s["additionalProperties"]
+        return f"map of {_type(v) if isinstance(v, dict) else 'any'}"
+    return t
+
+
+def _description(s: dict[str, Any]) -> str:
+    if s.get("description"):
+        return s["description"]
+    return next((x["description"] for x in s.get("anyOf", []) if x.get("description")), "")
+
+
+def render() -> str:
+    lines = [HEADER, "| topic | rate | producer |", "|---|---|---|"]
+    lines += [f"| `{t}` | {rate} | {prod} |" for t, (rate, prod) in TOPICS.items()]
+    for topic, (schema, nondet) in _schemas().items():
+        lines += ["", f"## `{topic}`", ""]
+        if schema.get("description"):
+            lines += [schema["description"], ""]
+        props = schema.get("properties", {})
+        if not props:
+            lines.append("Free-form object (the scenario's metric names).")
+            continue
+        lines += ["| field | type | description |", "|---|---|---|"]
+        for name, s in props.items():
+            mark = " *nondet.*" if name in nondet or "*" in nondet else ""
+            desc = _description(s) if isinstance(s, dict) else ""
+            lines.append(f"| `{name}` | {_type(s) if isinstance(s, dict) else 'any'} | "
+                         f"{desc}{mark} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.stdout.write(render())
