@@ -326,6 +326,14 @@ class Executive:
         t0 = self._t0_ns if self._t0_ns is not None else 0
         return t0 + tick * self.period_ns
 
+    def skip(self, n: int) -> None:
+        """The runner skipped `n` deadlines (its overrun policy): tick k+1 now starts n periods
+        later than t_0 + (k+1)·T, so later ticks are not all counted as deadline misses."""
+        if n < 0:
+            raise ValueError(f"cannot skip {n} deadlines")
+        if self._t0_ns is not None:
+            self._t0_ns += n * self.period_ns
+
     def run_phase(self, phase: str) -> None:
         """Run the tasks of `phase` due at the current tick, in table order, timing each."""
         p = _PHASE_INDEX.get(phase)

@@ -65,7 +65,7 @@ class Mode(enum.Enum):
 def _table() -> dict[Mode, frozenset[Mode]]:
     m = Mode
     base = {
-        m.BOOT: {m.WAIT_SENSORS},
+        m.BOOT: {m.WAIT_SENSORS, m.SAFE},  # an operator stop before boot completes
         m.WAIT_SENSORS: {m.STANDBY, m.SAFE},
         m.STANDBY: {m.ACTIVE, m.SAFE},
         m.ACTIVE: {m.STANDBY, m.SAFE},

@@ -407,6 +407,9 @@ class RealtimeRunner:
                     n_skip = (end - nxt) // T + 1
                     self.skipped += n_skip
                     nxt += n_skip * T
+                    ex = getattr(fw, "executive", None)
+                    if ex is not None:
+                        ex.skip(n_skip)  # keep the executive's tick grid on the real deadlines
                 due = nxt
                 self._slack(due)
         finally:

@@ -184,7 +184,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         metrics = to_jsonable(scen.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
         # the run's own figures depend on wall time: `compare` must not see them as a difference
-        recorder.channel(SUMMARY_TOPIC, _SUMMARY_SCHEMA, nondeterministic_fields=("run",))
+        recorder.channel(SUMMARY_TOPIC, SUMMARY_SCHEMA, nondeterministic_fields=("run",))
         recorder.publish(SUMMARY_TOPIC, lock.t_ns, {**metrics, "run": figures})
     finally:
         recorder.close()
@@ -195,7 +195,7 @@ def run_scenario(req: RunRequest) -> RunResult:
     return RunResult(metrics={**metrics, **figures}, log_path=log_path, png=png)
 
 
-_SUMMARY_SCHEMA = object_schema(
+SUMMARY_SCHEMA = object_schema(
     {"run": anything("timing figures of the run (wall clock: nondeterministic)")},
     title="run summary: the scenario's metrics (top level) and the run's figures",
     closed=False,

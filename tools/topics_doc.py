@@ -14,7 +14,7 @@ from firmware.modes import mode_schema
 from firmware.topics import NONDETERMINISTIC, schemas
 from tools.realtime import JITTER_TOPIC, jitter_schema
 from tools.recorder import CAN_FRAME_SCHEMA
-from tools.runner import _SUMMARY_SCHEMA
+from tools.runner import SUMMARY_SCHEMA
 from tools.truth import TRUTH_TOPIC, truth_schema
 
 HEADER = """\
@@ -59,7 +59,7 @@ def _schemas() -> dict[str, tuple[dict, tuple[str, ...]]]:
     for topic, schema in fw.items():
         out[leg(topic)] = (schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
     out[TRUTH_TOPIC] = (truth_schema(1), ())
-    out["/run/summary"] = (_SUMMARY_SCHEMA, ("run",))
+    out["/run/summary"] = (SUMMARY_SCHEMA, ("run",))
     out[JITTER_TOPIC] = (jitter_schema(), ("*",))
     return out
 

@@ -425,3 +425,30 @@ def test_p99_uses_the_last_ring_samples_only():
     assert s["p99_ns"] == 5
     assert s["max_ns"] == 1_000_000
     assert s["count"] == 110
+
+
+def test_skipped_deadlines_move_the_tick_grid():
+    from firmware.clock import SimClock
+    from firmware.executive import Executive, Task
+    from firmware.telemetry import NullTelemetry
+
+    clock = SimClock(0)
+    T = 1_000_000
+    ex = Executive((Task("t", "sync", 1, 0, 10_000, lambda k, now: None),), T, clock,
+                   NullTelemetry())
+
+    def tick(at: int, end_at: int | None = None) -> None:
+        clock.set(at)
+        for ph in ("sync", "compute", "write"):
+            ex.run_phase(ph)
+        clock.set(end_at if end_at is not None else at)
+        ex.end_tick()
+
+    tick(0)
+    tick(T, end_at=3 * T + 100)  # tick 1 overran past deadlines 2T and 3T
+    assert ex.deadline_misses == 1
+    ex.skip(2)  # the runner's overrun policy: the next cycle starts at 4T
+    assert ex.tick_start_ns(2) == 4 * T
+    tick(4 * T)
+    tick(5 * T)
+    assert ex.deadline_misses == 1  # without skip() every later tick would count as late

@@ -12,7 +12,7 @@ from firmware.telemetry import MemoryTelemetry
 M = Mode
 # the table written out by hand, independently of the module's construction of it
 EXPECTED = {
-    (M.BOOT, M.WAIT_SENSORS), (M.BOOT, M.FAULT),
+    (M.BOOT, M.WAIT_SENSORS), (M.BOOT, M.FAULT), (M.BOOT, M.SAFE),
     (M.WAIT_SENSORS, M.STANDBY), (M.WAIT_SENSORS, M.FAULT), (M.WAIT_SENSORS, M.SAFE),
     (M.STANDBY, M.ACTIVE), (M.STANDBY, M.SAFE), (M.STANDBY, M.FAULT),
     (M.ACTIVE, M.STANDBY), (M.ACTIVE, M.SAFE), (M.ACTIVE, M.FAULT),
