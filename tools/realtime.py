@@ -232,7 +232,7 @@ class DeferredLog:
             item = q.popleft()
             if len(item) == 3:
                 topic, t, data = item
-                rec._append(rec.channel_id(topic), t + off, data)  # pre-encoded (see publish)
+                rec.write_encoded(rec.channel_id(topic), t + off, data)  # encoded in publish
             else:
                 bus, t, can_id, data, d = item
                 rec.frame(bus, t + off, can_id, data, d)

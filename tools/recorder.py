@@ -301,6 +301,11 @@ class Recorder:
         )
         self._append(cid, t_ns, payload.encode())
 
+    def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
+        """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the
+        real-time runner's cycle and written later in its slack."""
+        self._append(channel_id, log_time_ns, data)
+
     def _append(self, cid: int, t_ns: int, data: bytes) -> None:
         if t_ns >= self._next_flush:
             self._cadence_flush(t_ns)

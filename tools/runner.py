@@ -84,27 +84,52 @@ def default_log_path(scenario: str, seed: int) -> Path:
     return Path("logs") / f"{scenario}-seed{seed}.mcap"
 
 
-def run_scenario(req: RunRequest) -> RunResult:
-    if req.controller not in ("mpc", "pi"):
-        raise UsageError(f"--controller must be mpc or pi (got '{req.controller}')")
-    scen = get_scenario(req.scenario)
-    routed = split_overrides(req.overrides)
-    scen_over = [*req.extra_scenario_options, *routed["scenario"]]
+@dataclass(frozen=True)
+class Prepared:
+    """A scenario resolved against its option table and every parameter file (after --set)."""
+
+    scenario: Any
+    setup: Any  # tools.scenarios.base.Setup
+    params: Any  # firmware.params.FirmwareParams
+    plant_params: Any  # plant.params.RobotParams
+    hal: Any  # hal.hal_config.HalConfig
+    protocol: Any  # hal.codec.Protocol
+    options_doc: dict[str, Any]
+
+
+def prepare_scenario(
+    name: str, controller: str, overrides: Sequence[str], extra_scenario_options: Sequence[str] = ()
+) -> Prepared:
+    """Route the overrides, load and validate every parameter file, build the scenario's set-up.
+
+    Shared by `wheelleg run` and `wheelleg deploy`, so both build the same mission.
+    """
+    if controller not in ("mpc", "pi"):
+        raise UsageError(f"--controller must be mpc or pi (got '{controller}')")
+    scen = get_scenario(name)
+    routed = split_overrides(overrides)
+    scen_over = [*extra_scenario_options, *routed["scenario"]]
     opts_doc = scen.options_doc(scen_over)
     fw_over = [*opts_doc.get("firmware_overrides", []), *routed["firmware"]]
     profile_name = str(opts_doc.get("profile", "hardware"))
     params = load_params(None, fw_over, period_s=load_profile(profile_name).period_s)
     plant_params = load_robot(None, routed["plant"])
     hal_cfg = load_hal_config(None, routed["hal"])
-    protocol = load_protocol()
     mpc = params.controllers.mpc
     ctx = {
-        "controller": req.controller,
+        "controller": controller,
         "geometry": params.geometry,
         "plate": params.plate,
         "force_limit_n": float(min(-mpc.u_min_n, mpc.u_max_n)),
     }
     setup = scen.build(scen.options(scen_over), ctx)
+    return Prepared(scen, setup, params, plant_params, hal_cfg, load_protocol(), opts_doc)
+
+
+def run_scenario(req: RunRequest) -> RunResult:
+    prep = prepare_scenario(req.scenario, req.controller, req.overrides, req.extra_scenario_options)
+    scen, setup, params, plant_params = prep.scenario, prep.setup, prep.params, prep.plant_params
+    hal_cfg, protocol, opts_doc = prep.hal, prep.protocol, prep.options_doc
     profile = load_profile(setup.profile)
     duration_s = setup.duration_s if req.duration_s is None else req.duration_s
     if not duration_s > 0:

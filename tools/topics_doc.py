@@ -54,7 +54,9 @@ def _schemas() -> dict[str, tuple[dict, tuple[str, ...]]]:
     out: dict[str, tuple[dict, tuple[str, ...]]] = {
         "/can/<bus>": (CAN_FRAME_SCHEMA, ()),
         "/fw/mode": (mode_schema(), ()),
-        "/fw/executive": (executive_schema(), ("exec_ns", "overruns", "cycle_ns", "cycle_overruns")),
+        "/fw/executive": (
+            executive_schema(), ("exec_ns", "overruns", "cycle_ns", "cycle_overruns")
+        ),
     }
     for topic, schema in fw.items():
         out[leg(topic)] = (schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))

@@ -163,14 +163,15 @@ def _route(overrides: Sequence[str]) -> dict[str, list[str]]:
 def build_mission(scenario: str, controller: str, overrides: Sequence[str]):
     """(setup, firmware params, hal config, protocol, options doc) for a deployable scenario.
 
-    Mirrors tools/runner.py's set-up (the same scenario table builds the same mission).
+    Built by tools.runner.prepare_scenario, exactly as `wheelleg run` builds it.
     """
     from firmware.app import LegMission
     from firmware.params import load_params
     from firmware.references import Hold
     from hal.codec import load_protocol
     from hal.hal_config import load_hal_config
-    from tools.scenarios import SCENARIOS, get_scenario
+    from tools.runner import prepare_scenario
+    from tools.scenarios import SCENARIOS
     from tools.scenarios.base import Setup
 
     routed = _route(overrides)
@@ -182,22 +183,15 @@ def build_mission(scenario: str, controller: str, overrides: Sequence[str]):
         params = load_params(None, routed["firmware"])
         mission = LegMission(controller=controller, outer="off", reference=Hold())
         return Setup("rig", "hardware", 10.0, 0.01, (mission,)), params, hal_cfg, protocol, {}
-    if scenario not in SCENARIOS:
-        get_scenario(scenario)  # the one-line unknown-scenario error
-    scen = SCENARIOS[scenario]
-    doc = scen.options_doc(routed["scenario"])
-    params = load_params(None, [*doc.get("firmware_overrides", []), *routed["firmware"]])
-    mpc = params.controllers.mpc
-    ctx = {"controller": controller, "geometry": params.geometry, "plate": params.plate,
-           "force_limit_n": float(min(-mpc.u_min_n, mpc.u_max_n))}
-    setup = scen.build(scen.options(routed["scenario"]), ctx)
+    prep = prepare_scenario(scenario, controller, overrides)
+    setup, params, doc = prep.setup, prep.params, prep.options_doc
     if setup.plant != "rig" or setup.profile != "hardware":
         raise UsageError(
             f"scenario '{scenario}' ({setup.plant}, {setup.profile} profile) is not deployable "
             f"yet: deploy runs single-leg hardware-profile (3 ms) missions: hold, "
             + ", ".join(n for n in sorted(SCENARIOS) if _deployable(SCENARIOS[n]))
         )
-    return setup, params, hal_cfg, protocol, doc
+    return setup, params, prep.hal, prep.protocol, doc
 
 
 def _deployable(scen) -> bool:
