@@ -185,7 +185,7 @@ def test_a_long_cycle_is_an_overrun_and_the_next_deadline_is_skipped_to_not_caug
 
 
 def test_the_mission_end_commands_brake_on_every_drive_until_confirmed():
-    runner, fw, nodes, frames, lines = _rig(20)
+    runner, fw, nodes, frames, lines = _rig(100)  # long enough to survive skipped cycles
     try:
         out = runner.run()
     finally:
@@ -297,8 +297,9 @@ def plant_serve(tmp_path):
 TOLERANT = ("--set", "hal.rx.timeout_cycles=10")
 
 
-def _deploy(spec: str, out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(_cli("deploy", "--bus", spec, "--out", str(out), *TOLERANT, *args),
+def _deploy(spec: str, out: Path, *args: str, tolerant: bool = True) -> subprocess.Popen:
+    extra = TOLERANT if tolerant else ()
+    return subprocess.Popen(_cli("deploy", "--bus", spec, "--out", str(out), *extra, *args),
                             cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -336,8 +336,11 @@ def run(args: argparse.Namespace) -> int:
                 print_json({"dry_run": True, "buses": {n: s.describe() for n, s in specs.items()},
                             "frames_sent": sent})
             return 0
+        # a vanished peer must read as the nodes that went silent (the HAL's timeout), so the
+        # runner's own "receive keeps failing" stop waits two cycles longer than that
         opts = RtOptions(period_ns=profile.period_ns, sensor_window_ns=profile.sensor_window_ns,
-                         duration_ns=round(duration_s * 1e9), safe_cycles=args.safe_cycles)
+                         duration_ns=round(duration_s * 1e9), safe_cycles=args.safe_cycles,
+                         bus_error_cycles=hal_cfg.timeout_cycles + 2)
         runner = RealtimeRunner(fw, buses, clock, log, opts, say=say)
         cpu = None if args.no_rt else (args.cpu if args.cpu is not None else default_cpu())
         with RtScheduling(None if args.no_rt else args.priority, cpu) as rt:
