@@ -1,4 +1,4 @@
-"""The firmware application: HAL drivers, estimators, controllers and the mode logic on one schedule.
+"""The firmware application: HAL drivers, estimators, controllers and the mode logic, one schedule.
 
 `Firmware` is what runs on the robot's controller board and, unchanged, in the lockstep
 simulation: it is given python-can buses (one per leg, `leg0..leg{n-1}`, and `body` for the IMU),
@@ -13,6 +13,7 @@ The static schedule (all tasks every tick, in table order within a phase):
 | compute | `estimate`  | per leg: FK, twist, external wrench (firmware/estimator.py)         |
 | compute | `supervise` | the mode logic below                                                |
 | compute | `ctrl<i>`   | per leg: outer impedance + MPC/PI (firmware/leg_controller.py)      |
+|         |             | (force-tracking legs: target + IMU attitude correction, attitude.py) |
 | write   | `hal_tx`    | per leg: six force commands, FORCE in ACTIVE, BRAKE otherwise       |
 | write   | `telemetry` | estimates, commands, MPC status, IMU attitude, HAL counters         |
 
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from firmware.attitude import AttitudeFilter, attitude_force_corrections
+from firmware.attitude import AttitudeFeedback, AttitudeFilter
 from firmware.clock import Clock
 from firmware.estimator import LegEstimator
 from firmware.executive import Executive, Task, validate_schedule
@@ -74,7 +75,8 @@ class FirmwareConfig:
 
 
 class Firmware:
-    """The whole controller: build once at boot, then driven phase by phase (firmware/executive.py)."""
+    """The whole controller: built once at boot, then driven phase by phase (firmware/executive.py).
+    """
 
     def __init__(
         self,
@@ -93,7 +95,8 @@ class Firmware:
         self.telemetry = telemetry
         n = len(config.missions)
         self.leg_names = tuple(f"leg{i}" for i in range(n))
-        missing = [b for b in (*self.leg_names, *(("body",) if config.use_imu else ())) if b not in buses]
+        expected = (*self.leg_names, *(("body",) if config.use_imu else ()))
+        missing = [b for b in expected if b not in buses]
         if missing:
             raise ValueError(f"firmware needs buses {', '.join(missing)}")
         self.buses = buses
@@ -104,6 +107,9 @@ class Firmware:
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
         self.body_rx = BodyBusRx(protocol, hal, config.period_ns) if config.use_imu else None
         self.attitude = AttitudeFilter(params.attitude) if config.use_imu else None
+        holding = tuple(i for i, m in enumerate(config.missions) if m.outer == "off")
+        self.attitude_feedback = (
+            AttitudeFeedback(params.attitude, n, holding) if config.use_imu else None)
         geom, plate = params.geometry, params.plate
         self.estimators = [LegEstimator(geom, plate, params.estimator) for _ in range(n)]
         self.controllers = [
@@ -176,6 +182,8 @@ class Firmware:
             imu = self.body_rx.imu.read(now)
             if imu.valid:
                 self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt)
+            if self.modes.mode is Mode.ACTIVE:
+                self.attitude_feedback.update(self.attitude, self._dt)
 
     def _task_estimate(self, tick: int, now: int) -> None:
         for i, rx in enumerate(self.rx):
@@ -228,7 +236,7 @@ class Firmware:
             if not (self._sensors_ok[i] and est.est.valid):
                 return  # repeat the previous command this cycle
             if ctrl.impedance is not None and self.attitude is not None:
-                ctrl.f_correction = float(self._attitude_corrections()[i])
+                ctrl.f_correction = float(self.attitude_feedback.corrections[i])
             self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick))
             res = ctrl.last_result
             if res is not None and res.fallback:
@@ -250,14 +258,11 @@ class Firmware:
         self._publisher.publish(tick, now)
 
     # -- helpers -----------------------------------------------------------------------------
-    def _attitude_corrections(self) -> np.ndarray:
-        a = self.attitude
-        return attitude_force_corrections(
-            self.p.attitude, a.roll, a.pitch, a.roll_rate, a.pitch_rate, len(self.controllers))
-
     def _activate(self) -> None:
         for ctrl, est in zip(self.controllers, self.estimators, strict=True):
             ctrl.activate(est.est, f_target=est.est.support_force)
+        if self.attitude_feedback is not None:
+            self.attitude_feedback.reset()
         self._fallback_run[:] = 0
 
     def _missing_sensors(self) -> list[str]:

@@ -18,7 +18,10 @@ spring-damper (N; sx, sy = ±1 for the leg's side, +x front, +y left):
     ΔF_i = −sy_i (k_r φ + d_r φ̇) + sx_i (k_p θ + d_p θ̇)
 
 (roll φ > 0 lifts the left side, so the left legs push less; pitch θ > 0 lowers the nose, so the
-front legs push more). The rates are the gyro's Euler rates, the angles the filter's.
+front legs push more). The rates are the gyro's Euler rates, the angles the filter's. The
+corrections are low-pass filtered (first order, `feedback_cutoff_hz`): the body's structural
+vibration (~50 Hz) on the gyro, fed back through the force loop, sustained itself (measured:
+support-force std 100 N standing without the filter, 40 N with no feedback at all).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class AttitudeParams:
     pitch_stiffness_n_per_rad: float = 0.0
     pitch_damping_n_s_per_rad: float = 0.0
     max_correction_n: float = 300.0
+    feedback_cutoff_hz: float = 3.0
 
     @classmethod
     def from_table(cls, t: Table) -> AttitudeParams:
@@ -54,6 +58,7 @@ class AttitudeParams:
             pitch_stiffness_n_per_rad=gain("pitch_stiffness_n_per_rad", "N/rad"),
             pitch_damping_n_s_per_rad=gain("pitch_damping_n_s_per_rad", "N s/rad"),
             max_correction_n=t.float("max_correction_n", "N", nonneg=True, max=2000.0),
+            feedback_cutoff_hz=t.float("feedback_cutoff_hz", "Hz", positive=True, max=200.0),
         )
         t.done()
         return p
@@ -75,6 +80,34 @@ def attitude_force_corrections(
     sy = np.asarray(LEG_SIGN_Y[:n_legs])
     lim = p.max_correction_n
     return np.clip(-sy * mr + sx * mp, -lim, lim)
+
+
+class AttitudeFeedback:
+    """`attitude_force_corrections`, low-pass filtered; `update` once per control period."""
+
+    def __init__(self, p: AttitudeParams, n_legs: int = 4,
+                 holding: tuple[int, ...] = ()) -> None:
+        self.p = p
+        self.n_legs = n_legs
+        self.corrections = np.zeros(n_legs)
+        # an axis the pose-holding legs already fix gets no feedback: two holding legs on one
+        # side (front and hind) fix pitch, two at one end (left and right) fix roll; fighting
+        # them costs force error, and the IMU pitch carries the drive's acceleration
+        hold = set(holding)
+        self.pitch_free = not ({0, 1} <= hold or {2, 3} <= hold)
+        self.roll_free = not ({0, 2} <= hold or {1, 3} <= hold)
+
+    def reset(self) -> None:
+        self.corrections[:] = 0.0
+
+    def update(self, att: AttitudeFilter, dt_s: float) -> np.ndarray:
+        rf, pf = float(self.roll_free), float(self.pitch_free)
+        raw = attitude_force_corrections(
+            self.p, rf * att.roll, pf * att.pitch, rf * att.roll_rate, pf * att.pitch_rate,
+            self.n_legs)
+        alpha = 1.0 - math.exp(-2.0 * math.pi * self.p.feedback_cutoff_hz * dt_s)
+        self.corrections += alpha * (raw - self.corrections)
+        return self.corrections
 
 
 class AttitudeFilter:

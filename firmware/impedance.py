@@ -70,9 +70,9 @@ class ImpedanceState:
 class ConstantImpedanceParams:
     """`[impedance.constant]`: M kg, B N·s/m, K N/m; nominal environment; limits."""
 
-    mass_kg: float = 20.0
-    damping_n_s_per_m: float = 3000.0
-    stiffness_n_per_m: float = 2.0e4
+    mass_kg: float = 2.0
+    damping_n_s_per_m: float = 150.0
+    stiffness_n_per_m: float = 2000.0
     env_stiffness_n_per_m: float = 2.0e5
     env_touch_offset_m: float = 0.0032
     max_offset_m: float = 0.12
@@ -105,9 +105,9 @@ class ConstantImpedanceParams:
 class AdaptiveImpedanceParams:
     """`[impedance.adaptive]`: m kg, b N·s/m, η (-), period_s λ (s) for Eq. (40), limits."""
 
-    mass_kg: float = 20.0
-    damping_n_s_per_m: float = 3000.0
-    eta: float = 0.01
+    mass_kg: float = 2.0
+    damping_n_s_per_m: float = 150.0
+    eta: float = 0.02
     period_s: float = 0.003
     max_offset_m: float = 0.12
     max_rate_m_per_s: float = 0.5

@@ -10,6 +10,13 @@ Per cycle, in this order (all in the leg base frame A, SI):
 4. inner loop: the MPC (Eq. 13) on the prediction model of Eqs. (11)-(12), re-linearised at the
    estimated state with the measured external wrench as a known disturbance; or the PI baseline.
 
+Force-tracking legs on the robot (`[control] z_force_mode`, docs/controllers.md "Whole robot"):
+hybrid force/position. The MPC keeps x, y and the attitude (its Z weights are 0 for that leg)
+and the Z force of its command is replaced by the force law of `_z_force`: the support-force
+target (plus the caller's attitude correction) and a soft spring to the impedance's Z
+reference. A stiff Z pose loop against the 2e5 N/m tyre cannot track force to a few percent
+with ~5 ms of dead time and lag (measured: 40-60 % RMS).
+
 Actuation path (what the inner loop predicts over): the sensors are sampled at SYNC (t_k); the
 command computed from them reaches the drives `delay_s` later (sensor window + compute, from the
 timing profile, plus `control.command_transport_s` for the frames on the bus) and is held there
@@ -43,11 +50,11 @@ from firmware.impedance import (
     ConstantImpedance,
     ConstantImpedanceParams,
 )
+from firmware.kinematics import jacobian
 from firmware.model import continuous_model, discretize_with_delay, with_actuator_lag
 from firmware.mpc import Mpc, MpcParams
 from firmware.pi import PiController, PiParams
 from firmware.references import Reference
-from firmware.kinematics import jacobian
 from firmware.rotation import euler_rate_matrix, rotation_matrix
 from hal.config import Table
 

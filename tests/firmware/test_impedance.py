@@ -16,6 +16,12 @@ from firmware.impedance import (
 from hal.config import Table
 from hal.errors import ConfigError
 
+# gains for a leg that holds its Z reference stiffly on the 2e5 N/m tyre (the environment is the
+# tyre itself); the file's defaults are for the hybrid force/position leg, whose environment is the
+# soft control.z_stiffness spring (docs/controllers.md "Whole robot")
+STIFF_C = dict(mass_kg=20.0, damping_n_s_per_m=3000.0, stiffness_n_per_m=2.0e4)
+STIFF_A = dict(mass_kg=20.0, damping_n_s_per_m=3000.0, eta=0.01)
+
 
 def spring_ground(ctrl, k_env, x_env, f_r, t_end_s, dt, tau=0.005):
     """1-D spring ground F = k_env (x_env - z), z follows the offset with a first-order lag."""
@@ -38,7 +44,7 @@ def test_sign_convention_overload_retracts():
 
 
 def test_constant_settles_to_eq18_error_on_mismatched_spring():
-    p = ConstantImpedanceParams()
+    p = ConstantImpedanceParams(**STIFF_C)
     c = ConstantImpedance(p)
     k_true, x_env_true, f_r = 2.5e5, p.env_touch_offset_m + 0.01, 640.0
     f = spring_ground(c, k_true, x_env_true, f_r, 3.0, 0.003)
@@ -50,7 +56,7 @@ def test_constant_settles_to_eq18_error_on_mismatched_spring():
 
 
 def test_constant_matches_eq19_on_nominal_spring():
-    p = ConstantImpedanceParams()
+    p = ConstantImpedanceParams(**STIFF_C)
     f = spring_ground(ConstantImpedance(p), p.env_stiffness_n_per_m, p.env_touch_offset_m,
                       605.0, 3.0, 0.003)
     assert f[-1] == pytest.approx(605.0, abs=1e-6)
@@ -58,7 +64,7 @@ def test_constant_matches_eq19_on_nominal_spring():
 
 @pytest.mark.parametrize("dt", [0.003, 0.0005])
 def test_adaptive_settles_to_zero_error_on_unknown_spring(dt):
-    a = AdaptiveImpedance(AdaptiveImpedanceParams(period_s=dt))
+    a = AdaptiveImpedance(AdaptiveImpedanceParams(period_s=dt, **STIFF_A))
     f = spring_ground(a, 2.5e5, 0.0132, 640.0, 5.0, dt)
     assert f[0] - 640.0 > 2000.0  # starts far off (the nominal environment is wrong)
     assert f[-1] == pytest.approx(640.0, abs=1e-2)
@@ -130,3 +136,26 @@ def test_table_with_both_subtables():
     assert c.stiffness_n_per_m == 2e4 and a.eta == 0.01
     with pytest.raises(ConfigError, match=r"'impedance.stray' is not a known parameter"):
         impedance_from_table(Table(dict(doc, stray=1), "p.toml", "impedance"))
+
+
+def test_default_gains_track_a_moving_soft_environment():
+    """File defaults on the hybrid leg's environment: the Z spring (6000 N/m) in series with the
+    tyre, its far end rising at 0.16 m/s (bump 1's flank at 0.5 m/s). The adaptive term w removes
+    the ramp error b·v that the constant law (and a plain integrator) keeps."""
+    k_s, dt, v, f_r = 1.0 / (1 / 6000.0 + 1 / 2.0e5), 0.003, 0.16, 630.0
+
+    def ramp(ctrl):
+        x_env, z, errs = f_r / k_s, 0.0, []
+        for _ in range(round(0.5 / dt)):  # 8 cm, like bump 1 (the stroke clamp is 12 cm)
+            x_env += v * dt
+            f = k_s * (x_env - z)
+            z = ctrl.step(f, f_r, dt)
+            errs.append(f - f_r)
+        return errs
+
+    ea = ramp(AdaptiveImpedance(AdaptiveImpedanceParams()))
+    ec = ramp(ConstantImpedance(ConstantImpedanceParams(env_touch_offset_m=0.0,
+                                                        env_stiffness_n_per_m=k_s)))
+    b = AdaptiveImpedanceParams().damping_n_s_per_m
+    assert abs(ea[-1]) < 0.1 * b * v  # type 2: the ramp error dies out
+    assert ec[-1] > b * v  # the constant law's K keeps pulling back: a growing error

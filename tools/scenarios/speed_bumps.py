@@ -13,8 +13,9 @@ experiment) | all, `terrain` (built-in name or a CSV path), `speed_mps`.
 Metrics come from the plant's ground truth (and, separately, the IMU attitude the firmware saw):
 body pitch/roll min, max and peak-to-peak (deg) over the rolling phase; per force-tracking leg the
 support-force error RMS and max (N and % of its target); each leg's Z elongation on each bump
-(cm, from its level before the bump); the time each bump took (the front wheel's first contact to
-the hind wheel's last, as the paper counts it); the body's vertical acceleration RMS.
+(cm, from its level before the bump; the signed extreme, negative = retracted); the time each
+bump took (the front wheel's first contact to the hind wheel's last, as the paper counts it); the
+body's vertical acceleration RMS.
 """
 
 from __future__ import annotations
@@ -140,8 +141,10 @@ def _metrics(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
             if not on.any() or not before.any():
                 out[f"{leg}_elongation_bump{b}_cm"] = math.nan
                 continue
-            z_before = float(z[before, i][-1])
-            out[f"{leg}_elongation_bump{b}_cm"] = 100.0 * float(np.max(z_before - z[on, i]))
+            # signed extreme (elongation > 0 = plate down): over a bump the leg retracts, and
+            # the max of (z_before - z) only ever saw the ~0 cm at the bump's edge
+            d = float(z[before, i][-1]) - z[on, i]
+            out[f"{leg}_elongation_bump{b}_cm"] = 100.0 * float(d[np.argmax(np.abs(d))])
     for b, (x0, x1) in enumerate(bumps.get("left", []), start=1):
         first = np.flatnonzero(wheel_x[:, 0] >= x0)
         last = np.flatnonzero(wheel_x[:, 1] <= x1)
@@ -151,7 +154,8 @@ def _metrics(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
         else:
             out[f"bump{b}_time_s"] = math.nan
     az = series.field(TRUTH, "body_accel_z")[rolling]
-    out["body_accel_z_rms_mps2"] = float(np.sqrt(np.mean((az - az.mean()) ** 2))) if az.size else math.nan
+    out["body_accel_z_rms_mps2"] = (
+        float(np.sqrt(np.mean((az - az.mean()) ** 2))) if az.size else math.nan)
     out["distance_m"] = float(series.field(TRUTH, "distance_m")[-1])
     return out
 

@@ -1,0 +1,153 @@
+"""`speed-bumps` on the whole robot (tools/scenarios/speed_bumps.py, issue 7).
+
+CI runs a shortened course: bump 1 of the built-in profile (8 cm x 80 cm cosine hump under the
+left wheels) moved to x = 1.5 m (tests/data/bump1_near.csv), so the hind wheel is off it at
+~6.9 s. The three outer loops are compared on the same course and seed; the firmware has never
+seen the other files of tests/data/ (ramp, washboard, a bump under the right wheels).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tools.cli import main
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+NEAR = DATA / "bump1_near.csv"
+SHORT = 7.2  # s: the hind wheel leaves bump 1 at ~6.9 s on bump1_near.csv
+
+
+def _run(tmp_path: Path, capsys, name: str, *opts: str, terrain: Path = NEAR,
+         duration: float = SHORT) -> dict:
+    out = tmp_path / f"{name}.mcap"
+    argv = ["run", "speed-bumps", "--duration", str(duration), "--out", str(out), "--no-plot",
+            "--json", "--terrain", str(terrain), *opts]
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def three_loops(tmp_path_factory):
+    """adaptive / constant / off on bump 1 (left legs force-tracking: the paper's experiment)."""
+    d = tmp_path_factory.mktemp("bumps")
+    capsys = _Capture()
+    out = {}
+    for loop in ("adaptive", "constant", "off"):
+        with capsys:
+            out[loop] = _run(d, capsys, loop, "--impedance", loop)
+    return out
+
+
+class _Capture:
+    """capsys is function-scoped: a module fixture captures the JSON line itself."""
+
+    def __enter__(self):
+        import contextlib
+        import io
+
+        self._buf = io.StringIO()
+        self._ctx = contextlib.redirect_stdout(self._buf)
+        self._ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self._ctx.__exit__(*exc)
+
+    def readouterr(self):
+        class _R:
+            out = self._buf.getvalue()
+
+        return _R()
+
+
+@pytest.mark.slow
+def test_adaptive_beats_constant_beats_passive_on_attitude(three_loops):
+    a, c, off = three_loops["adaptive"], three_loops["constant"], three_loops["off"]
+    for m in (a, c, off):
+        assert m["final_mode"] == "ACTIVE"
+        assert m["bump1_time_s"] == m["bump1_time_s"]  # the whole bump was crossed (not NaN)
+    assert a["roll_p2p_deg"] < c["roll_p2p_deg"] < off["roll_p2p_deg"]
+    # with --legs left the pose-holding right legs set the pitch for both outer loops: equal
+    # within 0.1 deg, and both far below the passive robot's
+    assert a["pitch_p2p_deg"] < c["pitch_p2p_deg"] + 0.1
+    assert max(a["pitch_p2p_deg"], c["pitch_p2p_deg"]) < off["pitch_p2p_deg"] / 3.0
+    assert a["roll_p2p_deg"] < off["roll_p2p_deg"] / 3.0  # "by a wide margin"
+    # half the paper's adaptive result (2.4 deg peak-to-peak in pitch and roll)
+    assert a["pitch_p2p_deg"] < 1.2 and a["roll_p2p_deg"] < 1.2
+
+
+@pytest.mark.slow
+def test_adaptive_tracks_force_better_than_constant(three_loops):
+    a, c = three_loops["adaptive"], three_loops["constant"]
+    for leg in ("LF", "LH"):
+        assert a[f"{leg}_force_rms_pct"] < c[f"{leg}_force_rms_pct"]
+        # measured 8.0 / 8.6 % (seed 1); the issue's 5 % is not reached (docs/controllers.md)
+        assert a[f"{leg}_force_rms_pct"] < 10.0, a[f"{leg}_force_rms_pct"]
+        # the leg really absorbed the 8 cm bump (it retracts: negative elongation)
+        assert a[f"{leg}_elongation_bump1_cm"] < -6.0
+
+
+@pytest.mark.slow
+def test_custom_terrain_is_used(three_loops):
+    a = three_loops["adaptive"]
+    # bump1_near.csv has one bump under the left wheels at 1.5..2.3 m, the built-in one two at
+    # 2.5 and 8.0 m: the front wheel meets it ~4 s earlier than the built-in bump 1 (5.6 s)
+    assert 3.0 < a["bump1_from_s"] < 4.2
+    assert "bump2_time_s" not in a and "LF_elongation_bump2_cm" not in a
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain, legs, duration", [
+    ("washboard_left.csv", "left", 6.5),
+    ("bump_right.csv", "all", 6.5),
+])
+def test_unseen_terrain_is_crossed_level(tmp_path, capsys, terrain, legs, duration):
+    m = _run(tmp_path, capsys, terrain, "--legs", legs, terrain=DATA / terrain,
+             duration=duration)
+    assert m["final_mode"] == "ACTIVE"
+    assert m["pitch_p2p_deg"] < 2.4 and m["roll_p2p_deg"] < 2.4, m
+
+
+def _error_line(capsys, argv: list[str]) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    return err[0]
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ("x,z\n0,0\n", "header must be exactly 'x_m,z_left_m,z_right_m'"),
+    ("x_m,z_left_m,z_right_m\n0.0,0.0\n", "row 2: expected 3 values"),
+    ("x_m,z_left_m,z_right_m\n0.0,abc,0.0\n", "z_left_m is not a number"),
+])
+def test_bad_terrain_file_is_refused_with_one_line(tmp_path, capsys, content, fragment):
+    bad = tmp_path / "bad.csv"
+    bad.write_text(content)
+    line = _error_line(capsys, ["run", "speed-bumps", "--duration", "0.1", "--no-plot",
+                                "--out", str(tmp_path / "x.mcap"), "--terrain", str(bad)])
+    assert line.startswith("wheelleg run: error:") and fragment in line, line
+
+
+@pytest.mark.parametrize("opt, fragment", [
+    (["--terrain", "no/such/file.csv"], "terrain file not found"),
+    (["--set", "scenario.bogus=1"], "bogus"),
+    (["--set", "scenario.legs=three"], "legs"),
+])
+def test_bad_scenario_options_are_refused(tmp_path, capsys, opt, fragment):
+    line = _error_line(capsys, ["run", "speed-bumps", "--duration", "0.1", "--no-plot",
+                                "--out", str(tmp_path / "x.mcap"), *opt])
+    assert fragment in line, line
+
+
+@pytest.mark.parametrize("opt", [["--impedance", "stiff"], ["--legs", "three"], ["--bogus"]])
+def test_unknown_choices_are_usage_errors(capsys, opt):
+    with pytest.raises(SystemExit) as info:  # argparse's usage error, as every verb's
+        main(["run", "speed-bumps", "--no-plot", *opt])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    # choices are checked by the verb's parser, an unknown flag by the top-level one
+    assert err[-1].startswith(("wheelleg run: error: ", "wheelleg: error: ")), err[-1]
+    assert opt[-1] in err[-1]
