@@ -1,4 +1,4 @@
-"""`wheelleg reproduce --quick`: every paper figure has a row with our value, and the figures exist."""
+"""`wheelleg reproduce --quick`: every paper figure has a row with our value; the figures exist."""
 
 from __future__ import annotations
 

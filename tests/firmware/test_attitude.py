@@ -1,0 +1,66 @@
+"""firmware/attitude.py: the IMU complementary filter and the body-attitude force feedback."""
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware.attitude import (
+    AttitudeFeedback,
+    AttitudeFilter,
+    AttitudeParams,
+    attitude_force_corrections,
+)
+
+G = 9.81
+P = AttitudeParams(
+    tau_s=0.5, roll_stiffness_n_per_rad=1000.0, roll_damping_n_s_per_rad=0.0,
+    pitch_stiffness_n_per_rad=2000.0, pitch_damping_n_s_per_rad=0.0, max_correction_n=300.0,
+    feedback_cutoff_hz=1000.0,
+)
+
+
+def _specific_force(roll: float, pitch: float) -> np.ndarray:
+    """What a resting accelerometer in the body frame reads (R = Ry(pitch) Rx(roll))."""
+    return G * np.array([-math.sin(pitch), math.cos(pitch) * math.sin(roll),
+                         math.cos(pitch) * math.cos(roll)])
+
+
+def test_filter_settles_on_the_accelerometer_tilt_despite_a_gyro_bias():
+    f = AttitudeFilter(P)
+    gyro = np.array([0.002, -0.002, 0.0])  # a 0.1 deg/s bias on roll and pitch rate
+    for _ in range(3000):  # 9 s at 3 ms: many time constants
+        f.update(gyro, _specific_force(0.05, -0.03), 0.003)
+    # a bias b integrates to a steady offset of b·tau: 1 mrad here
+    assert f.roll == pytest.approx(0.05, abs=1.5e-3)
+    assert f.pitch == pytest.approx(-0.03, abs=1.5e-3)
+
+
+def test_filter_follows_a_fast_rotation_through_the_gyro():
+    f = AttitudeFilter(P)
+    f.update(np.zeros(3), _specific_force(0.0, 0.0), 0.003)
+    # 0.2 rad/s of roll for 0.3 s while the accelerometer (wrongly) still says level
+    for _ in range(100):
+        f.update(np.array([0.2, 0.0, 0.0]), _specific_force(0.0, 0.0), 0.003)
+    assert 0.04 < f.roll < 0.06  # the gyro's 0.06 rad, pulled back a little by the accelerometer
+
+
+def test_corrections_level_the_body():
+    # left side up (roll > 0): the left legs (0, 1) push less, the right legs (2, 3) more
+    d = attitude_force_corrections(P, 0.1, 0.0, 0.0, 0.0)
+    assert d[0] < 0 and d[1] < 0 and d[2] > 0 and d[3] > 0
+    # nose down (pitch > 0): the front legs (0, 2) push more, the hind legs (1, 3) less
+    d = attitude_force_corrections(P, 0.0, 0.1, 0.0, 0.0)
+    assert d[0] > 0 and d[2] > 0 and d[1] < 0 and d[3] < 0
+    assert np.abs(attitude_force_corrections(P, 5.0, 5.0, 0.0, 0.0)).max() == 300.0
+
+
+def test_axes_fixed_by_holding_legs_get_no_feedback():
+    f = AttitudeFilter(P)
+    f.update(np.zeros(3), _specific_force(0.1, 0.1), 0.003)
+    left_tracking = AttitudeFeedback(P, holding=(2, 3))  # right legs hold: pitch is fixed
+    assert left_tracking.roll_free and not left_tracking.pitch_free
+    d = left_tracking.update(f, 0.003)
+    assert d[0] == pytest.approx(-100.0, rel=1e-3)  # roll only: -k_roll * 0.1
+    all_tracking = AttitudeFeedback(P, holding=())
+    assert all_tracking.roll_free and all_tracking.pitch_free
