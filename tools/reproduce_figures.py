@@ -50,6 +50,31 @@ def _step_fig(logs, keys, labels, title, out) -> Path | None:
     return _save(fig, out)
 
 
+def _attitude(ax, s, t) -> None:
+    pose = s.field(TRUTH, "body_pose")
+    ax.plot(t, np.degrees(pose[:, 4]), label="pitch")
+    ax.plot(t, np.degrees(pose[:, 3]), label="roll")
+
+
+def _forces(ax, s, t) -> None:
+    f = s.field(TRUTH, "support_n")
+    for i, name in enumerate(("LF", "LH", "RF", "RH")):
+        ax.plot(t, f[:, i], label=name, lw=0.8)
+
+
+def _per_run(runs: dict[str, str], draw, ylabel: str, title: str, out: Path) -> Path:
+    """One panel per speed-bump run (keys bumps_<impedance>), `draw(ax, series, t)` in each."""
+    fig, axes = plt.subplots(len(runs), 1, figsize=(8, 3 * len(runs)), squeeze=False)
+    for ax, (k, path) in zip(axes[:, 0], runs.items(), strict=True):
+        s = load_series(path, [TRUTH])
+        draw(ax, s, s.t_s(TRUTH))
+        ax.set(ylabel=ylabel, title=f"{title}, impedance {k[6:]}")
+        ax.legend(ncol=4)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    return _save(fig, out)
+
+
 def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
     out: list[Path | None] = []
     out.append(
@@ -132,30 +157,10 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
         out.append(_save(fig, out_dir / "fig8_attitude.png"))
     bumps = {k: logs[k] for k in ("bumps_constant", "bumps_adaptive", "bumps_off") if k in logs}
     if bumps:
-        fig, axes = plt.subplots(len(bumps), 1, figsize=(8, 3 * len(bumps)), squeeze=False)
-        for ax, (k, path) in zip(axes[:, 0], bumps.items(), strict=True):
-            s = load_series(path, [TRUTH])
-            t = s.t_s(TRUTH)
-            pose = s.field(TRUTH, "body_pose")
-            ax.plot(t, np.degrees(pose[:, 4]), label="pitch")
-            ax.plot(t, np.degrees(pose[:, 3]), label="roll")
-            ax.set(ylabel="deg", title=f"Fig. 10: trunk attitude, impedance {k[6:]}")
-            ax.legend()
-            ax.grid(alpha=0.3)
-        axes[-1, 0].set_xlabel("time [s]")
-        out.append(_save(fig, out_dir / "fig10_attitude.png"))
-        fig, axes = plt.subplots(len(bumps), 1, figsize=(8, 3 * len(bumps)), squeeze=False)
-        for ax, (k, path) in zip(axes[:, 0], bumps.items(), strict=True):
-            s = load_series(path, [TRUTH])
-            t = s.t_s(TRUTH)
-            f = s.field(TRUTH, "support_n")
-            for i, name in enumerate(("LF", "LH", "RF", "RH")):
-                ax.plot(t, f[:, i], label=name, lw=0.8)
-            ax.set(ylabel="support force [N]", title=f"Fig. 11: forces, impedance {k[6:]}")
-            ax.legend(ncol=4)
-            ax.grid(alpha=0.3)
-        axes[-1, 0].set_xlabel("time [s]")
-        out.append(_save(fig, out_dir / "fig11_forces.png"))
+        out.append(_per_run(bumps, _attitude, "deg", "Fig. 10: trunk attitude",
+                            out_dir / "fig10_attitude.png"))
+        out.append(_per_run(bumps, _forces, "support force [N]", "Fig. 11: forces",
+                            out_dir / "fig11_forces.png"))
     if "bumps_adaptive" in logs:
         s = load_series(logs["bumps_adaptive"], [TRUTH])
         t = s.t_s(TRUTH)
