@@ -181,13 +181,15 @@ def run_scenario(req: RunRequest) -> RunResult:
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         tx_ids = _firmware_ids(protocol)
 
+        frames = _FrameLog(recorder, tx_ids)
         for bus_name, timeline in timelines.items():
-            timeline.tap = _frame_tap(recorder, bus_name, tx_ids)
+            timeline.tap = frames.tap(bus_name)
 
         drive_at_ns = round(setup.drive_start_s * 1e9) if setup.drive_speed_mps else None
 
         def on_tick(tick: int, t_ns: int) -> None:
             nonlocal drive_at_ns
+            frames.flush()
             if drive_at_ns is not None and t_ns >= drive_at_ns:
                 plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's
                 drive_at_ns = None
@@ -236,12 +238,31 @@ def _make_plant(setup, plant_params, seed: int):
     return make_robot(plant_params, load_terrain(setup.terrain), seed)
 
 
-def _frame_tap(recorder: Recorder, bus: str, tx_ids: set[int]):
-    def tap(msg, t_ns: int) -> None:
-        d = "tx" if msg.arbitration_id in tx_ids else "rx"
-        recorder.frame(bus, t_ns, msg.arbitration_id, bytes(msg.data), d)
+class _FrameLog:
+    """Frames seen by the bus timelines' taps, written to the recorder once per tick.
 
-    return tap
+    Buffering keeps the recorder's encoding out of the firmware tasks that send the frames (so the
+    executive's execution times are the firmware's own); the frames and stamps are unchanged.
+    """
+
+    def __init__(self, recorder: Recorder, tx_ids: set[int]) -> None:
+        self._rec = recorder
+        self._tx = tx_ids
+        self._pending: list[tuple[str, int, int, bytes]] = []
+
+    def tap(self, bus: str):
+        pending = self._pending
+
+        def tap(msg, t_ns: int) -> None:
+            pending.append((bus, t_ns, msg.arbitration_id, bytes(msg.data)))
+
+        return tap
+
+    def flush(self) -> None:
+        rec, tx = self._rec, self._tx
+        for bus, t_ns, can_id, data in self._pending:
+            rec.frame(bus, t_ns, can_id, data, "tx" if can_id in tx else "rx")
+        self._pending.clear()
 
 
 def _firmware_ids(protocol) -> set[int]:
@@ -283,7 +304,7 @@ class _Capture:
         if topic in self._topics:
             ts, ms = self.records[topic]
             ts.append(t_ns)
-            ms.append(json.loads(json.dumps(msg)))
+            ms.append(dict(msg))  # publishers put fresh values in their reused dicts
 
     def series(self) -> LogSeries:
         return LogSeries(self.records)
