@@ -292,9 +292,11 @@ def plant_serve(tmp_path):
     proc.stdout.close()
 
 
-# A loopback rehearsal shares two cores with pytest and plant-serve: a 9 ms scheduling hiccup of
-# the plant process must not read as a dead node, so these runs allow 10 silent cycles (30 ms).
-TOLERANT = ("--set", "hal.rx.timeout_cycles=10")
+# A loopback rehearsal shares two cores with pytest and plant-serve (both real-time processes
+# over TCP): a scheduling stall of either process (seen in CI: > 30 ms once in a few runs) must
+# not read as a dead node, so these runs allow 30 silent cycles (90 ms). The killed-plant test
+# keeps the default 3-cycle timeout.
+TOLERANT = ("--set", "hal.rx.timeout_cycles=30")
 
 
 def _deploy(spec: str, out: Path, *args: str, tolerant: bool = True) -> subprocess.Popen:
