@@ -21,6 +21,13 @@ def _truth(path: str):
     return s, s.t_s(TRUTH)
 
 
+def _finish(ax, **labels) -> None:
+    """Axis labels/title, legend and the light grid every figure uses."""
+    ax.set(**labels)
+    ax.legend()
+    ax.grid(alpha=0.3)
+
+
 def _save(fig, out: Path) -> Path:
     fig.tight_layout()
     fig.savefig(out, dpi=110)
@@ -44,9 +51,7 @@ def _step_fig(logs, keys, labels, title, out) -> Path | None:
         lw=0.8,
         label="reference (shaped step)",
     )
-    ax.set(xlabel="time [s]", ylabel="plate X [mm]", title=title)
-    ax.legend()
-    ax.grid(alpha=0.3)
+    _finish(ax, xlabel="time [s]", ylabel="plate X [mm]", title=title)
     return _save(fig, out)
 
 
@@ -108,13 +113,12 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
             lw=0.8,
             label="reference",
         )
-        ax.set(
+        _finish(
+            ax,
             xlabel="time [s]",
             ylabel="pitch [rad]",
             title="Fig. 6: 2 Hz sine response for different G/s gains P",
         )
-        ax.legend()
-        ax.grid(alpha=0.3)
         out.append(_save(fig, out_dir / "fig6_sine_gs.png"))
     if "bezier_mpc" in logs:
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
@@ -157,10 +161,16 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
         out.append(_save(fig, out_dir / "fig8_attitude.png"))
     bumps = {k: logs[k] for k in ("bumps_constant", "bumps_adaptive", "bumps_off") if k in logs}
     if bumps:
-        out.append(_per_run(bumps, _attitude, "deg", "Fig. 10: trunk attitude",
-                            out_dir / "fig10_attitude.png"))
-        out.append(_per_run(bumps, _forces, "support force [N]", "Fig. 11: forces",
-                            out_dir / "fig11_forces.png"))
+        out.append(
+            _per_run(
+                bumps, _attitude, "deg", "Fig. 10: trunk attitude", out_dir / "fig10_attitude.png"
+            )
+        )
+        out.append(
+            _per_run(
+                bumps, _forces, "support force [N]", "Fig. 11: forces", out_dir / "fig11_forces.png"
+            )
+        )
     if "bumps_adaptive" in logs:
         s = load_series(logs["bumps_adaptive"], [TRUTH])
         t = s.t_s(TRUTH)
@@ -168,12 +178,11 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 3.5))
         for i, name in ((0, "LF"), (1, "LH")):
             ax.plot(t, (z[0, i] - z[:, i]) * 100, label=name)
-        ax.set(
+        _finish(
+            ax,
             xlabel="time [s]",
             ylabel="Z elongation [cm]",
             title="Fig. 12: Z elongation of the controlled legs (adaptive)",
         )
-        ax.legend()
-        ax.grid(alpha=0.3)
         out.append(_save(fig, out_dir / "fig12_elongation.png"))
     return [p for p in out if p is not None]

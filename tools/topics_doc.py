@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
+from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
 from firmware.executive import executive_schema
 from firmware.modes import mode_schema
 from firmware.topics import NONDETERMINISTIC, schemas
@@ -31,8 +32,10 @@ LF, LH, RF, RH; n = number of legs. Fields marked *nondet.* depend on wall time 
 
 # topic: (rate, producer)
 TOPICS: dict[str, tuple[str, str]] = {
-    "/can/<bus>": ("every frame (bus = leg0..leg3, body)",
-                   "the bus timeline's tap (both ends of every bus), `Recorder.frame`"),
+    "/can/<bus>": (
+        "every frame (bus = leg0..leg3, body)",
+        "the bus timeline's tap (both ends of every bus), `Recorder.frame`",
+    ),
     "/fw/mode": ("each mode transition", "firmware mode machine (firmware/modes.py)"),
     "/fw/executive": ("each control cycle", "firmware executive (firmware/executive.py)"),
     "/fw/leg<i>/estimate": ("each control cycle", "firmware estimator (firmware/topics.py)"),
@@ -54,9 +57,7 @@ def _schemas() -> dict[str, tuple[dict, tuple[str, ...]]]:
     out: dict[str, tuple[dict, tuple[str, ...]]] = {
         "/can/<bus>": (CAN_FRAME_SCHEMA, ()),
         "/fw/mode": (mode_schema(), ()),
-        "/fw/executive": (
-            executive_schema(), ("exec_ns", "overruns", "cycle_ns", "cycle_overruns")
-        ),
+        "/fw/executive": (executive_schema(), EXECUTIVE_NONDETERMINISTIC),
     }
     for topic, schema in fw.items():
         out[leg(topic)] = (schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
@@ -102,8 +103,9 @@ def render() -> str:
         for name, s in props.items():
             mark = " *nondet.*" if name in nondet or "*" in nondet else ""
             desc = _description(s) if isinstance(s, dict) else ""
-            lines.append(f"| `{name}` | {_type(s) if isinstance(s, dict) else 'any'} | "
-                         f"{desc}{mark} |")
+            lines.append(
+                f"| `{name}` | {_type(s) if isinstance(s, dict) else 'any'} | {desc}{mark} |"
+            )
     return "\n".join(lines) + "\n"
 
 
