@@ -41,6 +41,7 @@ import json
 import os
 import select
 import socket
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -353,6 +354,74 @@ class DriveMonitor:
         }
 
 
+# -- the status file, written beside the loop ------------------------------------------------
+class StatusFile:
+    """Writes the latest status snapshot to `path` as JSON, atomically, from its own thread.
+
+    Why a thread: replacing a file can block in the kernel for tens of milliseconds (ext4 flushes
+    the new file's data before a rename over an existing one commits; seen 18 ms on an idle
+    machine, more on a busy disk), and the real-time loop must not stall that long. The thread
+    spends its time in system calls, which release the GIL. `submit` only hands over a dict; a
+    write error is raised by the next `submit` (or `close`) in the caller's thread.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._cv = threading.Condition()
+        self._latest: dict[str, Any] | None = None
+        self._closing = False
+        self._error: BusError | None = None
+        self._thread = threading.Thread(target=self._run, name="status-file", daemon=True)
+        self._thread.start()
+
+    def submit(self, status: dict[str, Any]) -> None:
+        """Queue `status` (replacing an unwritten older one); raise an earlier write's error."""
+        self._raise()
+        with self._cv:
+            self._latest = status
+            self._cv.notify()
+
+    def close(self, final: dict[str, Any] | None = None) -> None:
+        """Write `final` (if given) and everything pending, stop the thread, raise an error."""
+        with self._cv:
+            if final is not None:
+                self._latest = final
+            self._closing = True
+            self._cv.notify()
+        self._thread.join()
+        self._raise()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            e, self._error = self._error, None
+            raise e
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._latest is None and not self._closing:
+                    self._cv.wait()
+                status, self._latest = self._latest, None
+                closing = self._closing
+            if status is not None:
+                try:
+                    write_json_atomically(self.path, status)
+                except BusError as e:
+                    self._error = e
+            if closing and self._latest is None:
+                return
+
+
+def write_json_atomically(path: Path, obj: dict[str, Any]) -> None:
+    """Write `obj` as JSON to `path` through a temporary file and a rename (never half a file)."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # two servers never share one
+    try:
+        tmp.write_text(json.dumps(obj))
+        os.replace(tmp, path)
+    except OSError as e:
+        raise BusError(f"status file {path}: {e.strerror}") from e
+
+
 # -- the plant, paced in real time -----------------------------------------------------------
 class PlantServer:
     """Plant + its CAN devices (`PlantGateway`) + the socketcand server, on the monotonic clock.
@@ -388,6 +457,7 @@ class PlantServer:
             self.server.close()
             raise
         self.status_path = status_path
+        self._status_file: StatusFile | None = None  # the writer thread, while `run` runs
         self._status_period = status_period_ns
         self.lag_max_ns = 0
         self.slips = 0
@@ -435,11 +505,13 @@ class PlantServer:
         self._t0 = time.monotonic_ns() - self.plant.t_ns  # plant time starts now
         next_status = 0
         reason = None
+        if self.status_path is not None and self._status_file is None:
+            self._status_file = StatusFile(self.status_path)
         while reason is None:
             self.step(self._status_period)
             now = self.now_ns()
-            if self.status_path is not None and now >= next_status:
-                self.write_status()
+            if self._status_file is not None and now >= next_status:
+                self._status_file.submit(self.status())
                 next_status = now + self._status_period
             reason = should_stop()
             if reason is None and duration_ns is not None and self.plant.t_ns >= duration_ns:
@@ -467,15 +539,17 @@ class PlantServer:
         }
 
     def write_status(self) -> None:
-        """Write `status()` as JSON to the status file, atomically (readers never see half)."""
+        """Write `status()` to the status file now, after what the writer thread had pending."""
         if self.status_path is None:
             return
-        tmp = self.status_path.with_name(self.status_path.name + ".tmp")
-        try:
-            tmp.write_text(json.dumps(self.status()))
-            os.replace(tmp, self.status_path)
-        except OSError as e:
-            raise BusError(f"status file {self.status_path}: {e.strerror}") from e
+        if self._status_file is not None:
+            writer, self._status_file = self._status_file, None
+            writer.close()
+        write_json_atomically(self.status_path, self.status())
 
     def close(self) -> None:
+        if self._status_file is not None:
+            with contextlib.suppress(BusError):
+                self._status_file.close()
+            self._status_file = None
         self.server.close()

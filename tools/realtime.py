@@ -354,6 +354,9 @@ class RealtimeRunner:
         perf = clock.perf_ns
         stop: tuple[str, str] | None = None
         confirmed = stop_cycles = 0
+        # first calls cost milliseconds (numpy's percentile imports on first use: 7.6 ms here):
+        # make them before the first deadline, not in a cycle's slack
+        _pct(self.lateness[:2], 50)
         gc.collect()
         gc.freeze()
         gc_was = gc.isenabled()

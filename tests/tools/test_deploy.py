@@ -295,7 +295,8 @@ def plant_serve(tmp_path):
 # A loopback rehearsal shares two cores with pytest and plant-serve (both real-time processes
 # over TCP): a scheduling stall of either process (seen in CI: > 30 ms once in a few runs) must
 # not read as a dead node, so these runs allow 30 silent cycles (90 ms). The killed-plant test
-# keeps the default 3-cycle timeout.
+# keeps the default 3-cycle timeout. (The stalls found were ours and are fixed: the plant's
+# status-file rename, 18 ms, and the deploy log's 1 MiB chunk compression, 10 ms.)
 TOLERANT = ("--set", "hal.rx.timeout_cycles=30")
 
 
@@ -334,7 +335,8 @@ def test_deploy_tracks_like_lockstep_logs_jitter_and_leaves_drives_braked(plant_
     dep = _deploy(spec, tmp_path / "rt.mcap", "--scenario", "leg-bezier", "--controller", "pi",
                   "--duration", dur)
     out, err = dep.communicate(timeout=120)
-    assert dep.returncode == 0, err
+    # on failure, say what both real-time processes saw (modes, lateness, the plant's lag)
+    assert dep.returncode == 0, f"{err}\n{out}\nplant-serve status: {status()}"
     assert "safe state (BRAKE) confirmed on leg0" in out
     # Bound: the same firmware in real time differs from lockstep only in timing (the actual
     # SYNC-to-command delay vs the modelled one, a skipped cycle now and then on this shared

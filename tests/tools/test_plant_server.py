@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -13,6 +14,7 @@ from can.interfaces.socketcand.socketcand import (
 )
 
 from hal.codec import load_protocol
+from hal.errors import BusError
 from hal.hal_config import load_hal_config
 from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
 from plant.devices import PlantGateway
@@ -22,6 +24,7 @@ from tools.cli import main
 from tools.plant_server import (
     PlantServer,
     ServeError,
+    StatusFile,
     check_loopback,
     format_frame,
     parse_send,
@@ -167,3 +170,45 @@ def test_opening_a_bus_the_plant_does_not_have_is_refused(served_rig):
     _srv, connect = served_rig
     with pytest.raises(can.CanError, match="no bus 'leg3'"):
         connect("leg3")
+
+
+# -- the status file --------------------------------------------------------------------------
+def test_the_status_file_holds_the_latest_snapshot_whole(tmp_path):
+    path = tmp_path / "plant.json"
+    writer = StatusFile(path)
+    for k in range(50):
+        writer.submit({"k": k, "pad": "x" * 1000})
+    writer.close({"k": "final"})
+    assert json.loads(path.read_text()) == {"k": "final"}
+    assert [p.name for p in tmp_path.iterdir()] == ["plant.json"]  # no temporary left behind
+
+
+def test_submitting_never_waits_for_a_slow_disk(tmp_path, monkeypatch):
+    import tools.plant_server as ps
+
+    release = threading.Event()
+    written: list[dict] = []
+
+    def slow_write(path, obj):  # a rename stuck in the kernel until the test releases it
+        release.wait(10)
+        written.append(obj)
+
+    monkeypatch.setattr(ps, "write_json_atomically", slow_write)
+    writer = StatusFile(tmp_path / "plant.json")
+    writer.submit({"k": 0})
+    for k in range(1, 100):  # would block here if submit wrote in the caller's thread
+        writer.submit({"k": k})
+    assert not release.is_set() and written == []
+    release.set()
+    writer.close()
+    assert written[-1] == {"k": 99} and len(written) <= 3  # older unwritten snapshots dropped
+
+
+def test_a_status_file_that_cannot_be_written_is_reported_by_the_next_submit(tmp_path):
+    writer = StatusFile(tmp_path / "missing" / "plant.json")
+    writer.submit({"k": 0})
+    with pytest.raises(BusError, match=r"status file .*missing.*plant\.json"):
+        for _ in range(1000):  # the writer thread fails soon; a later submit raises it
+            writer.submit({"k": 1})
+            time.sleep(0.001)
+        writer.close()

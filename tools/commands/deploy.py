@@ -39,6 +39,9 @@ HELP = "run the firmware in real time on CAN buses (robot, or `wheelleg plant-se
 
 BUS_NAMES = ("leg0", "leg1", "leg2", "leg3", "body")
 HOLD = "hold"
+RT_CHUNK_BYTES = 64 << 10
+"""MCAP chunk size of a real-time log: a chunk is compressed inside one slack window (64 KiB:
+~0.6 ms with zstd here; the lockstep runs' 1 MiB chunks took ~10 ms, three missed cycles)."""
 _CONFIG_KEYS = ("interface", "channel", "bitrate", "host", "port", "tcp_tune", "fd", "data_bitrate")
 
 
@@ -434,7 +437,7 @@ def _recorder(out, args, setup, profile, specs, doc, epoch_offset, protocol):
         ("hal.toml", DEFAULT_HAL_TOML.read_bytes(), "application/toml"),
         ("wheelleg.dbc", protocol.dbc_text.encode(), "text/x-dbc"),
     ]
-    return Recorder(out, metadata=meta, attachments=attachments)
+    return Recorder(out, metadata=meta, attachments=attachments, chunk_size=RT_CHUNK_BYTES)
 
 
 def _summary_schema() -> dict:
