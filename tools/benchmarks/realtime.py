@@ -158,7 +158,8 @@ def run_socketcand(cycles: int) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         serve = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "plant-serve", "--port", "0", "--cpu", "0"],
+            [sys.executable, "-m", "tools.cli", "plant-serve", "--port", "0", "--cpu", "0",
+             "--priority", "40"],
             stdout=subprocess.PIPE, text=True,
         )
         try:
