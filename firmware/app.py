@@ -181,7 +181,9 @@ class Firmware:
             self.body_rx.poll(self.buses["body"], now)
             imu = self.body_rx.imu.read(now)
             if imu.valid:
-                self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt)
+                # STANDBY: braked struts, drives off, so the gyro reads its bias
+                self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
+                                     at_rest=self.modes.mode is Mode.STANDBY)
             if self.modes.mode is Mode.ACTIVE:
                 self.attitude_feedback.update(self.attitude, self._dt)
 
@@ -262,7 +264,7 @@ class Firmware:
         for ctrl, est in zip(self.controllers, self.estimators, strict=True):
             ctrl.activate(est.est, f_target=est.est.support_force)
         if self.attitude_feedback is not None:
-            self.attitude_feedback.reset()
+            self.attitude_feedback.reset(self.attitude)
         self._fallback_run[:] = 0
 
     def _missing_sensors(self) -> list[str]:

@@ -97,14 +97,26 @@ class AttitudeFeedback:
         self.pitch_free = not ({0, 1} <= hold or {2, 3} <= hold)
         self.roll_free = not ({0, 2} <= hold or {1, 3} <= hold)
 
-    def reset(self) -> None:
+        self.roll_ref = 0.0
+        self.pitch_ref = 0.0
+
+    def reset(self, att: AttitudeFilter | None = None) -> None:
+        """Start from zero corrections; the level reference is the attitude `att` reads now.
+
+        Like the force targets (the support forces measured at activation), the attitude to hold
+        is the one the robot stands at when it is enabled: the IMU's own tilt error (accelerometer
+        bias 0.02 m/s² = 0.12°) is then no set-point error. Fed back, it tilted the body at
+        activation and the right wheels crept sideways at ~1 cm/s (docs/controllers.md).
+        """
         self.corrections[:] = 0.0
+        self.roll_ref = att.roll if att is not None else 0.0
+        self.pitch_ref = att.pitch if att is not None else 0.0
 
     def update(self, att: AttitudeFilter, dt_s: float) -> np.ndarray:
         rf, pf = float(self.roll_free), float(self.pitch_free)
         raw = attitude_force_corrections(
-            self.p, rf * att.roll, pf * att.pitch, rf * att.roll_rate, pf * att.pitch_rate,
-            self.n_legs)
+            self.p, rf * (att.roll - self.roll_ref), pf * (att.pitch - self.pitch_ref),
+            rf * att.roll_rate, pf * att.pitch_rate, self.n_legs)
         alpha = 1.0 - math.exp(-2.0 * math.pi * self.p.feedback_cutoff_hz * dt_s)
         self.corrections += alpha * (raw - self.corrections)
         return self.corrections
@@ -119,14 +131,33 @@ class AttitudeFilter:
         self.pitch = 0.0
         self.roll_rate = 0.0
         self.pitch_rate = 0.0
+        self.gyro_bias = np.zeros(3)
+        self._bias_sum = np.zeros(3)
+        self._bias_n = 0
         self._started = False
 
     def reset(self) -> None:
         self._started = False
         self.roll = self.pitch = 0.0
         self.roll_rate = self.pitch_rate = 0.0
+        self.gyro_bias[:] = 0.0
+        self._bias_sum[:] = 0.0
+        self._bias_n = 0
 
-    def update(self, gyro: np.ndarray, accel: np.ndarray, dt_s: float) -> tuple[float, float]:
+    def update(self, gyro: np.ndarray, accel: np.ndarray, dt_s: float,
+               at_rest: bool = False) -> tuple[float, float]:
+        """One filter step; `at_rest`: the caller knows the body is still (braked, not driving),
+        so the gyro reads its bias (rad/s), which is averaged and removed from then on.
+
+        Why: a gyro bias b leaves a steady angle error b·tau (0.1°/s × 4 s = 0.4°) that the
+        attitude feedback would then hold the body at, reached with the slow time constant tau:
+        a roll drift of the whole body while it is controlled.
+        """
+        if at_rest:
+            self._bias_sum += gyro
+            self._bias_n += 1
+            self.gyro_bias = self._bias_sum / self._bias_n
+        gyro = gyro - self.gyro_bias
         ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
         roll_acc = math.atan2(ay, az)
         pitch_acc = math.atan2(-ax, math.hypot(ay, az))

@@ -64,3 +64,35 @@ def test_axes_fixed_by_holding_legs_get_no_feedback():
     assert d[0] == pytest.approx(-100.0, rel=1e-3)  # roll only: -k_roll * 0.1
     all_tracking = AttitudeFeedback(P, holding=())
     assert all_tracking.roll_free and all_tracking.pitch_free
+
+
+def test_gyro_bias_learnt_at_rest_leaves_no_drift():
+    bias = np.array([0.0017, -0.0017, 0.0])  # the plant's worst case, 0.1 deg/s
+    level = _specific_force(0.0, 0.0)
+    learnt, naive = AttitudeFilter(P), AttitudeFilter(P)
+    for _ in range(100):  # 0.3 s standing still (STANDBY)
+        learnt.update(bias, level, 0.003, at_rest=True)
+        naive.update(bias, level, 0.003)
+    assert learnt.gyro_bias == pytest.approx(bias)
+    for _ in range(1000):  # 3 s controlled: the bias is no longer learnt, but still removed
+        learnt.update(bias, level, 0.003)
+        naive.update(bias, level, 0.003)
+    assert abs(learnt.roll) < 1e-6 and abs(learnt.pitch) < 1e-6
+    # without it the angle settles at bias * tau (here 0.85 mrad): the body would be held there
+    assert naive.roll == pytest.approx(0.0017 * P.tau_s, rel=0.05)
+
+
+def test_level_reference_is_the_attitude_at_activation():
+    # an accelerometer bias makes the filter read 0.02 rad on a level body: no correction then
+    f = AttitudeFilter(P)
+    f.update(np.zeros(3), _specific_force(0.02, -0.01), 0.003)
+    fb = AttitudeFeedback(P, holding=())
+    fb.reset(f)
+    assert np.abs(fb.update(f, 0.003)).max() < 1e-9
+    # a real tilt from there is corrected as before: left side up 0.01 rad -> left legs -10 N
+    for _ in range(2000):
+        f.update(np.zeros(3), _specific_force(0.03, -0.01), 0.003)
+    d = fb.update(f, 0.003)
+    assert d[0] == pytest.approx(-10.0, rel=0.02) and d[2] == pytest.approx(10.0, rel=0.02)
+    fb.reset()  # no filter: the reference is level
+    assert fb.roll_ref == 0.0 and fb.pitch_ref == 0.0

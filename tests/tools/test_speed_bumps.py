@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from tools.cli import main
+from tools.logtools.series import load_series
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 NEAR = DATA / "bump1_near.csv"
@@ -109,6 +110,20 @@ def test_unseen_terrain_is_crossed_level(tmp_path, capsys, terrain, legs, durati
              duration=duration)
     assert m["final_mode"] == "ACTIVE"
     assert m["pitch_p2p_deg"] < 2.4 and m["roll_p2p_deg"] < 2.4, m
+
+
+@pytest.mark.slow
+def test_pose_holding_legs_stand_calm_beside_force_tracking_legs(tmp_path, capsys):
+    # Standing in ACTIVE (drive from 1 s) with LF, LH force-tracking and the IMU roll feedback
+    # on: the right legs once limit-cycled at ~38 Hz (support-force std ~195 N) because the
+    # feedback held the body at the IMU's biased zero, rolling it at activation; the wheels crept
+    # sideways and the tyres' lateral friction let go (docs/controllers.md). Measured now:
+    # 20-27 N, mostly a slow sway of the load share.
+    _run(tmp_path, capsys, "stand", terrain=NEAR, duration=0.95)
+    s = load_series(tmp_path / "stand.mcap", ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    support = s.field("/plant/truth", "support_n")[(t > 0.5) & (t < 0.95)]
+    assert support[:, 2:].std(axis=0).max() < 60.0, support.std(axis=0)
 
 
 def _error_line(capsys, argv: list[str]) -> str:
