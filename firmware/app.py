@@ -239,6 +239,8 @@ class Firmware:
                 return  # repeat the previous command this cycle
             if ctrl.impedance is not None and self.attitude is not None:
                 ctrl.f_correction = float(self.attitude_feedback.corrections[i])
+            if self.attitude_feedback is not None:
+                ctrl.f_xy[:] = self.attitude_feedback.yaw_forces[i]
             self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick))
             res = ctrl.last_result
             if res is not None and res.fallback:

@@ -7,7 +7,8 @@ the body's own acceleration is small against g), blended with time constant `tau
     phi   <- a (phi + phi_dot dt) + (1 - a) atan2(a_y, a_z)
     theta <- a (theta + theta_dot dt) + (1 - a) atan2(-a_x, sqrt(a_y² + a_z²)),   a = tau/(tau+dt)
 
-Yaw is not observable from the accelerometer and is not estimated (the controller does not need it).
+Yaw is not observable from the accelerometer and is not estimated; its rate (the gyro's z, bias
+removed) is fed back.
 
 Attitude feedback (`attitude_force_corrections`, docs/controllers.md "Whole robot"): a leg that
 tracks a support force has no stiffness, so a body whose CoM sits ~1.3 m above the wheels tips
@@ -22,6 +23,11 @@ front legs push more). The rates are the gyro's Euler rates, the angles the filt
 corrections are low-pass filtered (first order, `feedback_cutoff_hz`): the body's structural
 vibration (~50 Hz) on the gyro, fed back through the force loop, sustained itself (measured:
 support-force std 100 N standing without the filter, 40 N with no feedback at all).
+
+Yaw damping (`yaw_damping_forces`): rolling, the body yawed at ~5 Hz on the legs' lateral
+stiffness against the tyres, which hold the wheels sideways (the MPC's lateral loop lags: negative
+damping). The pose-holding legs push their plates sideways against the yaw rate r (rad/s),
+F_y,i = sx_i d_y r, and the tyre passes it to the body as a yaw moment (docs/controllers.md).
 """
 
 from __future__ import annotations
@@ -45,6 +51,10 @@ class AttitudeParams:
     pitch_damping_n_s_per_rad: float = 0.0
     max_correction_n: float = 300.0
     feedback_cutoff_hz: float = 3.0
+    yaw_lateral_n_s_per_rad: float = 0.0
+    yaw_longitudinal_n_s_per_rad: float = 0.0
+    yaw_cutoff_hz: float = 15.0
+    yaw_legs: str = "holding"
 
     @classmethod
     def from_table(cls, t: Table) -> AttitudeParams:
@@ -59,10 +69,16 @@ class AttitudeParams:
             pitch_damping_n_s_per_rad=gain("pitch_damping_n_s_per_rad", "N s/rad"),
             max_correction_n=t.float("max_correction_n", "N", nonneg=True, max=2000.0),
             feedback_cutoff_hz=t.float("feedback_cutoff_hz", "Hz", positive=True, max=200.0),
+            yaw_lateral_n_s_per_rad=gain("yaw_lateral_n_s_per_rad", "N s/rad"),
+            yaw_longitudinal_n_s_per_rad=gain("yaw_longitudinal_n_s_per_rad", "N s/rad"),
+            yaw_cutoff_hz=t.float("yaw_cutoff_hz", "Hz", positive=True, max=200.0),
+            yaw_legs=t.str("yaw_legs", choices=YAW_LEGS),
         )
         t.done()
         return p
 
+
+YAW_LEGS = ("holding", "all")
 
 # leg order LF, LH, RF, RH (docs/conventions.md): +1 front / left
 LEG_SIGN_X = (1.0, -1.0, 1.0, -1.0)
@@ -82,6 +98,20 @@ def attitude_force_corrections(
     return np.clip(-sy * mr + sx * mp, -lim, lim)
 
 
+def yaw_damping_forces(p: AttitudeParams, yaw_rate: float, n_legs: int = 4) -> np.ndarray:
+    """(n_legs, 2) X, Y forces (N) the struts put on each plate against a body yaw rate (rad/s).
+
+    The reaction on the body is a yaw moment -Σ x_i F_y,i + Σ y_i F_x,i: with F_y,i = d_y sx_i r
+    and F_x,i = -d_x sy_i r it is -(4 a d_y + 4 b d_x) r for leg positions (±a, ±b).
+    """
+    sx = np.asarray(LEG_SIGN_X[:n_legs])
+    sy = np.asarray(LEG_SIGN_Y[:n_legs])
+    lim = p.max_correction_n
+    fx = np.clip(-sy * p.yaw_longitudinal_n_s_per_rad * yaw_rate, -lim, lim)
+    fy = np.clip(sx * p.yaw_lateral_n_s_per_rad * yaw_rate, -lim, lim)
+    return np.stack([fx, fy], axis=1)
+
+
 class AttitudeFeedback:
     """`attitude_force_corrections`, low-pass filtered; `update` once per control period."""
 
@@ -99,6 +129,15 @@ class AttitudeFeedback:
 
         self.roll_ref = 0.0
         self.pitch_ref = 0.0
+        # yaw damping: (n_legs, 2) X, Y forces on each plate in A (N)
+        self.yaw_forces = np.zeros((n_legs, 2))
+        # the yaw mode is damped only when some leg tracks force (the passive robot, every leg
+        # holding pose, is the baseline); "holding": the pose-holding legs, or every leg when all
+        # of them track force (measured: on force-tracking legs the lateral push costs force error)
+        tracking = set(range(n_legs)) - hold
+        sel = (() if not tracking else hold if p.yaw_legs == "holding" and hold
+               else range(n_legs))
+        self._yaw_mask = np.array([float(i in sel) for i in range(n_legs)])
 
     def reset(self, att: AttitudeFilter | None = None) -> None:
         """Start from zero corrections; the level reference is the attitude `att` reads now.
@@ -109,6 +148,7 @@ class AttitudeFeedback:
         activation and the right wheels crept sideways at ~1 cm/s (docs/controllers.md).
         """
         self.corrections[:] = 0.0
+        self.yaw_forces[:] = 0.0
         self.roll_ref = att.roll if att is not None else 0.0
         self.pitch_ref = att.pitch if att is not None else 0.0
 
@@ -119,6 +159,9 @@ class AttitudeFeedback:
             rf * att.roll_rate, pf * att.pitch_rate, self.n_legs)
         alpha = 1.0 - math.exp(-2.0 * math.pi * self.p.feedback_cutoff_hz * dt_s)
         self.corrections += alpha * (raw - self.corrections)
+        raw_yaw = yaw_damping_forces(self.p, att.yaw_rate, self.n_legs) * self._yaw_mask[:, None]
+        alpha_y = 1.0 - math.exp(-2.0 * math.pi * self.p.yaw_cutoff_hz * dt_s)
+        self.yaw_forces += alpha_y * (raw_yaw - self.yaw_forces)
         return self.corrections
 
 
@@ -131,6 +174,7 @@ class AttitudeFilter:
         self.pitch = 0.0
         self.roll_rate = 0.0
         self.pitch_rate = 0.0
+        self.yaw_rate = 0.0
         self.gyro_bias = np.zeros(3)
         self._bias_sum = np.zeros(3)
         self._bias_n = 0
@@ -139,7 +183,7 @@ class AttitudeFilter:
     def reset(self) -> None:
         self._started = False
         self.roll = self.pitch = 0.0
-        self.roll_rate = self.pitch_rate = 0.0
+        self.roll_rate = self.pitch_rate = self.yaw_rate = 0.0
         self.gyro_bias[:] = 0.0
         self._bias_sum[:] = 0.0
         self._bias_n = 0
@@ -174,6 +218,7 @@ class AttitudeFilter:
         if abs(cp) < 1e-6:  # gimbal lock: hold the accelerometer's answer
             roll_dot = pitch_dot = 0.0
         self.roll_rate, self.pitch_rate = roll_dot, pitch_dot
+        self.yaw_rate = r  # body-frame z rate; = the yaw rate for a near-level body
         a = self._tau / (self._tau + dt_s)
         self.roll = a * (self.roll + roll_dot * dt_s) + (1.0 - a) * roll_acc
         self.pitch = a * (self.pitch + pitch_dot * dt_s) + (1.0 - a) * pitch_acc

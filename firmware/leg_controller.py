@@ -9,6 +9,8 @@ Per cycle, in this order (all in the leg base frame A, SI):
    (firmware/gs.py);
 4. inner loop: the MPC (Eq. 13) on the prediction model of Eqs. (11)-(12), re-linearised at the
    estimated state with the measured external wrench as a known disturbance; or the PI baseline.
+5. the caller's X/Y plate force `f_xy` (the IMU yaw damping, firmware/attitude.py) is added to
+   the MPC's command (only those two wrench components change; not on the PI path).
 
 Force-tracking legs on the robot (`[control] z_force_mode`, docs/controllers.md "Whole robot"):
 hybrid force/position. The MPC keeps x, y and the attitude (its Z weights are 0 for that leg)
@@ -178,6 +180,7 @@ class LegController:
         self._y_ref = np.zeros((self._np, self.mpc.ny))
         self.f_target = 0.0
         self.f_correction = 0.0  # N, added to f_target by the caller (attitude feedback)
+        self.f_xy = np.zeros(2)  # N, X and Y force on the plate in A added by the caller (yaw)
         self.z_offset = 0.0
         self.last_result = None
         self.last_ref = reference.sample(0).copy()
@@ -187,6 +190,7 @@ class LegController:
         self._u_prev = est.strut_forces.copy()
         self.f_target = f_target
         self.f_correction = 0.0
+        self.f_xy[:] = 0.0
         self.z_offset = 0.0
         self.gs.reset()
         self.pi.reset()
@@ -230,6 +234,8 @@ class LegController:
         res = self.mpc.solve(model_d, x0, preview, self._u_prev)
         self.last_result = res
         u = self._z_force(est, ref_now[2], res.u) if self.force_z else res.u
+        if self.f_xy.any():
+            u = self._add_xy_force(est.pose, u)
         self._u_prev = u
         return u
 
@@ -252,6 +258,13 @@ class LegController:
         delta = (self._mg - f_d) - float(J[2] @ u)
         out = u + delta * np.linalg.solve(J, _E_Z)
         return np.clip(out, *self._u_lim)
+
+    def _add_xy_force(self, pose: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """u + J_p⁻¹ (F_x e_x + F_y e_y): only the plate's X and Y force change (Eq. 10)."""
+        J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
+        w = np.zeros(6)
+        w[:2] = self.f_xy
+        return np.clip(u + np.linalg.solve(J, w), *self._u_lim)
 
     def _preview(self, t_k: int, correction: np.ndarray) -> np.ndarray:
         """References of y_1..y_Np at t_k + delay + i·T: poses (np, 6), plus twists (np, 12)

@@ -51,6 +51,7 @@ def schemas(n_legs: int, use_imu: bool) -> dict[str, dict]:
             z_offset=number("impedance Z offset of the reference [m]"),
             f_target=number("support force target [N]"),
             f_correction=number("body-attitude correction added to the target (IMU) [N]"),
+            f_xy=array_of(number(), 2, "yaw-damping X, Y force added on the plate (IMU) [N]"),
             f_meas=number("estimated support force [N]"),
             imp_e=number("impedance position state e [m]"),
             imp_e_dot=number("impedance velocity state [m/s]"),
@@ -124,6 +125,7 @@ class CyclePublisher:
             c["z_offset"] = ctrl.z_offset
             c["f_target"] = ctrl.f_target
             c["f_correction"] = ctrl.f_correction
+            c["f_xy"] = ctrl.f_xy.tolist()
             c["f_meas"] = e.support_force
             st = imp.state if imp is not None else None
             c["imp_e"] = float(getattr(st, "e", 0.0))

@@ -1,6 +1,7 @@
 """firmware/attitude.py: the IMU complementary filter and the body-attitude force feedback."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from firmware.attitude import (
     AttitudeFilter,
     AttitudeParams,
     attitude_force_corrections,
+    yaw_damping_forces,
 )
 
 G = 9.81
@@ -96,3 +98,59 @@ def test_level_reference_is_the_attitude_at_activation():
     assert d[0] == pytest.approx(-10.0, rel=0.02) and d[2] == pytest.approx(10.0, rel=0.02)
     fb.reset()  # no filter: the reference is level
     assert fb.roll_ref == 0.0 and fb.pitch_ref == 0.0
+
+
+YAW = AttitudeParams(tau_s=0.5, max_correction_n=300.0, yaw_lateral_n_s_per_rad=500.0,
+                     yaw_longitudinal_n_s_per_rad=200.0, yaw_cutoff_hz=1000.0)
+# leg positions (x, y) in R, m: front +x, left +y (LF, LH, RF, RH)
+POS = np.array([[0.5, 0.45], [-0.5, 0.45], [0.5, -0.45], [-0.5, -0.45]])
+
+
+def _body_yaw_moment(f_xy: np.ndarray) -> float:
+    """Yaw moment (N m) on the body: the reaction -F of each plate force F, at the leg."""
+    return float(np.sum(-POS[:, 0] * f_xy[:, 1] + POS[:, 1] * f_xy[:, 0]))
+
+
+def test_yaw_damping_forces_oppose_the_yaw_rate():
+    f = yaw_damping_forces(YAW, 0.1)
+    # lateral: front legs push their plates +y, hind legs -y; longitudinal: left -x, right +x
+    assert f[0, 1] == pytest.approx(50.0) and f[1, 1] == pytest.approx(-50.0)
+    assert f[0, 0] == pytest.approx(-20.0) and f[2, 0] == pytest.approx(20.0)
+    # the body gets -(4 a d_y + 4 b d_x) r, no net force
+    assert _body_yaw_moment(f) == pytest.approx(-(4 * 0.5 * 500.0 + 4 * 0.45 * 200.0) * 0.1)
+    assert f.sum(axis=0) == pytest.approx([0.0, 0.0])
+    assert np.abs(yaw_damping_forces(YAW, 10.0)).max() == 300.0
+
+
+def _yaw_filter(rate: float) -> AttitudeFilter:
+    f = AttitudeFilter(YAW)
+    for _ in range(3):
+        f.update(np.array([0.0, 0.0, rate]), _specific_force(0.0, 0.0), 0.003)
+    return f
+
+
+def test_yaw_damping_is_applied_by_the_pose_holding_legs_only_when_some_leg_tracks():
+    f = _yaw_filter(0.1)
+    left = AttitudeFeedback(YAW, holding=(2, 3))
+    left.update(f, 0.003)
+    assert np.all(left.yaw_forces[:2] == 0.0) and left.yaw_forces[2, 1] == pytest.approx(50.0)
+    every = AttitudeFeedback(YAW, holding=())  # all legs track force: all of them damp yaw
+    every.update(f, 0.003)
+    assert every.yaw_forces[1, 1] == pytest.approx(-50.0)
+    passive = AttitudeFeedback(YAW, holding=(0, 1, 2, 3))  # the passive baseline: none
+    passive.update(f, 0.003)
+    assert np.all(passive.yaw_forces == 0.0)
+    on_all = AttitudeFeedback(replace(YAW, yaw_legs="all"), holding=(2, 3))
+    on_all.update(f, 0.003)
+    assert on_all.yaw_forces[0, 1] == pytest.approx(50.0)
+    left.reset(f)
+    assert np.all(left.yaw_forces == 0.0)
+
+
+def test_yaw_rate_has_the_gyro_bias_learnt_at_rest_removed():
+    bias = np.array([0.0, 0.0, 0.0017])
+    f = AttitudeFilter(YAW)
+    for _ in range(100):
+        f.update(bias, _specific_force(0.0, 0.0), 0.003, at_rest=True)
+    f.update(bias + np.array([0.0, 0.0, 0.05]), _specific_force(0.0, 0.0), 0.003)
+    assert f.yaw_rate == pytest.approx(0.05)

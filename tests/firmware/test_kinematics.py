@@ -60,7 +60,9 @@ def test_fk_of_ik_returns_pose_from_neutral_start(dq):
     res = forward_kinematics(GEOM, L, NEUTRAL)
     assert res.status is FkStatus.CONVERGED
     assert res.residual_m <= 1e-10
-    np.testing.assert_allclose(res.pose, q, atol=1e-9)
+    # pose error <= |J^-1| * residual: near the workspace's edge |J^-1| reaches ~20 rad/m
+    # (a yaw error of 1.24e-9 rad was drawn once), so 1e-8 and not the residual's own 1e-10
+    np.testing.assert_allclose(res.pose, q, atol=1e-8)
 
 
 @settings(max_examples=60, deadline=None)

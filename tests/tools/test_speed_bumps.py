@@ -85,10 +85,21 @@ def test_adaptive_tracks_force_better_than_constant(three_loops):
     a, c = three_loops["adaptive"], three_loops["constant"]
     for leg in ("LF", "LH"):
         assert a[f"{leg}_force_rms_pct"] < c[f"{leg}_force_rms_pct"]
-        # measured 8.0 / 8.6 % (seed 1); the issue's 5 % is not reached (docs/controllers.md)
-        assert a[f"{leg}_force_rms_pct"] < 10.0, a[f"{leg}_force_rms_pct"]
+        # measured 2.7 / 3.3 % (seed 1; constant 5.6 / 6.3 %): the issue's 5 %
+        assert a[f"{leg}_force_rms_pct"] < 5.0, a[f"{leg}_force_rms_pct"]
         # the leg really absorbed the 8 cm bump (it retracts: negative elongation)
         assert a[f"{leg}_elongation_bump1_cm"] < -6.0
+
+
+@pytest.mark.slow
+def test_body_yaw_is_damped_while_rolling(three_loops):
+    # Without the IMU yaw damping (firmware/attitude.py) the body yawed at ~5 Hz once rolling
+    # (yaw rate std 0.18 rad/s on this course) on the legs' lateral stiffness against the tyres,
+    # and the left legs' support force swung with it (docs/controllers.md). Measured: 0.004.
+    s = load_series(three_loops["adaptive"]["log"], ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    yaw_rate = s.field("/plant/truth", "body_twist")[t > 2.0, 5]
+    assert yaw_rate.std() < 0.03, yaw_rate.std()
 
 
 @pytest.mark.slow
