@@ -125,6 +125,15 @@ class Firmware:
             )
             for m in config.missions
         ]
+        if self.attitude_feedback is not None and self.attitude_feedback.heave_free:
+            # no pose-holding leg: the light body tilts about its CoM with the plates' lateral
+            # forces, so the MPC's X, Y force of the force-tracking legs is scaled down
+            # (firmware/leg_controller.py; measured: with the right legs holding, the left legs
+            # need none and the full course's force RMS got worse with it, 3.5 -> 4.5 %)
+            g = params.controllers.control.free_tilt_xy_gain
+            for ctrl in self.controllers:
+                if ctrl.force_z:
+                    ctrl.xy_gain[:] = g
         self.commands = np.zeros((n, 6))
         self._sensors_ok = np.zeros(n, dtype=bool)
         self._fk_fail = np.zeros(n, dtype=int)
@@ -185,7 +194,9 @@ class Firmware:
                 self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
                                      at_rest=self.modes.mode is Mode.STANDBY)
             if self.modes.mode is Mode.ACTIVE:
-                self.attitude_feedback.update(self.attitude, self._dt)
+                # the legs' plate Z of the last cycle (heave hold; one period late is nothing
+                # against its ~1 Hz)
+                self.attitude_feedback.update(self.attitude, self._dt, *self._plate_z())
 
     def _task_estimate(self, tick: int, now: int) -> None:
         for i, rx in enumerate(self.rx):
@@ -266,8 +277,13 @@ class Firmware:
         for ctrl, est in zip(self.controllers, self.estimators, strict=True):
             ctrl.activate(est.est, f_target=est.est.support_force)
         if self.attitude_feedback is not None:
-            self.attitude_feedback.reset(self.attitude)
+            self.attitude_feedback.reset(self.attitude, self._plate_z()[0])
         self._fallback_run[:] = 0
+
+    def _plate_z(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each leg's estimated plate Z (m) and Z rate (m/s) in A."""
+        return (np.array([e.est.pose[2] for e in self.estimators]),
+                np.array([e.est.twist[2] for e in self.estimators]))
 
     def _missing_sensors(self) -> list[str]:
         out = []

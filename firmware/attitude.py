@@ -28,6 +28,13 @@ Yaw damping (`yaw_damping_forces`): rolling, the body yawed at ~5 Hz on the legs
 stiffness against the tyres, which hold the wheels sideways (the MPC's lateral loop lags: negative
 damping). The pose-holding legs push their plates sideways against the yaw rate r (rad/s),
 F_y,i = sx_i d_y r, and the tyre passes it to the body as a yaw moment (docs/controllers.md).
+
+Heave hold (only when no leg holds pose, `--legs all`): every leg's target then integrates
+through the adaptive law (type 2) and nothing fixes the body's height: any mismatch between the
+sum of the targets and the weight the estimators see (~10-20 N) drove a slow, growing heave
+(measured: the body sank 10 cm and rose 11 cm within 5 s). The mean plate Z of the legs (in A,
+up = the body sinking onto the wheels) against its value at activation gets a soft spring-damper,
+common to all legs:  ΔF_h = k_h (z̄ - z̄_0) + d_h ż̄  (N).
 """
 
 from __future__ import annotations
@@ -55,6 +62,8 @@ class AttitudeParams:
     yaw_longitudinal_n_s_per_rad: float = 0.0
     yaw_cutoff_hz: float = 15.0
     yaw_legs: str = "holding"
+    heave_stiffness_n_per_m: float = 0.0
+    heave_damping_n_s_per_m: float = 0.0
 
     @classmethod
     def from_table(cls, t: Table) -> AttitudeParams:
@@ -73,6 +82,8 @@ class AttitudeParams:
             yaw_longitudinal_n_s_per_rad=gain("yaw_longitudinal_n_s_per_rad", "N s/rad"),
             yaw_cutoff_hz=t.float("yaw_cutoff_hz", "Hz", positive=True, max=200.0),
             yaw_legs=t.str("yaw_legs", choices=YAW_LEGS),
+            heave_stiffness_n_per_m=gain("heave_stiffness_n_per_m", "N/m"),
+            heave_damping_n_s_per_m=gain("heave_damping_n_s_per_m", "N s/m"),
         )
         t.done()
         return p
@@ -126,6 +137,9 @@ class AttitudeFeedback:
         hold = set(holding)
         self.pitch_free = not ({0, 1} <= hold or {2, 3} <= hold)
         self.roll_free = not ({0, 2} <= hold or {1, 3} <= hold)
+        # any pose-holding leg fixes the body's height (through its tyre); none: heave is free
+        self.heave_free = not hold
+        self.heave_ref = 0.0
 
         self.roll_ref = 0.0
         self.pitch_ref = 0.0
@@ -139,8 +153,10 @@ class AttitudeFeedback:
                else range(n_legs))
         self._yaw_mask = np.array([float(i in sel) for i in range(n_legs)])
 
-    def reset(self, att: AttitudeFilter | None = None) -> None:
-        """Start from zero corrections; the level reference is the attitude `att` reads now.
+    def reset(self, att: AttitudeFilter | None = None,
+              plate_z: np.ndarray | None = None) -> None:
+        """Start from zero corrections; the level reference is the attitude `att` reads now, the
+        height reference the legs' mean plate Z `plate_z` (m, in A) now.
 
         Like the force targets (the support forces measured at activation), the attitude to hold
         is the one the robot stands at when it is enabled: the IMU's own tilt error (accelerometer
@@ -151,12 +167,21 @@ class AttitudeFeedback:
         self.yaw_forces[:] = 0.0
         self.roll_ref = att.roll if att is not None else 0.0
         self.pitch_ref = att.pitch if att is not None else 0.0
+        self.heave_ref = float(np.mean(plate_z)) if plate_z is not None else 0.0
 
-    def update(self, att: AttitudeFilter, dt_s: float) -> np.ndarray:
+    def update(self, att: AttitudeFilter, dt_s: float, plate_z: np.ndarray | None = None,
+               plate_z_rate: np.ndarray | None = None) -> np.ndarray:
+        """Low-passed corrections (N) from the filter `att` and, when heave is free, the legs'
+        plate Z (m) and Z rates (m/s) in A."""
         rf, pf = float(self.roll_free), float(self.pitch_free)
         raw = attitude_force_corrections(
             self.p, rf * (att.roll - self.roll_ref), pf * (att.pitch - self.pitch_ref),
             rf * att.roll_rate, pf * att.pitch_rate, self.n_legs)
+        if self.heave_free and plate_z is not None and plate_z_rate is not None:
+            dz = float(np.mean(plate_z)) - self.heave_ref
+            raw = raw + (self.p.heave_stiffness_n_per_m * dz
+                         + self.p.heave_damping_n_s_per_m * float(np.mean(plate_z_rate)))
+            raw = np.clip(raw, -self.p.max_correction_n, self.p.max_correction_n)
         alpha = 1.0 - math.exp(-2.0 * math.pi * self.p.feedback_cutoff_hz * dt_s)
         self.corrections += alpha * (raw - self.corrections)
         raw_yaw = yaw_damping_forces(self.p, att.yaw_rate, self.n_legs) * self._yaw_mask[:, None]

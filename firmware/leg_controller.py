@@ -12,6 +12,13 @@ Per cycle, in this order (all in the leg base frame A, SI):
 5. the caller's X/Y plate force `f_xy` (the IMU yaw damping, firmware/attitude.py) is added to
    the MPC's command (only those two wrench components change; not on the PI path).
 
+When no leg holds pose (`--legs all`), a force-tracking leg has the MPC's X and Y plate force
+scaled by `xy_gain` (the caller's, from `[control] free_tilt_xy_gain`): the MPC models the plate
+on an inertial base, but with every leg soft in Z a lateral plate force also tilts the light
+body about its CoM (roll 14.4 kg m², ~1 m above the plates: ~3.6 kg per leg against the 6.4 kg
+plate), so the lateral loop's gain was ~2.8 times its design and, with the dead time, it
+limit-cycled at ~38 Hz (roll; ~40 Hz in pitch with X; docs/controllers.md).
+
 Force-tracking legs on the robot (`[control] z_force_mode`, docs/controllers.md "Whole robot"):
 hybrid force/position. The MPC keeps x, y and the attitude (its Z weights are 0 for that leg)
 and the Z force of its command is replaced by the force law of `_z_force`: the support-force
@@ -81,7 +88,9 @@ class ControlParams:
     z_force_mode: a force-tracking leg (outer loop on) commands its Z force directly instead of
     letting the MPC hold the Z reference (docs/controllers.md "Whole robot"); then
     z_stiffness_n_per_m (N/m) and z_damping_n_s_per_m (N s/m) are the soft spring and damper
-    that tie the plate to the outer loop's Z reference and velocity.
+    that tie the plate to the outer loop's Z reference and velocity. free_tilt_xy_gain (-): the
+    scale of a force-tracking leg's MPC X, Y plate force when no leg holds pose (set by the
+    caller as `LegController.xy_gain`; see the module doc).
     """
 
     actuator_lag_s: float = 0.0015
@@ -92,6 +101,7 @@ class ControlParams:
     z_force_mode: bool = True
     z_stiffness_n_per_m: float = 6000.0
     z_damping_n_s_per_m: float = 0.0
+    free_tilt_xy_gain: float = 1.0
 
     @classmethod
     def from_table(cls, t: Table) -> ControlParams:
@@ -104,6 +114,7 @@ class ControlParams:
             z_force_mode=t.bool("z_force_mode"),
             z_stiffness_n_per_m=t.float("z_stiffness_n_per_m", "N/m", positive=True, max=1.0e6),
             z_damping_n_s_per_m=t.float("z_damping_n_s_per_m", "N s/m", nonneg=True, max=1.0e4),
+            free_tilt_xy_gain=t.float("free_tilt_xy_gain", "", positive=True, max=1.0),
         )
         if p.lag_model and p.actuator_lag_s == 0.0:
             raise t.error("lag_model", "needs actuator_lag_s > 0 (or set lag_model = false)")
@@ -181,6 +192,7 @@ class LegController:
         self.f_target = 0.0
         self.f_correction = 0.0  # N, added to f_target by the caller (attitude feedback)
         self.f_xy = np.zeros(2)  # N, X and Y force on the plate in A added by the caller (yaw)
+        self.xy_gain = np.ones(2)  # scale of the MPC's X, Y plate force (force_z legs only)
         self.z_offset = 0.0
         self.last_result = None
         self.last_ref = reference.sample(0).copy()
@@ -233,13 +245,22 @@ class LegController:
         x0 = dead.Ad @ x0 + dead.Bd @ self._u_prev + dead.cd
         res = self.mpc.solve(model_d, x0, preview, self._u_prev)
         self.last_result = res
-        u = self._z_force(est, ref_now[2], res.u) if self.force_z else res.u
-        if self.f_xy.any():
-            u = self._add_xy_force(est.pose, u)
+        u = res.u
+        scale_xy = self.force_z and bool((self.xy_gain != 1.0).any())
+        if self.force_z or self.f_xy.any():
+            # the wrench edits below act on w = J_p u (Eq. 10) at the estimated pose
+            pose = est.pose
+            J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
+            if self.force_z:
+                u = self._z_force(est, ref_now[2], u, J)
+            if scale_xy:
+                u = self._scale_xy_force(J, u)
+            if self.f_xy.any():
+                u = self._add_xy_force(J, u)
         self._u_prev = u
         return u
 
-    def _z_force(self, est: LegEstimate, z_ref: float, u: np.ndarray) -> np.ndarray:
+    def _z_force(self, est: LegEstimate, z_ref: float, u: np.ndarray, J: np.ndarray) -> np.ndarray:
         """Replace the Z force of the MPC's command by the force law of a force-tracking leg.
 
         Desired support force (N), with the plate's Z and Z rate predicted to when the command
@@ -254,14 +275,19 @@ class LegController:
         v_ref = self.impedance.state.e_dot if self.impedance is not None else 0.0
         f_d = (self.f_target + self.f_correction + cp.z_stiffness_n_per_m * (z - z_ref)
                + cp.z_damping_n_s_per_m * (z_dot - v_ref))
-        J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
         delta = (self._mg - f_d) - float(J[2] @ u)
         out = u + delta * np.linalg.solve(J, _E_Z)
         return np.clip(out, *self._u_lim)
 
-    def _add_xy_force(self, pose: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def _scale_xy_force(self, J: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """u with the plate's X and Y force (Eq. 10, w = J_p u) scaled by `xy_gain`, the other
+        four wrench components unchanged: u += J_p⁻¹ ((g - 1) ∘ w_xy)."""
+        w = np.zeros(6)
+        w[:2] = (self.xy_gain - 1.0) * (J[:2] @ u)
+        return np.clip(u + np.linalg.solve(J, w), *self._u_lim)
+
+    def _add_xy_force(self, J: np.ndarray, u: np.ndarray) -> np.ndarray:
         """u + J_p⁻¹ (F_x e_x + F_y e_y): only the plate's X and Y force change (Eq. 10)."""
-        J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
         w = np.zeros(6)
         w[:2] = self.f_xy
         return np.clip(u + np.linalg.solve(J, w), *self._u_lim)

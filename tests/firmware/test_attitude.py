@@ -154,3 +154,24 @@ def test_yaw_rate_has_the_gyro_bias_learnt_at_rest_removed():
         f.update(bias, _specific_force(0.0, 0.0), 0.003, at_rest=True)
     f.update(bias + np.array([0.0, 0.0, 0.05]), _specific_force(0.0, 0.0), 0.003)
     assert f.yaw_rate == pytest.approx(0.05)
+
+
+HEAVE = AttitudeParams(tau_s=0.5, max_correction_n=300.0, feedback_cutoff_hz=1000.0,
+                       heave_stiffness_n_per_m=2500.0, heave_damping_n_s_per_m=600.0)
+
+
+def test_heave_is_held_only_when_no_leg_holds_pose():
+    # every leg tracking force: nothing else fixes the body's height, so the legs' mean plate Z
+    # since activation (up = the body sinking onto the wheels) gets a common spring-damper
+    f = _yaw_filter(0.0)
+    z0 = np.full(4, -0.976)
+    every = AttitudeFeedback(HEAVE, holding=())
+    every.reset(f, z0)
+    assert np.abs(every.update(f, 0.003, z0, np.zeros(4))).max() < 1e-9
+    sunk = z0 + np.array([0.004, 0.002, 0.004, 0.002])  # mean 3 mm up
+    d = every.update(f, 0.003, sunk, np.full(4, 0.01))
+    assert d == pytest.approx(np.full(4, 2500.0 * 0.003 + 600.0 * 0.01))
+    # a pose-holding leg fixes the height through its tyre: no heave term
+    left = AttitudeFeedback(HEAVE, holding=(2, 3))
+    left.reset(f, z0)
+    assert np.all(left.update(f, 0.003, sunk, np.full(4, 0.01)) == 0.0)

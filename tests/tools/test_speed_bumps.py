@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tools.cli import main
@@ -135,6 +136,43 @@ def test_pose_holding_legs_stand_calm_beside_force_tracking_legs(tmp_path, capsy
     t = s.t_s("/plant/truth")
     support = s.field("/plant/truth", "support_n")[(t > 0.5) & (t < 0.95)]
     assert support[:, 2:].std(axis=0).max() < 60.0, support.std(axis=0)
+
+
+@pytest.mark.slow
+def test_four_force_tracking_legs_stand_calm(tmp_path, capsys):
+    # --legs all, standing in ACTIVE: the body sank (heave free) and from ~0.7 s the ~38 Hz
+    # roll/lateral limit cycle set in (wheels sliding sideways at 100 mm/s, support-force std
+    # 27-50 N over 0.5-0.95 s and growing, roll rate std 0.2 rad/s). Standing, either fix alone
+    # ([attitude] heave hold or [control] free_tilt_xy_gain) keeps it calm over 0.95 s; rolling
+    # needs the gain (next test). Measured now: 12-16 N, 0.002 rad/s.
+    _run(tmp_path, capsys, "stand_all", "--legs", "all", terrain=NEAR, duration=0.95)
+    s = load_series(tmp_path / "stand_all.mcap", ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    m = (t > 0.5) & (t < 0.95)
+    support = s.field("/plant/truth", "support_n")[m]
+    roll_rate = s.field("/plant/truth", "body_twist")[m, 3]
+    assert support.std(axis=0).max() < 30.0, support.std(axis=0)
+    assert roll_rate.std() < 0.02, roll_rate.std()
+
+
+@pytest.mark.slow
+def test_four_force_tracking_legs_hold_the_body_height_over_bump1(tmp_path, capsys):
+    # --legs all: every leg's adaptive law integrates (type 2) and nothing else fixed the
+    # height; the sum of the targets vs. the weight drove the body -10 cm / +11 cm within 5 s
+    # (force RMS 12 / 12 / 17 / 17 %). With the heave hold and the lateral gain: body height
+    # within 18 mm, force RMS 9.2-9.6 % (the rest is mostly the pitch load transfer the attitude
+    # feedback commands: the drive ramp and the rolling drag; 3.3-3.8 % against target +
+    # correction), roll 0.10 deg, pitch 0.72 deg (seed 1). With the heave hold but without
+    # free_tilt_xy_gain the 36.6 Hz cycle is back on RF / RH: 16.6 / 16.4 %.
+    m = _run(tmp_path, capsys, "all", "--legs", "all")
+    assert m["final_mode"] == "ACTIVE"
+    s = load_series(m["log"], ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    z = s.field("/plant/truth", "body_pose")[:, 2]
+    assert np.abs(z[t > 0.3] - z[0]).max() < 0.04
+    for leg in ("LF", "LH", "RF", "RH"):
+        assert m[f"{leg}_force_rms_pct"] < 12.0, m
+    assert m["roll_p2p_deg"] < 0.5 and m["pitch_p2p_deg"] < 1.2, m
 
 
 def _error_line(capsys, argv: list[str]) -> str:
