@@ -196,7 +196,8 @@ class Firmware:
             if self.modes.mode is Mode.ACTIVE:
                 # the legs' plate Z of the last cycle (heave hold; one period late is nothing
                 # against its ~1 Hz)
-                self.attitude_feedback.update(self.attitude, self._dt, *self._plate_z())
+                fb = self.attitude_feedback
+                fb.update(self.attitude, self._dt, *(self._plate_z() if fb.heave_free else ()))
 
     def _task_estimate(self, tick: int, now: int) -> None:
         for i, rx in enumerate(self.rx):

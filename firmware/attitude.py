@@ -182,12 +182,24 @@ class AttitudeFeedback:
             raw = raw + (self.p.heave_stiffness_n_per_m * dz
                          + self.p.heave_damping_n_s_per_m * float(np.mean(plate_z_rate)))
             raw = np.clip(raw, -self.p.max_correction_n, self.p.max_correction_n)
-        alpha = 1.0 - math.exp(-2.0 * math.pi * self.p.feedback_cutoff_hz * dt_s)
+        alpha, alpha_y = self._alphas(dt_s)
         self.corrections += alpha * (raw - self.corrections)
         raw_yaw = yaw_damping_forces(self.p, att.yaw_rate, self.n_legs) * self._yaw_mask[:, None]
-        alpha_y = 1.0 - math.exp(-2.0 * math.pi * self.p.yaw_cutoff_hz * dt_s)
         self.yaw_forces += alpha_y * (raw_yaw - self.yaw_forces)
         return self.corrections
+
+
+    def _alphas(self, dt_s: float) -> tuple[float, float]:
+        """First-order low-pass factors of the corrections and the yaw forces for period dt_s
+        (the period is fixed: computed once, not two exp() per cycle)."""
+        if self._alpha_dt != dt_s:
+            self._alpha = (1.0 - math.exp(-2.0 * math.pi * self.p.feedback_cutoff_hz * dt_s),
+                           1.0 - math.exp(-2.0 * math.pi * self.p.yaw_cutoff_hz * dt_s))
+            self._alpha_dt = dt_s
+        return self._alpha
+
+    _alpha_dt: float = -1.0
+    _alpha: tuple[float, float] = (0.0, 0.0)
 
 
 class AttitudeFilter:
