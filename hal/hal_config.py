@@ -6,20 +6,17 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import can
-
 from hal.config import Table, apply_overrides, load_toml
 
 DEFAULT_HAL_TOML = Path(__file__).with_name("hal.toml")
-# python-can's own registry of backends, so a new backend needs no change here
-INTERFACES = tuple(sorted(can.interfaces.VALID_INTERFACES))
+MAX_BITRATE_BPS = 10_000_000
+"""Up to a CAN FD data phase: the paper-sim profile idealises the bus to it."""
 
 
 @dataclass(frozen=True)
 class HalConfig:
     """Typed HAL configuration (times in integer ns, SI elsewhere)."""
 
-    interface: str
     bitrate_bps: int
     timeout_cycles: int
     imu_timeout_cycles: int
@@ -37,8 +34,7 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
     doc = apply_overrides(load_toml(p), overrides, source)
     root = Table(doc, source)
     bus = root.table("bus")
-    interface = bus.str("interface", choices=INTERFACES)
-    bitrate = bus.int("bitrate_bps", "bit/s", min=10_000, max=1_000_000)
+    bitrate = bus.int("bitrate_bps", "bit/s", min=10_000, max=MAX_BITRATE_BPS)
     bus.done()
     rx = root.table("rx")
     timeout = rx.int("timeout_cycles", "cycles", min=1, max=1000)
@@ -54,7 +50,6 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
     drive.done()
     root.done()
     return HalConfig(
-        interface=interface,
         bitrate_bps=bitrate,
         timeout_cycles=timeout,
         imu_timeout_cycles=imu_timeout,

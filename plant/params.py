@@ -21,7 +21,6 @@ from plant import geometry
 DEFAULT_PATH = Path(__file__).with_name("robot.toml")
 Z_TRAVEL_M = 0.12  # the stroke must allow this much Z travel either side of neutral (issue 3)
 MAX_OMEGA_DT = 1.6  # stability margin of the explicit stiffness terms (limit is 2)
-CONTROL_PERIODS_NS = (3_000_000, 500_000)
 
 
 @dataclass(frozen=True)
@@ -261,10 +260,9 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
     sim = root.table("sim")
     substep_us = sim.float("substep_us", "us", positive=True)
     substep_ns = round(substep_us * 1e3)
-    if abs(substep_ns - substep_us * 1e3) > 1e-6 or any(t % substep_ns for t in CONTROL_PERIODS_NS):
-        raise sim.error(
-            "substep_us", f"must divide the control periods 3 ms and 0.5 ms (got {substep_us})"
-        )
+    if abs(substep_ns - substep_us * 1e3) > 1e-6:
+        # that it divides the control period is checked where the period is known (tools/)
+        raise sim.error("substep_us", f"must be a whole number of ns (got {substep_us})")
     gravity = sim.float("gravity_mps2", "m/s^2", nonneg=True)
     sim.done()
     root.done()

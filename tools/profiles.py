@@ -1,4 +1,4 @@
-"""Timing profiles of the lockstep simulation (`tools/profiles.toml`)."""
+"""Timing profiles of a run (`tools/profiles.toml`): the one owner of the control period."""
 
 from __future__ import annotations
 
@@ -13,22 +13,31 @@ PROFILES_PATH = Path(__file__).with_name("profiles.toml")
 
 @dataclass(frozen=True)
 class Profile:
-    """One control cycle's timing: period, bitrate, sensor window, modelled compute latency."""
+    """One control cycle's timing: period, sensor window, modelled compute latency (ns), and the
+    bus settings the profile asks of hal/hal.toml (`KEY=VALUE`, applied before the user's --set)."""
 
     name: str
     period_ns: int
-    bitrate_bps: int
     sensor_window_ns: int
     compute_latency_ns: int
+    hal_overrides: tuple[str, ...] = ()
 
     @property
     def period_s(self) -> float:
         return self.period_ns * 1e-9
 
     @property
+    def actuation_delay_ns(self) -> int:
+        """From SYNC to the command on the bus: what the controller compensates (ns)."""
+        return self.sensor_window_ns + self.compute_latency_ns
+
+    @property
     def actuation_delay_s(self) -> float:
-        """From SYNC to the command on the bus: what the controller compensates."""
-        return (self.sensor_window_ns + self.compute_latency_ns) * 1e-9
+        return self.actuation_delay_ns * 1e-9
+
+
+def profile_names(path: Path = PROFILES_PATH) -> tuple[str, ...]:
+    return tuple(load_toml(path))
 
 
 def load_profile(name: str, path: Path = PROFILES_PATH) -> Profile:
@@ -39,9 +48,9 @@ def load_profile(name: str, path: Path = PROFILES_PATH) -> Profile:
     p = Profile(
         name=name,
         period_ns=t.int("period_us", "µs", min=100) * 1000,
-        bitrate_bps=t.int("bitrate_bps", "bit/s", min=10_000),
         sensor_window_ns=t.int("sensor_window_us", "µs", min=0) * 1000,
         compute_latency_ns=t.int("compute_latency_us", "µs", min=0) * 1000,
+        hal_overrides=t.strs("hal_overrides"),
     )
     t.done()
     if p.sensor_window_ns + p.compute_latency_ns >= p.period_ns:

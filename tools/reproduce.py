@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tools.runner import RunRequest, run_scenario
+from tools.lockstep_runner import RunRequest, run_scenario
 
 
 @dataclass(frozen=True)

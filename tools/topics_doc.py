@@ -13,9 +13,9 @@ from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
 from firmware.executive import executive_schema
 from firmware.modes import mode_schema
 from firmware.topics import NONDETERMINISTIC, schemas
+from tools.lockstep_runner import SUMMARY_SCHEMA
 from tools.realtime import JITTER_TOPIC, jitter_schema
 from tools.recorder import CAN_FRAME_SCHEMA
-from tools.runner import SUMMARY_SCHEMA
 from tools.truth import TRUTH_TOPIC, truth_schema
 
 HEADER = """\

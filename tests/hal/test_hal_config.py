@@ -11,15 +11,14 @@ def test_defaults_load_in_si_and_ns():
     assert cfg.bitrate_bps == 1_000_000
     assert cfg.timeout_cycles == 3
     assert cfg.heartbeat_period_ns == 100_000_000
-    assert cfg.interface == "virtual"
 
 
 def test_override_goes_through_the_same_checks():
     assert load_hal_config(overrides=["rx.timeout_cycles=7"]).timeout_cycles == 7
     with pytest.raises(ConfigError, match=r"'rx\.timeout_cycles' must be >= 1"):
         load_hal_config(overrides=["rx.timeout_cycles=0"])
-    with pytest.raises(ConfigError, match=r"'bus\.interface' must be one of"):
-        load_hal_config(overrides=["bus.interface=canbus9000"])
+    with pytest.raises(ConfigError, match=r"'bus\.interface' is not a known parameter"):
+        load_hal_config(overrides=["bus.interface=virtual"])
 
 
 def test_unknown_key_is_refused_with_file_and_key(tmp_path):

@@ -78,8 +78,8 @@ def _edit(tmp_path: Path, old: str, new: str) -> Path:
         ("max_length_m = 1.20", "max_length_m = 1.05", r"'strut.max_length_m' leaves no room"),
         (
             "substep_us = 250.0",
-            "substep_us = 300.0",
-            r"'sim.substep_us' must divide the control periods",
+            "substep_us = 250.0001",
+            r"'sim.substep_us' must be a whole number of ns",
         ),
         (
             "substep_us = 250.0",

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tools.lockstep_runner import RunRequest, run_scenario
 from tools.logtools.series import load_series
-from tools.runner import RunRequest, run_scenario
 
 CONTROL = "/fw/leg0/control"
 TABLE3_MPC = {1.0: (0.0015, 0.0008), 2.0: (0.001, 0.0004), 4.0: (0.006, 0.0061)}  # delay s, amp rad

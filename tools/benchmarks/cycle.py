@@ -14,7 +14,7 @@ from pathlib import Path
 
 from tools import harness
 from tools.benchmarks.timing import summarize_ns
-from tools.runner import RunRequest, run_scenario
+from tools.lockstep_runner import RunRequest, run_scenario
 
 NAME = "cycle"
 HELP = "whole lockstep tick (plant + buses + firmware + recorder), real-time factor"

@@ -166,14 +166,14 @@ def _route(overrides: Sequence[str]) -> dict[str, list[str]]:
 def build_mission(scenario: str, controller: str, overrides: Sequence[str]):
     """(setup, firmware params, hal config, protocol, options doc) for a deployable scenario.
 
-    Built by tools.runner.prepare_scenario, exactly as `wheelleg run` builds it.
+    Built by tools.lockstep_runner.prepare_scenario, exactly as `wheelleg run` builds it.
     """
     from firmware.app import LegMission
     from firmware.params import load_params
     from firmware.references import Hold
     from hal.codec import load_protocol
     from hal.hal_config import load_hal_config
-    from tools.runner import prepare_scenario
+    from tools.lockstep_runner import prepare_scenario
     from tools.scenarios import SCENARIOS
     from tools.scenarios.base import Setup
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tools.lockstep_runner import RunRequest, run_scenario
 from tools.output import print_json
-from tools.runner import RunRequest, run_scenario
 from tools.scenarios import DEFAULT_SCENARIO, get_scenario
 
 NAME = "run"

@@ -1,0 +1,165 @@
+"""The lockstep runtime: one scenario on the simulated plant over virtual CAN buses, in sim time.
+
+`run_scenario(request)` is what `wheelleg run`, `reproduce`, sweeps and the tests call. The run
+is assembled by `tools.assembly.plan_run` (the same plan `deploy` uses); the ticks are driven by
+`tools.harness.Lockstep`. The metrics are computed by the scenario's metric function from the
+very messages written to the log (kept in memory for the topics the metrics read), so
+`wheelleg log report` on the log gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware.app import Firmware
+from firmware.clock import SimClock
+from hal.timeline import BusTimeline
+from plant.devices import PlantGateway
+from tools.assembly import RunPlan, check_seed, check_writable, plan_run
+from tools.firmware_port import executive_figures, runtime_interface
+from tools.harness import Lockstep, VirtualNetwork
+from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
+from tools.logtools.plot import plot_log
+from tools.logtools.report import SUMMARY_TOPIC
+from tools.logtools.schema import anything, object_schema
+from tools.output import to_jsonable
+from tools.recorder import Recorder, run_metadata
+from tools.truth import TRUTH_TOPIC, truth_schema
+
+PROGRESS_MIN_TICKS = 2000
+"""Runs shorter than this many ticks print no progress bar (they end before one would help)."""
+
+
+@dataclass
+class RunRequest:
+    """What the user asked for (CLI flags)."""
+
+    scenario: str
+    controller: str = "mpc"
+    overrides: Sequence[str] = ()
+    duration_s: float | None = None
+    seed: int = 1
+    out: Path | None = None
+    progress: bool = False
+    extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
+    plot: bool = False  # write a PNG of the scenario's key signals next to the log
+
+
+@dataclass
+class RunResult:
+    metrics: dict[str, Any]  # the scenario's metrics, then the run's timing figures
+    log_path: Path
+    png: Path | None = None
+    final_mode: str = ""  # the firmware's mode at the end (e.g. "ACTIVE", "SAFE")
+
+
+def default_log_path(scenario: str, seed: int) -> Path:
+    return Path("logs") / f"{scenario}-seed{seed}.mcap"
+
+
+SUMMARY_SCHEMA = object_schema(
+    {"run": anything("timing figures of the run (wall clock: nondeterministic)")},
+    title="run summary: the scenario's metrics (top level) and the run's figures",
+    closed=False,
+)
+
+
+def run_scenario(req: RunRequest) -> RunResult:
+    """Plan, run and log one scenario in lockstep; the metrics and where the log went."""
+    check_seed(req.seed)
+    plan = plan_run(req.scenario, req.controller, req.overrides, req.duration_s,
+                    req.extra_scenario_options)
+    log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
+    check_writable(log_path)
+    plant = make_plant(plan, req.seed)
+    names = plan.buses
+    bitrate = plan.hal.bitrate_bps
+    net = VirtualNetwork.open(names, bitrate)
+    # one timeline per bus shared by both ends: a frame cannot start while another is on the wire
+    timelines = {b: BusTimeline(bitrate) for b in names}
+    gateway = PlantGateway(plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
+    meta = run_metadata(req.scenario, req.seed, list(req.overrides), "sim",
+                        extra=plan.metadata(req.seed))
+    capture = Capture(set(plan.scenario.topics))
+    recorder = Recorder(log_path, metadata=meta, attachments=plan.attachments())
+    try:
+        tel = Tee(recorder, capture)
+        clock = SimClock(0)
+        fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock,
+                                        tel, plan.firmware_config(), timelines))
+        tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
+        frames = FrameLog(recorder, firmware_ids(plan.protocol))
+        for bus_name, timeline in timelines.items():
+            timeline.tap = frames.tap(bus_name)
+        lock = Lockstep(plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
+                        profile=plan.profile, on_tick=_on_tick(plan, plant, frames, tel))
+        bar = _progress(plan.n_ticks, req.progress, req.scenario)
+        timing = lock.run(plan.n_ticks, progress=bar.update if bar else None)
+        if bar:
+            bar.close()
+        metrics = to_jsonable(plan.scenario.metrics(capture.series(), meta))
+        figures = to_jsonable(_run_figures(capture, fw, timing))
+        # the run's own figures depend on wall time: `compare` must not see them as a difference
+        recorder.channel(SUMMARY_TOPIC, SUMMARY_SCHEMA, nondeterministic_fields=("run",))
+        recorder.publish(SUMMARY_TOPIC, lock.t_ns, {**metrics, "run": figures})
+    finally:
+        recorder.close()
+        net.shutdown()
+    png = None
+    if req.plot and plan.scenario.key_signals:
+        png = plot_log(log_path, list(plan.scenario.key_signals), log_path.with_suffix(".png"))[0]
+    return RunResult({**metrics, **figures}, log_path, png, final_mode=figures["final_mode"])
+
+
+def make_plant(plan: RunPlan, seed: int):
+    """The scenario's plant (rig or whole robot on its terrain), seeded."""
+    from plant.robot import make_rig, make_robot
+    from plant.terrain import load_terrain
+
+    robot = plan.robot()
+    if plan.setup.plant == "rig":
+        return make_rig(robot, seed)
+    return make_robot(robot, load_terrain(plan.setup.terrain), seed)
+
+
+def _on_tick(plan: RunPlan, plant, frames: FrameLog, tel: Tee):
+    """Per tick: the frames to the log, the scenario's drive start, the plant's ground truth."""
+    setup = plan.setup
+    drive_at_ns = [round(setup.drive_start_s * 1e9) if setup.drive_speed_mps else None]
+
+    def on_tick(tick: int, t_ns: int) -> None:
+        frames.flush()
+        if drive_at_ns[0] is not None and t_ns >= drive_at_ns[0]:
+            plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's
+            drive_at_ns[0] = None
+        tel.publish(TRUTH_TOPIC, t_ns, plant.ground_truth().to_dict())
+
+    return on_tick
+
+
+def _run_figures(capture: Capture, fw, timing) -> dict[str, Any]:
+    st = np.asarray(capture.solve_times)
+    return {
+        "mpc_solve_time_p50_us": float(np.median(st) * 1e6) if st.size else None,
+        "mpc_solve_time_p99_us": float(np.percentile(st, 99) * 1e6) if st.size else None,
+        "qp_status_counts": dict(capture.status),
+        **executive_figures(fw.executive_stats()),
+        "final_mode": fw.mode.value,
+        "real_time_factor": timing.real_time_factor,
+        "sim_s": timing.sim_s,
+        "wall_s": timing.wall_s,
+    }
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    if not enabled or total < PROGRESS_MIN_TICKS:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="tick", file=sys.stderr, leave=False, disable=None)
