@@ -1,20 +1,14 @@
-"""Scenario metrics recomputed from a log: a registry the scenarios fill, `log report` reads.
+"""Scenario metrics recomputed from a log, for `log report` and `log compare`.
 
-A scenario registers ``fn(series: LogSeries, meta: dict[str, str]) -> dict`` under its name (the
-``scenario`` value of the log's ``run`` metadata), the topics `fn` needs (only those are decoded)
-and its key signals (``topic.field[.index]``, plotted into the report's PNG)::
-
-    metrics.register("speed_bump", bump_metrics, topics=["/plant/truth"],
-                     key_signals=["/plant/truth.body_pose.2"])
-
-A scenario module registers at import; `PLUGIN_MODULES` lists the modules `report`/`compare` import
-first so that their registrations exist in a fresh process. An unknown scenario gets the
+The metrics are declared with their scenario in the one registry (`tools.scenarios.SCENARIOS`);
+`lookup(name)` finds them by the ``scenario`` value of a log's ``run`` metadata. `register` adds
+a metric function for a name that is not a scenario (a log made by another tool, a test's
+synthetic log); a scenario's own metrics cannot be replaced. An unknown scenario gets the
 generic report (durations and counts, from the summary alone).
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -24,12 +18,12 @@ from tools.logtools.series import LogSeries
 
 MetricFn = Callable[[LogSeries, dict[str, str]], dict[str, Any]]
 
-PLUGIN_MODULES: list[str] = ["tools.scenarios"]  # importing it registers every scenario's metrics
+GENERIC_KEY_SIGNALS = ("/plant/truth.body_pose.2", "/plant/truth.distance_m")
 
 
 @dataclass(frozen=True)
 class ScenarioMetrics:
-    """A registered metric function with the topics it reads and the signals worth a plot."""
+    """A metric function with the topics it reads and the signals worth a plot."""
 
     scenario: str
     fn: MetricFn
@@ -37,10 +31,13 @@ class ScenarioMetrics:
     key_signals: tuple[str, ...]
 
 
-_REGISTRY: dict[str, ScenarioMetrics] = {}
-KEY_SIGNALS: dict[str, list[str]] = {}
-GENERIC_KEY_SIGNALS = ("/plant/truth.body_pose.2", "/plant/truth.distance_m")
-_loaded = False
+_OTHERS: dict[str, ScenarioMetrics] = {}
+
+
+def _scenarios() -> dict:
+    from tools.scenarios import SCENARIOS  # the scenarios import the log tools this module serves
+
+    return SCENARIOS
 
 
 def register(
@@ -50,44 +47,33 @@ def register(
     topics: Sequence[str] | None = None,
     key_signals: Sequence[str] | None = None,
 ) -> None:
-    """Register `fn` as the metrics of `scenario_name` (re-registering the same fn is a no-op).
-
-    `key_signals` defaults to what `KEY_SIGNALS[scenario_name]` already holds.
-    """
+    """Register `fn` as the metrics of `scenario_name`, a name that is not a scenario
+    (re-registering the same fn is a no-op; `key_signals` None keeps the registered ones)."""
     if not scenario_name or not callable(fn):
         raise UsageError(f"metrics.register({scenario_name!r}, ...): need a name and a function")
-    old = _REGISTRY.get(scenario_name)
+    if scenario_name in _scenarios():
+        raise UsageError(f"scenario '{scenario_name}' declares its own metrics")
+    old = _OTHERS.get(scenario_name)
     if old is not None and old.fn is not fn:
         raise UsageError(f"scenario '{scenario_name}' already has metrics ({old.fn.__qualname__})")
-    signals = list(key_signals) if key_signals is not None else KEY_SIGNALS.get(scenario_name, [])
-    KEY_SIGNALS[scenario_name] = signals
-    _REGISTRY[scenario_name] = ScenarioMetrics(
-        scenario_name, fn, None if topics is None else tuple(topics), tuple(signals)
-    )
+    if key_signals is None:
+        key_signals = old.key_signals if old is not None else ()
+    _OTHERS[scenario_name] = ScenarioMetrics(
+        scenario_name, fn, None if topics is None else tuple(topics), tuple(key_signals))
 
 
 def unregister(scenario_name: str) -> None:
     """Forget a registration (tests)."""
-    _REGISTRY.pop(scenario_name, None)
-    KEY_SIGNALS.pop(scenario_name, None)
-
-
-def load_plugins() -> None:
-    """Import `PLUGIN_MODULES` once (their import registers their metrics)."""
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for name in PLUGIN_MODULES:
-        importlib.import_module(name)
+    _OTHERS.pop(scenario_name, None)
 
 
 def lookup(scenario_name: str) -> ScenarioMetrics | None:
-    """The registration for `scenario_name`, or None (then: the generic report)."""
-    load_plugins()
-    return _REGISTRY.get(scenario_name)
+    """The metrics of `scenario_name`, or None (then: the generic report)."""
+    s = _scenarios().get(scenario_name)
+    if s is not None:
+        return ScenarioMetrics(s.name, s.metrics, s.topics, s.key_signals)
+    return _OTHERS.get(scenario_name)
 
 
 def registered() -> list[str]:
-    load_plugins()
-    return sorted(_REGISTRY)
+    return sorted({*_scenarios(), *_OTHERS})

@@ -1,4 +1,5 @@
-"""`wheelleg deploy` and the real-time runner (tools/realtime.py, tools/commands/deploy.py).
+"""`wheelleg deploy` and the real-time runtime (tools/realtime_*.py, tools/bus_config.py,
+tools/deployment.py, tools/commands/deploy.py).
 
 Unit tests run the runner in-process against fake nodes on python-can virtual buses. The slow
 tests run `plant-serve` and `deploy` as two processes on loopback, as CI does.
@@ -18,14 +19,18 @@ import can
 import numpy as np
 import pytest
 
+from firmware.modes import Mode
 from hal.codec import load_protocol
 from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
 from tools.benchmarks.realtime import FakeNodes
+from tools.bus_config import bus_specs, parse_bus_spec
 from tools.cli import main
-from tools.commands.deploy import load_can_config, parse_bus_spec
 from tools.errors import UsageError
+from tools.firmware_port import Transition
 from tools.logtools.reader import open_log
-from tools.realtime import DeferredLog, RealtimeRunner, RtBus, RtOptions, leg_bus_ids
+from tools.realtime_bus import RtBus
+from tools.realtime_log import DeferredLog
+from tools.realtime_runner import RealtimeRunner, RtOptions
 
 REPO = Path(__file__).resolve().parents[2]
 PROTOCOL = load_protocol()
@@ -76,21 +81,52 @@ def test_can_config_sections_are_buses_with_shared_defaults(tmp_path):
     ini = tmp_path / "can.ini"
     ini.write_text("[default]\ninterface = socketcan\nbitrate = 1000000\n"
                    "[leg0]\nchannel = can0\n[leg1]\nchannel = 1\nbitrate = 500000\n")
-    specs = load_can_config(ini)
+    specs = bus_specs([], ini, ("leg0", "leg1"))
     assert specs["leg0"].channel == "can0" and specs["leg0"].bitrate == 1_000_000
     assert specs["leg1"].channel == "1" and specs["leg1"].bitrate == 500_000
 
 
+def test_interface_specific_keys_pass_through_from_the_file_and_the_spec(tmp_path):
+    ini = tmp_path / "can.ini"
+    ini.write_text("[leg0]\ninterface = kvaser\nchannel = 0\nserial = 12345\n"
+                   "receive_own_messages = true\n")
+    s = bus_specs([], ini, ("leg0",))["leg0"]
+    assert (s.interface, s.channel) == ("kvaser", "0")
+    assert s.options == {"serial": 12345, "receive_own_messages": True}
+    s = parse_bus_spec("leg0=slcan:/dev/ttyACM0:500000,tty_baudrate=115200,app_name=x")
+    assert (s.channel, s.bitrate) == ("/dev/ttyACM0", 500_000)
+    assert s.options == {"tty_baudrate": 115200, "app_name": "x"}
+
+
+def test_the_environment_gives_a_bus_when_no_bus_flag_does(tmp_path, monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE_leg0", "socketcan")
+    monkeypatch.setenv("CAN_CHANNEL_leg0", "vcan3")
+    monkeypatch.setenv("CAN_BITRATE_leg0", "250000")
+    empty = tmp_path / "empty.ini"  # not the machine's own ~/can.conf
+    empty.write_text("")
+    s = bus_specs([], empty, ("leg0",))["leg0"]
+    assert (s.interface, s.channel, s.bitrate) == ("socketcan", "vcan3", 250_000)
+    assert bus_specs(["leg0=virtual:x"], None, ("leg0",))["leg0"].interface == "virtual"
+
+
+def test_a_bus_found_nowhere_says_where_it_can_be_given(tmp_path):
+    empty = tmp_path / "empty.ini"
+    empty.write_text("")
+    with pytest.raises(UsageError, match=r"no bus given for leg0: add --bus leg0="):
+        bus_specs([], empty, ("leg0",))
+
+
 @pytest.mark.parametrize("body, words", [
-    ("[leg0]\ninterface = socketcan\nchannel = can0\nbitrat = 5\n", "'leg0.bitrat'"),
     ("[leg7]\ninterface = socketcan\nchannel = can0\n", r"section \[leg7\] is not a bus"),
-    ("[leg0]\ninterface = socketcand\nport = 5\n", "'leg0.host' is missing"),
+    ("[leg0]\ninterface = socketcand\nport = 5\n", "socketcand needs host and port"),
+    ("[leg0]\ninterface = socketcan\nchannel = can0\nbitrate = fast\n", "bitrate"),
+    ("[leg0]\ninterface = nosuch\nchannel = can0\n", "nosuch"),
 ])
 def test_can_config_mistakes_name_file_and_key(tmp_path, body, words):
     ini = tmp_path / "can.ini"
     ini.write_text(body)
     with pytest.raises(Exception, match=words) as e:
-        load_can_config(ini)
+        bus_specs([], ini, ("leg0",))
     assert str(ini) in str(e.value)
 
 
@@ -100,25 +136,28 @@ def test_paper_sim_scenarios_are_refused_as_not_deployable(capsys):
 
 
 # -- the runner against fake firmware/nodes --------------------------------------------------
-class _Mode:
-    def __init__(self, value: str) -> None:
-        self.value = value
-
-
 class FakeFirmware:
-    """Sync → six FORCE (ACTIVE) or BRAKE commands per leg; optionally one slow compute phase."""
+    """The runtime interface over sync → six FORCE (ACTIVE) or BRAKE commands per leg; the safe
+    stop goes to SAFE in the next compute phase; optionally one slow compute phase."""
 
     def __init__(self, buses, clock, log, slow_tick: int | None = None, slow_ns: int = 0):
         self.buses, self.clock, self.log = buses, clock, log
-        self.leg_names = tuple(buses)
-        self.mode = _Mode("ACTIVE")
+        self.mode = Mode.ACTIVE
         self.sync = SyncSender(PROTOCOL)
         self.acts = [Actuator(PROTOCOL) for _ in buses]
         self.tick = 0
         self.sync_times: list[int] = []
         self.stop_reason = None
         self.polled = 0
+        self.skipped = 0
+        self.safe_state_reached = False
+        self._callbacks = []
         self._slow = (slow_tick, slow_ns)
+
+    expected_nodes = {"leg0": tuple(n.node_id for n in PROTOCOL.cylinders)}
+
+    def on_transition(self, cb) -> None:
+        self._callbacks.append(cb)
 
     def run_phase(self, phase: str) -> None:
         now = self.clock.now_ns()
@@ -134,20 +173,29 @@ class FakeFirmware:
                 end = now + self._slow[1]
                 while self.clock.now_ns() < end:
                     pass
-            if self.stop_reason is not None and self.mode.value == "ACTIVE":
-                self.log.publish("/fw/mode", now, {"mode": "SAFE", "previous": "ACTIVE",
-                                                   "reason": self.stop_reason})
-                self.mode = _Mode("SAFE")
+            if self.stop_reason is not None and self.mode is Mode.ACTIVE:
+                self.mode = Mode.SAFE
+                for cb in self._callbacks:
+                    cb(Transition(now, Mode.ACTIVE, Mode.SAFE, self.stop_reason))
         else:
-            mode = MODE_FORCE if self.mode.value == "ACTIVE" else MODE_BRAKE
+            mode = MODE_FORCE if self.mode is Mode.ACTIVE else MODE_BRAKE
             for act, b in zip(self.acts, self.buses.values(), strict=True):
                 act.write(b, np.zeros(6), mode, now)
+            self.safe_state_reached = self.mode is Mode.SAFE
 
     def end_tick(self) -> None:
         self.tick += 1
 
-    def request_stop(self, reason: str) -> None:
+    def request_safe_stop(self, reason: str) -> None:
         self.stop_reason = reason
+
+    def skip_ticks(self, n: int) -> None:
+        self.skipped += n
+
+
+TPDO = [PROTOCOL.node_message(n, "TPDO").frame_id for n in PROTOCOL.cylinders]
+RPDO = {PROTOCOL.node_message(n, "RPDO").frame_id: PROTOCOL.node_message(n, "RPDO")
+        for n in PROTOCOL.cylinders}
 
 
 def _rig(n_cycles: int, **fw_kw):
@@ -156,9 +204,8 @@ def _rig(n_cycles: int, **fw_kw):
     nodes = FakeNodes(1)
     clock = MonotonicClock()
     log = DeferredLog(None, 0)
-    tpdo, rpdo = leg_bus_ids(PROTOCOL)
     frames: list[tuple] = []
-    buses = {n: RtBus(n, b, clock, tpdo, rpdo, lambda *a: frames.append(a))
+    buses = {n: RtBus(n, b, clock, TPDO, lambda *a: frames.append(a))
              for n, b in nodes.firmware_side.items()}
     nodes.wrappers = buses  # shut down with the nodes
     fw = FakeFirmware(buses, clock, log, **fw_kw)
@@ -181,7 +228,7 @@ def test_a_long_cycle_is_an_overrun_and_the_next_deadline_is_skipped_to_not_caug
     # deadline, 3 T after the slow cycle's own (less the slow cycle's SYNC offset in its cycle)
     assert gaps[10] >= 3 * T - 500_000
     assert (runner.lateness[: runner.cycles] >= 0).all()  # a wake-up is never before its deadline
-    assert out.figures["skipped_cycles"] == runner.skipped
+    assert out.figures["skipped_cycles"] == runner.skipped == fw.skipped  # the executive told
 
 
 def test_the_mission_end_commands_brake_on_every_drive_until_confirmed():
@@ -193,9 +240,8 @@ def test_the_mission_end_commands_brake_on_every_drive_until_confirmed():
     assert out.kind == "complete" and out.exit_status == 0 and out.safe_confirmed
     assert fw.stop_reason.startswith("mission complete")
     assert (nodes.plant.modes == MODE_BRAKE).all()  # what the drives were last told
-    _, rpdo = leg_bus_ids(PROTOCOL)
-    modes = [int(rpdo[f[2]].decode_payload(f[3])[0][0]) for f in frames
-             if f[4] == "tx" and f[2] in rpdo]
+    modes = [int(RPDO[f[2]].decode_payload(f[3])[0][0]) for f in frames
+             if f[4] == "tx" and f[2] in RPDO]
     # force control ran (a loaded machine may skip the first cycles), then 3 confirmed BRAKE cycles
     assert MODE_FORCE in modes[:-18] and modes[-18:] == [MODE_BRAKE] * 18
     assert any("mode ACTIVE -> SAFE" in line for line in lines)

@@ -1,4 +1,4 @@
-"""tools/plant_server.py: the socketcand-protocol server, against python-can's own client."""
+"""tools/plant_server.py, tools/socketcand_server.py: the plant served, to python-can's client."""
 
 from __future__ import annotations
 
@@ -21,15 +21,15 @@ from plant.devices import PlantGateway
 from plant.params import load_robot
 from plant.robot import make_rig
 from tools.cli import main
-from tools.plant_server import (
-    PlantServer,
+from tools.plant_server import PlantServer
+from tools.socketcand_server import (
     ServeError,
-    StatusFile,
     check_loopback,
     format_frame,
     parse_send,
     split_commands,
 )
+from tools.status_file import StatusFile
 
 PROTOCOL = load_protocol()
 TPDO_IDS = {PROTOCOL.node_message(n, "TPDO").frame_id for n in PROTOCOL.cylinders}
@@ -184,7 +184,7 @@ def test_the_status_file_holds_the_latest_snapshot_whole(tmp_path):
 
 
 def test_submitting_never_waits_for_a_slow_disk(tmp_path, monkeypatch):
-    import tools.plant_server as ps
+    import tools.status_file as ps
 
     release = threading.Event()
     written: list[dict] = []

@@ -102,38 +102,31 @@ class FakeNodes:
 def run_fake(n_legs: int, cycles: int, *, controller: str = "pi", rt: bool = True
              ) -> dict[str, Any]:
     """The runner + the real firmware (hold) on `n_legs` fake-node buses for `cycles` cycles."""
-    from firmware.app import Firmware, FirmwareConfig, LegMission
-    from firmware.clock import MonotonicClock
-    from firmware.params import load_params
-    from firmware.references import Hold
-    from hal.codec import load_protocol
-    from hal.hal_config import load_hal_config
-    from tools.profiles import load_profile
-    from tools.realtime import (
-        DeferredLog,
-        RealtimeRunner,
-        RtBus,
-        RtOptions,
-        RtScheduling,
-        default_cpu,
-        leg_bus_ids,
-    )
+    from dataclasses import replace
 
-    protocol = load_protocol()
-    profile = load_profile("hardware")
+    from firmware.app import Firmware
+    from firmware.clock import MonotonicClock
+    from tools.assembly import plan_run
+    from tools.firmware_port import runtime_interface
+    from tools.realtime_bus import RtBus, expected_tpdo_ids
+    from tools.realtime_log import DeferredLog
+    from tools.realtime_runner import RealtimeRunner, RtOptions
+    from tools.realtime_sched import RtScheduling, default_cpu
+
+    plan = plan_run("hold", controller, verb="bench")
+    mission = plan.setup.missions[0]
+    setup = replace(plan.setup, missions=(mission,) * n_legs)  # the hold mission on every leg
+    plan = replace(plan, setup=setup)
+    profile = plan.profile
     nodes = FakeNodes(n_legs)
     clock = MonotonicClock()
     log = DeferredLog(None, 0)
-    tpdo, rpdo = leg_bus_ids(protocol)
-    buses = {n: RtBus(n, b, clock, tpdo, rpdo) for n, b in nodes.firmware_side.items()}
+    buses = {n: RtBus(n, b, clock) for n, b in nodes.firmware_side.items()}
     try:
-        cfg = FirmwareConfig(
-            period_ns=profile.period_ns,
-            actuation_delay_ns=profile.sensor_window_ns + profile.compute_latency_ns,
-            missions=tuple(LegMission(controller, "off", Hold()) for _ in range(n_legs)),
-            use_imu=False, enable_at_ns=10_000_000,
-        )
-        fw = Firmware(load_params(), protocol, load_hal_config(None, []), buses, clock, log, cfg)
+        fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
+                                        plan.firmware_config()))
+        for name, ids in expected_tpdo_ids(plan.protocol, fw.expected_nodes).items():
+            buses[name].expected = frozenset(ids)
         opts = RtOptions(period_ns=profile.period_ns, sensor_window_ns=profile.sensor_window_ns,
                          duration_ns=clock.now_ns() + cycles * profile.period_ns)
         runner = RealtimeRunner(fw, buses, clock, log, opts, on_sync=nodes.service,

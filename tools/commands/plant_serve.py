@@ -10,13 +10,11 @@ import argparse
 import signal
 from pathlib import Path
 
+from tools.drive_monitor import mode_name
 from tools.output import print_json
 
 NAME = "plant-serve"
 HELP = "run the plant in real time and serve its CAN buses on 127.0.0.1 (socketcand protocol)"
-
-_MODES = {0: "BRAKE", 1: "FORCE", -1: "none"}
-
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
@@ -27,7 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="TCP port (0 = any free port; default 29536)")
     p.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override plant/robot.toml (KEY) or hal/hal.toml (hal.KEY)")
+                   help="override plant/robot.toml (plant.KEY) or hal/hal.toml (hal.KEY)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--status", type=Path, default=None, metavar="FILE.json",
@@ -47,18 +45,23 @@ def _build(args: argparse.Namespace):
     from plant.params import load_robot
     from plant.robot import make_rig, make_robot
     from plant.terrain import load_terrain
+    from tools.assembly import check_duration, check_seed, check_substep, route_overrides
     from tools.errors import UsageError
-    from tools.plant_server import PlantServer, check_loopback
+    from tools.plant_server import PlantServer
+    from tools.profiles import load_profile, profile_names
+    from tools.socketcand_server import check_loopback
 
     check_loopback(args.host)
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port}: not a TCP port")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be positive (got {args.duration})")
-    hal_over = [o.split(".", 1)[1] for o in args.overrides if o.startswith("hal.")]
-    plant_over = [o.removeprefix("plant.") for o in args.overrides if not o.startswith("hal.")]
-    params = load_robot(None, plant_over)
-    hal_cfg = load_hal_config(None, hal_over)
+    if args.duration is not None:
+        check_duration(args.duration)
+    check_seed(args.seed)
+    over = route_overrides(args.overrides, verb="plant-serve", accepts=("plant", "hal"))
+    params = load_robot(None, over.plant)
+    for name in profile_names():  # a client may run at any profile's period
+        check_substep(params, load_profile(name))
+    hal_cfg = load_hal_config(None, over.hal)
     protocol = load_protocol()
     if args.plant == "rig":
         plant = make_rig(params, args.seed)
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if args.cpu is not None or args.priority is not None:
-            from tools.realtime import RtScheduling
+            from tools.realtime_sched import RtScheduling
 
             # the process ends with the server: nothing to restore
             for note in RtScheduling(args.priority, args.cpu).__enter__().notes:
@@ -101,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         server.close()
     st = server.status()
     modes = "; ".join(
-        f"{b} last modes {','.join(_MODES.get(m, str(m)) for m in d['last_modes'])} "
+        f"{b} last modes {','.join(mode_name(m) for m in d['last_modes'])} "
         f"({d['brake_frames_since_force']} BRAKE frames since the last FORCE)"
         for b, d in st["drives"].items()
     )

@@ -1,9 +1,9 @@
-"""The scenarios `wheelleg run` knows: the paper's single-leg rig tests and the speed-bump run.
+"""The scenarios: the one registry, by name, of what `run`, `deploy`, `log report` and sweeps know.
 
-Each scenario is a `Scenario` (tools/scenarios/base.py) registered here by name; its option
-defaults live in `tools/scenarios/scenarios.toml` and are overridden with `--set scenario.KEY=V`.
-Importing this package also registers each scenario's metrics with `tools.metrics`, so
-`wheelleg log report` recomputes them from a log alone.
+Each scenario is a `Scenario` (tools/scenarios/base.py) declaring its set-up builder and its
+metrics together; its option defaults live in `tools/scenarios/scenarios.toml` and are
+overridden with `--set scenario.KEY=V`. `wheelleg log report` recomputes a log's metrics from
+this registry (by the `scenario` value of the log's `run` metadata).
 """
 
 from __future__ import annotations
@@ -11,17 +11,10 @@ from __future__ import annotations
 from tools.errors import UsageError
 from tools.scenarios.base import Scenario
 from tools.scenarios.leg import LEG_SCENARIOS
+from tools.scenarios.speed_bumps import SPEED_BUMPS
 
-SCENARIOS: dict[str, Scenario] = {s.name: s for s in LEG_SCENARIOS}
-
-try:  # the whole-robot scenario arrives with its own module
-    from tools.scenarios.speed_bumps import SPEED_BUMPS
-
-    SCENARIOS[SPEED_BUMPS.name] = SPEED_BUMPS
-except ImportError:  # pragma: no cover - only while the module does not exist
-    pass
-
-DEFAULT_SCENARIO = "speed-bumps" if "speed-bumps" in SCENARIOS else "leg-step"
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (*LEG_SCENARIOS, SPEED_BUMPS)}
+DEFAULT_SCENARIO = "speed-bumps"
 
 
 def get_scenario(name: str) -> Scenario:

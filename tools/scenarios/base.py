@@ -44,6 +44,17 @@ class Scenario:
     topics: tuple[str, ...]
     key_signals: tuple[str, ...]
     headline: tuple[str, ...] = field(default=())  # metric keys printed first in the summary
+    plant: str = "rig"  # "rig" | "robot": what the scenario runs on
+
+    @property
+    def profile(self) -> str:
+        """The scenario's timing profile (its `profile` option, before overrides)."""
+        return str(load_toml(SCENARIOS_TOML)[self.name]["profile"])
+
+    @property
+    def deployable(self) -> bool:
+        """Whether `wheelleg deploy` runs it: a single-leg mission at the hardware period."""
+        return self.plant == "rig" and self.profile == "hardware"
 
     @property
     def summary(self) -> str:

@@ -13,9 +13,8 @@ from typing import Any
 import numpy as np
 
 from firmware.app import LegMission
-from firmware.references import NEUTRAL_POSE, BezierSwing, PreMove, ShapedStep, Sine, Step
+from firmware.references import NEUTRAL_POSE, BezierSwing, Hold, PreMove, ShapedStep, Sine, Step
 from hal.config import Table
-from tools import metrics as metric_registry
 from tools.geometry_report import accel_limits, min_step_time
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
@@ -149,6 +148,20 @@ def _metrics_bezier(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
     return out
 
 
+# -- hold -----------------------------------------------------------------------------------------
+def _build_hold(t: Table, ctx: dict[str, Any]) -> Setup:
+    return _setup(t, ctx, Hold())
+
+
+def _metrics_hold(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
+    t, pose = _truth_pose(series)
+    keep = t >= _opts(meta).get("enable_at_s", 0.0)
+    err = np.linalg.norm(pose[keep, :3] - np.asarray(NEUTRAL_POSE[:3]), axis=1)
+    out = {"max_deviation_mm": float(err.max()) * 1e3 if err.size else float("nan")}
+    out.update(_qp_metrics(series))
+    return out
+
+
 def _qp_metrics(series: LogSeries) -> dict[str, Any]:
     if not series.has(CONTROL):
         return {}
@@ -170,12 +183,10 @@ LEG_SCENARIOS = (
     Scenario("leg-attitude", _build_sine, _metrics_sine, TOPICS,
              (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
              ("amplitude_error", "delay_s")),
+    Scenario("hold", _build_hold, _metrics_hold, TOPICS,
+             (f"{TRUTH}.plate_poses.0.0", f"{TRUTH}.plate_poses.0.2"), ("max_deviation_mm",)),
     Scenario("leg-bezier", _build_bezier, _metrics_bezier, TOPICS,
              (f"{TRUTH}.plate_poses.0.0", f"{TRUTH}.plate_poses.0.2", f"{CONTROL}.ref.0",
               f"{CONTROL}.ref.2"),
              ("max_error_mm", "rms_error_mm")),
 )
-
-for _s in LEG_SCENARIOS:
-    metric_registry.register(_s.name, _s.metrics, topics=_s.topics, key_signals=_s.key_signals)
-

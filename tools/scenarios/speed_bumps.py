@@ -31,7 +31,6 @@ from firmware.app import LegMission
 from firmware.references import Hold
 from hal.config import Table
 from plant.terrain import load_terrain
-from tools import metrics as metric_registry
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
 
@@ -165,8 +164,5 @@ SPEED_BUMPS = Scenario(
     (f"{TRUTH}.body_pose.4", f"{TRUTH}.body_pose.3", f"{TRUTH}.support_n"),
     ("pitch_p2p_deg", "roll_p2p_deg", "pitch_min_deg", "pitch_max_deg", "roll_min_deg",
      "roll_max_deg"),
-)
-metric_registry.register(
-    SPEED_BUMPS.name, SPEED_BUMPS.metrics, topics=SPEED_BUMPS.topics,
-    key_signals=SPEED_BUMPS.key_signals,
+    plant="robot",
 )
