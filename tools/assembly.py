@@ -71,7 +71,7 @@ def route_overrides(
 def check_duration(duration_s: float, flag: str = "--duration") -> float:
     """A finite, positive duration no longer than `MAX_DURATION_S` (s)."""
     if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_DURATION_S):
-        raise UsageError(f"{flag} must be a positive number of seconds up to {MAX_DURATION_S:g} "
+        raise UsageError(f"{flag} must be positive, finite and at most {MAX_DURATION_S:g} s "
                          f"(got {duration_s})")
     return duration_s
 

@@ -153,8 +153,7 @@ class FakeFirmware:
         self.safe_state_reached = False
         self._callbacks = []
         self._slow = (slow_tick, slow_ns)
-
-    expected_nodes = {"leg0": tuple(n.node_id for n in PROTOCOL.cylinders)}
+        self.expected_nodes = {"leg0": tuple(n.node_id for n in PROTOCOL.cylinders)}
 
     def on_transition(self, cb) -> None:
         self._callbacks.append(cb)
