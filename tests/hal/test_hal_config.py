@@ -17,7 +17,7 @@ def test_override_goes_through_the_same_checks():
     assert load_hal_config(overrides=["rx.timeout_cycles=7"]).timeout_cycles == 7
     with pytest.raises(ConfigError, match=r"'rx\.timeout_cycles' must be >= 1"):
         load_hal_config(overrides=["rx.timeout_cycles=0"])
-    with pytest.raises(ConfigError, match=r"'bus\.interface' is not a known parameter"):
+    with pytest.raises(ConfigError, match=r"unknown key 'bus\.interface'"):
         load_hal_config(overrides=["bus.interface=virtual"])
 
 
