@@ -18,7 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hal.config import Table, load_toml
+from tools.errors import UsageError
 from tools.lockstep_runner import RunRequest, run_scenario
+
+REPRODUCE_TOML = Path(__file__).with_name("reproduce.toml")
+JUDGES = ("abs_le", "le", "le2", "lt5", "ratio_le2", "info")
 
 
 @dataclass(frozen=True)
@@ -34,254 +39,54 @@ class Job:
 
 @dataclass(frozen=True)
 class Row:
-    """One paper figure: where it comes from, its value, how to get ours, how to judge."""
+    """One paper figure: its value, which run's metric is ours, how to judge (reproduce.toml)."""
 
     figure: str
     quantity: str
     paper: float | None
-    ours: Callable[[dict[str, dict]], float | None]
-    judge: str  # "abs_le": |ours| <= |paper|; "le": ours <= paper; "ratio_le2": ours <= 2; "info"
+    job: str
+    metric: str
+    judge: str
     unit: str = ""
     note: str = ""
 
+    def ours(self, results: dict[str, dict]) -> float | None:
+        v = results.get(self.job, {}).get(self.metric)
+        return None if v is None or (isinstance(v, float) and math.isnan(v)) else v
 
-def jobs(quick: bool) -> list[Job]:
+
+def _entries(kind: str, path: Path) -> list[Table]:
+    doc = load_toml(path)
+    items = doc.get(kind, [])
+    return [Table(item, str(path), f"{kind}[{i}]") for i, item in enumerate(items)]
+
+
+def jobs(quick: bool, path: Path = REPRODUCE_TOML) -> list[Job]:
     """The run set; `quick` shortens the runs (same scenarios, fewer seconds)."""
-    q = quick
     out = []
-    for nc in (1, 2, 4):
-        out.append(
-            Job(f"step_nc{nc}", "leg-step", (f"mpc.nc={nc}",), duration_s=0.3 if q else None)
-        )
-    for np_ in (3, 5, 10):
-        nc = 2
-        out.append(
-            Job(
-                f"step_np{np_}",
-                "leg-step",
-                (f"mpc.np={np_}", f"mpc.nc={nc}"),
-                duration_s=0.3 if q else None,
-            )
-        )
-    for gain in (0.04, 0.12):
-        out.append(
-            Job(f"sine_p{gain}", "leg-sine", (f"gs.gain={gain}",), duration_s=1.5 if q else None)
-        )
-    for ctrl in ("mpc", "pi"):
-        for f in (1, 2, 4):
-            out.append(
-                Job(
-                    f"att_{ctrl}_{f}",
-                    "leg-attitude",
-                    (f"scenario.frequency_hz={f}",),
-                    ctrl,
-                    duration_s=(2.2 if f == 1 else 1.6) if q else None,
-                )
-            )
-        out.append(Job(f"bezier_{ctrl}", "leg-bezier", (), ctrl))
-    for imp in ("adaptive", "constant", "off"):
-        out.append(
-            Job(f"bumps_{imp}", "speed-bumps", (f"scenario.impedance={imp}",), duration_s=None)
-        )
+    for t in _entries("job", path):
+        key, scen = t.str("key"), t.str("scenario")
+        over, ctrl = t.strs("overrides"), t.str("controller", choices=("mpc", "pi"))
+        quick_s = t.float("quick_duration_s", "s", positive=True) if t.has("quick_duration_s") \
+            else None
+        t.done()
+        out.append(Job(key, scen, over, ctrl, quick_s if quick else None))
     return out
 
 
-def _g(key: str, metric: str, scale: float = 1.0) -> Callable[[dict[str, dict]], float | None]:
-    def get(results: dict[str, dict]) -> float | None:
-        v = results.get(key, {}).get(metric)
-        return None if v is None or (isinstance(v, float) and math.isnan(v)) else v * scale
-
-    return get
-
-
-def rows() -> list[Row]:
+def rows(path: Path = REPRODUCE_TOML) -> list[Row]:
     """Every figure the paper reports, in the paper's order."""
-    r: list[Row] = []
-    phys = "paper's value is below the force-limited minimum; ours judged as ratio to it"
-    for nc, sse in ((1, -6.0), (2, -1.7), (4, -1.7)):
-        r += [
-            Row(
-                f"Table 2 Nc={nc}",
-                "rise time 10-90 % / physical minimum",
-                None,
-                _g(f"step_nc{nc}", "rise_time_ratio"),
-                "ratio_le2",
-                "x",
-                phys,
-            ),
-            Row(
-                f"Table 2 Nc={nc}",
-                "overshoot",
-                0.0,
-                _g(f"step_nc{nc}", "overshoot_pct"),
-                "le2",
-                "%",
-                "target: under 2 %",
-            ),
-            Row(
-                f"Table 2 Nc={nc}",
-                "steady-state relative error",
-                sse,
-                _g(f"step_nc{nc}", "steady_state_error_pct"),
-                "abs_le",
-                "%",
-            ),
-        ]
-    for np_ in (3, 5, 10):
-        r.append(
-            Row(
-                f"Fig. 4 Np={np_}",
-                "steady-state relative error (Nc=2)",
-                -1.7,
-                _g(f"step_np{np_}", "steady_state_error_pct"),
-                "abs_le",
-                "%",
-            )
-        )
-    r += [
-        Row(
-            "Sec. 4 / Fig. 6",
-            "2 Hz sine amplitude error (P=0.12)",
-            0.0004,
-            _g("sine_p0.12", "amplitude_error"),
-            "abs_le",
-            "rad",
-        ),
-        Row(
-            "Sec. 4 / Fig. 6",
-            "2 Hz sine delay (P=0.12)",
-            0.0005,
-            _g("sine_p0.12", "delay_s"),
-            "abs_le",
-            "s",
-        ),
-    ]
-    table3 = {
-        ("mpc", 1): (0.0015, -0.0008),
-        ("pi", 1): (0.025, -0.0074),
-        ("mpc", 2): (0.001, 0.0004),
-        ("pi", 2): (0.016, -0.0004),
-        ("mpc", 4): (0.006, 0.0061),
-        ("pi", 4): (0.022, 0.0189),
-    }
-    for (ctrl, f), (delay, amp) in table3.items():
-        key = f"att_{ctrl}_{f}"
-        r += [
-            Row(
-                f"Table 3 {ctrl.upper()} {f} Hz", "delay", delay, _g(key, "delay_s"), "abs_le", "s"
-            ),
-            Row(
-                f"Table 3 {ctrl.upper()} {f} Hz",
-                "amplitude error",
-                amp,
-                _g(key, "amplitude_error"),
-                "abs_le",
-                "rad",
-            ),
-        ]
-    r += [
-        Row(
-            "Fig. 7 MPC",
-            "Bezier max position error",
-            -0.3,
-            _g("bezier_mpc", "max_error_mm"),
-            "abs_le",
-            "mm",
-        ),
-        Row(
-            "Fig. 7 PI",
-            "Bezier max position error",
-            -2.7,
-            _g("bezier_pi", "max_error_mm"),
-            "abs_le",
-            "mm",
-        ),
-    ]
-    for imp, pitch, roll in (("adaptive", 2.4, 2.4), ("constant", 2 * 3.9, 4.7)):
-        key = f"bumps_{imp}"
-        r += [
-            Row(
-                f"Fig. 10 {imp}",
-                "body pitch peak-to-peak",
-                pitch,
-                _g(key, "pitch_p2p_deg"),
-                "le",
-                "deg",
-                "paper: ±1.2°" if imp == "adaptive" else "paper: down to -3.9° (p2p taken as 2x)",
-            ),
-            Row(
-                f"Fig. 10 {imp}",
-                "body roll peak-to-peak",
-                roll,
-                _g(key, "roll_p2p_deg"),
-                "le",
-                "deg",
-                "paper: -0.65°..1.75°" if imp == "adaptive" else "paper: -2.8°..1.9°",
-            ),
-        ]
-    for imp, (t1, t2) in (("adaptive", (8.2, 8.65)), ("constant", (8.5, 9.65))):
-        r += [
-            Row(
-                f"Sec. 5.2 {imp}",
-                "time on bump 1",
-                t1,
-                _g(f"bumps_{imp}", "bump1_time_s"),
-                "le",
-                "s",
-            ),
-            Row(
-                f"Sec. 5.2 {imp}",
-                "time on bump 2",
-                t2,
-                _g(f"bumps_{imp}", "bump2_time_s"),
-                "le",
-                "s",
-            ),
-        ]
-    for leg, (e1, e2) in (("LF", (4.2, 6.5)), ("LH", (5.1, 7.2))):
-        r += [
-            Row(
-                f"Fig. 12 {leg}",
-                "Z elongation on bump 1",
-                e1,
-                _g("bumps_adaptive", f"{leg}_elongation_bump1_cm"),
-                "info",
-                "cm",
-                "bump 8 cm: nearer the bump height keeps the body level",
-            ),
-            Row(
-                f"Fig. 12 {leg}",
-                "Z elongation on bump 2",
-                e2,
-                _g("bumps_adaptive", f"{leg}_elongation_bump2_cm"),
-                "info",
-                "cm",
-                "bump 11 cm",
-            ),
-        ]
-    r.append(
-        Row(
-            "Fig. 11 adaptive",
-            "LF support-force RMS error",
-            None,
-            _g("bumps_adaptive", "LF_force_rms_pct"),
-            "lt5",
-            "%",
-            "target: under 5 %",
-        )
-    )
-    r.append(
-        Row(
-            "Fig. 11 adaptive",
-            "LH support-force RMS error",
-            None,
-            _g("bumps_adaptive", "LH_force_rms_pct"),
-            "lt5",
-            "%",
-            "target: under 5 %",
-        )
-    )
-    return r
+    keys = {j.key for j in jobs(False, path)}
+    out = []
+    for t in _entries("row", path):
+        paper = t.float("paper", "-") if t.has("paper") else None
+        row = Row(t.str("figure"), t.str("quantity"), paper, t.str("job"), t.str("metric"),
+                  t.str("judge", choices=JUDGES), t.str("unit"), t.str("note", default=""))
+        if row.job not in keys:
+            raise t.error("job", f"is not a [[job]] key (got '{row.job}')")
+        t.done()
+        out.append(row)
+    return out
 
 
 def judge(row: Row, ours: float | None) -> str:
@@ -328,7 +133,14 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
 ) -> Reproduction:
     """Run the set, build the table, draw the figures."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers must be at least 1 (got {workers})")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"-o {out_dir}: exists and is not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"-o {out_dir}: cannot create folder: {e.strerror}") from None
     rep = Reproduction()
     todo = jobs(quick)
     n = workers or max(1, min(len(todo), os.cpu_count() or 1))
