@@ -13,6 +13,7 @@ import importlib
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from hal.errors import WheellegError
 from tools import commands
@@ -27,8 +28,16 @@ def _version() -> str:
         return "0+unknown"
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse's usage mistakes as one line and exit 2, like every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: error: {message} (see `{self.prog} --help`)", file=sys.stderr)
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _OneLineParser(
         prog="wheelleg",
         description="Firmware-in-the-loop simulator for a Stewart-platform wheel-legged robot.",
     )
@@ -41,10 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
             module = importlib.import_module(f"tools.commands.{info.name}")
         except ImportError as e:  # a verb whose dependency is missing disables only itself
             p = sub.add_parser(info.name, help=f"(unavailable: {e})")
-            p.set_defaults(_run=_unavailable(info.name, e))
+            p.set_defaults(verb_run=_unavailable(info.name, e))
             continue
         p = module.add_parser(sub)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(verb_run=module.run)
     return parser
 
 
@@ -59,11 +68,11 @@ def _unavailable(name: str, err: Exception):
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not getattr(args, "_run", None):
+    if not getattr(args, "verb_run", None):
         parser.print_help()
         return 2
     try:
-        return int(args._run(args) or 0)
+        return int(args.verb_run(args) or 0)
     except WheellegError as e:
         print(f"wheelleg {args.verb}: error: {e}", file=sys.stderr)
         return 2

@@ -13,12 +13,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from tools.commands._options import add_duration_option, add_scheduling_options, add_set_option
 from tools.errors import UsageError
 from tools.output import print_json
 
 NAME = "deploy"
 HELP = "run the firmware in real time on CAN buses (robot, or `wheelleg plant-serve`)"
 DEFAULT_MISSION = "hold"
+DEPLOY_SECTIONS = ("firmware", "hal", "scenario")  # no plant: it is the robot, or plant-serve's
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -31,16 +33,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "leg0=socketcand:127.0.0.1:29536, ...")
     p.add_argument("--can-config", type=Path, default=None, metavar="FILE",
                    help="python-can config file, one section per bus name ([default] shared)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a firmware key, hal.KEY or scenario.KEY")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="mission length in s from boot (default: the scenario's)")
+    add_set_option(p, DEPLOY_SECTIONS)
+    add_duration_option(p, "mission length in s from boot (default: the scenario's)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap",
                    help="log file (default logs/deploy-SCENARIO.mcap)")
     p.add_argument("--dry-run", action="store_true",
                    help="validate, open and close the buses, send nothing")
-    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority (default 50)")
-    p.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the highest)")
+    add_scheduling_options(p, 50, "CPU to pin to (default: the highest)")
     p.add_argument("--no-rt", action="store_true", help="neither SCHED_FIFO nor CPU pinning")
     p.add_argument("--safe-cycles", type=int, default=5, metavar="N",
                    help="cycles of confirmed safe state before exiting (default 5)")
@@ -56,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.safe_cycles < 1:
         raise UsageError("--safe-cycles must be at least 1")
-    over = route_overrides(args.overrides, verb="deploy", accepts=("firmware", "hal", "scenario"))
+    over = route_overrides(args.overrides, verb="deploy", accepts=DEPLOY_SECTIONS)
     plan = plan_run(args.scenario, args.controller, over, args.duration)
     if not plan.scenario.deployable:
         raise UsageError(

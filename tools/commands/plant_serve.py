@@ -10,11 +10,18 @@ import argparse
 import signal
 from pathlib import Path
 
+from tools.commands._options import (
+    add_duration_option,
+    add_scheduling_options,
+    add_seed_option,
+    add_set_option,
+)
 from tools.drive_monitor import mode_name
 from tools.output import print_json
 
 NAME = "plant-serve"
 HELP = "run the plant in real time and serve its CAN buses on 127.0.0.1 (socketcand protocol)"
+SERVE_SECTIONS = ("plant", "hal")  # no firmware: deploy runs it
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
@@ -23,17 +30,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="bind address: 127.0.0.1 only (default)")
     p.add_argument("--port", type=int, default=29536,
                    help="TCP port (0 = any free port; default 29536)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the sensor noise (default 1)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override plant/robot.toml (plant.KEY) or hal/hal.toml (hal.KEY)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: until SIGINT/SIGTERM)")
+    add_seed_option(p, "seed of the sensor noise (default 1)")
+    add_set_option(p, SERVE_SECTIONS)
+    add_duration_option(p, "stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--status", type=Path, default=None, metavar="FILE.json",
                    help="write the server's status (clients, frames, last drive modes) here, 10 Hz")
-    p.add_argument("--priority", type=int, default=None,
-                   help="run under SCHED_FIFO at this priority, where permitted (default: no)")
-    p.add_argument("--cpu", type=int, default=None,
-                   help="pin the server to this CPU (keep it off the CPU `deploy` runs on)")
+    add_scheduling_options(p, None, "pin the server to this CPU (keep it off deploy's CPU)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
 
@@ -57,7 +59,7 @@ def _build(args: argparse.Namespace):
     if args.duration is not None:
         check_duration(args.duration)
     check_seed(args.seed)
-    over = route_overrides(args.overrides, verb="plant-serve", accepts=("plant", "hal"))
+    over = route_overrides(args.overrides, verb="plant-serve", accepts=SERVE_SECTIONS)
     params = load_robot(None, over.plant)
     for name in profile_names():  # a client may run at any profile's period
         check_substep(params, load_profile(name))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tools.commands._options import add_duration_option, add_seed_option, add_set_option
 from tools.lockstep_runner import RunRequest, run_scenario
 from tools.output import print_json
 from tools.scenarios import DEFAULT_SCENARIO, get_scenario
@@ -22,16 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help=f"scenario name (default {DEFAULT_SCENARIO}; see `wheelleg scenarios`)",
     )
     p.add_argument("--controller", choices=("mpc", "pi"), default="mpc", help="inner loop")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a parameter: firmware key, plant.KEY, hal.KEY or scenario.KEY",
-    )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
-    p.add_argument("--seed", type=int, default=1, help="seed of every noise source (default 1)")
+    add_set_option(p)
+    add_duration_option(p, "simulated seconds (default: the scenario's)")
+    add_seed_option(p, "seed of every noise source (default 1)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="log file")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG of key signals")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
