@@ -78,15 +78,6 @@ def run(quick: bool = False) -> dict[str, dict[str, float]]:
         out["encode one cycle's telemetry (JSON)"] = measure(
             lambda: [encode_message(m) for _, _, m in msgs], repeat=repeat
         )
-        # the mcap library's own add_message path, for comparison with the fast append
-        with Recorder(Path(d) / "slow.mcap", metadata={}) as slow:
-            slow._writer.fast = False
-            for topic, (schema, nondet) in schemas().items():
-                slow.declare(topic, schema, nondet)
-            out["cycle, recorder via Writer.add_message"] = measure(
-                _cycle_runner(slow, pool), repeat=repeat, warmup=100
-            )
-
         # size: record a stretch of sim time, scale to a minute
         cycles = 500 if quick else 2000
         path = Path(d) / "size.mcap"

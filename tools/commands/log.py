@@ -25,14 +25,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         mod.add_arguments(sp)
-        sp.set_defaults(_log_run=mod.run)
-    p.set_defaults(_log_parser=p)
+        sp.set_defaults(log_run=mod.run)
+    p.set_defaults(log_parser=p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    handler = getattr(args, "_log_run", None)
+    handler = getattr(args, "log_run", None)
     if handler is None:
-        args._log_parser.print_help()
+        args.log_parser.print_help()
         return 2
     return int(handler(args) or 0)

@@ -18,7 +18,7 @@ from hal.config import Table
 from tools.geometry_report import accel_limits, min_step_time
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
-from tools.scenarios.signals import sine_metrics, step_metrics, tracking_error
+from tools.scenarios.signal_metrics import sine_metrics, step_metrics, tracking_error
 
 TRUTH = "/plant/truth"
 CONTROL = "/fw/leg0/control"
