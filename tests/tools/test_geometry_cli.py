@@ -69,7 +69,26 @@ def test_bad_numbers_are_usage_errors(capsys, argv):
 
 def test_negative_lengths_are_refused(capsys):
     assert main(["fk", "1", "1", "1", "1", "1", "-0.5"]) == 2
-    assert "finite and positive" in capsys.readouterr().err
+    assert "unreachable: L6 = -0.5 m outside" in capsys.readouterr().err
+
+
+def test_ik_of_a_pose_beyond_the_stroke_is_refused_naming_the_struts(capsys):
+    assert main(["ik", "5", "0", "-0.98", "0", "0", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pose unreachable: L1 = 4.967 m" in err and "stroke 0.800..1.200 m" in err
+    assert "\n" not in err
+
+
+def test_ik_says_when_a_pose_is_outside_the_controllers_workspace(capsys):
+    assert main(["ik", "0.25", "0", "-0.9", "0", "0", "0", "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "outside the controller's workspace" in out and "x = 0.25 m not in [-0.2, 0.2]" in out
+    assert _json_last(out)["in_workspace"] is False
+
+
+def test_fk_of_lengths_beyond_the_stroke_is_refused(capsys):
+    assert main(["fk", "100", "100", "100", "100", "100", "100"]) == 2
+    assert "lengths unreachable" in capsys.readouterr().err
 
 
 def test_bad_params_file_is_one_line(capsys, tmp_path):

@@ -28,7 +28,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    geom = params_from_args(args).geometry
+    from plant.params import load_robot
+    from tools.reachability import leg_reach
+
+    params = params_from_args(args)
+    geom = params.geometry
+    reach = leg_reach(params, load_robot())
+    outside = reach.stroke_problems(args.lengths)
+    if outside:
+        raise KinematicsError(f"lengths unreachable: {', '.join(outside)} outside "
+                              f"{reach.stroke_text}")
     guess = geom.neutral_pose() if args.guess is None else np.array(args.guess)
     res = forward_kinematics(geom, np.array(args.lengths), guess, max_iter=max(args.max_iter, 0))
     if res.status is FkStatus.NOT_CONVERGED:
@@ -41,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
             f"forward kinematics hit a singular configuration (condition number {res.cond:.3g})"
         )
     q = res.pose + 0.0  # no '-0.000' in the printout
+    off = reach.workspace_problems(q)
+    if off:  # a far-off root of the equations (e.g. the mirrored assembly), not the leg's pose
+        raise KinematicsError("forward kinematics converged outside the controller's workspace "
+                              f"(firmware mpc.y_min/y_max): {'; '.join(off)}")
     print(f"x = {q[0]:+.9f} m  y = {q[1]:+.9f} m  z = {q[2]:+.9f} m")
     print(f"roll = {q[3]:+.9f} rad  pitch = {q[4]:+.9f} rad  yaw = {q[5]:+.9f} rad")
     print(f"{res.iterations} iterations, residual {res.residual_m:.2e} m, cond {res.cond:.3g}")
