@@ -182,17 +182,24 @@ def plan_run(
     params = load_params(None, fw_over, period_s=profile.period_s)
     hal_cfg = load_hal_config(None, [*profile.hal_overrides, *over.hal])
     mpc = params.controllers.mpc
+    robot = load_robot(None, over.plant)
     ctx = {
         "controller": controller,
         "geometry": params.geometry,
         "plate": params.plate,
         "force_limit_n": float(min(-mpc.u_min_n, mpc.u_max_n)),
+        # what ground the true robot can roll over (tools/scenarios/speed_bumps.py)
+        "max_slope": robot.contact.friction_coeff,
+        "max_height_m": robot.strut.max_length_m - robot.strut.min_length_m,
     }
     setup = scen.build(scen.options(scen_over), ctx)
     if setup.profile != profile.name:
         raise UsageError(f"scenario '{scen.name}': set-up profile {setup.profile} is not the "
                          f"option's {profile.name}")
     duration = check_duration(setup.duration_s if duration_s is None else duration_s)
+    if round(duration * 1e9) < profile.period_ns:
+        raise UsageError(f"--duration {duration:g} s is shorter than one control period "
+                         f"({profile.period_s:g} s, {profile.name} profile)")
     return RunPlan(scen, controller, over, setup, profile, params, hal_cfg, load_protocol(), doc,
                    duration)
 

@@ -7,6 +7,7 @@ are over the limit and which a classic CAN bus cannot carry at all).
 from __future__ import annotations
 
 import argparse
+import math
 
 from hal.busload import DESIGN_LIMIT_PCT, all_bus_loads
 from hal.codec import load_protocol
@@ -40,8 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not args.period > 0:
-        raise UsageError(f"--period must be positive (got {args.period})")
+    if not 0 < args.period < math.inf:
+        raise UsageError(f"--period must be positive and finite (got {args.period})")
     bitrate = args.bitrate if args.bitrate is not None else load_hal_config().bitrate_bps
     if bitrate <= 0:
         raise UsageError(f"--bitrate must be positive (got {bitrate})")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,7 +29,7 @@ def time_window(log: LogReader, start_s: float | None, end_s: float | None) -> t
     """[start, end) in absolute log-time ns from seconds relative to the log start."""
     t0, t1 = log.time_range()
     for name, v in (("--start", start_s), ("--end", end_s)):
-        if v is not None and (v != v or v < 0):
+        if v is not None and not 0 <= v < math.inf:
             raise UsageError(f"{name} {v}: expected seconds >= 0 from the log start")
     start = t0 + round(start_s * 1e9) if start_s is not None else t0
     end = t0 + round(end_s * 1e9) if end_s is not None else t1 + 1

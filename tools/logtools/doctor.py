@@ -41,6 +41,14 @@ def _read(cls: Any, body: bytes) -> Any:
     return cls.read(ReadDataStream(io.BytesIO(body)))
 
 
+try:  # a test dependency; doctor still checks everything else without it
+    import jsonschema  # noqa: F401
+
+    _HAVE_JSONSCHEMA = True
+except ImportError:
+    _HAVE_JSONSCHEMA = False
+
+
 def _validator(schema_record: Schema | None) -> Any:
     if schema_record is None:
         return None
@@ -155,7 +163,8 @@ def diagnose(path: str | Path) -> dict[str, Any]:
     check("time order", not order_errors,
           "; ".join(order_errors[:3]) or "log_time non-decreasing in every channel")
     check("schemas", not schema_errors,
-          "; ".join(schema_errors[:3]) or f"{validated} sampled messages valid")
+          "; ".join(schema_errors[:3]) or (f"{validated} sampled messages valid" if _HAVE_JSONSCHEMA
+                                           else "not checked (jsonschema is not installed)"))
     duration = (t_max - t_min) * 1e-9 if counts else 0.0
     summary = {
         "bytes": scanner.size,

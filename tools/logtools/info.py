@@ -6,11 +6,28 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from mcap.opcode import Opcode
+
 from tools.errors import LogFileError
 from tools.logtools.reader import open_log
 from tools.output import print_json
 
 HELP = "duration, channels (counts, rates), schemas, metadata, attachments — from the summary"
+
+
+def check_chunk_records(path: Path, chunk_indexes: Any) -> None:
+    """Every chunk the summary indexes is a chunk record of the indexed length: a cheap check
+    (one 9-byte read per chunk) that finds a file damaged mid-way; the chunks' contents are
+    `doctor`'s to check."""
+    with path.open("rb") as fh:
+        for c in chunk_indexes:
+            fh.seek(c.chunk_start_offset)
+            head = fh.read(9)
+            if (len(head) < 9 or head[0] != Opcode.CHUNK
+                    or int.from_bytes(head[1:], "little") != c.chunk_length - 9):
+                raise LogFileError(
+                    f"{path}: damaged: no chunk record at byte {c.chunk_start_offset} where the "
+                    f"summary indexes one (`wheelleg log doctor {path}` for details)")
 
 
 def log_info(path: str | Path) -> dict[str, Any]:
@@ -38,6 +55,7 @@ def log_info(path: str | Path) -> dict[str, Any]:
                 "nondeterministic": sorted(ch.nondeterministic),
             })
         chunks = log.summary.chunk_indexes
+        check_chunk_records(log.path, chunks)
         compressed = sum(c.compressed_size for c in chunks)
         raw = sum(c.uncompressed_size for c in chunks)
         return {

@@ -30,6 +30,7 @@ import numpy as np
 from firmware.app import LegMission
 from firmware.references import Hold
 from hal.config import Table
+from plant.errors import TerrainError
 from plant.terrain import load_terrain
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
@@ -56,6 +57,7 @@ def _build(t: Table, ctx: dict[str, Any]) -> Setup:
     if drive_start < enable:
         raise t.error("drive_start_s", f"must not be before enable_at_s ({enable} s)")
     ground = load_terrain(terrain)  # a bad file is one TerrainError line naming row and problem
+    check_terrain(ground, ctx["max_slope"], ctx["max_height_m"])
     tracking = set(LEFT if legs == "left" else (*LEFT, *RIGHT)) if impedance != "off" else set()
     missions = tuple(
         LegMission(
@@ -75,6 +77,24 @@ def _build(t: Table, ctx: dict[str, Any]) -> Setup:
         "robot", profile, duration, enable, missions, over,
         terrain=terrain, drive_speed_mps=speed, drive_start_s=drive_start, context=context,
     )
+
+
+def check_terrain(ground, max_slope: float, max_height_m: float) -> None:
+    """Refuse ground the robot cannot roll over: steeper than its tyres' friction cone (tan θ > μ:
+    the wheel slips back, the simulation tips the body over) or taller than a strut's stroke (no
+    leg absorbs it)."""
+    x, z = ground.x_m, ground.z_m
+    slope = np.abs(np.diff(z, axis=1)) / np.diff(x)
+    if slope.size and slope.max() > max_slope:
+        side, i = np.unravel_index(int(np.argmax(slope)), slope.shape)
+        raise TerrainError(
+            f"terrain '{ground.name}': slope {slope[side, i]:.3g} at x = {x[i]:.3g} m "
+            f"({('left', 'right')[side]}) is steeper than the tyres can climb (friction "
+            f"coefficient {max_slope:g}, plant/robot.toml contact.friction_coeff)")
+    height = float(np.abs(z).max())
+    if height > max_height_m:
+        raise TerrainError(f"terrain '{ground.name}': {height:.3g} m high, more than a strut's "
+                           f"stroke ({max_height_m:.3g} m, plant/robot.toml strut)")
 
 
 def _bumps(ground, side: int, min_height_m: float = 0.005) -> list[list[float]]:
