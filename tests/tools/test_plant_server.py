@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import threading
 import time
 
@@ -212,3 +213,111 @@ def test_a_status_file_that_cannot_be_written_is_reported_by_the_next_submit(tmp
             writer.submit({"k": 1})
             time.sleep(0.001)
         writer.close()
+
+
+# -- a misbehaving client ---------------------------------------------------------------------
+def _raw_client(port: int, channel: str | None = "leg0") -> socket.socket:
+    """A hand-written client past the handshake (hi, open CHANNEL, rawmode)."""
+    s = socket.create_connection(("127.0.0.1", port), timeout=5)
+    assert _read_until(s, b"< hi >")
+    if channel is not None:
+        s.sendall(f"< open {channel} >".encode())
+        assert _read_until(s, b"< ok >")
+        s.sendall(b"< rawmode >")
+        assert _read_until(s, b"< ok >")
+    return s
+
+
+def _read_until(s: socket.socket, want: bytes, timeout_s: float = 5.0) -> bytes:
+    """What the server sent until `want` was seen or the server closed the connection."""
+    got, end = b"", time.monotonic() + timeout_s
+    while want not in got and time.monotonic() < end:
+        try:
+            chunk = s.recv(65536)
+        except (TimeoutError, ConnectionResetError):
+            break
+        if not chunk:
+            break
+        got += chunk
+    return got
+
+
+def _closed_by_server(s: socket.socket) -> bool:
+    try:
+        s.settimeout(5)
+        while chunk := s.recv(65536):
+            del chunk
+        return True
+    except ConnectionResetError:
+        return True
+    except TimeoutError:
+        return False
+
+
+@pytest.mark.parametrize("command, answer", [
+    (b"< send xyz 1 00 >", b"< error malformed send"),
+    (b"< send 123 9 00 >", b"< error malformed send"),
+    (b"< bogus >", b"< error unsupported command >"),
+])
+def test_a_malformed_command_is_answered_with_an_error_and_the_client_dropped(
+        served_rig, command, answer):
+    srv, _connect = served_rig
+    s = _raw_client(srv.server.port)
+    try:
+        s.sendall(command)
+        assert answer in _read_until(s, answer)
+        assert _closed_by_server(s)
+    finally:
+        s.close()
+    _wait_for(lambda: srv.server.dropped >= 1)
+    assert srv.server.dropped == 1 and srv.server.protocol_errors == 1
+
+
+def test_a_frame_that_never_ends_is_cut_off_and_the_plant_keeps_its_time(served_rig):
+    """A 40 MiB `send` without its closing `>`: the client is dropped after a bounded read, the
+    plant's time base does not slip, and a well-behaved client on the bus is still answered."""
+    from tools.socketcand_server import MAX_COMMAND_BYTES, RECV_BYTES
+
+    srv, connect = served_rig
+    good = connect()
+    slipped0, t0, w0 = srv.slipped_ns, srv.plant.t_ns, time.monotonic_ns()
+    s = _raw_client(srv.server.port)
+    sent = 0
+    try:
+        s.sendall(b"< send 123 8 ")
+        chunk = b"0" * (1 << 20)
+        for _ in range(40):
+            s.sendall(chunk)
+            sent += len(chunk)
+    except (BrokenPipeError, ConnectionResetError):
+        pass  # the server hung up, as it should
+    finally:
+        s.close()
+    _wait_for(lambda: srv.server.dropped >= 1)
+    assert srv.server.dropped == 1 and sent < 40 << 20  # cut off long before the end
+    assert all(len(c.inbuf) <= MAX_COMMAND_BYTES + RECV_BYTES for c in srv.server.clients)
+    SyncSender(PROTOCOL).send(good, 0)
+    assert {m.arbitration_id for m in _collect(good, TPDO_IDS)} >= TPDO_IDS
+    wall, plant = time.monotonic_ns() - w0, srv.plant.t_ns - t0
+    assert srv.slipped_ns - slipped0 < 200_000_000  # was 11.6 s before the input was bounded
+    assert plant > wall - 300_000_000  # plant time kept pace with the clock
+
+
+def test_clients_beyond_the_cap_are_told_and_refused(served_rig):
+    from tools.socketcand_server import MAX_CLIENTS
+
+    srv, _connect = served_rig
+    held = [_raw_client(srv.server.port, channel=None) for _ in range(MAX_CLIENTS)]
+    try:
+        extra = socket.create_connection(("127.0.0.1", srv.server.port), timeout=5)
+        assert b"at most" in _read_until(extra, b"clients >")
+        assert _closed_by_server(extra)
+        extra.close()
+        assert srv.server.refused == 1 and len(srv.server.clients) == MAX_CLIENTS
+        held.pop().close()  # a slot frees up
+        _wait_for(lambda: len(srv.server.clients) < MAX_CLIENTS)
+        again = _raw_client(srv.server.port)
+        again.close()
+    finally:
+        for s in held:
+            s.close()
