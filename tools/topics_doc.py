@@ -14,7 +14,7 @@ from firmware.executive import executive_schema
 from firmware.modes import mode_schema
 from firmware.topics import NONDETERMINISTIC, schemas
 from tools.lockstep_runner import SUMMARY_SCHEMA
-from tools.realtime import JITTER_TOPIC, jitter_schema
+from tools.realtime_log import JITTER_TOPIC, jitter_schema
 from tools.recorder import CAN_FRAME_SCHEMA
 from tools.truth import TRUTH_TOPIC, truth_schema
 
@@ -44,7 +44,7 @@ TOPICS: dict[str, tuple[str, str]] = {
     "/fw/hal": ("every `supervisor.hal_telemetry_every` cycles", "firmware HAL counters"),
     TRUTH_TOPIC: ("each control cycle (simulation only)", "lockstep harness, plant ground truth"),
     "/run/summary": ("once, at the end", "the runner: the metrics the run printed"),
-    JITTER_TOPIC: ("every N cycles (deploy only)", "real-time runner (tools/realtime.py)"),
+    JITTER_TOPIC: ("every N cycles (deploy only)", "real-time runner (tools/realtime_runner.py)"),
 }
 
 
