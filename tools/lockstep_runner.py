@@ -22,6 +22,7 @@ from firmware.clock import SimClock
 from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
+from tools.errors import UsageError
 from tools.firmware_port import executive_figures, runtime_interface
 from tools.harness import Lockstep, VirtualNetwork
 from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
@@ -124,8 +125,15 @@ def make_plant(plan: RunPlan, seed: int):
 
     robot = plan.robot()
     if plan.setup.plant == "rig":
-        return make_rig(robot, seed)
-    return make_robot(robot, load_terrain(plan.setup.terrain), seed)
+        plant = make_rig(robot, seed)
+    else:
+        plant = make_robot(robot, load_terrain(plan.setup.terrain), seed)
+    # the buses come from the plan: the plant must carry the IMU the plan expects (a query of
+    # the IMU draws one noise sample, part of the seeded stream every log of a seed shares)
+    if (plant.sample_imu() is not None) != plan.has_imu:
+        raise UsageError(f"scenario '{plan.name}': plant '{plan.setup.plant}' and the plan "
+                         f"disagree on the IMU")
+    return plant
 
 
 def _on_tick(plan: RunPlan, plant, frames: FrameLog, tel: Tee):

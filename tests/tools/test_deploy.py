@@ -340,8 +340,7 @@ def plant_serve(tmp_path):
 # A loopback rehearsal shares two cores with pytest and plant-serve (both real-time processes
 # over TCP): a scheduling stall of either process (seen in CI: > 30 ms once in a few runs) must
 # not read as a dead node, so these runs allow 30 silent cycles (90 ms). The killed-plant test
-# keeps the default 3-cycle timeout. (The stalls found were ours and are fixed: the plant's
-# status-file rename, 18 ms, and the deploy log's 1 MiB chunk compression, 10 ms.)
+# keeps the default 3-cycle timeout (history: docs/tuning.md).
 TOLERANT = ("--set", "hal.rx.timeout_cycles=30")
 
 

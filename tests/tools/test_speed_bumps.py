@@ -1,4 +1,4 @@
-"""`speed-bumps` on the whole robot (tools/scenarios/speed_bumps.py, issue 7).
+"""`speed-bumps` on the whole robot (tools/scenarios/speed_bumps.py).
 
 CI runs a shortened course: bump 1 of the built-in profile (8 cm x 80 cm cosine hump under the
 left wheels) moved to x = 1.5 m (tests/data/bump1_near.csv), so the hind wheel is off it at
@@ -86,7 +86,7 @@ def test_adaptive_tracks_force_better_than_constant(three_loops):
     a, c = three_loops["adaptive"], three_loops["constant"]
     for leg in ("LF", "LH"):
         assert a[f"{leg}_force_rms_pct"] < c[f"{leg}_force_rms_pct"]
-        # measured 2.7 / 3.3 % (seed 1; constant 5.6 / 6.3 %): the issue's 5 %
+        # the target of docs/scenarios.md: under 5 % (figures in docs/tuning.md)
         assert a[f"{leg}_force_rms_pct"] < 5.0, a[f"{leg}_force_rms_pct"]
         # the leg really absorbed the 8 cm bump (it retracts: negative elongation)
         assert a[f"{leg}_elongation_bump1_cm"] < -6.0
