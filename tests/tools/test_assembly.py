@@ -7,8 +7,8 @@ import pytest
 from hal.errors import ConfigError
 from tools.assembly import plan_run, route_overrides
 from tools.errors import UsageError
-from tools.logtools.reader import open_log
 from tools.lockstep_runner import RunRequest, run_scenario
+from tools.logtools.reader import open_log
 
 
 def test_a_key_goes_to_the_file_its_prefix_names():
