@@ -49,7 +49,7 @@ def test_the_bit_rate_is_hals_raised_by_the_profile_and_set_by_the_user():
     assert plan_run("leg-step").hal.bitrate_bps == 10_000_000  # paper-sim's hal_overrides
     user = plan_run("leg-step", overrides=["hal.bus.bitrate_bps=2000000"])
     assert user.hal.bitrate_bps == 2_000_000  # the user's --set comes last
-    with pytest.raises(ConfigError, match="bus.bitrate_bps"):
+    with pytest.raises(ConfigError, match=r"bus\.bitrate_bps"):
         plan_run("leg-bezier", overrides=["hal.bus.bitrate_bps=20000000"])
 
 
