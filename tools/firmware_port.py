@@ -1,4 +1,4 @@
-"""The firmware's runtime interface (the helpers' contract on firmware/app.py), as tools use it.
+"""The firmware's runtime interface (the contract on firmware/app.py), as tools use it.
 
 A runtime (lockstep or real time) may: step a phase, end a tick, read the mode, be told of mode
 transitions, request the safe stop, ask whether the safe state is reached, read the nodes the
