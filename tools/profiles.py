@@ -31,10 +31,6 @@ class Profile:
         """From SYNC to the command on the bus: what the controller compensates (ns)."""
         return self.sensor_window_ns + self.compute_latency_ns
 
-    @property
-    def actuation_delay_s(self) -> float:
-        return self.actuation_delay_ns * 1e-9
-
 
 def profile_names(path: Path = PROFILES_PATH) -> tuple[str, ...]:
     return tuple(load_toml(path))
