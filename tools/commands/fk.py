@@ -9,7 +9,12 @@ import numpy as np
 
 from firmware.errors import KinematicsError
 from firmware.kinematics import FkStatus, forward_kinematics
-from tools.commands.geometry import add_params_arguments, finite_float, params_from_args
+from tools.commands.geometry import (
+    add_params_arguments,
+    finite_float,
+    params_from_args,
+    robot_from_args,
+)
 from tools.output import print_json
 
 NAME = "fk"
@@ -28,12 +33,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from plant.params import load_robot
     from tools.reachability import leg_reach
 
     params = params_from_args(args)
     geom = params.geometry
-    reach = leg_reach(params, load_robot())
+    reach = leg_reach(params, robot_from_args(args))
     outside = reach.stroke_problems(args.lengths)
     if outside:
         raise KinematicsError(f"lengths unreachable: {', '.join(outside)} outside "

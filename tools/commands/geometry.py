@@ -8,6 +8,8 @@ import math
 
 from firmware.kinematics import inverse_kinematics
 from firmware.params import FirmwareParams, load_params
+from tools.assembly import route_overrides
+from tools.commands._options import add_set_option
 from tools.errors import UsageError
 from tools.geometry_report import min_step_time, workspace_ranges
 from tools.output import print_json
@@ -27,16 +29,26 @@ def finite_float(text: str) -> float:
     return v
 
 
+LEG_SECTIONS = ("firmware", "plant")  # the firmware's model of the leg, the true strut stroke
+
+
 def add_params_arguments(p: argparse.ArgumentParser) -> None:
     """--params FILE and --set KEY=VALUE, shared by the leg verbs (geometry, ik, fk)."""
     p.add_argument("--params", metavar="FILE", help="firmware parameter file (default: packaged)")
-    p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter"
-    )
+    add_set_option(p, LEG_SECTIONS)
 
 
 def params_from_args(args: argparse.Namespace) -> FirmwareParams:
-    return load_params(args.params, args.set)
+    over = route_overrides(args.overrides, verb=args.verb, accepts=LEG_SECTIONS)
+    return load_params(args.params, over.firmware)
+
+
+def robot_from_args(args: argparse.Namespace):
+    """The true robot (plant/robot.toml after `plant.` overrides): the strut stroke."""
+    from plant.params import load_robot
+
+    over = route_overrides(args.overrides, verb=args.verb, accepts=LEG_SECTIONS)
+    return load_robot(None, over.plant)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:

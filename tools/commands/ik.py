@@ -6,7 +6,12 @@ import argparse
 
 from firmware.errors import KinematicsError
 from firmware.kinematics import inverse_kinematics
-from tools.commands.geometry import add_params_arguments, finite_float, params_from_args
+from tools.commands.geometry import (
+    add_params_arguments,
+    finite_float,
+    params_from_args,
+    robot_from_args,
+)
 from tools.output import print_json
 
 NAME = "ik"
@@ -25,11 +30,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from plant.params import load_robot
     from tools.reachability import leg_reach
 
     params = params_from_args(args)
-    reach = leg_reach(params, load_robot())
+    reach = leg_reach(params, robot_from_args(args))
     pose = [getattr(args, n.lower()) for n in POSE_NAMES]
     lengths, units = inverse_kinematics(params.geometry, pose)
     outside = reach.stroke_problems(lengths)
