@@ -72,10 +72,17 @@ def _rel(f: pathlib.Path) -> str:
 
 def test_tools_reaches_into_no_private_attribute():
     """`obj._name` is only ever `self._name` / `cls._name`: no reaching into another object's
-    (or another package's) privates."""
+    (or another package's) privates, by attribute or by `getattr(obj, "_name")`."""
     bad = []
     for f in _tools_files():
         for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                    and node.func.id in ("getattr", "hasattr", "setattr") and len(node.args) > 1
+                    and not (isinstance(node.args[0], ast.Name)
+                             and node.args[0].id in ("self", "cls"))
+                    and isinstance(node.args[1], ast.Constant)
+                    and str(node.args[1].value).startswith("_")):
+                bad.append(f"{_rel(f)}:{node.lineno}: {ast.unparse(node)}")
             if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")
                     and not node.attr.startswith("__")):
                 continue
