@@ -136,6 +136,7 @@ def run_fake(n_legs: int, cycles: int, *, controller: str = "pi", rt: bool = Tru
         fig = outcome.figures
         fig["scheduling"] = sched.notes
         fig["outcome"] = outcome.reason
+        fig["safe_state_confirmed"] = outcome.safe_confirmed
         return fig
     finally:
         for b in buses.values():
