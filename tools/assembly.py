@@ -136,7 +136,7 @@ class RunPlan:
             enable_at_ns=round(self.setup.enable_at_s * 1e9),
         )
 
-    def metadata(self, seed: int) -> dict[str, str]:
+    def metadata(self) -> dict[str, str]:
         """The run's own entries of the log's `run` metadata (beside the recorder's)."""
         return {
             "controller": self.controller,

@@ -107,7 +107,7 @@ def _recorder(plan: RunPlan, specs, out: Path, epoch_offset: int) -> Recorder:
         plan.name, 0, list(plan.overrides.text), "monotonic",
         extra={
             "run_kind": "deploy",
-            **plan.metadata(0),
+            **plan.metadata(),
             "buses": json.dumps({n: s.describe() for n, s in specs.items()}),
             "epoch_offset_ns": str(epoch_offset),
             "log_time": "firmware monotonic clock (ns since boot) + epoch_offset_ns",

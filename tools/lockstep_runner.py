@@ -86,7 +86,7 @@ def run_scenario(req: RunRequest) -> RunResult:
     timelines = {b: BusTimeline(bitrate) for b in names}
     gateway = PlantGateway(plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
     meta = run_metadata(req.scenario, req.seed, list(req.overrides), "sim",
-                        extra=plan.metadata(req.seed))
+                        extra=plan.metadata())
     capture = Capture(set(plan.scenario.topics))
     recorder = Recorder(log_path, metadata=meta, attachments=plan.attachments())
     try:
