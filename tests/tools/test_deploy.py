@@ -216,7 +216,8 @@ def _rig(n_cycles: int, **fw_kw):
 
 
 def test_a_long_cycle_is_an_overrun_and_the_next_deadline_is_skipped_to_not_caught_up():
-    runner, fw, nodes, _frames, _lines = _rig(100, slow_tick=10, slow_ns=int(2.5 * T))
+    # long enough that a loaded machine's start-up and skipped deadlines leave tick 10 in the run
+    runner, fw, nodes, _frames, _lines = _rig(400, slow_tick=10, slow_ns=int(2.5 * T))
     try:
         out = runner.run()
     finally:
