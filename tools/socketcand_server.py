@@ -175,6 +175,7 @@ class SocketcandServer:
         self.connections = 0
         self.refused = 0  # connections beyond MAX_CLIENTS
         self.dropped = 0  # clients dropped for misbehaving
+        self.bytes_in = 0  # bytes read from all clients
 
     def address(self) -> str:
         return f"{self.host}:{self.port}"
@@ -275,6 +276,7 @@ class SocketcandServer:
         if not data:
             self._drop(c)
             return
+        self.bytes_in += len(data)
         if _QUICKACK is not None:
             # ack at once: a client with Nagle on (python-can's default) holds its next small
             # frame until this ack, and Linux's delayed ack would make that ~40 ms

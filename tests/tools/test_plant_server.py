@@ -274,13 +274,15 @@ def test_a_malformed_command_is_answered_with_an_error_and_the_client_dropped(
 
 
 def test_a_frame_that_never_ends_is_cut_off_and_the_plant_keeps_its_time(served_rig):
-    """A 40 MiB `send` without its closing `>`: the client is dropped after a bounded read, the
-    plant's time base does not slip, and a well-behaved client on the bus is still answered."""
+    """A 40 MiB `send` without its closing `>`: the client is dropped after a bounded read (the
+    server never reads the rest, so the plant loop spends no time on it), the plant keeps its time
+    base, and a well-behaved client on the bus is still answered."""
     from tools.socketcand_server import MAX_COMMAND_BYTES, RECV_BYTES
 
     srv, connect = served_rig
     good = connect()
     slipped0, t0, w0 = srv.slipped_ns, srv.plant.t_ns, time.monotonic_ns()
+    read0 = srv.server.bytes_in
     s = _raw_client(srv.server.port)
     sent = 0
     try:
@@ -295,12 +297,15 @@ def test_a_frame_that_never_ends_is_cut_off_and_the_plant_keeps_its_time(served_
         s.close()
     _wait_for(lambda: srv.server.dropped >= 1)
     assert srv.server.dropped == 1 and sent < 40 << 20  # cut off long before the end
-    assert all(len(c.inbuf) <= MAX_COMMAND_BYTES + RECV_BYTES for c in srv.server.clients)
+    handshake = 64
+    assert srv.server.bytes_in - read0 <= MAX_COMMAND_BYTES + RECV_BYTES + handshake
     SyncSender(PROTOCOL).send(good, 0)
     assert {m.arbitration_id for m in _collect(good, TPDO_IDS)} >= TPDO_IDS
     wall, plant = time.monotonic_ns() - w0, srv.plant.t_ns - t0
-    assert srv.slipped_ns - slipped0 < 200_000_000  # was 11.6 s before the input was bounded
-    assert plant > wall - 300_000_000  # plant time kept pace with the clock
+    # was 11.6 s before the input was bounded; what slips here is the loaded machine's (the rig
+    # alone slips ~0.2-0.4 s per second at a load of 8 on two cores)
+    assert srv.slipped_ns - slipped0 < 1_000_000_000
+    assert plant > wall - 1_000_000_000
 
 
 def test_clients_beyond_the_cap_are_told_and_refused(served_rig):
