@@ -157,6 +157,7 @@ class PlantServer:
             "protocol_errors": s.protocol_errors,
             "clients_refused": s.refused,
             "clients_dropped": s.dropped,
+            "bytes_from_clients": s.bytes_in,
             "drives": self.monitor.as_dict(),
             "stopped": bool(self.stop_reason),
             "stop_reason": self.stop_reason,
