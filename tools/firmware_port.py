@@ -93,12 +93,28 @@ class FirmwarePort:
             cb(t)
 
 
+class _WithSkip:
+    """A firmware with the runtime interface but without `skip_ticks`: its executive is told."""
+
+    def __init__(self, fw: Any) -> None:
+        self._fw = fw
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._fw, name)
+
+    def skip_ticks(self, n: int) -> None:
+        self._fw.executive.skip(n)
+
+
+INTERFACE = ("on_transition", "request_safe_stop", "safe_state_reached", "expected_nodes",
+             "executive_stats")
+
+
 def runtime_interface(fw: Any) -> Any:
-    """`fw` if it has the runtime interface, else a `FirmwarePort` over it."""
-    native = all(hasattr(fw, n) for n in ("on_transition", "request_safe_stop", "skip_ticks",
-                                             "safe_state_reached", "expected_nodes",
-                                             "executive_stats"))
-    return fw if native else FirmwarePort(fw)
+    """`fw` if it has the runtime interface, else the smallest shim that gives it."""
+    if not all(hasattr(fw, n) for n in INTERFACE):
+        return FirmwarePort(fw)
+    return fw if hasattr(fw, "skip_ticks") else _WithSkip(fw)
 
 
 def executive_figures(stats: Mapping[str, Any]) -> dict[str, Any]:
