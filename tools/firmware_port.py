@@ -3,9 +3,9 @@
 A runtime (lockstep or real time) may: step a phase, end a tick, read the mode, be told of mode
 transitions, request the safe stop, ask whether the safe state is reached, read the nodes the
 firmware listens to and the executive's statistics. Nothing else of a `Firmware` is touched by
-tools/. `runtime_interface(fw)` returns `fw` itself when it provides the interface, else a
-`FirmwarePort` that provides it from the firmware's public attributes only (a firmware built
-before the interface existed); the port goes when every firmware has the interface.
+tools/. `runtime_interface(fw)` returns `fw` itself when it provides the interface, else the
+smallest shim: `FirmwarePort` gives the whole interface from the public attributes of a firmware
+built before it existed, `_WithSkip` only the call below; both go once every firmware has it.
 
 `skip_ticks(n)` is the one call the contract lacks: the real-time runner's overrun policy skips
 deadlines, and the executive must know so its tick grid stays on the real deadlines.
