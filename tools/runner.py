@@ -32,6 +32,7 @@ from plant.devices import PlantGateway
 from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from plant.params import load_robot
 from tools.errors import UsageError
+from tools.faults import FaultInjector, parse_faults
 from tools.harness import Lockstep, VirtualNetwork
 from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC
@@ -58,6 +59,7 @@ class RunRequest:
     progress: bool = False
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
     plot: bool = False  # write a PNG of the scenario's key signals next to the log
+    faults: Sequence[str] = ()  # fault specs (tools/faults/spec.py), after the scenario's own
 
 
 @dataclass
@@ -139,10 +141,13 @@ def run_scenario(req: RunRequest) -> RunResult:
     plant = _make_plant(setup, plant_params, req.seed)
     has_imu = plant.sample_imu() is not None
     bus_names = tuple(f"leg{i}" for i in range(plant.n_legs)) + (("body",) if has_imu else ())
+    fault_specs = [*opts_doc.get("faults", ()), *req.faults]
+    injector = FaultInjector(parse_faults(fault_specs, protocol, bus_names), protocol, req.seed)
     net = VirtualNetwork.open(bus_names, profile.bitrate_bps)
     # one timeline per bus shared by both ends: a frame cannot start while another is on the wire
     timelines = {b: BusTimeline(profile.bitrate_bps) for b in bus_names}
-    gateway = PlantGateway(plant, net.plant, protocol, hal_cfg, timelines=timelines)
+    device_plant = injector.install(net, timelines, plant)
+    gateway = PlantGateway(device_plant, net.plant, protocol, hal_cfg, timelines=timelines)
     log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
     _check_writable(log_path)
     meta = run_metadata(
@@ -156,6 +161,7 @@ def run_scenario(req: RunRequest) -> RunResult:
             "duration_s": repr(duration_s),
             "scenario_options": json.dumps(_jsonable(opts_doc)),
             "scenario_context": json.dumps(setup.context),
+            "faults": json.dumps(fault_specs),
         },
     )
     attachments = [
@@ -178,6 +184,7 @@ def run_scenario(req: RunRequest) -> RunResult:
             enable_at_ns=round(setup.enable_at_s * 1e9),
         )
         fw = Firmware(params, protocol, hal_cfg, net.firmware, clock, tel, fw_cfg, timelines)
+        injector.bind(clock.now_ns, tel)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         tx_ids = _firmware_ids(protocol)
 

@@ -30,6 +30,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a parameter: firmware key, plant.KEY, hal.KEY or scenario.KEY",
     )
+    p.add_argument(
+        "--fault",
+        dest="faults",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault: KIND:TARGET@START[+DURATION][,KEY=VALUE] (docs/faults.md)",
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulated seconds")
     p.add_argument("--seed", type=int, default=1, help="seed of every noise source (default 1)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="log file")
@@ -75,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
         plot=not args.no_plot,
         extra_scenario_options=robot_overrides(args),
+        faults=args.faults,
     )
     res = run_scenario(req)
     print_summary(scen, res)

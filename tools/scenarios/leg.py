@@ -35,6 +35,7 @@ def _common(t: Table) -> tuple[str, float, float, tuple[str, ...]]:
     profile = t.str("profile", choices=("hardware", "paper-sim"))
     duration = t.float("duration_s", "s", positive=True)
     enable = t.float("enable_at_s", "s", nonneg=True)
+    t.strs("faults", default=[])  # fault specs, read by tools/runner.py (docs/faults.md)
     return profile, duration, enable, t.strs("firmware_overrides")
 
 

@@ -53,6 +53,7 @@ def _build(t: Table, ctx: dict[str, Any]) -> Setup:
     legs = t.str("legs", choices=("left", "all"))
     terrain = t.str("terrain")
     over = t.strs("firmware_overrides")
+    t.strs("faults", default=[])  # fault specs, read by tools/runner.py (docs/faults.md)
     t.done()
     if drive_start < enable:
         raise t.error("drive_start_s", f"must not be before enable_at_s ({enable} s)")
