@@ -38,13 +38,16 @@ from tools.faults.spec import FOREVER_NS, FaultSpec
 from tools.logtools.schema import integer, object_schema, string
 
 FAULTS_TOPIC = "/faults"
+INVALID_KINDS = ("range", "corrupt", "delay", "rate")  # a reading no controller may use
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit of bus-off (tools/realtime.py reads the same)
 PLANT_KINDS = ("strut_jam", "loadcell_bias", "loadcell_dead")
 MODE_BRAKE = 0
 
 FAULT_SCHEMA = object_schema(
     {
-        "event": string("onset or end of the fault window", enum=("start", "end")),
+        "event": string("start/end of the fault window, or frame: an invalid reading (out of "
+                        "range, corrupted, late, an implausible jump) handed to the firmware "
+                        "at this poll", enum=("start", "end", "frame")),
         "fault": string("the fault spec as given (KIND:TARGET@START[+DURATION][,...])"),
         "kind": string("fault kind (docs/faults.md)"),
         "target": string("BUS[.NODE[.SIGNAL]]"),
@@ -138,7 +141,17 @@ class FaultInjector:
             self._next_event = self._events[0][0] if self._events else FOREVER_NS
 
     # -- frame faults ---------------------------------------------------------------------------
-    def on_rx(self, bus: str, msg: can.Message, out: list) -> None:
+    def mark(self, st: _State, now: int) -> None:
+        """Publish that an invalid reading of fault `st` reaches the firmware at poll `now`."""
+        if self._tel is None:
+            return
+        s = st.spec
+        self._tel.publish(FAULTS_TOPIC, now, {
+            "event": "frame", "fault": s.text, "kind": s.kind, "target": s.target,
+            "start_ns": s.start_ns, "end_ns": s.end_ns, "frames": st.frames,
+        })
+
+    def on_rx(self, bus: str, msg: can.Message, out: list, now: int) -> None:
         """A frame on its way to the firmware: append what the firmware reads to `out`."""
         t = round(msg.timestamp * 1e9)
         fid = msg.arbitration_id
@@ -178,14 +191,20 @@ class FaultInjector:
                     return
             elif k == "delay":
                 st.frames += 1
-                self._held(bus).append((t + s.opt("by"), msg))
+                self._held(bus).append((t + s.opt("by"), msg, st))
                 return
             elif k == "corrupt":
-                msg.data = bytearray(_corrupt(st, codec, bytes(msg.data), fid))
-                st.frames += 1
+                data = _corrupt(st, codec, bytes(msg.data), fid)
+                if data != msg.data:  # the counter's first frozen frame is the true one
+                    msg.data = bytearray(data)
+                    st.frames += 1
+                    self.mark(st, now)
             elif k in ("stuck", "range", "rate") and s.signal in codec.payload_names:
+                first = fid not in st.frozen
                 msg.data = bytearray(_rewrite_signal(st, codec, bytes(msg.data), fid))
                 st.frames += 1
+                if k == "range" or (k == "rate" and first):
+                    self.mark(st, now)
         out.append(msg)
 
     def on_tx(self, bus: str, msg: can.Message) -> can.Message | None:
@@ -239,7 +258,9 @@ class FaultInjector:
         held = self._held_by_bus.get(bus)
         if held:
             while held and held[0][0] <= now:
-                out.append(held.popleft()[1])
+                _t, msg, st = held.popleft()
+                out.append(msg)
+                self.mark(st, now)
         for st in self.states:
             s = st.spec
             if s.bus != bus or now < s.start_ns:
@@ -333,6 +354,7 @@ def _rewrite_signal(st: _State, codec: MessageCodec, data: bytes, fid: int) -> b
         sig = codec.spec.signal(s.signal)
         values[i] = sig.maximum + (sig.maximum - sig.minimum) if math.isnan(given) else given
     else:
+        st.frozen[fid] = True  # the jump is implausible at its first frame only
         values[i] = v + s.opt("step")
     counter = codec.counter(data) if codec.e2e else 0
     return codec.encode(values, counter)
@@ -425,7 +447,7 @@ class FaultyBus(can.BusABC):
             inj.poll_events(now)
             got: list[can.Message] = inj.injected(self.name, now)
             while (msg := self.raw.recv(0)) is not None:
-                inj.on_rx(self.name, msg, got)
+                inj.on_rx(self.name, msg, got, now)
             self._out.extend(got)
         return self._out.popleft() if self._out else None
 

@@ -1,0 +1,49 @@
+"""The fault matrix as a CI test: one row per fault kind; an undetected fault is a red row.
+
+Rows today's firmware does not meet are xfail(strict=True) with the reason: each turns the suite
+red the day the firmware starts meeting it, so the list below has to shrink with it.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from tools.faults.matrix import ROWS, run_row
+
+NOT_YET = {
+    "stuck encoder": "no stuck-sensor detector in firmware/app.py yet (firmware/supervision.py)",
+    "force out of range": "an out-of-range reading counts as fresh: the node never times out",
+    "length jump 20 mm": "no rate plausibility check: the jump reaches the controller",
+    "node silent in STANDBY": "STANDBY -> ACTIVE does not check node health",
+    "drive ignores commands": "no check of strut motion against the commanded force",
+    "drive EMCY": "EMCY frames are counted, not acted on",
+    "drive brakes itself": "no check of strut motion against the commanded force",
+    "strut jammed": "no check of strut motion against the commanded force",
+    "load cell +200 N": "no load-cell consistency check",
+    "load cell dead": "no load-cell consistency check",
+}
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return {}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "row",
+    [pytest.param(r, id=r.name, marks=pytest.mark.xfail(strict=True, reason=NOT_YET[r.name]))
+     if r.name in NOT_YET else pytest.param(r, id=r.name) for r in ROWS],
+)
+def test_fault_row_meets_its_expectation(row, tmp_path_factory, nominal):
+    res = run_row(row, tmp_path_factory.getbasetemp() / "faults", nominal)
+    assert res.invalid_used == 0, res
+    assert res.passed, res
+
+
+def test_every_kind_has_a_row():
+    from tools.faults.spec import KINDS
+
+    kinds = {r.spec.split(":")[0] for r in ROWS}
+    assert kinds == set(KINDS), set(KINDS) - kinds
+    assert set(NOT_YET) <= {r.name for r in ROWS}
