@@ -1,0 +1,178 @@
+"""Per-cycle plausibility detectors the supervisor runs on the readings it gets (pure, no I/O).
+
+Each detector is built once with its thresholds and preallocated state, then `update()`d once per
+control cycle with the cycle's readings; it returns a preallocated boolean mask (one entry per
+channel, e.g. per strut) that stays valid until the next `update()`. Nothing here allocates per
+call, reads a clock or touches a bus: the caller (firmware/app.py) decides what a flagged channel
+means (treat the reading as invalid this cycle, time the node out, FAULT).
+
+Detectors (units SI; T = control period, s):
+
+- `RangeCheck`: lo <= x <= hi, physical limits tighter than the DBC's field range (e.g. the
+  strut stroke, the load cell's rated force). NaN fails.
+- `RateCheck`: |x_k - x_{k-1}| <= max_rate * T + margin: no physical signal jumps (a strut length
+  cannot change faster than the drive's top speed). The first cycle after `reset()` passes.
+- `LengthRateConsistency`: the encoder's length step and its own velocity signal agree (paper
+  Eq. 10 gives both from one twist): |ΔL - ½(v_k + v_{k-1}) T| <= tol. A length frozen while the
+  velocity moves, a velocity stuck at 0 while the length moves, and a length jump all break it.
+- `StuckSignal`: a channel whose value does not change at all (|Δx| < quantum / 2) for `cycles`
+  cycles in a row while its expected rate says it must move (|rate| * T >= arm_quanta * quantum:
+  the count of encoder quanta the strut must travel per cycle). The expected rate is the caller's:
+  the drive's velocity signal, or the strut rates J_pᵀ ν the model predicts from the commanded
+  forces (Eq. 10), so a jammed strut or a braking drive is seen against the model.
+  False-alarm margin: a moving strut at |rate| >= arm_quanta·quantum/T repeats a count only if
+  its speed drops below one quantum per cycle; `cycles` such cycles in a row while the expected
+  rate stays armed is the margin (docs/faults.md gives the longest run seen per scenario).
+- `Debounce`: a mask that has been true `cycles` cycles in a row (any detector's output).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class RangeCheck:
+    """lo <= x <= hi per channel (NaN fails)."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self.lo = np.array(lo, dtype=float)
+        self.hi = np.array(hi, dtype=float)
+        if self.lo.shape != self.hi.shape or not (self.lo <= self.hi).all():
+            raise ValueError("RangeCheck: lo and hi must have one shape and lo <= hi")
+        self.bad = np.zeros(self.lo.shape, dtype=bool)
+        self._ok = np.zeros(self.lo.shape, dtype=bool)
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Mask of channels outside [lo, hi] (True = implausible)."""
+        np.greater_equal(x, self.lo, out=self._ok)
+        np.logical_and(self._ok, np.less_equal(x, self.hi, out=self.bad), out=self._ok)
+        np.logical_not(self._ok, out=self.bad)
+        return self.bad
+
+
+class RateCheck:
+    """|x_k - x_{k-1}| <= max_rate * period + margin per channel."""
+
+    def __init__(self, max_rate: np.ndarray, period_s: float, margin: np.ndarray | float = 0.0
+                 ) -> None:
+        if not period_s > 0:
+            raise ValueError("RateCheck: period_s must be positive")
+        self.limit = np.asarray(max_rate, dtype=float) * period_s + margin
+        n = self.limit.shape
+        self.bad = np.zeros(n, dtype=bool)
+        self._prev = np.zeros(n)
+        self._step = np.zeros(n)
+        self._primed = False
+
+    def reset(self) -> None:
+        """Forget the previous value (after a timeout or at activation)."""
+        self._primed = False
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        if self._primed:
+            np.subtract(x, self._prev, out=self._step)
+            np.abs(self._step, out=self._step)
+            # NaN steps are implausible too: not (step <= limit)
+            np.less_equal(self._step, self.limit, out=self.bad)
+            np.logical_not(self.bad, out=self.bad)
+        else:
+            self.bad[:] = False
+            self._primed = True
+        self._prev[:] = x
+        return self.bad
+
+
+class LengthRateConsistency:
+    """|ΔL - ½(v_k + v_{k-1}) T| <= tol per strut: length and velocity signals tell one story."""
+
+    def __init__(self, n: int, period_s: float, tol_m: float) -> None:
+        if not period_s > 0 or not tol_m > 0:
+            raise ValueError("LengthRateConsistency: period_s and tol_m must be positive")
+        self.T = period_s
+        self.tol = tol_m
+        self.bad = np.zeros(n, dtype=bool)
+        self._l = np.zeros(n)
+        self._v = np.zeros(n)
+        self._r = np.zeros(n)
+        self._primed = False
+
+    def reset(self) -> None:
+        self._primed = False
+
+    def update(self, lengths_m: np.ndarray, rates_mps: np.ndarray) -> np.ndarray:
+        if self._primed:
+            r = self._r
+            np.add(rates_mps, self._v, out=r)
+            r *= -0.5 * self.T
+            r += lengths_m
+            r -= self._l
+            np.abs(r, out=r)
+            np.less_equal(r, self.tol, out=self.bad)
+            np.logical_not(self.bad, out=self.bad)
+        else:
+            self.bad[:] = False
+            self._primed = True
+        self._l[:] = lengths_m
+        self._v[:] = rates_mps
+        return self.bad
+
+
+class StuckSignal:
+    """A value frozen for `cycles` cycles while its expected rate says it must move."""
+
+    def __init__(self, n: int, quantum: float, period_s: float, arm_quanta: float, cycles: int
+                 ) -> None:
+        if not (quantum > 0 and period_s > 0 and arm_quanta >= 1 and cycles >= 1):
+            raise ValueError("StuckSignal: quantum, period_s > 0, arm_quanta >= 1, cycles >= 1")
+        self.half_q = 0.5 * quantum
+        self.arm_rate = arm_quanta * quantum / period_s
+        self.cycles = int(cycles)
+        self.run = np.zeros(n, dtype=np.int64)  # consecutive frozen-while-armed cycles
+        self.max_run = np.zeros(n, dtype=np.int64)  # the longest so far (false-alarm margin)
+        self.bad = np.zeros(n, dtype=bool)
+        self._prev = np.zeros(n)
+        self._d = np.zeros(n)
+        self._hit = np.zeros(n, dtype=bool)
+        self._arm = np.zeros(n, dtype=bool)
+        self._primed = False
+
+    def reset(self) -> None:
+        self._primed = False
+        self.run[:] = 0
+
+    def update(self, x: np.ndarray, expected_rate: np.ndarray) -> np.ndarray:
+        if self._primed:
+            np.subtract(x, self._prev, out=self._d)
+            np.abs(self._d, out=self._d)
+            np.less(self._d, self.half_q, out=self._hit)
+            np.abs(expected_rate, out=self._d)
+            np.greater_equal(self._d, self.arm_rate, out=self._arm)
+            np.logical_and(self._hit, self._arm, out=self._hit)
+            self.run += 1
+            self.run *= self._hit  # a move, or a rate too low to demand one, resets the run
+            np.maximum(self.max_run, self.run, out=self.max_run)
+        self._primed = True
+        self._prev[:] = x
+        np.greater_equal(self.run, self.cycles, out=self.bad)
+        return self.bad
+
+
+class Debounce:
+    """True once the input mask has been true `cycles` cycles in a row, per channel."""
+
+    def __init__(self, n: int, cycles: int) -> None:
+        if cycles < 1:
+            raise ValueError("Debounce: cycles >= 1")
+        self.cycles = int(cycles)
+        self.count = np.zeros(n, dtype=np.int64)
+        self.out = np.zeros(n, dtype=bool)
+
+    def reset(self) -> None:
+        self.count[:] = 0
+        self.out[:] = False
+
+    def update(self, mask: np.ndarray) -> np.ndarray:
+        self.count += 1
+        self.count *= mask
+        np.greater_equal(self.count, self.cycles, out=self.out)
+        return self.out

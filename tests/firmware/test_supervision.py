@@ -1,0 +1,105 @@
+"""firmware/supervision.py: one test per rule, each failing when its rule is broken."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from firmware.supervision import (
+    Debounce,
+    LengthRateConsistency,
+    RangeCheck,
+    RateCheck,
+    StuckSignal,
+)
+
+T = 0.003
+Q = 1e-6  # encoder quantum, m (hal/wheelleg.dbc strut_length)
+
+
+def test_range_check_flags_outside_and_nan_only():
+    r = RangeCheck(np.full(4, 0.5), np.full(4, 1.5))
+    got = r.update(np.array([0.5, 1.5, 1.5000001, np.nan]))
+    assert got.tolist() == [False, False, True, True]
+    assert r.update(np.array([0.4999, 1.0, 1.0, 1.0])).tolist() == [True, False, False, False]
+    with pytest.raises(ValueError):
+        RangeCheck(np.ones(2), np.zeros(2))
+
+
+def test_rate_check_passes_the_top_speed_and_flags_a_jump():
+    r = RateCheck(np.full(2, 0.5), T, margin=Q)  # 0.5 m/s top speed -> 1.5 mm per cycle
+    assert not r.update(np.array([1.0, 1.0])).any()  # first cycle: nothing to compare
+    assert not r.update(np.array([1.0015, 0.9985])).any()
+    assert r.update(np.array([1.0015 + 0.0016, 0.9985])).tolist() == [True, False]
+    assert r.update(np.array([np.nan, 0.9985])).tolist() == [True, False]
+    r.reset()
+    assert not r.update(np.array([5.0, 5.0])).any()
+
+
+def test_length_rate_consistency_sees_a_frozen_length_and_a_jump():
+    c = LengthRateConsistency(3, T, tol_m=20 * Q)
+    v = np.array([0.1, 0.1, 0.0])
+    L = np.array([1.0, 1.0, 1.0])
+    c.update(L, v)
+    # strut 0 moves as its velocity says; strut 1's length is frozen; strut 2 jumps 1 mm at v=0
+    got = c.update(np.array([1.0 + 0.1 * T, 1.0, 1.001]), v)
+    assert got.tolist() == [False, True, True]
+
+
+def test_stuck_signal_needs_cycles_frozen_while_armed():
+    s = StuckSignal(2, Q, T, arm_quanta=5, cycles=4)
+    rate = np.array([0.01, 0.01])  # 30 quanta per cycle: armed
+    x = np.array([1.0, 1.0])
+    s.update(x, rate)
+    for k in range(1, 4):
+        x = np.array([1.0, 1.0 + 0.01 * T * k])  # strut 0 frozen, strut 1 moving
+        assert not s.update(x, rate).any()
+    assert s.update(np.array([1.0, 1.0 + 0.04 * T]), rate).tolist() == [True, False]
+    assert s.max_run.tolist() == [4, 0]
+
+
+def test_stuck_signal_is_not_armed_by_a_slow_strut():
+    s = StuckSignal(1, Q, T, arm_quanta=5, cycles=2)
+    slow = np.array([4 * Q / T])  # 4 quanta per cycle: below the arming rate of 5
+    for _ in range(10):
+        assert not s.update(np.array([1.0]), slow).any()
+    assert s.max_run[0] == 0
+
+
+def test_stuck_signal_run_resets_on_any_move():
+    s = StuckSignal(1, Q, T, arm_quanta=1, cycles=3)
+    rate = np.array([1.0])
+    for x in (1.0, 1.0, 1.0, 1.000001, 1.000001, 1.000001):
+        s.update(np.array([x]), rate)
+    assert s.run[0] == 2 and not s.bad[0]
+
+
+def test_debounce_counts_consecutive_trues():
+    d = Debounce(2, 3)
+    seq = [[1, 0], [1, 1], [0, 1], [1, 1], [1, 1], [1, 0]]
+    out = [d.update(np.array(m, dtype=bool)).tolist() for m in seq]
+    assert out[-2] == [False, True] and out[-1] == [True, False]
+    assert not any(o[0] for o in out[:-1])
+
+
+def test_updates_do_not_allocate():
+    n = 6
+    dets = [RangeCheck(np.zeros(n), np.ones(n)), RateCheck(np.ones(n), T),
+            LengthRateConsistency(n, T, 1e-5), StuckSignal(n, Q, T, 5, 4), Debounce(n, 3)]
+    x, v, m = np.full(n, 0.5), np.full(n, 0.01), np.ones(n, dtype=bool)
+    calls = [lambda: dets[0].update(x), lambda: dets[1].update(x),
+             lambda: dets[2].update(x, v), lambda: dets[3].update(x, v),
+             lambda: dets[4].update(m)]
+    for c in calls:
+        c()
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    for _ in range(200):
+        for c in calls:
+            c()
+    grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(snap0, "lineno")
+                if "supervision.py" in str(s.traceback))
+    tracemalloc.stop()
+    assert grown < 1024, grown
