@@ -57,7 +57,7 @@ class RateCheck:
                  ) -> None:
         if not period_s > 0:
             raise ValueError("RateCheck: period_s must be positive")
-        self.limit = np.asarray(max_rate, dtype=float) * period_s + margin
+        self.limit = np.asarray(max_rate, dtype=float) * period_s + np.asarray(margin, float)
         n = self.limit.shape
         self.bad = np.zeros(n, dtype=bool)
         self._prev = np.zeros(n)
@@ -88,8 +88,9 @@ class LengthRateConsistency:
     def __init__(self, n: int, period_s: float, tol_m: float) -> None:
         if not period_s > 0 or not tol_m > 0:
             raise ValueError("LengthRateConsistency: period_s and tol_m must be positive")
-        self.T = period_s
-        self.tol = tol_m
+        # 0-d arrays: a Python scalar in a ufunc call would be converted (allocated) per call
+        self._half_t = np.array(-0.5 * period_s)
+        self.tol = np.array(float(tol_m))
         self.bad = np.zeros(n, dtype=bool)
         self._l = np.zeros(n)
         self._v = np.zeros(n)
@@ -103,7 +104,7 @@ class LengthRateConsistency:
         if self._primed:
             r = self._r
             np.add(rates_mps, self._v, out=r)
-            r *= -0.5 * self.T
+            np.multiply(r, self._half_t, out=r)
             r += lengths_m
             r -= self._l
             np.abs(r, out=r)
@@ -124,9 +125,10 @@ class StuckSignal:
                  ) -> None:
         if not (quantum > 0 and period_s > 0 and arm_quanta >= 1 and cycles >= 1):
             raise ValueError("StuckSignal: quantum, period_s > 0, arm_quanta >= 1, cycles >= 1")
-        self.half_q = 0.5 * quantum
-        self.arm_rate = arm_quanta * quantum / period_s
-        self.cycles = int(cycles)
+        self.half_q = np.array(0.5 * quantum)
+        self.arm_rate = np.array(arm_quanta * quantum / period_s)
+        self.cycles = np.array(int(cycles), dtype=np.int64)
+        self._one = np.array(1, dtype=np.int64)
         self.run = np.zeros(n, dtype=np.int64)  # consecutive frozen-while-armed cycles
         self.max_run = np.zeros(n, dtype=np.int64)  # the longest so far (false-alarm margin)
         self.bad = np.zeros(n, dtype=bool)
@@ -148,8 +150,9 @@ class StuckSignal:
             np.abs(expected_rate, out=self._d)
             np.greater_equal(self._d, self.arm_rate, out=self._arm)
             np.logical_and(self._hit, self._arm, out=self._hit)
-            self.run += 1
-            self.run *= self._hit  # a move, or a rate too low to demand one, resets the run
+            np.add(self.run, self._one, out=self.run)
+            # a move, or a rate too low to demand one, resets the run
+            np.multiply(self.run, self._hit, out=self.run)
             np.maximum(self.max_run, self.run, out=self.max_run)
         self._primed = True
         self._prev[:] = x
@@ -163,7 +166,8 @@ class Debounce:
     def __init__(self, n: int, cycles: int) -> None:
         if cycles < 1:
             raise ValueError("Debounce: cycles >= 1")
-        self.cycles = int(cycles)
+        self.cycles = np.array(int(cycles), dtype=np.int64)
+        self._one = np.array(1, dtype=np.int64)
         self.count = np.zeros(n, dtype=np.int64)
         self.out = np.zeros(n, dtype=bool)
 
@@ -172,7 +176,7 @@ class Debounce:
         self.out[:] = False
 
     def update(self, mask: np.ndarray) -> np.ndarray:
-        self.count += 1
-        self.count *= mask
+        np.add(self.count, self._one, out=self.count)
+        np.multiply(self.count, mask, out=self.count)
         np.greater_equal(self.count, self.cycles, out=self.out)
         return self.out

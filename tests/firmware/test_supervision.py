@@ -95,11 +95,17 @@ def test_updates_do_not_allocate():
     for c in calls:
         c()
     tracemalloc.start()
-    snap0 = tracemalloc.take_snapshot()
-    for _ in range(200):
+    try:
+        def peak(c) -> int:  # the peak of traced memory above the baseline over 50 calls
+            base = tracemalloc.get_traced_memory()[0]
+            tracemalloc.reset_peak()
+            for _ in range(50):
+                c()
+            return tracemalloc.get_traced_memory()[1] - base
+
+        noop = peak(lambda: None)
         for c in calls:
-            c()
-    grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(snap0, "lineno")
-                if "supervision.py" in str(s.traceback))
-    tracemalloc.stop()
-    assert grown < 1024, grown
+            # one temporary (6,) array is ~160 B: the loop's own frames are the noop
+            assert peak(c) - noop < 100, (c, peak(c), noop)
+    finally:
+        tracemalloc.stop()
