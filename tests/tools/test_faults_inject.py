@@ -202,3 +202,29 @@ def test_fault_events_follow_the_declared_schema():
         jsonschema.validate(m, FAULT_SCHEMA)
     times = [t for _s, t, _m in sink.msgs]
     assert times == sorted(times)
+
+
+def test_run_refuses_a_bad_fault_in_one_line(capsys, tmp_path):
+    from tools.cli import main
+
+    out = tmp_path / "x.mcap"
+    assert main(["run", "leg-step", "--fault", "stuck:leg0.3@0.1s", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "targets BUS.NODE.SIGNAL" in err and err.count("\n") == 1
+    assert not out.exists()  # nothing half-written
+
+
+def test_a_run_logs_its_faults_and_is_deterministic(tmp_path):
+    from tools.logtools.series import load_series
+    from tools.runner import RunRequest, run_scenario
+
+    logs = []
+    for name in ("a", "b"):
+        req = RunRequest(scenario="leg-bezier", duration_s=0.1, out=tmp_path / f"{name}.mcap",
+                         faults=("drop:leg0.3@0.03s+0.03s,p=0.5", "range:leg0.2.strut_force@0.05s"))
+        logs.append(run_scenario(req).log_path)
+    a, b = (load_series(p, [FAULTS_TOPIC, "/can/leg0"]) for p in logs)
+    assert a.messages(FAULTS_TOPIC) == b.messages(FAULTS_TOPIC)
+    assert a.messages("/can/leg0") == b.messages("/can/leg0")
+    ev = [(m["event"], m["kind"]) for m in a.messages(FAULTS_TOPIC)]
+    assert ev[:2] == [("start", "drop"), ("start", "range")] and ("end", "drop") in ev
