@@ -92,9 +92,9 @@ class LengthRateConsistency:
         self._half_t = np.array(-0.5 * period_s)
         self.tol = np.array(float(tol_m))
         self.bad = np.zeros(n, dtype=bool)
+        self.residual = np.zeros(n)  # |ΔL - ½(v_k + v_{k-1}) T| of the last update, m
         self._l = np.zeros(n)
         self._v = np.zeros(n)
-        self._r = np.zeros(n)
         self._primed = False
 
     def reset(self) -> None:
@@ -102,7 +102,7 @@ class LengthRateConsistency:
 
     def update(self, lengths_m: np.ndarray, rates_mps: np.ndarray) -> np.ndarray:
         if self._primed:
-            r = self._r
+            r = self.residual
             np.add(rates_mps, self._v, out=r)
             np.multiply(r, self._half_t, out=r)
             r += lengths_m

@@ -1,0 +1,37 @@
+"""The supervision detectors on what the firmware read: false-alarm margin on fault-free runs of
+every scenario, detection time on a stuck encoder and a length jump (tools/faults/offline.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from tools.faults.offline import DetectorConfig, detector_run
+from tools.runner import RunRequest, run_scenario
+
+CFG = DetectorConfig()
+SCENARIOS = {"leg-step": 0.3, "leg-sine": 1.0, "leg-attitude": 1.0, "leg-bezier": 1.5,
+             "speed-bumps": 1.5}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_no_false_alarm_with_margin(scenario, tmp_path):
+    log = run_scenario(RunRequest(scenario=scenario, duration_s=SCENARIOS[scenario],
+                                  out=tmp_path / "x.mcap")).log_path
+    r = detector_run(log, CFG)
+    assert r.first_stuck_tick < 0 and r.first_inconsistent_tick < 0, r
+    assert max(r.stuck_max_run.values()) <= CFG.cycles - 2, r  # two cycles of margin
+    assert max(r.residual_max_m.values()) <= 0.5 * CFG.tol_m, r  # a factor 2 of margin
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("spec, within", [
+    ("stuck:leg0.3.strut_length@0.5s", 10),
+    ("rate:leg0.3.strut_length@0.5s,step=0.02", 1),
+])
+def test_a_frozen_or_jumping_length_is_detected(spec, within, tmp_path):
+    log = run_scenario(RunRequest(scenario="leg-bezier", duration_s=0.6, out=tmp_path / "f.mcap",
+                                  faults=(spec,))).log_path
+    r = detector_run(log, CFG, onset_ns=500_000_000)
+    first = min(t for t in (r.first_stuck_tick, r.first_inconsistent_tick) if t >= 0)
+    assert 0 <= first - 167 <= within, r  # onset tick: ceil(0.5 s / 3 ms) = 167
