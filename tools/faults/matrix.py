@@ -118,7 +118,8 @@ def run_row(row: Row, out_dir: Path, nominal: dict[str, np.ndarray], seed: int =
     spec = row_spec(row)
     slug = "".join(c if c.isalnum() else "-" for c in row.name)
     res, _truth, path = _run(row, out_dir / f"{slug}.mcap", (spec,), seed)
-    return judge(row, path, res.metrics["final_mode"], nominal[key])
+    final = getattr(res, "final_mode", None) or res.metrics["final_mode"]
+    return judge(row, path, final, nominal[key])
 
 
 def _run(row: Row, out: Path, faults: Sequence[str], seed: int):
