@@ -23,6 +23,13 @@ Detectors (units SI; T = control period, s):
   False-alarm margin: a moving strut at |rate| >= arm_quanta·quantum/T repeats a count only if
   its speed drops below one quantum per cycle; `cycles` such cycles in a row while the expected
   rate stays armed is the margin (docs/faults.md gives the longest run seen per scenario).
+- `ForceTracking`: a force-controlled drive's load cell follows its command through the current
+  loop (first order, time constant tau, after `delay_cycles` cycles of transport):
+  f̂_k = f̂_{k-1} + α (u_{k-d} - f̂_{k-1}), α = 1 - exp(-T/tau); a strut whose
+  |f_k - f̂_k| > tol_n + tol_rel·|f̂_k| (friction: a fraction of the motor force plus a floor)
+  for `cycles` cycles in a row is not following: jammed, braking on its own, ignoring commands,
+  or its load cell is biased. Only meaningful while the drive is commanded FORCE (`reset()` at
+  activation; the first `settle_cycles` after it are not judged: the start transient).
 - `Debounce`: a mask that has been true `cycles` cycles in a row (any detector's output).
 """
 
@@ -156,6 +163,72 @@ class StuckSignal:
             np.maximum(self.max_run, self.run, out=self.max_run)
         self._primed = True
         self._prev[:] = x
+        np.greater_equal(self.run, self.cycles, out=self.bad)
+        return self.bad
+
+
+class ForceTracking:
+    """|measured - predicted strut force| beyond friction for `cycles` cycles (module doc)."""
+
+    def __init__(self, n: int, period_s: float, tau_s: float, delay_cycles: int, tol_n: float,
+                 tol_rel: float, cycles: int, settle_cycles: int = 0) -> None:
+        if not (period_s > 0 and tau_s >= 0 and delay_cycles >= 0 and tol_n > 0
+                and tol_rel >= 0 and cycles >= 1 and settle_cycles >= 0):
+            raise ValueError("ForceTracking: period_s, tol_n > 0; tau_s, delay_cycles, "
+                             "tol_rel, settle_cycles >= 0; cycles >= 1")
+        self.settle_cycles = int(settle_cycles)  # after reset: the start transient is not judged
+        self._left = 0
+        self.alpha = np.array(1.0 if tau_s == 0 else -np.expm1(-period_s / tau_s))
+        self.tol_n = np.array(float(tol_n))
+        self.tol_rel = np.array(float(tol_rel))
+        self.cycles = np.array(int(cycles), dtype=np.int64)
+        self._one = np.array(1, dtype=np.int64)
+        self._hist = np.zeros((delay_cycles + 1, n))  # ring of the last commands
+        self._rows = [self._hist[j] for j in range(delay_cycles + 1)]  # views, made once
+        self._i = 0
+        self.predicted = np.zeros(n)
+        self.residual = np.zeros(n)  # |f - f̂| of the last update, N
+        self.run = np.zeros(n, dtype=np.int64)
+        self.max_run = np.zeros(n, dtype=np.int64)
+        self.bad = np.zeros(n, dtype=bool)
+        self._lim = np.zeros(n)
+        self._hit = np.zeros(n, dtype=bool)
+        self._d = np.zeros(n)
+
+    @property
+    def settling(self) -> bool:
+        """True while the start transient after `reset()` is not judged."""
+        return self._left > 0
+
+    def reset(self, forces_n: np.ndarray) -> None:
+        """Start from the measured forces (bumpless, as the controllers start)."""
+        self._hist[:] = forces_n
+        self.predicted[:] = forces_n
+        self.run[:] = 0
+        self.bad[:] = False
+        self._left = self.settle_cycles
+
+    def update(self, forces_n: np.ndarray, command_n: np.ndarray) -> np.ndarray:
+        """`forces_n`: this cycle's load cells; `command_n`: the command sent last cycle."""
+        rows = self._rows
+        self._i = (self._i + 1) % len(rows)
+        np.copyto(rows[self._i], command_n)
+        u = rows[(self._i + 1) % len(rows)]  # the oldest: passed delay_cycles updates ago
+        np.subtract(u, self.predicted, out=self._d)
+        np.multiply(self._d, self.alpha, out=self._d)
+        np.add(self.predicted, self._d, out=self.predicted)
+        np.subtract(forces_n, self.predicted, out=self.residual)
+        np.abs(self.residual, out=self.residual)
+        np.abs(self.predicted, out=self._lim)
+        np.multiply(self._lim, self.tol_rel, out=self._lim)
+        np.add(self._lim, self.tol_n, out=self._lim)
+        np.greater(self.residual, self._lim, out=self._hit)
+        if self._left > 0:
+            self._left -= 1
+            self._hit.fill(False)
+        np.add(self.run, self._one, out=self.run)
+        np.multiply(self.run, self._hit, out=self.run)
+        np.maximum(self.max_run, self.run, out=self.max_run)
         np.greater_equal(self.run, self.cycles, out=self.bad)
         return self.bad
 

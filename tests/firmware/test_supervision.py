@@ -9,6 +9,7 @@ import pytest
 
 from firmware.supervision import (
     Debounce,
+    ForceTracking,
     LengthRateConsistency,
     RangeCheck,
     RateCheck,
@@ -84,14 +85,58 @@ def test_debounce_counts_consecutive_trues():
     assert not any(o[0] for o in out[:-1])
 
 
+def _tracking(**kw):
+    args = dict(n=2, period_s=T, tau_s=0.0015, delay_cycles=1, tol_n=25.0, tol_rel=0.1,
+                cycles=3)
+    args.update(kw)
+    return ForceTracking(**args)
+
+
+def test_force_tracking_follows_a_lagged_delayed_command():
+    ft = _tracking()
+    ft.reset(np.zeros(2))
+    a = 1 - np.exp(-T / 0.0015)
+    f_hat = 0.0
+    cmds = [100.0] * 8
+    for k, u in enumerate(cmds):
+        # the drive: `u` was sent last cycle; with one cycle of transport it acts from the
+        # update after this one, through the current loop's lag
+        u_applied = cmds[k - 1] if k >= 1 else 0.0
+        f_hat += a * (u_applied - f_hat)
+        assert not ft.update(np.array([f_hat, f_hat]), np.array([u, u])).any()
+        assert ft.predicted[0] == pytest.approx(f_hat)
+
+
+def test_force_tracking_flags_a_strut_that_does_not_follow_after_cycles():
+    ft = _tracking()
+    ft.reset(np.zeros(2))
+    out = []
+    for _ in range(8):
+        # strut 0 follows a 200 N command; strut 1 reads 0 N whatever it is told (jammed)
+        out.append(ft.update(np.array([ft.predicted[0], 0.0]), np.array([200.0, 200.0])).copy())
+    assert not any(o[0] for o in out)
+    first = next(i for i, o in enumerate(out) if o[1])
+    assert 3 <= first <= 5  # the prediction rises over the delay and lag, then 3 cycles
+
+
+def test_force_tracking_tolerance_scales_with_the_force_and_settles_after_reset():
+    ft = _tracking(cycles=1, settle_cycles=2)
+    ft.reset(np.array([1000.0, 1000.0]))
+    # 1000 N: limit 25 + 100 N; strut 0 is 110 N off (inside), strut 1 130 N (outside)
+    assert not ft.update(np.array([1110.0, 1130.0]), np.full(2, 1000.0)).any()  # settling
+    assert not ft.update(np.array([1110.0, 1130.0]), np.full(2, 1000.0)).any()
+    assert ft.update(np.array([1110.0, 1130.0]), np.full(2, 1000.0)).tolist() == [False, True]
+
+
 def test_updates_do_not_allocate():
     n = 6
     dets = [RangeCheck(np.zeros(n), np.ones(n)), RateCheck(np.ones(n), T),
-            LengthRateConsistency(n, T, 1e-5), StuckSignal(n, Q, T, 5, 4), Debounce(n, 3)]
+            LengthRateConsistency(n, T, 1e-5), StuckSignal(n, Q, T, 5, 4), Debounce(n, 3),
+            _tracking(n=n, settle_cycles=2)]
     x, v, m = np.full(n, 0.5), np.full(n, 0.01), np.ones(n, dtype=bool)
     calls = [lambda: dets[0].update(x), lambda: dets[1].update(x),
              lambda: dets[2].update(x, v), lambda: dets[3].update(x, v),
-             lambda: dets[4].update(m)]
+             lambda: dets[4].update(m), lambda: dets[5].update(x, v)]
     for c in calls:
         c()
     tracemalloc.start()

@@ -15,11 +15,11 @@ NOT_YET = {
     "force out of range": "an out-of-range reading counts as fresh: the node never times out",
     "length jump 20 mm": "no rate plausibility check: the jump reaches the controller",
     "node silent in STANDBY": "STANDBY -> ACTIVE does not check node health",
-    "drive ignores commands": "no check of strut motion against the commanded force",
+    "drive ignores commands": "no force-tracking check in firmware/app.py yet (supervision.py)",
     "drive EMCY": "EMCY frames are counted, not acted on",
-    "drive brakes itself": "no check of strut motion against the commanded force",
-    "strut jammed": "no check of strut motion against the commanded force",
-    "load cell +200 N": "no load-cell consistency check",
+    "drive brakes itself": "no force-tracking check in firmware/app.py yet (supervision.py)",
+    "strut jammed": "no force-tracking check in firmware/app.py yet (supervision.py)",
+    "load cell +200 N": "no force-tracking check in firmware/app.py yet (supervision.py)",
     "load cell dead": "no load-cell consistency check",
 }
 

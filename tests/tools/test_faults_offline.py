@@ -22,6 +22,8 @@ def test_no_false_alarm_with_margin(scenario, tmp_path):
     assert r.first_stuck_tick < 0 and r.first_inconsistent_tick < 0, r
     assert max(r.stuck_max_run.values()) <= CFG.cycles - 2, r  # two cycles of margin
     assert max(r.residual_max_m.values()) <= 0.5 * CFG.tol_m, r  # a factor 2 of margin
+    assert r.first_force_tick < 0, r
+    assert max(r.force_max_run.values()) <= CFG.force_cycles - 3, r  # three cycles of margin
 
 
 @pytest.mark.slow
@@ -35,3 +37,17 @@ def test_a_frozen_or_jumping_length_is_detected(spec, within, tmp_path):
     r = detector_run(log, CFG, onset_ns=500_000_000)
     first = min(t for t in (r.first_stuck_tick, r.first_inconsistent_tick) if t >= 0)
     assert 0 <= first - 167 <= within, r  # onset tick: ceil(0.5 s / 3 ms) = 167
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("spec, within", [
+    ("strut_jam:leg0.3@0.5s", 80),
+    ("drive_brake:leg0.3@0.5s", 80),
+    ("drive_ignore:leg0.3@0.5s", 40),
+    ("loadcell_bias:leg0.3@0.5s,bias_n=200", 8),
+])
+def test_a_drive_not_following_its_command_is_detected(spec, within, tmp_path):
+    log = run_scenario(RunRequest(scenario="leg-bezier", duration_s=0.8, out=tmp_path / "f.mcap",
+                                  faults=(spec,))).log_path
+    r = detector_run(log, CFG, onset_ns=500_000_000)
+    assert 0 <= r.first_force_tick - 167 <= within, r

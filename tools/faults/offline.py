@@ -18,7 +18,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from firmware.supervision import LengthRateConsistency, StuckSignal
+from firmware.params import load_params
+from firmware.supervision import ForceTracking, LengthRateConsistency, StuckSignal
 from hal.codec import load_protocol
 from tools.faults.inject import FaultInjector
 from tools.faults.spec import parse_faults
@@ -29,11 +30,19 @@ from tools.replay import ReplayBus, _Ends, _frames
 @dataclass(frozen=True)
 class DetectorConfig:
     """Thresholds (SI): stuck = `cycles` frozen cycles at >= `arm_quanta` quanta per cycle;
-    consistency tolerance `tol_m` on |ΔL - ½(v_k + v_{k-1}) T|."""
+    consistency tolerance `tol_m` on |ΔL - ½(v_k + v_{k-1}) T|; force tracking: |f - f̂| beyond
+    `force_tol_n` + `force_tol_rel`·|f̂| for `force_cycles` cycles, not judged for `force_settle_s`
+    after activation, f̂ through the firmware's own `control.actuator_lag_s` and one cycle of
+    transport (measured: the closer fit of 0 and 1)."""
 
     arm_quanta: float = 2.0
     cycles: int = 3
     tol_m: float = 2.0e-4
+    force_tol_n: float = 25.0
+    force_tol_rel: float = 0.1
+    force_cycles: int = 5
+    force_settle_s: float = 0.1
+    force_delay_cycles: int = 1
 
 
 @dataclass
@@ -44,6 +53,9 @@ class DetectorRun:
     residual_max_m: dict[str, float] = field(default_factory=dict)
     first_stuck_tick: int = -1
     first_inconsistent_tick: int = -1
+    force_max_run: dict[str, int] = field(default_factory=dict)
+    force_residual_max_n: dict[str, float] = field(default_factory=dict)
+    first_force_tick: int = -1
 
 
 def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[can.Message]]]]:
@@ -80,43 +92,82 @@ def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[ca
 def detector_run(log: str | Path, cfg: DetectorConfig = DetectorConfig(),
                  onset_ns: int = 0) -> DetectorRun:
     protocol = load_protocol()
-    meta = _frames(Path(log))[0]
+    meta, _polls, txs = _frames(Path(log))
     T_ns = load_profile(meta.get("profile", "hardware")).period_ns
     T = T_ns * 1e-9
+    lag_s = load_params(None, [], period_s=T).controllers.control.actuator_lag_s
     tpdo = {protocol.node_message(n, "TPDO").frame_id: (n.strut, protocol.node_message(n, "TPDO"))
             for n in protocol.cylinders}
+    rpdo = {protocol.node_message(n, "RPDO").frame_id: (n.strut, protocol.node_message(n, "RPDO"))
+            for n in protocol.cylinders}
     quantum = tpdo[min(tpdo)][1].spec.signal("strut_length").scale
-    legs: dict[str, tuple] = {}
+    legs: dict[str, dict] = {}
     res = DetectorRun(0, T_ns)
     for k, now, frames in firmware_view(log):
         res.ticks = k + 1
+        after = now >= onset_ns
         for bus, msgs in frames.items():
             if bus == "body":
                 continue
-            st = legs.setdefault(bus, (np.zeros(6), np.zeros(6),
-                                       StuckSignal(6, quantum, T, cfg.arm_quanta, cfg.cycles),
-                                       LengthRateConsistency(6, T, cfg.tol_m), np.zeros(6, bool)))
-            L, V, stuck, cons, seen = st
+            st = legs.get(bus)
+            if st is None:
+                st = legs[bus] = {
+                    "L": np.zeros(6), "V": np.zeros(6), "F": np.zeros(6), "seen": np.zeros(6, bool),
+                    "stuck": StuckSignal(6, quantum, T, cfg.arm_quanta, cfg.cycles),
+                    "cons": LengthRateConsistency(6, T, cfg.tol_m),
+                    "force": ForceTracking(6, T, lag_s, cfg.force_delay_cycles, cfg.force_tol_n,
+                                           cfg.force_tol_rel, cfg.force_cycles,
+                                           round(cfg.force_settle_s / T)),
+                    "cmd": np.zeros(6), "forcing": False,
+                }
+            L, V, F, seen = st["L"], st["V"], st["F"], st["seen"]
             seen[:] = False
             for m in msgs:
                 e = tpdo.get(m.arbitration_id)
                 if e is None or not e[1].crc_ok(m.data):
                     continue
-                (length, vel, _f), bad = e[1].decode_payload(m.data)
+                (length, vel, force), bad = e[1].decode_payload(m.data)
                 if bad:
                     continue
-                L[e[0]], V[e[0]] = length, vel
+                L[e[0]], V[e[0]], F[e[0]] = length, vel, force
                 seen[e[0]] = True
+            # the commands the firmware sent last cycle (FORCE on all six, or not forcing)
+            forcing = k > 0 and _commands(txs[k - 1], bus, rpdo, st["cmd"])
             if not seen.all():
                 continue  # a cycle the firmware would not control on (HAL: reading invalid)
-            s = stuck.update(L, V)
-            c = cons.update(L, V)
-            after = now >= onset_ns
+            s = st["stuck"].update(L, V)
+            c = st["cons"].update(L, V)
+            if forcing and not st["forcing"]:
+                st["force"].reset(F)
+            elif forcing:
+                f = st["force"].update(F, st["cmd"])
+                if after and f.any() and res.first_force_tick < 0:
+                    res.first_force_tick = k
+                res.force_max_run[bus] = int(st["force"].max_run.max())
+                if not st["force"].settling:
+                    res.force_residual_max_n[bus] = max(res.force_residual_max_n.get(bus, 0.0),
+                                                        float(st["force"].residual.max()))
+            st["forcing"] = forcing
             if after and s.any() and res.first_stuck_tick < 0:
                 res.first_stuck_tick = k
             if after and c.any() and res.first_inconsistent_tick < 0:
                 res.first_inconsistent_tick = k
-            res.stuck_max_run[bus] = int(stuck.max_run.max())
+            res.stuck_max_run[bus] = int(st["stuck"].max_run.max())
             res.residual_max_m[bus] = max(res.residual_max_m.get(bus, 0.0),
-                                          float(cons.residual.max()))
+                                          float(st["cons"].residual.max()))
     return res
+
+
+def _commands(tx, bus: str, rpdo, out: np.ndarray) -> bool:
+    """Fill `out` with the force commands of `bus` in one tick's tx frames; True if all FORCE."""
+    n = 0
+    for b, _t, fid, data in tx:
+        e = rpdo.get(fid)
+        if b != bus or e is None:
+            continue
+        (mode, force), _bad = e[1].decode_payload(data)
+        if int(mode) != 1:
+            return False
+        out[e[0]] = force
+        n += 1
+    return n == 6
