@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Mapping, MutableMapping, Sequence
+from collections.abc import Callable, MutableMapping, Sequence
 from typing import Any
 
 import can
@@ -105,7 +105,10 @@ class FaultInjector:
         plant: Any = None,
     ) -> Any:
         """Wrap `network.firmware` / `network.plant` (dicts of python-can ends) in place; swap the
-        timeline of a babbled bus; return what the plant's devices should use as the plant."""
+        timeline of a babbled bus; return what the plant's devices should use as the plant.
+        Without faults nothing is wrapped: a fault-free run is the harness's own."""
+        if not self.states:
+            return plant
         for name in list(network.firmware):
             network.firmware[name] = FaultyBus(network.firmware[name], self, name, "fw")
             network.plant[name] = FaultyBus(network.plant[name], self, name, "plant")
@@ -155,7 +158,7 @@ class FaultInjector:
         """A frame on its way to the firmware: append what the firmware reads to `out`."""
         t = round(msg.timestamp * 1e9)
         fid = msg.arbitration_id
-        info = self._ids.rx.get((bus, fid))
+        info = self._ids.rx(bus, fid)
         for st in self.states:
             s = st.spec
             if s.bus != bus or not s.start_ns <= t < s.end_ns:
@@ -211,7 +214,7 @@ class FaultInjector:
         """A frame from the firmware on its way to the drives: what they read, or None."""
         t = round(msg.timestamp * 1e9)
         fid = msg.arbitration_id
-        info = self._ids.tx.get((bus, fid))
+        info = self._ids.tx(bus, fid)
         for st in self.states:
             s = st.spec
             if s.bus != bus:
@@ -480,52 +483,32 @@ class FaultyPlant:
 
 
 class _FrameIds:
-    """(bus, frame id) -> (node id, message kind, codec), both directions."""
+    """(bus, frame id) -> (node id, message kind, codec), for frames to (`rx`) and from (`tx`) the
+    firmware; the leg buses share one table, the body bus has its own."""
 
     def __init__(self, protocol: Protocol) -> None:
-        self.rx: dict[tuple[str, int], tuple[int, str, MessageCodec]] = {}
-        self.tx: dict[tuple[str, int], tuple[int, str, MessageCodec]] = {}
         self._nodes = {n.node_id: n for n in (*protocol.cylinders, protocol.imu)}
-        self._protocol = protocol
-        self._cyl_rx = {}
+        leg_rx, leg_tx, body_rx = {}, {}, {}
         for n in protocol.cylinders:
             for kind in ("TPDO", "HB", "EMCY"):
                 c = protocol.node_message(n, kind)
-                self._cyl_rx[c.frame_id] = (n.node_id, kind, c)
-        self._cyl_tx = {}
-        for n in protocol.cylinders:
+                leg_rx[c.frame_id] = (n.node_id, kind, c)
             c = protocol.node_message(n, "RPDO")
-            self._cyl_tx[c.frame_id] = (n.node_id, "RPDO", c)
-        self._imu_rx = {}
+            leg_tx[c.frame_id] = (n.node_id, "RPDO", c)
         for kind in ("GYRO", "ACCEL", "HB", "EMCY"):
             c = protocol.node_message(protocol.imu, kind)
-            self._imu_rx[c.frame_id] = (protocol.imu.node_id, kind, c)
-        self.rx = _PerBus(self._cyl_rx, self._imu_rx)
-        self.tx = _PerBus(self._cyl_tx, {})
+            body_rx[c.frame_id] = (protocol.imu.node_id, kind, c)
+        self._rx = {"leg": leg_rx, "body": body_rx}
+        self._tx = {"leg": leg_tx, "body": {}}
+
+    def rx(self, bus: str, fid: int):
+        return self._rx["body" if bus == "body" else "leg"].get(fid)
+
+    def tx(self, bus: str, fid: int):
+        return self._tx["body" if bus == "body" else "leg"].get(fid)
 
     def node(self, node_id: int):
         return self._nodes[node_id]
 
     def leg_strut(self, s: FaultSpec) -> tuple[int, int]:
         return int(s.bus[3:]), self._nodes[s.node].strut
-
-
-class _PerBus(Mapping):
-    """Lookup by (bus, id): leg buses share one table, the body bus has its own."""
-
-    def __init__(self, leg: dict, body: dict) -> None:
-        self._leg, self._body = leg, body
-
-    def __getitem__(self, key):
-        bus, fid = key
-        return (self._body if bus == "body" else self._leg)[fid]
-
-    def get(self, key, default=None):
-        bus, fid = key
-        return (self._body if bus == "body" else self._leg).get(fid, default)
-
-    def __iter__(self):
-        return iter(())
-
-    def __len__(self) -> int:
-        return 0

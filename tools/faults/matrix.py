@@ -5,7 +5,8 @@ robot the controllers have been ACTIVE for 0.2 s), compared with the same scenar
 without faults. What the table says, and where it comes from (nothing of the firmware's insides):
 
 - detected after N cycles: control periods from onset to the first BRAKE command the firmware
-  puts on the bus (the RPDO frames it sends, as logged); "never" if it does not;
+  puts on the bus (the RPDO frames it sends, as logged); "never" if it does not (for a node
+  lost before activation: "never" once it commands FORCE);
 - reaction: the reason of the firmware's first FAULT/SAFE transition after onset (the log's
   /fw/mode, for the reader; the verdict does not use it);
 - state reached: `RunResult.final_mode`;
@@ -185,6 +186,9 @@ def judge(row: Row, log: Path, final_mode: str, nominal_plates: np.ndarray) -> R
     if row.scenario == ROBOT:
         body = s.field(TRUTH_TOPIC, "body_pose")[after]
         att = float(np.degrees(np.abs(body[:, 3:5]).max())) if body.size else 0.0
+    if row.expect == "inactive":
+        # BRAKE is what STANDBY sends anyway: caught = never commanded FORCE with the node lost
+        detected = 0 if force_after == 0 else -1
     if row.expect == "detect":
         ok = detected >= 0 and invalid_used == 0
     elif row.expect == "inactive":
