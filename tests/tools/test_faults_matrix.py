@@ -47,3 +47,31 @@ def test_every_kind_has_a_row():
     kinds = {r.spec.split(":")[0] for r in ROWS}
     assert kinds == set(KINDS), set(KINDS) - kinds
     assert set(NOT_YET) <= {r.name for r in ROWS}
+
+
+def test_cli_runs_selected_rows_with_json_and_png(tmp_path, capsys):
+    import json
+
+    from tools.cli import main
+
+    assert main(["faults", "--only", "corrupt CRC", "--out", str(tmp_path), "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    doc = json.loads(out[-1])
+    assert [r["name"] for r in doc["rows"]] == ["corrupt CRC"]
+    row = doc["rows"][0]
+    assert row["passed"] and row["detected_cycles"] >= 0 and row["invalid_used"] == 0
+    assert row["reaction"].startswith("node timeout") and row["state"] == "SAFE"
+    assert (tmp_path / "faults.png").stat().st_size > 0
+    assert out[0].split()[0] == "fault"
+
+
+def test_a_scenario_table_can_carry_faults(tmp_path):
+    from tools.logtools.series import load_series
+    from tools.runner import RunRequest, run_scenario
+
+    req = RunRequest(scenario="leg-bezier", duration_s=0.1, out=tmp_path / "x.mcap",
+                     overrides=('scenario.faults=["silent:leg0.3@0.05s"]',))
+    res = run_scenario(req)
+    assert res.metrics["final_mode"] in ("FAULT", "SAFE")
+    ev = load_series(res.log_path, ["/faults"]).messages("/faults")
+    assert ev[0]["fault"] == "silent:leg0.3@0.05s" and ev[0]["event"] == "start"
