@@ -13,8 +13,8 @@ Which poll a logged frame reaches: the recorder writes every frame in the order 
 wire in lockstep (one stream, file order). A frame the plant sent after tick k's SYNC and before
 the firmware's first command of tick k (the answers to the SYNC, the IMU sample due then) was
 read at tick k's poll; a frame sent after those commands (heartbeats, IMU samples between
-ticks) at tick k+1's. A deployed run's log (real bus) has no lockstep order: frames are then
-delivered by their stamp (the first poll at or after it), and "identical" is not expected.
+ticks) at tick k+1's. A deployed run's log (real bus, firmware monotonic clock) has neither that
+order nor sim-time stamps: it is refused with one line (not supported yet).
 """
 
 from __future__ import annotations
@@ -138,6 +138,9 @@ def build_firmware(meta: dict, sets: Sequence[str], buses: dict):
 def replay(log: str | Path, sets: Sequence[str] = ()) -> ReplayResult:
     log = Path(log)
     meta, polls, txs = _frames(log)
+    if meta.get("clock_source", "sim") != "sim":
+        raise UsageError(f"{log}: a {meta.get('run_kind', 'deploy')} log (clock "
+                         f"{meta.get('clock_source')}): replay supports lockstep logs only")
     names = sorted({f[0] for tick in txs for f in tick}, key=lambda b: (b == "body", b))
     raw = {b: ReplayBus(b) for b in names}
     protocol = load_protocol()
