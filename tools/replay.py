@@ -142,7 +142,6 @@ def replay(log: str | Path, sets: Sequence[str] = ()) -> ReplayResult:
         raise UsageError(f"{log}: a {meta.get('run_kind', 'deploy')} log (clock "
                          f"{meta.get('clock_source')}): replay supports lockstep logs only")
     names = sorted({f[0] for tick in txs for f in tick}, key=lambda b: (b == "body", b))
-    raw = {b: ReplayBus(b) for b in names}
     protocol = load_protocol()
     try:
         fault_texts = json.loads(meta.get("faults", "[]"))
@@ -150,8 +149,17 @@ def replay(log: str | Path, sets: Sequence[str] = ()) -> ReplayResult:
     except ValueError as e:
         raise UsageError(f"{log}: run metadata: {e}") from None
     inj = FaultInjector(parse_faults(fault_texts, protocol, names), protocol, seed)
+    raw = {b: ReplayBus(b) for b in names}
     net = _Ends(dict(raw), {b: ReplayBus(b) for b in names})
     inj.install(net)  # the firmware reads through the faults the run had
+    try:
+        return _run(meta, sets, net, raw, inj, polls, txs)
+    finally:
+        for b in (*net.firmware.values(), *net.plant.values()):
+            b.shutdown()
+
+
+def _run(meta, sets, net, raw, inj, polls, txs) -> ReplayResult:
     fw, clock, profile, protocol = build_firmware(meta, sets, net.firmware)
     inj.bind(clock.now_ns)
     rpdo = {protocol.node_message(n, "RPDO").frame_id: (n.strut, protocol.node_message(n, "RPDO"))
@@ -160,30 +168,26 @@ def replay(log: str | Path, sets: Sequence[str] = ()) -> ReplayResult:
     first: Divergence | None = None
     changes: dict[str, float] = {}
     mode_changes = compared = 0
-    try:
-        for k, (poll, logged) in enumerate(zip(polls, txs, strict=True)):
-            t = k * T
-            for b in raw.values():
-                b.sent.clear()
-            clock.set(t)
-            fw.run_phase("sync")
-            for bus, t_ns, fid, data in poll:
-                raw[bus].rx.append(can.Message(arbitration_id=fid, data=data,
-                                                 is_extended_id=False, timestamp=t_ns / 1e9))
-            clock.set(t + sw)
-            fw.run_phase("compute")
-            clock.set(t + sw + cl)
-            fw.run_phase("write")
-            fw.end_tick()
-            got = sorted(f for b in raw.values() for f in b.sent)
-            want = sorted((b, i, d) for b, _t, i, d in logged)
-            compared += len(want)
-            if got != want and first is None:
-                first = _first_difference(k, want, got)
-            mode_changes += _compare_commands(want, got, rpdo, changes)
-    finally:
-        for b in (*net.firmware.values(), *net.plant.values()):
-            b.shutdown()
+    for k, (poll, logged) in enumerate(zip(polls, txs, strict=True)):
+        t = k * T
+        for b in raw.values():
+            b.sent.clear()
+        clock.set(t)
+        fw.run_phase("sync")
+        for bus, t_ns, fid, data in poll:
+            raw[bus].rx.append(can.Message(arbitration_id=fid, data=data,
+                                           is_extended_id=False, timestamp=t_ns / 1e9))
+        clock.set(t + sw)
+        fw.run_phase("compute")
+        clock.set(t + sw + cl)
+        fw.run_phase("write")
+        fw.end_tick()
+        got = sorted(f for b in raw.values() for f in b.sent)
+        want = sorted((b, i, d) for b, _t, i, d in logged)
+        compared += len(want)
+        if got != want and first is None:
+            first = _first_difference(k, want, got)
+        mode_changes += _compare_commands(want, got, rpdo, changes)
     return ReplayResult(len(txs), compared, first, changes, mode_changes)
 
 

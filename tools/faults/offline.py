@@ -63,10 +63,10 @@ def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[ca
     meta, polls, txs = _frames(Path(log))
     names = sorted({f[0] for tick in txs for f in tick})
     protocol = load_protocol()
-    raw = {b: ReplayBus(b) for b in names}
-    ends = _Ends(dict(raw), {b: ReplayBus(b) for b in names})
     inj = FaultInjector(parse_faults(json.loads(meta.get("faults", "[]")), protocol, names),
                         protocol, int(meta.get("seed", "1")))
+    raw = {b: ReplayBus(b) for b in names}
+    ends = _Ends(dict(raw), {b: ReplayBus(b) for b in names})
     inj.install(ends)
     profile = load_profile(meta.get("profile", "hardware"))
     now = [0]
