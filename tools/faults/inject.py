@@ -110,8 +110,8 @@ class FaultInjector:
         if not self.states:
             return plant
         for name in list(network.firmware):
-            network.firmware[name] = FaultyBus(network.firmware[name], self, name, "fw")
-            network.plant[name] = FaultyBus(network.plant[name], self, name, "plant")
+            network.firmware[name] = self.wrap_bus(name, "fw", network.firmware[name])
+            network.plant[name] = self.wrap_bus(name, "plant", network.plant[name])
         if timelines is not None:
             for st in self.states:
                 if st.spec.kind == "babble" and st.spec.bus in timelines:
@@ -120,6 +120,13 @@ class FaultInjector:
         if plant is not None and any(s.spec.kind in PLANT_KINDS for s in self.states):
             return FaultyPlant(plant, self)
         return plant
+
+    def wrap_bus(self, name: str, end: str, bus: can.BusABC) -> can.BusABC:
+        """One end ("fw" | "plant") of bus `name` with the faults in between: the per-bus form
+        of `install`, for a harness that takes a bus-wrapper callable."""
+        if end not in ("fw", "plant"):
+            raise ValueError(f"end must be 'fw' or 'plant' (got {end!r})")
+        return FaultyBus(bus, self, name, end) if self.states else bus
 
     def bind(self, now_ns: Callable[[], int], telemetry: Any = None) -> None:
         """The sim time source (the firmware's clock) and the sink of `/faults` (optional)."""
