@@ -9,6 +9,7 @@ very messages written to the log (kept in memory for the topics the metrics read
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
+from tools.faults import FaultInjector, parse_faults
 from tools.firmware_port import executive_figures, runtime_interface
 from tools.harness import Lockstep, VirtualNetwork
 from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
@@ -50,6 +52,7 @@ class RunRequest:
     progress: bool = False
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
     plot: bool = False  # write a PNG of the scenario's key signals next to the log
+    faults: Sequence[str] = ()  # fault specs (tools/faults/spec.py), after the scenario's own
 
 
 @dataclass
@@ -81,12 +84,16 @@ def run_scenario(req: RunRequest) -> RunResult:
     plant = make_plant(plan, req.seed)
     names = plan.buses
     bitrate = plan.hal.bitrate_bps
+    fault_specs = [*plan.options_doc.get("faults", ()), *req.faults]
+    injector = FaultInjector(parse_faults(fault_specs, plan.protocol, names), plan.protocol,
+                             req.seed)
     net = VirtualNetwork.open(names, bitrate)
     # one timeline per bus shared by both ends: a frame cannot start while another is on the wire
     timelines = {b: BusTimeline(bitrate) for b in names}
-    gateway = PlantGateway(plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
+    device_plant = injector.install(net, timelines, plant)
+    gateway = PlantGateway(device_plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
     meta = run_metadata(req.scenario, req.seed, list(req.overrides), "sim",
-                        extra=plan.metadata())
+                        extra={**plan.metadata(), "faults": json.dumps(fault_specs)})
     capture = Capture(set(plan.scenario.topics))
     recorder = Recorder(log_path, metadata=meta, attachments=plan.attachments())
     try:
@@ -94,6 +101,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         clock = SimClock(0)
         fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock,
                                         tel, plan.firmware_config(), timelines))
+        injector.bind(clock.now_ns, tel)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         frames = FrameLog(recorder, firmware_ids(plan.protocol))
         for bus_name, timeline in timelines.items():

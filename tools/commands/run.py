@@ -26,6 +26,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_set_option(p)
     add_duration_option(p, "simulated seconds (default: the scenario's)")
     add_seed_option(p, "seed of every noise source (default 1)")
+    p.add_argument(
+        "--fault",
+        dest="faults",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault: KIND:TARGET@START[+DURATION][,KEY=VALUE] (docs/faults.md)",
+    )
     p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="log file")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG of key signals")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -69,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
         plot=not args.no_plot,
         extra_scenario_options=robot_overrides(args),
+        faults=args.faults,
     )
     res = run_scenario(req)
     print_summary(scen, res)
