@@ -8,13 +8,9 @@ the deepest contact is used, so a finely sampled profile does not double its sti
 
 Force law (all per wheel, SI):
 - normal  `F_n = max(0, k_t d + c_t d_dot)` (Kelvin-Voigt tyre, clipped so the ground never pulls);
-- friction: regularised Coulomb on the slip velocity `u` (longitudinal and lateral at the contact
-  point)
-  `F = -mu F_n u / sqrt(|u|^2 + v_eps^2)`, i.e. a damper of secant coefficient `mu F_n / sqrt(...)`
-  that
-  the integrator treats implicitly (plant/mechanism.py);
-- rolling resistance: a force `C_rr F_n` opposing the rolling speed `r omega`, regularised the same
-  way;
+- friction: the carcass in series with the friction limit mu F_n (plant/tyre.py);
+- rolling resistance: a force `C_rr F_n` opposing the rolling speed `r omega`, sign(r omega)
+  regularised over `rolling_reg_velocity_mps` (a damper the integrator treats implicitly);
 - drive: speed loop `tau = clip(K (omega_ref - omega), +/- tau_max)` at the wheel (through the 1:40
   reducer).
 """
@@ -126,23 +122,12 @@ def normal_force(depth: float, depth_rate: float, p: ContactParams) -> float:
     return max(p.tire_stiffness * depth + p.tire_damping * depth_rate, 0.0)
 
 
-def friction_coefficient(fn: float, slip_t: float, slip_y: float, p: ContactParams) -> float:
-    """Secant damping (N s/m) of regularised Coulomb friction: F = -c u, |F| -> mu F_n for
-    |u| >> v_eps.
-    """
-    return (
-        p.friction_coeff
-        * fn
-        / math.sqrt(slip_t * slip_t + slip_y * slip_y + p.slip_reg_velocity_mps**2)
-    )
-
-
 def rolling_coefficient(fn: float, roll_speed: float, p: ContactParams) -> float:
     """Secant damping (N s/m) of rolling resistance: F = -c (r omega), |F| -> C_rr F_n rolling."""
     return (
         p.rolling_resistance_coeff
         * fn
-        / math.sqrt(roll_speed * roll_speed + p.slip_reg_velocity_mps**2)
+        / math.sqrt(roll_speed * roll_speed + p.rolling_reg_velocity_mps**2)
     )
 
 

@@ -96,7 +96,13 @@ class ContactParams:
     tire_damping: float  # N s/m
     friction_coeff: float
     rolling_resistance_coeff: float
-    slip_reg_velocity_mps: float
+    rolling_reg_velocity_mps: float
+    longitudinal_stiffness: float  # N/m, carcass (plant/tyre.py)
+    lateral_stiffness: float  # N/m
+    longitudinal_damping: float  # N s/m
+    lateral_damping: float  # N s/m
+    longitudinal_relaxation_m: float
+    lateral_relaxation_m: float
 
 
 @dataclass(frozen=True)
@@ -234,7 +240,13 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
         tire_damping=ct.float("tire_damping_n_s_per_m", "N s/m", nonneg=True),
         friction_coeff=ct.float("friction_coeff", "-", nonneg=True),
         rolling_resistance_coeff=ct.float("rolling_resistance_coeff", "-", nonneg=True),
-        slip_reg_velocity_mps=ct.float("slip_reg_velocity_mps", "m/s", positive=True),
+        rolling_reg_velocity_mps=ct.float("rolling_reg_velocity_mps", "m/s", positive=True),
+        longitudinal_stiffness=ct.float("longitudinal_stiffness_n_per_m", "N/m", positive=True),
+        lateral_stiffness=ct.float("lateral_stiffness_n_per_m", "N/m", positive=True),
+        longitudinal_damping=ct.float("longitudinal_damping_n_s_per_m", "N s/m", nonneg=True),
+        lateral_damping=ct.float("lateral_damping_n_s_per_m", "N s/m", nonneg=True),
+        longitudinal_relaxation_m=ct.float("longitudinal_relaxation_length_m", "m", positive=True),
+        lateral_relaxation_m=ct.float("lateral_relaxation_length_m", "m", positive=True),
     )
     ct.done()
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant import contact as ct
+from plant import tyre
 from plant.actuator import ActuatorBank
 from plant.geometry import cross, cross_cols, orthonormalize, rotvec_matrix, skew
 from plant.params import RobotParams
@@ -94,6 +95,8 @@ class Mechanism:
         self.ft = np.zeros(n)
         self.support = np.zeros(n)
         self.wheel_x = np.zeros(n)
+        self.tyre_z = np.zeros((n, 2))  # carcass deflection (longitudinal, lateral), m
+        self._tyre_in = [(0.0, 0.0, True)] * n  # per wheel: V, F_n, sliding (set by _contact_rows)
         self._steps = 0
         rows = 6 + (3 if contacts is not None else 0)
         self._a_cols = np.ascontiguousarray(self.a_body.reshape(-1, 3).T)  # (3, n*6)
@@ -201,12 +204,14 @@ class Mechanism:
         a_mat = M + dt * ((gt * crow[:, None, :]) @ g)
         rhs = mnu + dt * (q + (gt @ (frow - crow * bias)[..., None])[..., 0])
         nu_new = np.linalg.solve(a_mat, rhs[..., None])
-        row_force = frow - crow * ((g @ nu_new)[..., 0] + bias)
+        u_row = (g @ nu_new)[..., 0] + bias
+        row_force = frow - crow * u_row
         nu_new = nu_new[..., 0]
         self.f_strut = f = row_force[:, :6]
         if self.contacts is not None:
             self.ft = row_force[:, 6]
             self.support = self.fn * self._nz + self.ft * self._tz
+            self._tyre_update(u_row, row_force, dt)
 
         P, R = self.P, self.R
         if self.fixed_base:
@@ -270,6 +275,15 @@ class Mechanism:
             ]
         )
 
+    def _tyre_update(self, u_row: np.ndarray, row_force: np.ndarray, dt: float) -> None:
+        """Carcass deflections after the substep, from the new slip velocities (plant/tyre.py)."""
+        cp, z = self.p.contact, self.tyre_z
+        for i, (v_t, fn, sliding) in enumerate(self._tyre_in):
+            z[i] = tyre.update(
+                z[i, 0], z[i, 1], u_row[i, 6], u_row[i, 7], row_force[i, 6], row_force[i, 7],
+                sliding, v_t, fn, dt, cp,
+            )
+
     def _contact_rows(self, q: np.ndarray) -> None:
         """Tyre normal force (explicit) into q; slip and rolling dampers into rows 6..8.
 
@@ -289,7 +303,8 @@ class Mechanism:
         ramp = wh.speed_ramp_mps2 / r * self._dt
         self.omega_ref += min(max(self.omega_target - self.omega_ref, -ramp), ramp)
         w_ref = self.omega_ref
-        q_add, g6, g7, coef, fns, xs, nzs, tzs = [], [], [], [], [], [], [], []
+        q_add, g6, g7, coef, expl, fns, xs, nzs, tzs = [], [], [], [], [], [], [], [], []
+        tyre_z = self.tyre_z.tolist()
         for i, nu in enumerate(self.nu.tolist()):
             vx, vy, vz, wx, wy, wz, ww = nu
             d, (nx, nz) = depth[i], normal[i]
@@ -306,14 +321,19 @@ class Mechanism:
             v_y = vy + ry_[0] * wx + ry_[2] * wz
             fn = ct.normal_force(d, -v_n, cp)
             spin = ww - wy  # wheel rate relative to the plate (what the motor sees)
-            c_slip = ct.friction_coefficient(fn, v_t - r * spin, v_y, cp)
+            zx, zy = tyre_z[i]
+            f_x, f_y, c_x, c_y, sliding = tyre.rows(
+                zx, zy, v_t - r * spin, v_y, v_t, fn, self._dt, cp
+            )
+            self._tyre_in[i] = (v_t, fn, sliding)
             c_roll = ct.rolling_coefficient(fn, r * spin, cp)
             tau = ct.drive_torque(w_ref, spin, wh)
             # normal force on the plate, motor reaction about the axle (Y), torque on the wheel
             q_add.append((fn * nx, 0.0, fn * nz, fn * rn[0], fn * rn[1] - tau, fn * rn[2], tau))
             g6.append((nz, 0.0, -nx, rt[0], rt[1] + r, rt[2]))
             g7.append((0.0, 1.0, 0.0, ry_[0], 0.0, ry_[2]))
-            coef.append((c_slip, c_slip, c_roll))
+            coef.append((c_x, c_y, c_roll))
+            expl.append((f_x, f_y))
             fns.append(fn)
             xs.append(cx)
             nzs.append(nz)
@@ -323,6 +343,7 @@ class Mechanism:
         gt[:, 0:6, 6] = g6
         gt[:, 0:6, 7] = g7
         self._c[:, 6:9] = coef
+        self._f[:, 6:8] = expl
         self.fn = np.array(fns)
         self.wheel_x = np.array(xs)
         self._nz, self._tz = np.array(nzs), np.array(tzs)

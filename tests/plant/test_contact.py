@@ -61,8 +61,6 @@ def test_force_law(params):
     assert ct.normal_force(0.003, 0.0, cp) == pytest.approx(k * 0.003)
     assert ct.normal_force(0.003, 0.1, cp) == pytest.approx(k * 0.003 + c * 0.1)
     assert ct.normal_force(0.003, -10.0, cp) == 0.0  # separating fast: the ground never pulls
-    c_f = ct.friction_coefficient(600.0, 2.0, 0.0, cp)
-    assert c_f * 2.0 == pytest.approx(cp.friction_coeff * 600.0, rel=1e-4)  # saturates at mu F_n
     c_r = ct.rolling_coefficient(600.0, 0.5, cp)
     assert c_r * 0.5 == pytest.approx(cp.rolling_resistance_coeff * 600.0, rel=1e-3)
     w = params.wheel
