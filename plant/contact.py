@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 import pymunk
 
+from plant import kernels
 from plant.params import ContactParams, WheelParams
 from plant.terrain import Terrain
 
@@ -50,6 +51,9 @@ class WheelContacts:
         self._bodies = [pymunk.Body(body_type=pymunk.Body.KINEMATIC) for _ in sides]
         self._shapes = [pymunk.Circle(b, radius_m) for b in self._bodies]
         self._lines = [_segment_lines(terrain.polyline(s)) for s in sides]
+        # the same profiles as segment arrays for the compiled substep (plant/kernels.py)
+        self.segments, self.counts = kernels.segments([terrain.polyline(s) for s in sides])
+        self.ceilings = list(self._ceiling)
         self.pymunk_queries = 0  # how often pymunk was asked (the fast path is not counted)
 
     def query(self, cx: np.ndarray, cz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

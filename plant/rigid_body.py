@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant import contact as ct
-from plant import tyre
+from plant import kernels, tyre
 from plant.actuator import ActuatorBank
 from plant.geometry import cross, cross_cols, orthonormalize, rotvec_matrix, skew
 from plant.params import RobotParams
@@ -59,8 +59,10 @@ class Mechanism:
         actuators: ActuatorBank,
         contacts: ct.WheelContacts | None,
         fixed_base: bool,
+        compiled: bool = True,
     ) -> None:
         n = leg_offsets.shape[0]
+        self.compiled = compiled  # False: every substep runs `step_reference` (numpy)
         geo = params.geometry
         self.p = params
         self.n_legs = n
@@ -116,6 +118,31 @@ class Mechanism:
             self._GT[:, 4, 8] = -self.r_w
             self._GT[:, 6, 8] = self.r_w
         self.kinematics()
+        self._init_kernel(rows)
+
+    def _init_kernel(self, rows: int) -> None:
+        """Preallocated arrays of the compiled substep (plant/kernels.py)."""
+        n = self.n_legs
+        self._k = kernels.constants(self.p)
+        self._a_body = np.ascontiguousarray(self.a_body)
+        self._b_c = np.ascontiguousarray(self.b)
+        if self.contacts is not None:
+            self._seg, self._count = self.contacts.segments, self.contacts.counts
+            self._ceiling = np.asarray(self.contacts.ceilings, dtype=float)
+        else:
+            self._seg, self._count = np.zeros((n, 1, 4)), np.zeros(n, dtype=np.int64)
+            self._ceiling = np.zeros(n)
+        self._sides = np.arange(n, dtype=np.int64)  # the contact arrays are per wheel already
+        self._body = np.zeros((3, 3))
+        self._body_views = tuple(self._body)  # vb, wb, ab as fixed views
+        self._omega = np.zeros(2)
+        self._lengths_k = np.zeros((n, 6))
+        self._rates_k = np.zeros((n, 6))
+        self._f_strut_k = np.zeros((n, 6))
+        self._wout = np.zeros((kernels.W_COUNT, n))
+        w = self._wout
+        self._wout_views = (w[kernels.W_FN], w[kernels.W_FT], w[kernels.W_SUPPORT], w[kernels.W_X])
+        self._work = np.zeros((n, 2 * rows + 24))
 
     # views used by the plant wrappers and ground truth
     @property
@@ -176,8 +203,46 @@ class Mechanism:
     # -- one substep -----------------------------------------------------------------------------
     def step(self, t_ns: int, dt: float) -> None:
         """Advance the state by dt seconds; t_ns is the substep's start (for the drives' command
-        queue).
+        queue). The compiled twin of `step_reference` (plant/kernels.py) unless `compiled` is off.
         """
+        if not self.compiled:
+            self.step_reference(t_ns, dt)
+            return
+        self._dt = dt
+        self.act.update(t_ns, dt, self.lengths)
+        body, wout = self._body, self._wout
+        # adopt state a reference step may have left in fresh arrays (no copy when it is ours)
+        if self.vb is not self._body_views[0]:
+            body[0], body[1], body[2] = self.vb, self.wb, self.ab
+        if self.lengths is not self._lengths_k:
+            self._lengths_k[:] = self.lengths
+            self._rates_k[:] = self.rates
+        if self.nu.dtype != np.float64 or not self.nu.flags.c_contiguous:
+            self.nu = np.ascontiguousarray(self.nu, dtype=float)
+        om = self._omega
+        om[0], om[1] = self.omega_target, self.omega_ref
+        act = self.act
+        kernels.substep(
+            dt, self._k, self.fixed_base, self._a_body, self._b_c, self._seg, self._count,
+            self._ceiling, self._sides, self.P, self.R, self.nu, body, self.theta, self._GT,
+            self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, act.mode, act.hold_m,
+            act.motor_force_n, self._f_strut_k, wout, self._work,
+        )
+        self.omega_ref = float(om[1])
+        self.vb, self.wb, self.ab = self._body_views
+        self.lengths, self.rates, self.f_strut = self._lengths_k, self._rates_k, self._f_strut_k
+        if self.contacts is not None:
+            self.fn, self.ft, self.support, self.wheel_x = self._wout_views
+        self._steps += 1
+        if self._steps % REORTHO_EVERY == 0:
+            self.R[:] = orthonormalize(self.R)
+            kernels.kinematics(
+                self.fixed_base, self._a_body, self._b_c, self.P, self.R, self.nu, body,
+                self._GT, self._bias, self._lengths_k, self._rates_k,
+            )
+
+    def step_reference(self, t_ns: int, dt: float) -> None:
+        """`step` in numpy: the reference the compiled kernel is tested against."""
         n = self.n_legs
         self._dt = dt
         self.act.update(t_ns, dt, self.lengths)
