@@ -209,20 +209,18 @@ def _rotate(rmat, wx, wy, wz, dt, small):
         b = (1.0 - math.cos(t)) / t2
     else:
         a, b = 1.0, 0.5
-    kk = np.empty((3, 3))
-    kk[0, 0], kk[0, 1], kk[0, 2] = 0.0, -pz, py
-    kk[1, 0], kk[1, 1], kk[1, 2] = pz, 0.0, -px
-    kk[2, 0], kk[2, 1], kk[2, 2] = -py, px, 0.0
-    e = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            k2 = kk[i, 0] * kk[0, j] + kk[i, 1] * kk[1, j] + kk[i, 2] * kk[2, j]
-            e[i, j] = a * kk[i, j] + b * k2 + (1.0 if i == j else 0.0)
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = e[i, 0] * rmat[0, j] + e[i, 1] * rmat[1, j] + e[i, 2] * rmat[2, j]
-    rmat[:, :] = out
+    # E = I + a K + b K^2 with K = [phi]x; K^2 = phi phi^T - t2 I
+    e00 = 1.0 + b * (px * px - t2)
+    e11 = 1.0 + b * (py * py - t2)
+    e22 = 1.0 + b * (pz * pz - t2)
+    e01, e10 = -a * pz + b * px * py, a * pz + b * px * py
+    e02, e20 = a * py + b * px * pz, -a * py + b * px * pz
+    e12, e21 = -a * px + b * py * pz, a * px + b * py * pz
+    for j in range(3):
+        r0, r1, r2 = rmat[0, j], rmat[1, j], rmat[2, j]
+        rmat[0, j] = e00 * r0 + e01 * r1 + e02 * r2
+        rmat[1, j] = e10 * r0 + e11 * r1 + e12 * r2
+        rmat[2, j] = e20 * r0 + e21 * r1 + e22 * r2
 
 
 @njit(cache=True)
@@ -232,30 +230,32 @@ def kinematics(fixed_base, a_body, b, pos, rot, nu, body, gt, bias, lengths, rat
     nb = n
     for i in range(n):
         for j in range(6):
-            ra = np.empty(3)
-            rb = np.empty(3)
-            for c in range(3):
-                ra[c] = (rot[nb, c, 0] * a_body[i, j, 0] + rot[nb, c, 1] * a_body[i, j, 1]
-                         + rot[nb, c, 2] * a_body[i, j, 2])
-                rb[c] = rot[i, c, 0] * b[j, 0] + rot[i, c, 1] * b[j, 1] + rot[i, c, 2] * b[j, 2]
-            lx = rb[0] - ra[0] + pos[i, 0] - pos[nb, 0]
-            ly = rb[1] - ra[1] + pos[i, 1] - pos[nb, 1]
-            lz = rb[2] - ra[2] + pos[i, 2] - pos[nb, 2]
+            a0, a1, a2 = a_body[i, j, 0], a_body[i, j, 1], a_body[i, j, 2]
+            b0, b1, b2 = b[j, 0], b[j, 1], b[j, 2]
+            ra0 = rot[nb, 0, 0] * a0 + rot[nb, 0, 1] * a1 + rot[nb, 0, 2] * a2
+            ra1 = rot[nb, 1, 0] * a0 + rot[nb, 1, 1] * a1 + rot[nb, 1, 2] * a2
+            ra2 = rot[nb, 2, 0] * a0 + rot[nb, 2, 1] * a1 + rot[nb, 2, 2] * a2
+            rb0 = rot[i, 0, 0] * b0 + rot[i, 0, 1] * b1 + rot[i, 0, 2] * b2
+            rb1 = rot[i, 1, 0] * b0 + rot[i, 1, 1] * b1 + rot[i, 1, 2] * b2
+            rb2 = rot[i, 2, 0] * b0 + rot[i, 2, 1] * b1 + rot[i, 2, 2] * b2
+            lx = rb0 - ra0 + pos[i, 0] - pos[nb, 0]
+            ly = rb1 - ra1 + pos[i, 1] - pos[nb, 1]
+            lz = rb2 - ra2 + pos[i, 2] - pos[nb, 2]
             length = math.sqrt(lx * lx + ly * ly + lz * lz)
             sx, sy, sz = lx / length, ly / length, lz / length
             lengths[i, j] = length
             gt[i, 0, j], gt[i, 1, j], gt[i, 2, j] = sx, sy, sz
-            gt[i, 3, j] = rb[1] * sz - rb[2] * sy
-            gt[i, 4, j] = rb[2] * sx - rb[0] * sz
-            gt[i, 5, j] = rb[0] * sy - rb[1] * sx
+            gt[i, 3, j] = rb1 * sz - rb2 * sy
+            gt[i, 4, j] = rb2 * sx - rb0 * sz
+            gt[i, 5, j] = rb0 * sy - rb1 * sx
             rate = 0.0
             for c in range(6):
                 rate += nu[i, c] * gt[i, c, j]
             if not fixed_base:
                 wx, wy, wz = body[1, 0], body[1, 1], body[1, 2]
-                vx = wy * ra[2] - wz * ra[1] + body[0, 0]
-                vy = wz * ra[0] - wx * ra[2] + body[0, 1]
-                vz = wx * ra[1] - wy * ra[0] + body[0, 2]
+                vx = wy * ra2 - wz * ra1 + body[0, 0]
+                vy = wz * ra0 - wx * ra2 + body[0, 1]
+                vz = wx * ra1 - wy * ra0 + body[0, 2]
                 bij = -(sx * vx + sy * vy + sz * vz)
                 bias[i, j] = bij
                 rate += bij
@@ -434,19 +434,22 @@ def _body_step(k, dt, pos, rot, body, gt, f_strut):
     n = f_strut.shape[0]
     fx = fy = fz = tx = ty = tz = 0.0
     for i in range(n):
-        w = np.zeros(6)
-        for c in range(6):
-            s = 0.0
-            for j in range(6):
-                s += gt[i, c, j] * f_strut[i, j]
-            w[c] = s
+        w0 = w1 = w2 = w3 = w4 = w5 = 0.0
+        for j in range(6):
+            f = f_strut[i, j]
+            w0 += gt[i, 0, j] * f
+            w1 += gt[i, 1, j] * f
+            w2 += gt[i, 2, j] * f
+            w3 += gt[i, 3, j] * f
+            w4 += gt[i, 4, j] * f
+            w5 += gt[i, 5, j] * f
         dx, dy, dz = pos[i, 0] - pos[n, 0], pos[i, 1] - pos[n, 1], pos[i, 2] - pos[n, 2]
-        fx -= w[0]
-        fy -= w[1]
-        fz -= w[2]
-        tx -= dy * w[2] - dz * w[1] + w[3]
-        ty -= dz * w[0] - dx * w[2] + w[4]
-        tz -= dx * w[1] - dy * w[0] + w[5]
+        fx -= w0
+        fy -= w1
+        fz -= w2
+        tx -= dy * w2 - dz * w1 + w3
+        ty -= dz * w0 - dx * w2 + w4
+        tz -= dx * w1 - dy * w0 + w5
     m = k[K_MB]
     rb = rot[n]
     wx, wy, wz = body[1, 0], body[1, 1], body[1, 2]
