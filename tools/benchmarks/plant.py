@@ -2,8 +2,11 @@
 
 Cases (all with the packaged plant/robot.toml, 250 us substeps, drives braked):
 - `robot_substep_flat`: one whole-robot substep, rolling at 0.5 m/s on flat ground.
-- `robot_substep_bump`: one whole-robot substep with the left wheels on bump 1 (pymunk path).
+- `robot_substep_bump`: one whole-robot substep with the left wheels on bump 1.
 - `rig_substep`: one single-leg rig substep (no contact).
+  Each of the three is timed compiled (plant/kernels.py) and on the numpy reference
+  (`Mechanism.step_reference`, `*_reference`) in the same run; `reference_ratio` = reference /
+  compiled median.
 - `rtf_flat`, `rtf_speed_bumps`: the plant alone advanced in 3 ms cycles at 0.5 m/s; figures per
   cycle, `rtf` = simulated time / wall time (speed-bumps covers both bumps: 25 s, quick 8 s).
 """
@@ -35,6 +38,15 @@ def _substep(plant) -> dict[str, float]:
     return measure(lambda: plant.advance_to(plant.t_ns + dt), repeat=2000, warmup=100)
 
 
+def _both(out: dict[str, dict], name: str, plant) -> None:
+    """Time `plant`'s substep compiled, then on the numpy reference from the same state."""
+    out[name] = _substep(plant)
+    plant.mech.compiled = False
+    out[f"{name}_reference"] = _substep(plant)
+    plant.mech.compiled = True
+    out[name]["reference_ratio"] = out[f"{name}_reference"]["median_us"] / out[name]["median_us"]
+
+
 def _rtf(terrain: str, seconds: float) -> dict[str, float]:
     robot = _rolling(terrain)
     n = round(seconds * 1e9 / CYCLE_NS)
@@ -63,9 +75,9 @@ def run(quick: bool) -> dict[str, dict]:
     out: dict[str, dict] = {}
     robot = _rolling("flat")
     robot.advance_to(300 * CYCLE_NS)  # up to speed
-    out["robot_substep_flat"] = _substep(robot)
-    out["robot_substep_bump"] = _substep(_on_bump())
-    out["rig_substep"] = _substep(make_rig(load_robot(), seed=0))
+    _both(out, "robot_substep_flat", robot)
+    _both(out, "robot_substep_bump", _on_bump())
+    _both(out, "rig_substep", make_rig(load_robot(), seed=0))
     out["rtf_flat"] = _rtf("flat", 2.0 if quick else 10.0)
     out["rtf_speed_bumps"] = _rtf("speed-bumps", 8.0 if quick else 25.0)
     return out
