@@ -117,3 +117,29 @@ def test_an_unloaded_wheel_has_no_tangential_force_and_no_carcass_memory(params)
     f_x, f_y, c_x, c_y, sliding = tyre.rows(1e-3, 1e-3, 0.1, 0.1, 0.5, 0.0, DT, p)
     assert (f_x, f_y, c_x, c_y, sliding) == (0.0, 0.0, 0.0, 0.0, True)
     assert tyre.update(1e-3, 1e-3, 0.1, 0.1, 0.0, 0.0, True, 0.5, 0.0, DT, p) == (0.0, 0.0)
+
+
+def test_halving_the_rolling_resistance_regularisation_moves_a_bump_crossing_under_1pct():
+    """The only regularisation left in the tyre (sign of r omega) does not decide the result."""
+    from plant.params import load_robot
+    from plant.robot import make_robot
+    from plant.terrain import load_terrain
+
+    out = []
+    for v_eps in (0.01, 0.005):
+        p = load_robot(overrides=(f"contact.rolling_reg_velocity_mps={v_eps}",))
+        robot = make_robot(p, load_terrain("speed-bumps"), seed=0)
+        robot.mech.P[:, 0] += 1.9  # front wheels 0.1 m before bump 1
+        robot.set_drive_speed(0.5)
+        pitch, roll, load = [], [], []
+        for i in range(1, 601):  # 1.8 s in 3 ms steps: the front wheel over the bump's crest
+            robot.advance_to(i * 3_000_000)
+            gt = robot.ground_truth()
+            pitch.append(gt.body_pose[4])
+            roll.append(gt.body_pose[3])
+            load.append(gt.support_n[0])
+        out.append((gt.distance_m, np.ptp(pitch), np.ptp(roll), np.ptp(load)))
+    (d1, p1, r1, l1), (d2, p2, r2, l2) = out
+    assert p1 > math.radians(0.3)  # the body really rocked over the bump (0.37 deg)
+    for a, b in ((d1, d2), (p1, p2), (r1, r2), (l1, l2)):
+        assert b == pytest.approx(a, rel=0.01), (a, b)
