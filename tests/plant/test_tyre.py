@@ -139,7 +139,17 @@ def test_halving_the_rolling_resistance_regularisation_moves_a_bump_crossing_und
             roll.append(gt.body_pose[3])
             load.append(gt.support_n[0])
         out.append((gt.distance_m, np.ptp(pitch), np.ptp(roll), np.ptp(load)))
-    (d1, p1, r1, l1), (d2, p2, r2, l2) = out
-    assert p1 > math.radians(0.3)  # the body really rocked over the bump (0.37 deg)
-    for a, b in ((d1, d2), (p1, p2), (r1, r2), (l1, l2)):
-        assert b == pytest.approx(a, rel=0.01), (a, b)
+        # steady rolling on flat ground: the speed loops' droop is the rolling resistance torque
+        robot = make_robot(p, load_terrain("flat"), seed=0)
+        robot.set_drive_speed(0.5)
+        speed = []
+        for i in range(1, 1001):
+            robot.advance_to(i * 3_000_000)
+            speed.append(robot.mech.vb[0])
+        out[-1] += (0.5 - np.mean(speed[-100:]),)
+    a, b = out
+    assert a[1] > math.radians(0.3)  # the body really rocked over the bump (0.37 deg)
+    w = p.wheel
+    droop = w.radius_m**2 * p.contact.rolling_resistance_coeff * 620.0 / w.speed_gain_nm_s_per_rad
+    assert a[4] == pytest.approx(droop, rel=0.05)  # the loops really carry the rolling resistance
+    np.testing.assert_allclose(b, a, rtol=0.01)
