@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+SMALL_ANGLE_T2 = 1e-4  # below this |phi|^2 Rodrigues uses its series (exact to 1e-10)
+
 
 def joint_points(diameter_m: float, angles_rad: np.ndarray) -> np.ndarray:
     """Joint centres on a circle in the z = 0 plane of their frame, (6, 3) m."""
@@ -83,7 +85,7 @@ def rotvec_matrix(phi: np.ndarray) -> np.ndarray:
     orientation by omega dt.
     """
     t2 = np.einsum("ij,ij->i", phi, phi)
-    if t2.max() < 1e-4:
+    if t2.max() < SMALL_ANGLE_T2:
         a = 1.0 - t2 * (1.0 / 6.0)
         b = 0.5 - t2 * (1.0 / 24.0)
     else:

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from plant.geometry import SMALL_ANGLE_T2
+
 # Layout of the constants vector `k` (built by `constants`): one index per parameter.
 (
     K_MP, K_IPX, K_IPY, K_IPZ, K_MB, K_IBX, K_IBY, K_IBZ, K_IW, K_RW, K_AXLE, K_G,
@@ -31,7 +33,6 @@ from numba import njit
 ) = range(39)
 # Rows of the per-wheel output array `wout`.
 W_FN, W_FT, W_SUPPORT, W_X, W_NZ, W_TZ, W_VT, W_COUNT = range(8)
-SMALL_ANGLE_T2 = 1e-4  # below this |omega dt|^2 Rodrigues uses its series (geometry.rotvec_matrix)
 
 
 def constants(params) -> np.ndarray:
