@@ -153,3 +153,24 @@ def test_halving_the_rolling_resistance_regularisation_moves_a_bump_crossing_und
     droop = w.radius_m**2 * p.contact.rolling_resistance_coeff * 620.0 / w.speed_gain_nm_s_per_rad
     assert a[4] == pytest.approx(droop, rel=0.05)  # the loops really carry the rolling resistance
     np.testing.assert_allclose(b, a, rtol=0.01)
+
+
+def test_rolling_robot_kicked_sideways_settles(params):
+    """The whole plant (braked legs) rolling at 0.5 m/s, plates and body kicked sideways and in
+    roll: the lateral motion on the tyres decays (no energy from the tyre rows)."""
+    from plant.robot import make_robot
+    from plant.terrain import load_terrain
+
+    robot = make_robot(params, load_terrain("flat"), seed=0)
+    robot.set_drive_speed(0.5)
+    robot.advance_to(1_000_000_000)
+    m = robot.mech
+    m.nu[:, 1] += 0.05
+    m.wb = m.wb + np.array([0.05, 0.0, 0.0])
+    vy = []
+    for i in range(1, 8001):
+        robot.advance_to(1_000_000_000 + i * robot.substep_ns)
+        vy.append(np.r_[m.nu[:, 1], m.wb[0]])
+    vy = np.abs(np.array(vy))
+    early, late = vy[:800].max(axis=0), vy[-800:].max(axis=0)
+    assert np.all(late < 0.01 * early), late / early  # measured ~1e-3 after 2 s
