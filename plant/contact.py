@@ -8,13 +8,9 @@ the deepest contact is used, so a finely sampled profile does not double its sti
 
 Force law (all per wheel, SI):
 - normal  `F_n = max(0, k_t d + c_t d_dot)` (Kelvin-Voigt tyre, clipped so the ground never pulls);
-- friction: regularised Coulomb on the slip velocity `u` (longitudinal and lateral at the contact
-  point)
-  `F = -mu F_n u / sqrt(|u|^2 + v_eps^2)`, i.e. a damper of secant coefficient `mu F_n / sqrt(...)`
-  that
-  the integrator treats implicitly (plant/mechanism.py);
-- rolling resistance: a force `C_rr F_n` opposing the rolling speed `r omega`, regularised the same
-  way;
+- friction: the carcass in series with the friction limit mu F_n (plant/tyre.py);
+- rolling resistance: a force `C_rr F_n` opposing the rolling speed `r omega`, sign(r omega)
+  regularised over `rolling_reg_velocity_mps` (a damper the integrator treats implicitly);
 - drive: speed loop `tau = clip(K (omega_ref - omega), +/- tau_max)` at the wheel (through the 1:40
   reducer).
 """
@@ -29,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 import pymunk
 
+from plant import kernels
 from plant.params import ContactParams, WheelParams
 from plant.terrain import Terrain
 
@@ -54,6 +51,9 @@ class WheelContacts:
         self._bodies = [pymunk.Body(body_type=pymunk.Body.KINEMATIC) for _ in sides]
         self._shapes = [pymunk.Circle(b, radius_m) for b in self._bodies]
         self._lines = [_segment_lines(terrain.polyline(s)) for s in sides]
+        # the same profiles as segment arrays for the compiled substep (plant/kernels.py)
+        self.segments, self.counts = kernels.segments([terrain.polyline(s) for s in sides])
+        self.ceilings = list(self._ceiling)
         self.pymunk_queries = 0  # how often pymunk was asked (the fast path is not counted)
 
     def query(self, cx: np.ndarray, cz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,23 +126,12 @@ def normal_force(depth: float, depth_rate: float, p: ContactParams) -> float:
     return max(p.tire_stiffness * depth + p.tire_damping * depth_rate, 0.0)
 
 
-def friction_coefficient(fn: float, slip_t: float, slip_y: float, p: ContactParams) -> float:
-    """Secant damping (N s/m) of regularised Coulomb friction: F = -c u, |F| -> mu F_n for
-    |u| >> v_eps.
-    """
-    return (
-        p.friction_coeff
-        * fn
-        / math.sqrt(slip_t * slip_t + slip_y * slip_y + p.slip_reg_velocity_mps**2)
-    )
-
-
 def rolling_coefficient(fn: float, roll_speed: float, p: ContactParams) -> float:
     """Secant damping (N s/m) of rolling resistance: F = -c (r omega), |F| -> C_rr F_n rolling."""
     return (
         p.rolling_resistance_coeff
         * fn
-        / math.sqrt(roll_speed * roll_speed + p.slip_reg_velocity_mps**2)
+        / math.sqrt(roll_speed * roll_speed + p.rolling_reg_velocity_mps**2)
     )
 
 

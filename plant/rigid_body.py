@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant import contact as ct
+from plant import kernels, tyre
 from plant.actuator import ActuatorBank
 from plant.geometry import cross, cross_cols, orthonormalize, rotvec_matrix, skew
 from plant.params import RobotParams
@@ -58,8 +59,10 @@ class Mechanism:
         actuators: ActuatorBank,
         contacts: ct.WheelContacts | None,
         fixed_base: bool,
+        compiled: bool = True,
     ) -> None:
         n = leg_offsets.shape[0]
+        self.compiled = compiled  # False: every substep runs `step_reference` (numpy)
         geo = params.geometry
         self.p = params
         self.n_legs = n
@@ -94,6 +97,8 @@ class Mechanism:
         self.ft = np.zeros(n)
         self.support = np.zeros(n)
         self.wheel_x = np.zeros(n)
+        self.tyre_z = np.zeros((n, 2))  # carcass deflection (longitudinal, lateral), m
+        self._tyre_in = [(0.0, 0.0, True)] * n  # per wheel: V, F_n, sliding (set by _contact_rows)
         self._steps = 0
         rows = 6 + (3 if contacts is not None else 0)
         self._a_cols = np.ascontiguousarray(self.a_body.reshape(-1, 3).T)  # (3, n*6)
@@ -113,6 +118,31 @@ class Mechanism:
             self._GT[:, 4, 8] = -self.r_w
             self._GT[:, 6, 8] = self.r_w
         self.kinematics()
+        self._init_kernel(rows)
+
+    def _init_kernel(self, rows: int) -> None:
+        """Preallocated arrays of the compiled substep (plant/kernels.py)."""
+        n = self.n_legs
+        self._k = kernels.constants(self.p)
+        self._a_body = np.ascontiguousarray(self.a_body)
+        self._b_c = np.ascontiguousarray(self.b)
+        if self.contacts is not None:
+            self._seg, self._count = self.contacts.segments, self.contacts.counts
+            self._ceiling = np.asarray(self.contacts.ceilings, dtype=float)
+        else:
+            self._seg, self._count = np.zeros((n, 1, 4)), np.zeros(n, dtype=np.int64)
+            self._ceiling = np.zeros(n)
+        self._sides = np.arange(n, dtype=np.int64)  # the contact arrays are per wheel already
+        self._body = np.zeros((3, 3))
+        self._body_views = tuple(self._body)  # vb, wb, ab as fixed views
+        self._omega = np.zeros(2)
+        self._lengths_k = np.zeros((n, 6))
+        self._rates_k = np.zeros((n, 6))
+        self._f_strut_k = np.zeros((n, 6))
+        self._wout = np.zeros((kernels.W_COUNT, n))
+        w = self._wout
+        self._wout_views = (w[kernels.W_FN], w[kernels.W_FT], w[kernels.W_SUPPORT], w[kernels.W_X])
+        self._work = np.zeros((n, 2 * rows + 24))
 
     # views used by the plant wrappers and ground truth
     @property
@@ -173,8 +203,46 @@ class Mechanism:
     # -- one substep -----------------------------------------------------------------------------
     def step(self, t_ns: int, dt: float) -> None:
         """Advance the state by dt seconds; t_ns is the substep's start (for the drives' command
-        queue).
+        queue). The compiled twin of `step_reference` (plant/kernels.py) unless `compiled` is off.
         """
+        if not self.compiled:
+            self.step_reference(t_ns, dt)
+            return
+        self._dt = dt
+        self.act.update(t_ns, dt, self.lengths)
+        body, wout = self._body, self._wout
+        # adopt state a reference step may have left in fresh arrays (no copy when it is ours)
+        if self.vb is not self._body_views[0]:
+            body[0], body[1], body[2] = self.vb, self.wb, self.ab
+        if self.lengths is not self._lengths_k:
+            self._lengths_k[:] = self.lengths
+            self._rates_k[:] = self.rates
+        if self.nu.dtype != np.float64 or not self.nu.flags.c_contiguous:
+            self.nu = np.ascontiguousarray(self.nu, dtype=float)
+        om = self._omega
+        om[0], om[1] = self.omega_target, self.omega_ref
+        act = self.act
+        kernels.substep(
+            dt, self._k, self.fixed_base, self._a_body, self._b_c, self._seg, self._count,
+            self._ceiling, self._sides, self.P, self.R, self.nu, body, self.theta, self._GT,
+            self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, act.mode, act.hold_m,
+            act.motor_force_n, self._f_strut_k, wout, self._work,
+        )
+        self.omega_ref = float(om[1])
+        self.vb, self.wb, self.ab = self._body_views
+        self.lengths, self.rates, self.f_strut = self._lengths_k, self._rates_k, self._f_strut_k
+        if self.contacts is not None:
+            self.fn, self.ft, self.support, self.wheel_x = self._wout_views
+        self._steps += 1
+        if self._steps % REORTHO_EVERY == 0:
+            self.R[:] = orthonormalize(self.R)
+            kernels.kinematics(
+                self.fixed_base, self._a_body, self._b_c, self.P, self.R, self.nu, body,
+                self._GT, self._bias, self._lengths_k, self._rates_k,
+            )
+
+    def step_reference(self, t_ns: int, dt: float) -> None:
+        """`step` in numpy: the reference the compiled kernel is tested against."""
         n = self.n_legs
         self._dt = dt
         self.act.update(t_ns, dt, self.lengths)
@@ -201,12 +269,14 @@ class Mechanism:
         a_mat = M + dt * ((gt * crow[:, None, :]) @ g)
         rhs = mnu + dt * (q + (gt @ (frow - crow * bias)[..., None])[..., 0])
         nu_new = np.linalg.solve(a_mat, rhs[..., None])
-        row_force = frow - crow * ((g @ nu_new)[..., 0] + bias)
+        u_row = (g @ nu_new)[..., 0] + bias
+        row_force = frow - crow * u_row
         nu_new = nu_new[..., 0]
         self.f_strut = f = row_force[:, :6]
         if self.contacts is not None:
             self.ft = row_force[:, 6]
             self.support = self.fn * self._nz + self.ft * self._tz
+            self._tyre_update(u_row, row_force, dt)
 
         P, R = self.P, self.R
         if self.fixed_base:
@@ -270,6 +340,15 @@ class Mechanism:
             ]
         )
 
+    def _tyre_update(self, u_row: np.ndarray, row_force: np.ndarray, dt: float) -> None:
+        """Carcass deflections after the substep, from the new slip velocities (plant/tyre.py)."""
+        cp, z = self.p.contact, self.tyre_z
+        for i, (v_t, fn, sliding) in enumerate(self._tyre_in):
+            z[i] = tyre.update(
+                z[i, 0], z[i, 1], u_row[i, 6], u_row[i, 7], row_force[i, 6], row_force[i, 7],
+                sliding, v_t, fn, dt, cp,
+            )
+
     def _contact_rows(self, q: np.ndarray) -> None:
         """Tyre normal force (explicit) into q; slip and rolling dampers into rows 6..8.
 
@@ -289,7 +368,8 @@ class Mechanism:
         ramp = wh.speed_ramp_mps2 / r * self._dt
         self.omega_ref += min(max(self.omega_target - self.omega_ref, -ramp), ramp)
         w_ref = self.omega_ref
-        q_add, g6, g7, coef, fns, xs, nzs, tzs = [], [], [], [], [], [], [], []
+        q_add, g6, g7, coef, expl, fns, xs, nzs, tzs = [], [], [], [], [], [], [], [], []
+        tyre_z = self.tyre_z.tolist()
         for i, nu in enumerate(self.nu.tolist()):
             vx, vy, vz, wx, wy, wz, ww = nu
             d, (nx, nz) = depth[i], normal[i]
@@ -306,14 +386,19 @@ class Mechanism:
             v_y = vy + ry_[0] * wx + ry_[2] * wz
             fn = ct.normal_force(d, -v_n, cp)
             spin = ww - wy  # wheel rate relative to the plate (what the motor sees)
-            c_slip = ct.friction_coefficient(fn, v_t - r * spin, v_y, cp)
+            zx, zy = tyre_z[i]
+            f_x, f_y, c_x, c_y, sliding = tyre.rows(
+                zx, zy, v_t - r * spin, v_y, v_t, fn, self._dt, cp
+            )
+            self._tyre_in[i] = (v_t, fn, sliding)
             c_roll = ct.rolling_coefficient(fn, r * spin, cp)
             tau = ct.drive_torque(w_ref, spin, wh)
             # normal force on the plate, motor reaction about the axle (Y), torque on the wheel
             q_add.append((fn * nx, 0.0, fn * nz, fn * rn[0], fn * rn[1] - tau, fn * rn[2], tau))
             g6.append((nz, 0.0, -nx, rt[0], rt[1] + r, rt[2]))
             g7.append((0.0, 1.0, 0.0, ry_[0], 0.0, ry_[2]))
-            coef.append((c_slip, c_slip, c_roll))
+            coef.append((c_x, c_y, c_roll))
+            expl.append((f_x, f_y))
             fns.append(fn)
             xs.append(cx)
             nzs.append(nz)
@@ -323,6 +408,7 @@ class Mechanism:
         gt[:, 0:6, 6] = g6
         gt[:, 0:6, 7] = g7
         self._c[:, 6:9] = coef
+        self._f[:, 6:8] = expl
         self.fn = np.array(fns)
         self.wheel_x = np.array(xs)
         self._nz, self._tz = np.array(nzs), np.array(tzs)
