@@ -52,7 +52,7 @@ class RunRequest:
     progress: bool = False
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
     plot: bool = False  # write a PNG of the scenario's key signals next to the log
-    faults: Sequence[str] = ()  # fault specs (tools/faults/spec.py), after the scenario's own
+    faults: Sequence[str] = ()  # fault specs (tools/faults/fault_spec.py), after the scenario's own
 
 
 @dataclass

@@ -12,8 +12,8 @@ from hal.bus import open_bus
 from hal.codec import load_protocol
 from hal.timeline import BusTimeline
 from tools.faults import FaultInjector, parse_faults
+from tools.faults.fault_spec import FaultError
 from tools.faults.inject import CAN_ERR_BUSOFF, FAULT_SCHEMA, FAULTS_TOPIC
-from tools.faults.spec import FaultError
 
 P = load_protocol()
 NODE3 = P.cylinders[2]

@@ -42,7 +42,7 @@ def test_fault_row_meets_its_expectation(row, tmp_path_factory, nominal):
 
 
 def test_every_kind_has_a_row():
-    from tools.faults.spec import KINDS
+    from tools.faults.fault_spec import KINDS
 
     kinds = {r.spec.split(":")[0] for r in ROWS}
     assert kinds == set(KINDS), set(KINDS) - kinds

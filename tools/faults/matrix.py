@@ -35,7 +35,7 @@ import numpy as np
 from hal.codec import load_protocol
 from tools.faults.inject import FAULTS_TOPIC
 from tools.lockstep_runner import RunRequest, run_scenario
-from tools.logtools.series import load_series
+from tools.logtools.series import LogSeries, load_series
 from tools.profiles import load_profile
 from tools.truth import TRUTH_TOPIC
 
@@ -133,59 +133,21 @@ def _run(row: Row, out: Path, faults: Sequence[str], seed: int):
 
 def judge(row: Row, log: Path, final_mode: str, nominal_plates: np.ndarray) -> Result:
     """Everything in the table, from one faulted log and the fault-free plate poses."""
-    protocol = load_protocol()
-    scen_period = load_profile("hardware").period_ns
+    period_ns = load_profile("hardware").period_ns
     onset_ns = round(row.onset_s * 1e9)
-    legs = [f"leg{i}" for i in range(4)]
     from tools.logtools.reader import open_log
 
     with open_log(log) as lg:
         have = set(lg.topics())
-    can_topics = [f"/can/{b}" for b in legs if f"/can/{b}" in have]
+    can_topics = [f"/can/leg{i}" for i in range(4) if f"/can/leg{i}" in have]
     s = load_series(log, [TRUTH_TOPIC, MODE_TOPIC, FAULTS_TOPIC, *can_topics])
-    rpdo = {protocol.node_message(n, "RPDO").frame_id: protocol.node_message(n, "RPDO")
-            for n in protocol.cylinders}
-    # per bus and tick: (any brake, forces tuple, any force mode)
-    ticks: dict[tuple[str, int], list] = {}
-    for topic in can_topics:
-        for m in s.messages(topic):
-            if m["dir"] != "tx" or m["id"] not in rpdo:
-                continue
-            mode, force = rpdo[m["id"]].decode_payload(bytes.fromhex(m["data"]))[0]
-            e = ticks.setdefault((m["bus"], m["t_ns"] // scen_period), [False, [], False])
-            e[0] |= int(mode) == 0
-            e[1].append(force)
-            e[2] |= int(mode) == 1
-    onset_tick = -(-onset_ns // scen_period)
+    ticks = _commands_per_tick(s, can_topics, period_ns)
+    onset_tick = -(-onset_ns // period_ns)
     brake_ticks = sorted(k for (_b, k), e in ticks.items() if e[0] and k >= onset_tick)
     detected = brake_ticks[0] - onset_tick if brake_ticks else -1
     force_after = sum(1 for (_b, k), e in ticks.items() if e[2] and k >= onset_tick)
-    invalid_used = 0
-    for t, m in zip(s.t_ns(FAULTS_TOPIC), s.messages(FAULTS_TOPIC), strict=True):
-        if m["event"] != "frame":
-            continue
-        bus = m["target"].split(".")[0]
-        k = int(t) // scen_period
-        now, prev = ticks.get((bus, k)), ticks.get((bus, k - 1))
-        if now and prev and now[2] and now[1] != prev[1]:
-            invalid_used += 1
-    reaction = ""
-    for t, m in zip(s.t_ns(MODE_TOPIC), s.messages(MODE_TOPIC), strict=True):
-        if t >= onset_ns and m["mode"] in ("FAULT", "SAFE"):
-            reaction = m["reason"]
-            break
-    t_truth = s.t_ns(TRUTH_TOPIC)
-    after = t_truth >= onset_ns
-    plates = s.field(TRUTH_TOPIC, "plate_poses")
-    n = min(len(plates), len(nominal_plates))
-    p = plates[:n].reshape(n, -1, 6)[:, :, :3]
-    q = nominal_plates[:n].reshape(n, -1, 6)[:, :, :3]
-    dev = np.linalg.norm(p - q, axis=2).max(axis=1)[after[:n]]
-    max_dev = float(dev.max() * 1e3) if dev.size else 0.0
-    att = math.nan
-    if row.scenario == ROBOT:
-        body = s.field(TRUTH_TOPIC, "body_pose")[after]
-        att = float(np.degrees(np.abs(body[:, 3:5]).max())) if body.size else 0.0
+    invalid_used = _invalid_used(s, ticks, period_ns)
+    max_dev, att = _deviations(s, nominal_plates, onset_ns, robot=row.scenario == ROBOT)
     if row.expect == "inactive":
         # BRAKE is what STANDBY sends anyway: caught = never commanded FORCE with the node lost
         detected = 0 if force_after == 0 else -1
@@ -195,8 +157,68 @@ def judge(row: Row, log: Path, final_mode: str, nominal_plates: np.ndarray) -> R
         ok = force_after == 0
     else:
         ok = final_mode == "ACTIVE" and max_dev <= row.tolerance_mm and invalid_used == 0
-    return Result(row.name, row_spec(row), row.scenario, row.expect, detected, reaction,
-                  final_mode, max_dev, att, invalid_used, force_after, ok)
+    return Result(row.name, row_spec(row), row.scenario, row.expect, detected,
+                  _reaction(s, onset_ns), final_mode, max_dev, att, invalid_used, force_after, ok)
+
+
+def _commands_per_tick(s: LogSeries, can_topics: Sequence[str],
+                       period_ns: int) -> dict[tuple[str, int], list]:
+    """(bus, tick) -> [any BRAKE, the force commands, any FORCE] of the RPDOs the firmware sent."""
+    protocol = load_protocol()
+    rpdo = {protocol.node_message(n, "RPDO").frame_id: protocol.node_message(n, "RPDO")
+            for n in protocol.cylinders}
+    ticks: dict[tuple[str, int], list] = {}
+    for topic in can_topics:
+        for m in s.messages(topic):
+            if m["dir"] != "tx" or m["id"] not in rpdo:
+                continue
+            mode, force = rpdo[m["id"]].decode_payload(bytes.fromhex(m["data"]))[0]
+            e = ticks.setdefault((m["bus"], m["t_ns"] // period_ns), [False, [], False])
+            e[0] |= int(mode) == 0
+            e[1].append(force)
+            e[2] |= int(mode) == 1
+    return ticks
+
+
+def _invalid_used(s: LogSeries, ticks: dict[tuple[str, int], list], period_ns: int) -> int:
+    """Polls with an invalid reading (a /faults `frame` event) after which the FORCE commands of
+    its bus changed: a controller ran on it."""
+    used = 0
+    for t, m in zip(s.t_ns(FAULTS_TOPIC), s.messages(FAULTS_TOPIC), strict=True):
+        if m["event"] != "frame":
+            continue
+        bus = m["target"].split(".")[0]
+        k = int(t) // period_ns
+        now, prev = ticks.get((bus, k)), ticks.get((bus, k - 1))
+        if now and prev and now[2] and now[1] != prev[1]:
+            used += 1
+    return used
+
+
+def _reaction(s: LogSeries, onset_ns: int) -> str:
+    """The reason of the firmware's first FAULT/SAFE transition at or after onset ("" if none)."""
+    for t, m in zip(s.t_ns(MODE_TOPIC), s.messages(MODE_TOPIC), strict=True):
+        if t >= onset_ns and m["mode"] in ("FAULT", "SAFE"):
+            return m["reason"]
+    return ""
+
+
+def _deviations(s: LogSeries, nominal_plates: np.ndarray, onset_ns: int,
+                robot: bool) -> tuple[float, float]:
+    """(max plate deviation from the fault-free run, mm; max body |roll|, |pitch|, deg, NaN on
+    the rig) after onset."""
+    after = s.t_ns(TRUTH_TOPIC) >= onset_ns
+    plates = s.field(TRUTH_TOPIC, "plate_poses")
+    n = min(len(plates), len(nominal_plates))
+    p = plates[:n].reshape(n, -1, 6)[:, :, :3]
+    q = nominal_plates[:n].reshape(n, -1, 6)[:, :, :3]
+    dev = np.linalg.norm(p - q, axis=2).max(axis=1)[after[:n]]
+    max_dev = float(dev.max() * 1e3) if dev.size else 0.0
+    att = math.nan
+    if robot:
+        body = s.field(TRUTH_TOPIC, "body_pose")[after]
+        att = float(np.degrees(np.abs(body[:, 3:5]).max())) if body.size else 0.0
+    return max_dev, att
 
 
 def run_matrix(out_dir: Path, rows: Sequence[Row] = ROWS, seed: int = 1,

@@ -21,8 +21,8 @@ import numpy as np
 from firmware.params import load_params
 from firmware.supervision import ForceTracking, LengthRateConsistency, StuckSignal
 from hal.codec import load_protocol
+from tools.faults.fault_spec import parse_faults
 from tools.faults.inject import FaultInjector
-from tools.faults.spec import parse_faults
 from tools.profiles import load_profile
 from tools.replay import ReplayBus, _Ends, _frames
 
@@ -91,6 +91,7 @@ def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[ca
 
 def detector_run(log: str | Path, cfg: DetectorConfig = DetectorConfig(),
                  onset_ns: int = 0) -> DetectorRun:
+    """Run the detectors on every leg bus of `log`; first detections counted from `onset_ns`."""
     protocol = load_protocol()
     meta, _polls, txs = _frames(Path(log))
     T_ns = load_profile(meta.get("profile", "hardware")).period_ns
@@ -105,57 +106,72 @@ def detector_run(log: str | Path, cfg: DetectorConfig = DetectorConfig(),
     res = DetectorRun(0, T_ns)
     for k, now, frames in firmware_view(log):
         res.ticks = k + 1
-        after = now >= onset_ns
         for bus, msgs in frames.items():
             if bus == "body":
                 continue
             st = legs.get(bus)
             if st is None:
-                st = legs[bus] = {
-                    "L": np.zeros(6), "V": np.zeros(6), "F": np.zeros(6), "seen": np.zeros(6, bool),
-                    "stuck": StuckSignal(6, quantum, T, cfg.arm_quanta, cfg.cycles),
-                    "cons": LengthRateConsistency(6, T, cfg.tol_m),
-                    "force": ForceTracking(6, T, lag_s, cfg.force_delay_cycles, cfg.force_tol_n,
-                                           cfg.force_tol_rel, cfg.force_cycles,
-                                           round(cfg.force_settle_s / T)),
-                    "cmd": np.zeros(6), "forcing": False,
-                }
-            L, V, F, seen = st["L"], st["V"], st["F"], st["seen"]
-            seen[:] = False
-            for m in msgs:
-                e = tpdo.get(m.arbitration_id)
-                if e is None or not e[1].crc_ok(m.data):
-                    continue
-                (length, vel, force), bad = e[1].decode_payload(m.data)
-                if bad:
-                    continue
-                L[e[0]], V[e[0]], F[e[0]] = length, vel, force
-                seen[e[0]] = True
+                st = legs[bus] = _leg_detectors(cfg, quantum, T, lag_s)
+            _read_tpdos(msgs, tpdo, st)
             # the commands the firmware sent last cycle (FORCE on all six, or not forcing)
             forcing = k > 0 and _commands(txs[k - 1], bus, rpdo, st["cmd"])
-            if not seen.all():
+            if not st["seen"].all():
                 continue  # a cycle the firmware would not control on (HAL: reading invalid)
-            s = st["stuck"].update(L, V)
-            c = st["cons"].update(L, V)
-            if forcing and not st["forcing"]:
-                st["force"].reset(F)
-            elif forcing:
-                f = st["force"].update(F, st["cmd"])
-                if after and f.any() and res.first_force_tick < 0:
-                    res.first_force_tick = k
-                res.force_max_run[bus] = int(st["force"].max_run.max())
-                if not st["force"].settling:
-                    res.force_residual_max_n[bus] = max(res.force_residual_max_n.get(bus, 0.0),
-                                                        float(st["force"].residual.max()))
-            st["forcing"] = forcing
-            if after and s.any() and res.first_stuck_tick < 0:
-                res.first_stuck_tick = k
-            if after and c.any() and res.first_inconsistent_tick < 0:
-                res.first_inconsistent_tick = k
-            res.stuck_max_run[bus] = int(st["stuck"].max_run.max())
-            res.residual_max_m[bus] = max(res.residual_max_m.get(bus, 0.0),
-                                          float(st["cons"].residual.max()))
+            _update_leg(res, st, bus, k, now >= onset_ns, forcing)
     return res
+
+
+def _leg_detectors(cfg: DetectorConfig, quantum: float, T: float, lag_s: float) -> dict:
+    """One leg's last readings (SI), its detectors and the commands last sent to it."""
+    return {
+        "L": np.zeros(6), "V": np.zeros(6), "F": np.zeros(6), "seen": np.zeros(6, bool),
+        "stuck": StuckSignal(6, quantum, T, cfg.arm_quanta, cfg.cycles),
+        "cons": LengthRateConsistency(6, T, cfg.tol_m),
+        "force": ForceTracking(6, T, lag_s, cfg.force_delay_cycles, cfg.force_tol_n,
+                               cfg.force_tol_rel, cfg.force_cycles,
+                               round(cfg.force_settle_s / T)),
+        "cmd": np.zeros(6), "forcing": False,
+    }
+
+
+def _read_tpdos(msgs: list[can.Message], tpdo: dict, st: dict) -> None:
+    """Length, velocity, force of every strut whose TPDO passed the E2E and range checks."""
+    L, V, F, seen = st["L"], st["V"], st["F"], st["seen"]
+    seen[:] = False
+    for m in msgs:
+        e = tpdo.get(m.arbitration_id)
+        if e is None or not e[1].crc_ok(m.data):
+            continue
+        (length, vel, force), bad = e[1].decode_payload(m.data)
+        if bad:
+            continue
+        L[e[0]], V[e[0]], F[e[0]] = length, vel, force
+        seen[e[0]] = True
+
+
+def _update_leg(res: DetectorRun, st: dict, bus: str, k: int, after: bool, forcing: bool) -> None:
+    """One control cycle of a leg's detectors; margins and first detections into `res`."""
+    L, V, F = st["L"], st["V"], st["F"]
+    s = st["stuck"].update(L, V)
+    c = st["cons"].update(L, V)
+    if forcing and not st["forcing"]:
+        st["force"].reset(F)
+    elif forcing:
+        f = st["force"].update(F, st["cmd"])
+        if after and f.any() and res.first_force_tick < 0:
+            res.first_force_tick = k
+        res.force_max_run[bus] = int(st["force"].max_run.max())
+        if not st["force"].settling:
+            res.force_residual_max_n[bus] = max(res.force_residual_max_n.get(bus, 0.0),
+                                                float(st["force"].residual.max()))
+    st["forcing"] = forcing
+    if after and s.any() and res.first_stuck_tick < 0:
+        res.first_stuck_tick = k
+    if after and c.any() and res.first_inconsistent_tick < 0:
+        res.first_inconsistent_tick = k
+    res.stuck_max_run[bus] = int(st["stuck"].max_run.max())
+    res.residual_max_m[bus] = max(res.residual_max_m.get(bus, 0.0),
+                                  float(st["cons"].residual.max()))
 
 
 def _commands(tx, bus: str, rpdo, out: np.ndarray) -> bool:

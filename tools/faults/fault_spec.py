@@ -145,7 +145,16 @@ def parse_fault(text: str, protocol: Protocol, buses: Iterable[str] | None = Non
     kind, target, start, dur, rest = m.groups()
     if kind not in KINDS:
         raise FaultError(f"fault '{spec}': unknown kind '{kind}' (known: {', '.join(KINDS)})")
-    k = KINDS[kind]
+    bus, node, signal, depth = _parse_target(spec, target, protocol, buses)
+    _check_kind_target(spec, kind, bus, depth)
+    start_ns, end_ns = _parse_window(spec, kind, start, dur)
+    opts = _parse_options(spec, kind, rest)
+    return FaultSpec(spec, kind, bus, node, signal, start_ns, end_ns, tuple(opts.items()))
+
+
+def _parse_target(spec: str, target: str, protocol: Protocol,
+                  buses: Iterable[str] | None) -> tuple[str, int, str, int]:
+    """BUS[.NODE[.SIGNAL]] -> (bus, node id or -1, signal or "", number of parts)."""
     parts = target.split(".")
     bus = parts[0]
     if not re.fullmatch(r"leg[0-9]+|body", bus):
@@ -170,8 +179,13 @@ def parse_fault(text: str, protocol: Protocol, buses: Iterable[str] | None = Non
         if signal not in signal_names(protocol, bus):
             raise FaultError(f"fault '{spec}': no signal '{signal}' on {bus} "
                              f"(known: {', '.join(signal_names(protocol, bus))})")
-    need = {"bus": (1,), "node": (2,), "signal": (3,), "node_or_bus": (1, 2)}[k.level]
-    if len(parts) not in need:
+    return bus, node, signal, len(parts)
+
+
+def _check_kind_target(spec: str, kind: str, bus: str, depth: int) -> None:
+    """The target has the shape (BUS, BUS.NODE, BUS.NODE.SIGNAL) and the bus the kind needs."""
+    need = {"bus": (1,), "node": (2,), "signal": (3,), "node_or_bus": (1, 2)}[KINDS[kind].level]
+    if depth not in need:
         shape = {1: "BUS", 2: "BUS.NODE", 3: "BUS.NODE.SIGNAL"}
         raise FaultError(f"fault '{spec}': {kind} targets "
                          f"{' or '.join(shape[n] for n in need)}")
@@ -180,6 +194,10 @@ def parse_fault(text: str, protocol: Protocol, buses: Iterable[str] | None = Non
     if kind in ("drive_ignore", "drive_emcy", "drive_nmt", "drive_brake", "strut_jam",
                 "loadcell_bias", "loadcell_dead") and bus == "body":
         raise FaultError(f"fault '{spec}': {kind} targets a cylinder node on a leg bus")
+
+
+def _parse_window(spec: str, kind: str, start: str, dur: str | None) -> tuple[int, int]:
+    """START[+DURATION] -> (start, end) in ns; no DURATION = until the end of the run."""
     start_ns = parse_time_ns(start, f"fault '{spec}': start")
     end_ns = FOREVER_NS
     if dur is not None:
@@ -189,6 +207,12 @@ def parse_fault(text: str, protocol: Protocol, buses: Iterable[str] | None = Non
         end_ns = start_ns + d
     if kind == "babble" and end_ns == FOREVER_NS:
         raise FaultError(f"fault '{spec}': babble needs a duration (+DURATION)")
+    return start_ns, end_ns
+
+
+def _parse_options(spec: str, kind: str, rest: str) -> dict[str, object]:
+    """`,KEY=VALUE...` -> every option of the kind (defaults filled in), checked."""
+    k = KINDS[kind]
     opts = {n: d for n, (_t, d) in k.params.items()}
     for item in filter(None, (p.strip() for p in rest.split(","))):
         name, eq, val = item.partition("=")
@@ -201,7 +225,7 @@ def parse_fault(text: str, protocol: Protocol, buses: Iterable[str] | None = Non
         if v is None:
             raise FaultError(f"fault '{spec}': {kind} needs {name}=...")
     _check_options(spec, kind, opts)
-    return FaultSpec(spec, kind, bus, node, signal, start_ns, end_ns, tuple(opts.items()))
+    return opts
 
 
 def _check_options(spec: str, kind: str, o: dict) -> None:
