@@ -25,8 +25,12 @@ import numpy as np
 
 from firmware.dynamics import coriolis_matrix, gravity_wrench, mass_matrix
 from firmware.geometry import LegGeometry, PlateParams
+from firmware.kernels import estimator as ke
+from firmware.kernels import kinematics as kk
+from firmware.kernels.linalg import solve_into
 from firmware.kinematics import FkStatus, forward_kinematics, jacobian
 from firmware.rotation import rotation_matrix
+from firmware.errors import KinematicsError
 from hal.config import Table
 
 
@@ -62,13 +66,50 @@ class LegEstimate:
     valid: bool = False
 
 
-class LegEstimator:
-    """Pose, twist and external wrench of one leg from its encoder and load-cell readings."""
+_FK_STATUS = {kk.FK_CONVERGED: "converged", kk.FK_NOT_CONVERGED: "not_converged",
+              kk.FK_SINGULAR: "singular"}
+FK_TOL_M = 1e-10
+"""Forward kinematics converges at max |L_i(q) - L_i| <= this, m (firmware/kinematics.py)."""
+FK_COND_MAX = 1e8
+"""Forward kinematics reports SINGULAR above this condition number of dL/dq (-)."""
 
-    def __init__(self, geom: LegGeometry, plate: PlateParams, p: EstimatorParams) -> None:
+
+class LegEstimator:
+    """Pose, twist and external wrench of one leg from its encoder and load-cell readings.
+
+    compiled: the step runs on firmware/kernels (FK, Jacobian, the wrench balance) on buffers
+    allocated here; False: the numpy reference `_update_ref`, which the kernel tests hold it to.
+    """
+
+    def __init__(self, geom: LegGeometry, plate: PlateParams, p: EstimatorParams, *,
+                 compiled: bool = True) -> None:
         self._geom = geom
         self._plate = plate
         self._p = p
+        self._compiled = compiled
+        self._base = np.ascontiguousarray(geom.base_cols)
+        self._plate_cols = np.ascontiguousarray(geom.plate_cols)
+        self._inertia = np.ascontiguousarray(plate.inertia)
+        self._q = np.zeros(6)
+        self._J = np.zeros((6, 6))
+        self._JT = np.zeros((6, 6))
+        self._R = np.zeros((3, 3))
+        self._L = np.zeros(6)
+        self._s = np.zeros((3, 6))
+        self._rb = np.zeros((3, 6))
+        self._fk_work = np.zeros((8, 6, 6))
+        self._piv = np.zeros(6, dtype=np.int64)
+        self._solve_work = np.zeros((6, 6))
+        self._w_work = np.zeros((3, 3, 3))
+        self._twist_k = np.zeros(6)
+        self._twist_prev_k = np.zeros(6)
+        self._w_struts = np.zeros(6)
+        self._w_struts_prev_k = np.zeros(6)
+        self._wrench_k = np.zeros(6)
+        self._have_prev = False
+        self._have_filter = False
+        self._alpha_dt = -1.0
+        self._alpha = 0.0
         self._twist_prev: np.ndarray | None = None
         self._w_struts_prev = np.zeros(6)
         self._w_g = gravity_wrench(plate)
@@ -81,6 +122,8 @@ class LegEstimator:
         self._guess = (self._geom.neutral_pose() if guess is None else np.asarray(guess)).copy()
         self._wrench_f = None
         self._twist_prev = None
+        self._have_prev = False
+        self._have_filter = False
         self.est = LegEstimate(pose=self._guess.copy())
 
     def update(
@@ -92,6 +135,68 @@ class LegEstimator:
         dt_s: float,
     ) -> LegEstimate:
         """One estimate step; `est.valid` is False unless every sensor and FK succeeded."""
+        if not self._compiled:
+            return self._update_ref(lengths, velocities, forces, sensors_valid, dt_s)
+        est = self.est
+        est.lengths = lengths
+        est.strut_forces = forces
+        if not sensors_valid:
+            est.valid = False
+            est.fk_status = "sensors_invalid"
+            return est
+        target = np.ascontiguousarray(lengths, dtype=np.float64)
+        if target.shape != (6,):
+            raise ValueError(f"lengths must have shape (6,), got {target.shape}")
+        if not (np.isfinite(target).all() and target.min() > 0.0):
+            raise KinematicsError(
+                f"strut lengths must be finite and positive (got {target.tolist()})")
+        q = self._q
+        q[:] = self._guess
+        status, iters, _, _ = kk.forward_kinematics_into(
+            self._base, self._plate_cols, target, q, FK_TOL_M, self._p.fk_max_iter, FK_COND_MAX,
+            self._fk_work, self._piv)
+        est.fk_iterations = iters
+        est.fk_status = _FK_STATUS[status]
+        if status != kk.FK_CONVERGED:
+            est.valid = False
+            return est
+        self._guess[:] = q
+        pose = est.pose
+        pose[:] = q
+        J, JT = self._J, self._JT
+        kk.jacobian_into(self._base, self._plate_cols, pose, J, self._R, self._L, self._s,
+                         self._rb)
+        JT[:] = J.T
+        twist = self._twist_k
+        if not solve_into(JT, np.ascontiguousarray(velocities, dtype=np.float64), twist,
+                          self._solve_work, self._piv):
+            raise np.linalg.LinAlgError("strut Jacobian is singular; twist undefined")
+        if est.twist is not twist:
+            est.twist = twist
+        if dt_s != self._alpha_dt:
+            self._alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
+            self._alpha_dt = dt_s
+        ke.wrench_update(J, self._R, self._plate.mass_kg, self._inertia, twist,
+                         self._twist_prev_k, self._have_prev,
+                         np.ascontiguousarray(forces, dtype=np.float64), self._w_struts,
+                         self._w_struts_prev_k, self._w_g, dt_s, self._alpha, self._have_filter,
+                         self._wrench_k, self._w_work)
+        self._have_prev = self._have_filter = True
+        if est.wrench_ext is not self._wrench_k:
+            est.wrench_ext = self._wrench_k
+        est.support_force = float(self._wrench_k[2])
+        est.valid = True
+        return est
+
+    def _update_ref(
+        self,
+        lengths: np.ndarray,
+        velocities: np.ndarray,
+        forces: np.ndarray,
+        sensors_valid: bool,
+        dt_s: float,
+    ) -> LegEstimate:
+        """The numpy reference of `update` (same results to rounding)."""
         est = self.est
         est.lengths = lengths
         est.strut_forces = forces

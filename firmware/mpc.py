@@ -57,6 +57,7 @@ from typing import Protocol
 import numpy as np
 import piqp
 
+from firmware.kernels import condense as kc
 from hal.config import Table
 from hal.errors import ConfigError
 
@@ -83,6 +84,11 @@ class DiscreteModelLike(Protocol):
     Ad: np.ndarray
     Bd: np.ndarray
     cd: np.ndarray
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """`a` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _fail(t: Table | None, key: str, problem: str) -> ConfigError:
@@ -273,7 +279,10 @@ class _DenseQp:
 class Mpc:
     """Eq. (13) as a dense QP; piqp set up once at construction, updated each cycle."""
 
-    def __init__(self, p: MpcParams, nx: int = NX) -> None:
+    def __init__(self, p: MpcParams, nx: int = NX, *, compiled: bool = True) -> None:
+        # compiled: condense with firmware/kernels/condense.py (else the numpy reference below,
+        # which the kernel tests hold it to)
+        self._compiled = compiled
         # outputs: the pose (Eq. 12), plus the twist when it is weighted (p.qv_diag)
         self.ny = ny = 2 * NY if any(q > 0 for q in p.qv_diag) else NY
         if nx < ny:
@@ -304,6 +313,8 @@ class Mpc:
         y_min = np.tile(np.concatenate([p.y_min, -free]), n_p)
         y_max = np.tile(np.concatenate([p.y_max, free]), n_p)
         self._y_min, self._y_max = y_min, y_max
+        self._ew = np.zeros(nyr)
+        self._thw = np.zeros((nyr, nzu))
         mid = 0.5 * np.add(p.y_min, p.y_max)
         self._y_mid = np.tile(np.concatenate([mid, np.zeros(ny - NY)]), n_p)
         self._y_half = np.tile(np.concatenate([0.5 * np.subtract(p.y_max, p.y_min), free]), n_p)
@@ -335,6 +346,10 @@ class Mpc:
         self._umax_s = self._u_max / su
         self._dumin_s = p.du_min_n / su
         self._dumax_s = p.du_max_n / su
+        self._span_lo_1d = np.ascontiguousarray(self._span_lo[:, 0])
+        self._span_hi_1d = np.ascontiguousarray(self._span_hi[:, 0])
+        self._empty = np.zeros(0)
+        self._Zk = np.zeros((n_p + 1, nx, 1 + NU))
         for qp in (self._lean, self._full):
             qp.x_l[:nzu] = self._dumin_s
             qp.x_u[:nzu] = self._dumax_s
@@ -352,6 +367,7 @@ class Mpc:
         self._const = 0.0
         self._use_full = False
         self._plan = np.zeros((n_c, NU))
+        self._plan_new = np.zeros((n_c, NU))
         self._have_plan = False
         self._since_plan = 0
         self.counters: dict[str, int] = {"solves": 0, "fallbacks": 0, "full_qp": 0}
@@ -362,7 +378,49 @@ class Mpc:
     def _build(
         self, model: DiscreteModelLike, x0: np.ndarray, y_ref: np.ndarray, u_prev: np.ndarray
     ) -> bool:
-        """Fill this cycle's QP (scaled; module docstring). False if any input is not finite."""
+        """Fill this cycle's QP with the compiled kernels (same numbers as `_build_ref`)."""
+        if not self._compiled:
+            return self._build_ref(model, x0, y_ref, u_prev)
+        p = self.p
+        nx = self.nx
+        Ad, Bd, cd = model.Ad, model.Bd, model.cd
+        # the kernels index without bounds checks: shapes are checked here, once
+        if (Ad.shape != (nx, nx) or Bd.shape != (nx, NU) or cd.shape != (nx,)
+                or x0.shape != (nx,) or y_ref.shape != (p.np, self.ny)):
+            raise ValueError("MPC inputs of the wrong shape")
+        dt = getattr(model, "dt_s", None)
+        if dt is not None and dt != self._r_dt:
+            self._r_dt = dt
+            self._r2 = self._r2_ref * (dt / p.r_period_s) ** p.r_period_exponent
+        theta, yfree = self._theta, self._yfree
+        u_prev = _f64(u_prev)
+        kc.predict_into(_f64(Ad), _f64(Bd), _f64(cd), _f64(x0), u_prev, self.ny, self._Zk,
+                        theta, yfree)
+        const, full = kc.cost_terms(theta, yfree, _f64(y_ref).reshape(-1), self._sqrt_2q,
+                                    self._su, self._y_mid, self._y_half, self._ew)
+        self._const = const
+        self._use_full = full
+        qp = self._full if full else self._lean
+        nr = self._nr
+        kappa, ups = kc.fill_qp(
+            theta, self._ew, self._sqrt_2q, self._su, self._r2, u_prev, self._umin_s,
+            self._umax_s, self._dumin_s, self._dumax_s, self._span_lo_1d, self._span_hi_1d,
+            qp.P, qp.c, qp.x_l, qp.x_u, qp.h_l if nr else self._empty, qp.h_u if nr else self._empty,
+            self._thw)
+        self._kappa = kappa
+        if full:
+            self._s_sigma = s_sig = math.sqrt(kappa / (2.0 * p.rho))
+            kc.fill_output_rows(theta, yfree, self._y_min, self._y_max, self._su, s_sig, nr,
+                                qp.P, qp.G, qp.h_l, qp.h_u)
+        return math.isfinite(kappa + const + ups)
+
+    def _build_ref(
+        self, model: DiscreteModelLike, x0: np.ndarray, y_ref: np.ndarray, u_prev: np.ndarray
+    ) -> bool:
+        """Fill this cycle's QP (scaled; module docstring). False if any input is not finite.
+
+        The numpy reference of the compiled `_build`.
+        """
         p = self.p
         n_p, nzu, nr = p.np, self._nzu, self._nr
         dt = getattr(model, "dt_s", None)
@@ -488,17 +546,16 @@ class Mpc:
         # the objective from ζ (piqp's primal_obj is reported in its own equilibrated scaling);
         # it is also the finiteness check of the whole solution
         qp = self._full if full else self._lean
-        obj = 0.5 * float(zs @ (qp.P @ zs)) + float(qp.c @ zs)
+        plan = self._plan_new  # the last plan stays intact for a fallback until this one is good
+        if self._compiled:
+            obj = kc.finish_into(zs, qp.P, qp.c, self._su, _f64(u_prev), self._u_min,
+                                 self._u_max, plan)
+        else:
+            obj = self._finish_ref(zs, qp, u_prev, plan)
         if not math.isfinite(obj):
             return self._fallback(u_prev, "non_finite_solution", iters, run_time)
         self.counters["solved"] += 1
-        plan = self._plan
-        np.cumsum(zs[: self._nzu].reshape(self.p.nc, NU), axis=0, out=plan)
-        plan *= self._su
-        plan += u_prev
-        # piqp meets the box to its tolerance: clip so that rounding never leaves the limits
-        np.maximum(plan, self._u_min, out=plan)
-        np.minimum(plan, self._u_max, out=plan)
+        self._plan, self._plan_new = plan, self._plan
         self._have_plan = True
         self._since_plan = 0
         slack = max(float(zs[-1]) * self._s_sigma, 0.0) if full else 0.0
@@ -506,6 +563,18 @@ class Mpc:
             u=plan[0].copy(), ok=True, status="solved", iterations=iters, solve_time_s=run_time,
             cost=self._kappa * obj + self._const, slack=slack, fallback=False,
         )
+
+    def _finish_ref(self, zs: np.ndarray, qp: _DenseQp, u_prev: np.ndarray,
+                    plan: np.ndarray) -> float:
+        """Numpy reference of `kernels.condense.finish_into`: the objective, the plan."""
+        obj = 0.5 * float(zs @ (qp.P @ zs)) + float(qp.c @ zs)
+        np.cumsum(zs[: self._nzu].reshape(self.p.nc, NU), axis=0, out=plan)
+        plan *= self._su
+        plan += u_prev
+        # piqp meets the box to its tolerance: clip so that rounding never leaves the limits
+        np.maximum(plan, self._u_min, out=plan)
+        np.minimum(plan, self._u_max, out=plan)
+        return obj
 
     def plan(self) -> np.ndarray:
         """(nc, 6) inputs of the last solved plan, N (zeros before the first success)."""

@@ -1,0 +1,74 @@
+"""Compiled estimator step: the Newton-Euler balance of Eq. (10) for the external wrench.
+
+Reference: firmware/estimator.py `LegEstimator._update_ref` (numpy):
+
+    w_ext = M_p a + C_p nu - ½ (J_p f_k + J_p f_{k-1}) - w_g,   a = (nu_k - nu_{k-1}) / T
+
+then the first-order low-pass (factor alpha) of w_ext. Without a previous twist the balance is
+the static one, w_ext = -J_p f - w_g, and the filter starts at it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from firmware.kernels.jit import kernel
+
+
+@kernel
+def wrench_update(J: np.ndarray, R: np.ndarray, mass: float, inertia: np.ndarray,
+                  twist: np.ndarray, twist_prev: np.ndarray, have_prev: bool,
+                  forces: np.ndarray, w_struts: np.ndarray, w_struts_prev: np.ndarray,
+                  w_g: np.ndarray, dt_s: float, alpha: float, have_filter: bool,
+                  wrench_f: np.ndarray, work: np.ndarray) -> None:
+    """Update `wrench_f` (6,) N, N m in place; `w_struts` ← J f, `w_struts_prev` ← it after use,
+    `twist_prev` ← twist. work: (3, 3, 3) scratch."""
+    for r in range(6):
+        s = 0.0
+        for j in range(6):
+            s += J[r, j] * forces[j]
+        w_struts[r] = s
+    IA = work[0]
+    tmp = work[1]
+    for i in range(3):
+        for j in range(3):
+            tmp[i, j] = R[i, 0] * inertia[0, j] + R[i, 1] * inertia[1, j] + R[i, 2] * inertia[2, j]
+    for i in range(3):
+        for j in range(3):
+            IA[i, j] = tmp[i, 0] * R[j, 0] + tmp[i, 1] * R[j, 1] + tmp[i, 2] * R[j, 2]
+    w = work[2, 0]
+    w3 = work[2, 1]
+    if have_prev:
+        inv_dt = 1.0 / dt_s
+        for r in range(3):
+            w[r] = mass * (twist[r] - twist_prev[r]) * inv_dt
+        # I_A a_ω + ω × (I_A ω)
+        for r in range(3):
+            acc = 0.0
+            iw = 0.0
+            for j in range(3):
+                acc += IA[r, j] * (twist[3 + j] - twist_prev[3 + j]) * inv_dt
+                iw += IA[r, j] * twist[3 + j]
+            tmp[2, r] = iw
+            w3[r] = acc
+        ox, oy, oz = twist[3], twist[4], twist[5]
+        w3[0] += oy * tmp[2, 2] - oz * tmp[2, 1]
+        w3[1] += oz * tmp[2, 0] - ox * tmp[2, 2]
+        w3[2] += ox * tmp[2, 1] - oy * tmp[2, 0]
+        for r in range(6):
+            m = w[r] if r < 3 else w3[r - 3]
+            e = m - 0.5 * (w_struts[r] + w_struts_prev[r]) - w_g[r]
+            if have_filter:
+                wrench_f[r] = wrench_f[r] + alpha * (e - wrench_f[r])
+            else:
+                wrench_f[r] = e
+    else:
+        for r in range(6):
+            e = -w_struts[r] - w_g[r]
+            if have_filter:
+                wrench_f[r] = wrench_f[r] + alpha * (e - wrench_f[r])
+            else:
+                wrench_f[r] = e
+    for r in range(6):
+        twist_prev[r] = twist[r]
+        w_struts_prev[r] = w_struts[r]
