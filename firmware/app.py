@@ -10,11 +10,13 @@ The static schedule (all tasks every tick, in table order within a phase):
 |---------|-------------|---------------------------------------------------------------------|
 | sync    | `sync`      | SYNC on every bus                                                   |
 | compute | `hal_rx`    | drain every bus, decode, check E2E/freshness, count (hal/rx.py)     |
+| compute | `attitude`  | IMU filter and body-level feedback (firmware/attitude.py; IMU only) |
 | compute | `estimate`  | per leg: FK, twist, external wrench (firmware/estimator.py)         |
 | compute | `supervise` | the mode logic below                                                |
 | compute | `ctrl<i>`   | per leg: outer impedance + MPC/PI (firmware/leg_controller.py)      |
 |         |             | (force-tracking legs: target + IMU attitude correction, attitude.py) |
 | write   | `hal_tx`    | per leg: six force commands, FORCE in ACTIVE, BRAKE otherwise       |
+| write   | `safe_stop` | operator stop: once BRAKE went out on every leg, enter SAFE         |
 | write   | `telemetry` | estimates, commands, MPC status, IMU attitude, HAL counters         |
 
 Mode logic (`supervise`): BOOT → WAIT_SENSORS at the first tick; WAIT_SENSORS → STANDBY once
@@ -26,11 +28,17 @@ solves in a row or `supervisor.fallback_fault_cycles` MPC fallbacks in a row →
 command BRAKE (the drives hold their length: the documented safe state); FAULT → SAFE once the
 brake commands have been sent. A cycle whose sensors are invalid (but not yet timed out) repeats the
 previous command rather than control on stale data.
+
+The runtime interface (what a lockstep harness or a real-time runner may use; nothing else):
+`run_phase`, `end_tick`, `mode`, `on_transition`, `request_safe_stop`, `safe_state_reached`,
+`expected_nodes`, `executive_stats` and `skip_ticks`. An operator stop (`request_safe_stop`)
+makes the next write phase command BRAKE on every leg (`hal_tx`), after which `safe_stop`
+enters SAFE in the same phase.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import can
@@ -39,13 +47,16 @@ import numpy as np
 from firmware.attitude import AttitudeFeedback, AttitudeFilter
 from firmware.clock import Clock
 from firmware.estimator import LegEstimator
-from firmware.executive import Executive, Task, validate_schedule
-from firmware.leg_controller import LegController
-from firmware.modes import Mode, ModeMachine
+from firmware.executive import TOPIC as EXECUTIVE_TOPIC
+from firmware.executive import Executive, ExecutiveStats, Task, validate_schedule
+from firmware.kernels.warmup import warm_up
+from firmware.leg_controller import LegController, LegInputs
+from firmware.modes import TOPIC as MODE_TOPIC
+from firmware.modes import Mode, ModeMachine, Transition
 from firmware.params import FirmwareParams
 from firmware.references import Reference
 from firmware.telemetry import Telemetry
-from firmware.topics import NONDETERMINISTIC, CyclePublisher, schemas
+from firmware.topics import Channel, CyclePublisher, HalCounters, channel_schemas
 from hal.codec import Protocol
 from hal.hal_config import HalConfig
 from hal.rx import BodyBusRx, LegBusRx
@@ -89,6 +100,7 @@ class Firmware:
         config: FirmwareConfig,
         timelines: Mapping[str, BusTimeline] | None = None,
     ) -> None:
+        warm_up()  # the kernels' first (slow) calls happen at boot, not in a task
         self.p = params
         self.cfg = config
         self.clock = clock
@@ -112,6 +124,11 @@ class Firmware:
             AttitudeFeedback(params.attitude, n, holding) if config.use_imu else None)
         geom, plate = params.geometry, params.plate
         self.estimators = [LegEstimator(geom, plate, params.estimator) for _ in range(n)]
+        # no pose-holding leg: the light body tilts about its CoM with the plates' lateral
+        # forces, so the MPC's X, Y force of the force-tracking legs is scaled down
+        # (firmware/leg_controller.py; the rig has no IMU)
+        heave_free = self.attitude_feedback is not None and self.attitude_feedback.heave_free
+        xy_gain = params.controllers.control.free_tilt_xy_gain if heave_free else 1.0
         self.controllers = [
             LegController(
                 geom,
@@ -122,31 +139,30 @@ class Firmware:
                 reference=m.reference,
                 period_s=self._dt,
                 delay_s=config.actuation_delay_ns * 1e-9,
+                xy_gain=xy_gain,
             )
             for m in config.missions
         ]
-        if self.attitude_feedback is not None and self.attitude_feedback.heave_free:
-            # no pose-holding leg: the light body tilts about its CoM with the plates' lateral
-            # forces, so the MPC's X, Y force of the force-tracking legs is scaled down
-            # (firmware/leg_controller.py; measured: with the right legs holding, the left legs
-            # need none and the full course's force RMS got worse with it, 3.5 -> 4.5 %)
-            g = params.controllers.control.free_tilt_xy_gain
-            for ctrl in self.controllers:
-                if ctrl.force_z:
-                    ctrl.xy_gain[:] = g
+        self._inputs = [LegInputs() for _ in range(n)]
+        self._plate_z_now = np.zeros(n)
+        self._plate_zdot_now = np.zeros(n)
         self.commands = np.zeros((n, 6))
         self._sensors_ok = np.zeros(n, dtype=bool)
         self._fk_fail = np.zeros(n, dtype=int)
         self._fallback_run = np.zeros(n, dtype=int)
+        self._brake_sent = np.zeros(n, dtype=bool)
         self._stop_reason: str | None = None
         self.modes = ModeMachine(clock, telemetry)
-        for topic, schema in schemas(n, config.use_imu).items():
-            telemetry.declare(topic, schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
+        for topic, (schema, nondet) in channel_schemas(n, config.use_imu).items():
+            if topic not in (MODE_TOPIC, EXECUTIVE_TOPIC):  # they declare their own
+                telemetry.declare(topic, schema, nondet)
         b = params.executive
         T = config.period_ns
         tasks = [
             Task("sync", "sync", 1, 0, b.ns("sync", T), self._task_sync),
             Task("hal_rx", "compute", 1, 0, b.ns("hal_rx", T), self._task_rx),
+            *((Task("attitude", "compute", 1, 0, b.ns("attitude", T), self._task_attitude),)
+              if config.use_imu else ()),
             Task("estimate", "compute", 1, 0, b.ns("estimate", T), self._task_estimate),
             Task("supervise", "compute", 1, 0, b.ns("supervise", T), self._task_supervise),
             *(
@@ -154,29 +170,78 @@ class Firmware:
                 for i in range(n)
             ),
             Task("hal_tx", "write", 1, 0, b.ns("hal_tx", T), self._task_tx),
+            Task("safe_stop", "write", 1, 0, b.ns("safe_stop", T), self._task_safe_stop),
             Task("telemetry", "write", 1, 0, b.ns("telemetry", T), self._task_telemetry),
         ]
         schedule = validate_schedule(tasks, config.period_ns, utilisation=b.utilisation)
         self.executive = Executive(
             schedule, config.period_ns, clock, telemetry, on_fault=self.modes.fault
         )
-        self.hal_telemetry_every = params.supervisor.hal_telemetry_every
-        self._publisher = CyclePublisher(self)
+        self._publisher = CyclePublisher(telemetry, self._channels(params))
 
-    # -- driven by the harness or the real-time runner ---------------------------------------
+    def _channels(self, params: FirmwareParams) -> list[Channel]:
+        """What the telemetry task publishes; each component fills its own message."""
+        out: list[Channel] = []
+        for i, (est, ctrl) in enumerate(zip(self.estimators, self.controllers, strict=True)):
+            out.append(Channel(f"/fw/leg{i}/estimate", {}, est.fill_msg))
+            out.append(Channel(f"/fw/leg{i}/control", {},
+                               _control_filler(ctrl, self.commands[i], est)))
+        if self.body_rx is not None:
+            out.append(Channel("/fw/imu", {}, self._fill_imu))
+        receivers = [*zip(self.leg_names, self.rx, strict=True),
+                     *((("body", self.body_rx),) if self.body_rx is not None else ())]
+        out.append(Channel("/fw/hal", {}, HalCounters(receivers).fill,
+                           params.supervisor.hal_telemetry_every))
+        return out
+
+    # -- the runtime interface (module docstring) -----------------------------------------------
     def run_phase(self, phase: str) -> None:
+        """Run one phase of the current tick: "sync" | "compute" | "write" (in that order)."""
         self.executive.run_phase(phase)
 
     def end_tick(self) -> None:
+        """Close the current tick (accounting, executive telemetry)."""
         self.executive.end_tick()
-
-    def request_stop(self, reason: str) -> None:
-        """Operator stop (Ctrl-C, SIGTERM): the next write phase commands the safe state."""
-        self._stop_reason = reason
 
     @property
     def mode(self) -> Mode:
+        """The current mode (compare with `is`)."""
         return self.modes.mode
+
+    def on_transition(self, cb: Callable[[Transition], object]) -> None:
+        """Call `cb(Transition)` at every mode change, in the phase it happens."""
+        self.modes.on_transition(cb)
+
+    def request_safe_stop(self, reason: str) -> None:
+        """Operator stop (Ctrl-C, SIGTERM): the next write phase commands BRAKE on every leg,
+        then the firmware enters SAFE (its `safe_stop` task)."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+
+    def request_stop(self, reason: str) -> None:
+        """Former name of `request_safe_stop` (kept for existing callers)."""
+        self.request_safe_stop(reason)
+
+    @property
+    def safe_state_reached(self) -> bool:
+        """The mode is SAFE and BRAKE has been sent on every leg."""
+        return self.modes.mode is Mode.SAFE and bool(self._brake_sent.all())
+
+    @property
+    def expected_nodes(self) -> Mapping[str, tuple[int, ...]]:
+        """Bus name -> the node ids the firmware listens to on it."""
+        out = {name: tuple(rx.health) for name, rx in zip(self.leg_names, self.rx, strict=True)}
+        if self.body_rx is not None:
+            out["body"] = tuple(self.body_rx.health)
+        return out
+
+    def executive_stats(self) -> ExecutiveStats:
+        """Per-task count/mean/p99/max/overruns and the cycle's figures (a snapshot)."""
+        return self.executive.snapshot()
+
+    def skip_ticks(self, n: int) -> None:
+        """The runtime skipped `n` deadlines (its overrun policy): the tick grid moves on."""
+        self.executive.skip(n)
 
     # -- tasks -------------------------------------------------------------------------------
     def _task_sync(self, tick: int, now: int) -> None:
@@ -188,16 +253,18 @@ class Firmware:
             rx.poll(self.buses[name], now)
         if self.body_rx is not None:
             self.body_rx.poll(self.buses["body"], now)
-            imu = self.body_rx.imu.read(now)
-            if imu.valid:
-                # STANDBY: braked struts, drives off, so the gyro reads its bias
-                self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
-                                     at_rest=self.modes.mode is Mode.STANDBY)
-            if self.modes.mode is Mode.ACTIVE:
-                # the legs' plate Z of the last cycle (heave hold; one period late is nothing
-                # against its ~1 Hz)
-                fb = self.attitude_feedback
-                fb.update(self.attitude, self._dt, *(self._plate_z() if fb.heave_free else ()))
+
+    def _task_attitude(self, tick: int, now: int) -> None:
+        imu = self.body_rx.imu.read(now)
+        if imu.valid:
+            # STANDBY: braked struts, drives off, so the gyro reads its bias
+            self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
+                                 at_rest=self.modes.mode is Mode.STANDBY)
+        if self.modes.mode is Mode.ACTIVE:
+            # the legs' plate Z of the last cycle (heave hold; one period late is nothing
+            # against its ~1 Hz)
+            fb = self.attitude_feedback
+            fb.update(self.attitude, self._dt, *(self._plate_z() if fb.heave_free else ()))
 
     def _task_estimate(self, tick: int, now: int) -> None:
         for i, rx in enumerate(self.rx):
@@ -213,9 +280,8 @@ class Firmware:
     def _task_supervise(self, tick: int, now: int) -> None:
         m = self.modes
         sp = self.p.supervisor
-        if self._stop_reason is not None and m.mode not in (Mode.SAFE, Mode.FAULT):
-            m.request(Mode.SAFE, self._stop_reason)
-            return
+        if self._stop_reason is not None and not m.mode.is_terminal:
+            return  # the operator stop is the write phase's (`_task_safe_stop`)
         if m.mode is Mode.BOOT:
             m.request(Mode.WAIT_SENSORS, "boot complete")
         elif m.mode is Mode.WAIT_SENSORS:
@@ -243,17 +309,20 @@ class Firmware:
     def _control_task(self, i: int):
         ctrl = self.controllers[i]
         est = self.estimators[i]
+        inputs = self._inputs[i]
 
         def run(tick: int, now: int) -> None:
-            if self.modes.mode is not Mode.ACTIVE:
+            if self.modes.mode is not Mode.ACTIVE or self._stop_reason is not None:
                 return
             if not (self._sensors_ok[i] and est.est.valid):
                 return  # repeat the previous command this cycle
-            if ctrl.impedance is not None and self.attitude is not None:
-                ctrl.f_correction = float(self.attitude_feedback.corrections[i])
-            if self.attitude_feedback is not None:
-                ctrl.f_xy[:] = self.attitude_feedback.yaw_forces[i]
-            self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick))
+            fb = self.attitude_feedback
+            if fb is not None:
+                if ctrl.impedance is not None:
+                    inputs.f_correction = float(fb.corrections[i])
+                inputs.f_xy[:] = fb.yaw_forces[i]
+            self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick),
+                                         inputs)
             res = ctrl.last_result
             if res is not None and res.fallback:
                 self._fallback_run[i] += 1
@@ -263,15 +332,32 @@ class Firmware:
         return run
 
     def _task_tx(self, tick: int, now: int) -> None:
-        mode = MODE_FORCE if self.modes.mode is Mode.ACTIVE else MODE_BRAKE
+        force = self.modes.mode is Mode.ACTIVE and self._stop_reason is None
+        mode = MODE_FORCE if force else MODE_BRAKE
         for i, name in enumerate(self.leg_names):
-            forces = self.commands[i] if mode == MODE_FORCE else self._zero6
+            forces = self.commands[i] if force else self._zero6
+            self._brake_sent[i] = False
             self.actuators[i].write(self.buses[name], forces, mode, now, self._timelines.get(name))
+            self._brake_sent[i] = not force
 
     _zero6 = np.zeros(6)
 
+    def _task_safe_stop(self, tick: int, now: int) -> None:
+        m = self.modes
+        if (self._stop_reason is not None and not m.mode.is_terminal
+                and self._brake_sent.all()):
+            m.request(Mode.SAFE, self._stop_reason)
+
     def _task_telemetry(self, tick: int, now: int) -> None:
         self._publisher.publish(tick, now)
+
+    def _fill_imu(self, msg: dict) -> None:
+        r = self.body_rx.imu.reading
+        msg["gyro"] = r.gyro_radps.tolist()
+        msg["accel"] = r.accel_mps2.tolist()
+        msg["roll"] = self.attitude.roll
+        msg["pitch"] = self.attitude.pitch
+        msg["valid"] = bool(r.valid)
 
     # -- helpers -----------------------------------------------------------------------------
     def _activate(self) -> None:
@@ -282,9 +368,12 @@ class Firmware:
         self._fallback_run[:] = 0
 
     def _plate_z(self) -> tuple[np.ndarray, np.ndarray]:
-        """Each leg's estimated plate Z (m) and Z rate (m/s) in A."""
-        return (np.array([e.est.pose[2] for e in self.estimators]),
-                np.array([e.est.twist[2] for e in self.estimators]))
+        """Each leg's estimated plate Z (m) and Z rate (m/s) in A (reused buffers)."""
+        z, zd = self._plate_z_now, self._plate_zdot_now
+        for i, e in enumerate(self.estimators):
+            z[i] = e.est.pose[2]
+            zd[i] = e.est.twist[2]
+        return z, zd
 
     def _missing_sensors(self) -> list[str]:
         out = []
@@ -301,6 +390,13 @@ class Firmware:
         if self.body_rx is not None:
             out += [f"body node {nid}" for nid, h in self.body_rx.health.items() if h.timed_out]
         return out
+
+
+def _control_filler(ctrl: LegController, command: np.ndarray, est: LegEstimator):
+    def fill(msg: dict) -> None:
+        ctrl.fill_msg(msg, command, est.est)
+
+    return fill
 
 
 def _heard(h) -> bool:

@@ -21,7 +21,8 @@ class BudgetParams:
 
     @classmethod
     def from_table(cls, t: Table) -> BudgetParams:
-        names = ("sync", "hal_rx", "estimate", "supervise", "control", "hal_tx", "telemetry")
+        names = ("sync", "hal_rx", "attitude", "estimate", "supervise", "control", "hal_tx",
+                 "safe_stop", "telemetry")
         fr = {n: t.float(f"{n}_budget", "period", positive=True, max=1.0) for n in names}
         util = t.float("utilisation", "-", positive=True, max=1.0)
         t.done()

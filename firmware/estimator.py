@@ -24,13 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware.dynamics import coriolis_matrix, gravity_wrench, mass_matrix
+from firmware.errors import KinematicsError
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.kernels import estimator as ke
 from firmware.kernels import kinematics as kk
 from firmware.kernels.linalg import solve_into
 from firmware.kinematics import FkStatus, forward_kinematics, jacobian
 from firmware.rotation import rotation_matrix
-from firmware.errors import KinematicsError
 from hal.config import Table
 
 
@@ -87,9 +87,9 @@ class LegEstimator:
         self._plate = plate
         self._p = p
         self._compiled = compiled
-        self._base = np.ascontiguousarray(geom.base_cols)
-        self._plate_cols = np.ascontiguousarray(geom.plate_cols)
-        self._inertia = np.ascontiguousarray(plate.inertia)
+        self._base = np.array(geom.base_cols)
+        self._plate_cols = np.array(geom.plate_cols)
+        self._inertia = np.array(plate.inertia)
         self._q = np.zeros(6)
         self._J = np.zeros((6, 6))
         self._JT = np.zeros((6, 6))
@@ -116,6 +116,19 @@ class LegEstimator:
         self._guess = geom.neutral_pose().copy()
         self._wrench_f: np.ndarray | None = None
         self.est = LegEstimate(pose=self._guess.copy())
+
+    def fill_msg(self, msg: dict) -> None:
+        """The "/fw/leg<i>/estimate" message of the current estimate (firmware/topics.py)."""
+        e = self.est
+        msg["pose"] = e.pose.tolist()
+        msg["twist"] = e.twist.tolist()
+        msg["strut_lengths"] = list(map(float, e.lengths))
+        msg["strut_forces"] = list(map(float, e.strut_forces))
+        msg["wrench_ext"] = e.wrench_ext.tolist()
+        msg["support_force"] = e.support_force
+        msg["fk_iterations"] = e.fk_iterations
+        msg["fk_status"] = e.fk_status
+        msg["valid"] = e.valid
 
     def reset(self, guess: np.ndarray | None = None) -> None:
         """Forget the filter state; warm-start FK from `guess` (default: the neutral pose)."""

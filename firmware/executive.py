@@ -55,7 +55,7 @@ import numpy as np
 
 from firmware.clock import Clock
 from firmware.errors import FirmwareError
-from firmware.telemetry import Telemetry, integer, map_of, obj
+from firmware.telemetry import Telemetry, array_of, integer, obj, string
 
 PHASES: tuple[str, ...] = ("sync", "compute", "write")
 _PHASE_INDEX = {p: i for i, p in enumerate(PHASES)}
@@ -201,20 +201,75 @@ def validate_schedule(
 
 
 def executive_schema() -> dict:
-    """JSON Schema of the "/fw/executive" telemetry message."""
+    """JSON Schema of the "/fw/executive" telemetry message (per-task figures as arrays of
+    objects, in schedule order: viewers parse these, not maps)."""
     return obj(
         "executive timing of one tick",
         tick=integer("tick counter k (t_k = t_0 + k·T)"),
-        exec_ns=map_of(integer("ns"), "each task's execution time in this tick, 0 if not run"),
-        overruns=map_of(integer("count"), "runs over budget so far, per task"),
-        faults=map_of(integer("count"), "exceptions escaped so far, per task"),
+        tasks=array_of(obj(
+            "one task's timing",
+            task=string("task name"),
+            exec_ns=integer("ns; execution time in this tick, 0 if not run"),
+            overruns=integer("count; runs over budget so far"),
+        ), description="per task, in schedule order"),
+        faults=array_of(obj(
+            "one task's escaped exceptions",
+            task=string("task name"),
+            count=integer("count; exceptions escaped so far"),
+        ), description="per task, in schedule order"),
         cycle_ns=integer("ns; sum of the three phases' execution times in this tick"),
         cycle_overruns=integer("count; ticks whose cycle time exceeded the base period"),
         deadline_misses=integer("count; ticks that ended after the next tick was due"),
     )
 
 
-NONDETERMINISTIC = ("exec_ns", "overruns", "cycle_ns", "cycle_overruns")
+NONDETERMINISTIC = ("tasks", "cycle_ns", "cycle_overruns")
+
+
+@dataclass(frozen=True)
+class TaskStats:
+    """Execution statistics of one task (ns; counts)."""
+
+    name: str
+    count: int
+    last_ns: int
+    max_ns: int
+    mean_ns: float
+    p99_ns: float
+    budget_ns: int
+    overruns: int
+    faults: int
+    enabled: bool
+
+
+@dataclass(frozen=True)
+class CycleStats:
+    """Statistics of the whole cycle (the three phases' execution time; ns, counts)."""
+
+    count: int
+    last_ns: int
+    max_ns: int
+    mean_ns: float
+    p99_ns: float
+    overruns: int
+    deadline_misses: int
+
+
+@dataclass(frozen=True)
+class ExecutiveStats:
+    """A snapshot of everything the executive has measured (`Executive.snapshot`)."""
+
+    tick: int
+    period_ns: int
+    cycle: CycleStats
+    tasks: tuple[TaskStats, ...]
+
+    def task(self, name: str) -> TaskStats:
+        """The statistics of task `name`."""
+        for t in self.tasks:
+            if t.name == name:
+                return t
+        raise ScheduleError(f"no task named '{name}'")
 
 
 class Executive:
@@ -299,15 +354,14 @@ class Executive:
         self.cycle_overruns = 0
         self.deadline_misses = 0
 
-        # one message dict, mutated in place every tick (the telemetry contract allows it)
-        self._exec_ns = dict.fromkeys(self._names, 0)
-        self._overrun_msg = dict.fromkeys(self._names, 0)
-        self._fault_msg = dict.fromkeys(self._names, 0)
+        # one message, its per-task dicts mutated in place every tick (the telemetry contract
+        # allows it)
+        self._task_msgs = [{"task": name, "exec_ns": 0, "overruns": 0} for name in self._names]
+        self._fault_msgs = [{"task": name, "count": 0} for name in self._names]
         self._msg = {
             "tick": 0,
-            "exec_ns": self._exec_ns,
-            "overruns": self._overrun_msg,
-            "faults": self._fault_msg,
+            "tasks": self._task_msgs,
+            "faults": self._fault_msgs,
             "cycle_ns": 0,
             "cycle_overruns": 0,
             "deadline_misses": 0,
@@ -394,9 +448,8 @@ class Executive:
             msg["cycle_overruns"] = self.cycle_overruns
             msg["deadline_misses"] = self.deadline_misses
             self._telemetry.publish(TOPIC, now, msg)
-        exec_ns = self._exec_ns
-        for name in self._names:
-            exec_ns[name] = 0
+        for m in self._task_msgs:
+            m["exec_ns"] = 0
         self._cycle_acc = 0
         self._next_phase = 0
         self._tick = tick + 1
@@ -412,15 +465,16 @@ class Executive:
         pos = self._ring_pos[i]
         self._ring[i][pos] = dt
         self._ring_pos[i] = pos + 1 if pos + 1 < self._ring_len else 0
-        self._exec_ns[self._names[i]] = dt
+        m = self._task_msgs[i]
+        m["exec_ns"] = dt
         if dt > self._budgets[i]:
             self._overruns[i] += 1
-            self._overrun_msg[self._names[i]] = self._overruns[i]
+            m["overruns"] = self._overruns[i]
 
     def _fail(self, i: int, exc: Exception) -> None:
         name = self._names[i]
         self._faults[i] += 1
-        self._fault_msg[name] = self._faults[i]
+        self._fault_msgs[i]["count"] = self._faults[i]
         self._enabled[i] = False
         self.last_exception[name] = exc
         if self._on_fault is not None:
@@ -444,6 +498,18 @@ class Executive:
             "faults": self._faults[i],
             "enabled": self._enabled[i],
         }
+
+    def snapshot(self) -> ExecutiveStats:
+        """Everything the executive has measured, as a frozen snapshot (not for the hot path)."""
+        n = self._cycle_count
+        cycle = CycleStats(
+            count=n, last_ns=self._cycle_last, max_ns=self._cycle_max,
+            mean_ns=self._cycle_sum / n if n else 0.0, p99_ns=_p99(self._cycle_ring, n),
+            overruns=self.cycle_overruns, deadline_misses=self.deadline_misses,
+        )
+        tasks = tuple(TaskStats(name=name, **{k: v for k, v in self.task_stats(name).items()})
+                      for name in self._names)
+        return ExecutiveStats(self._tick, self.period_ns, cycle, tasks)
 
     def stats(self) -> dict:
         """Everything the executive has measured, as a JSON-ready dict (not for the hot path)."""

@@ -45,11 +45,12 @@ controllers look 1 ms faster than they are (measured: a constant -0.97 ms "delay
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from firmware.dynamics import GRAVITY_A
+from firmware.errors import KinematicsError
 from firmware.estimator import LegEstimate
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.gs import GsModule, GsParams
@@ -59,8 +60,15 @@ from firmware.impedance import (
     ConstantImpedance,
     ConstantImpedanceParams,
 )
+from firmware.kernels import model as km
+from firmware.kernels.linalg import solve_into
 from firmware.kinematics import jacobian
-from firmware.model import continuous_model, discretize_with_delay, with_actuator_lag
+from firmware.model import (
+    DiscreteModel,
+    continuous_model,
+    discretize_with_delay,
+    with_actuator_lag,
+)
 from firmware.mpc import Mpc, MpcParams
 from firmware.pi import PiController, PiParams
 from firmware.references import Reference
@@ -68,7 +76,6 @@ from firmware.rotation import euler_rate_matrix, rotation_matrix
 from hal.config import Table
 
 CONTROLLERS = ("mpc", "pi")
-_E_Z = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
 def _zero_z(w: tuple[float, ...]) -> tuple[float, ...]:
@@ -134,6 +141,101 @@ class ControllerParams:
     pi: PiParams
 
 
+@dataclass
+class LegInputs:
+    """The body-level loop's inputs to one leg's controller for one cycle (firmware/attitude.py).
+
+    Allocated once by the caller and filled in place before each `LegController.step`.
+    f_correction: N, added to the support-force target (attitude feedback).
+    f_xy: (2,) N, X and Y force on the plate in A added to the MPC's command (yaw damping).
+    """
+
+    f_correction: float = 0.0
+    f_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    def clear(self) -> None:
+        """No input: zero correction and plate force."""
+        self.f_correction = 0.0
+        self.f_xy[:] = 0.0
+
+    def copy_from(self, other: LegInputs) -> None:
+        """Take `other`'s values (no allocation)."""
+        self.f_correction = float(other.f_correction)
+        self.f_xy[:] = other.f_xy
+
+
+_NO_INPUTS = LegInputs()
+
+
+class _Linearisation:
+    """Eq. (11) at the estimate, its exact holds over T and over the dead time, and the MPC's
+    initial state propagated over the dead time, on the compiled kernels (firmware/kernels/
+    model.py; buffers allocated here once). Reference: `LegController._linearise_ref`."""
+
+    def __init__(self, geom: LegGeometry, plate: PlateParams, nx: int, period_s: float,
+                 delay_s: float, cp: ControlParams) -> None:
+        self._base = np.array(geom.base_cols)
+        self._plate_cols = np.array(geom.plate_cols)
+        self._mass = plate.mass_kg
+        self._inertia = np.array(plate.inertia)
+        self._inertia_inv = np.array(plate.inertia_inv)
+        self._gravity = np.array(GRAVITY_A, dtype=float)
+        self._use_wrench = cp.use_external_wrench
+        self._lag = cp.lag_model
+        self._k = 1.0 / cp.actuator_lag_s if cp.lag_model else 0.0
+        self._f0 = cp.pretension_n if cp.lag_model else 0.0
+        self._period = period_s
+        self._delay = delay_s
+        self._zero6 = np.zeros(6)
+        self.J = np.zeros((6, 6))
+        self._Tinv = np.zeros((3, 3))
+        self._W = np.zeros((3, 3))
+        self._K = np.zeros((6, 6))
+        self._g = np.zeros(6)
+        self._work = np.zeros((8, 6, 6))
+        self._dwork = np.zeros((12, 3, 6))
+        self._phi = np.zeros(km.MAX_TERMS + 3)
+        self.model = DiscreteModel(np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx),
+                                   period_s)
+        self.dead = DiscreteModel(np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx), delay_s)
+        self._x = np.zeros(nx)
+        self.x0 = np.zeros(nx)
+        self._du = np.zeros(6)
+        self._lu = np.zeros((6, 6))
+        self._piv = np.zeros(6, dtype=np.int64)
+
+    def update(self, est: LegEstimate, u_prev: np.ndarray):
+        """(model over T, x0 at t_k + delay, J_p at the estimated pose) for this cycle."""
+        wrench = est.wrench_ext if self._use_wrench else self._zero6
+        pose = np.ascontiguousarray(est.pose, dtype=np.float64)
+        twist = np.ascontiguousarray(est.twist, dtype=np.float64)
+        if not km.linearise_into(self._base, self._plate_cols, self._mass, self._inertia,
+                                 self._inertia_inv, pose, twist,
+                                 np.ascontiguousarray(wrench, dtype=np.float64), self._gravity,
+                                 self.J, self._Tinv, self._W, self._K, self._g, self._work):
+            raise KinematicsError(
+                f"Euler rates undefined at pitch = {pose[4]:.6g} rad (gimbal lock)")
+        m, d = self.model, self.dead
+        km.discretise_into(self._Tinv, self._W, self._K, self._g, self._k, self._f0,
+                           self._period, m.Ad, m.Bd, m.cd, self._dwork, self._phi)
+        km.discretise_into(self._Tinv, self._W, self._K, self._g, self._k, self._f0,
+                           self._delay, d.Ad, d.Bd, d.cd, self._dwork, self._phi)
+        x = self._x
+        x[:6] = pose
+        x[6:12] = twist
+        if self._lag:
+            x[12:] = est.strut_forces
+        km.affine_step_into(d.Ad, d.Bd, d.cd, x, np.ascontiguousarray(u_prev, dtype=np.float64),
+                            self.x0)
+        return m, self.x0, self.J
+
+    def solve_jacobian(self, J: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """J_p⁻¹ w (6,), into a reused buffer; raises if J_p is singular."""
+        if not solve_into(J, w, self._du, self._lu, self._piv):
+            raise np.linalg.LinAlgError("strut Jacobian is singular")
+        return self._du
+
+
 class LegController:
     """Outer impedance loop + inner MPC (or PI) for one leg; `step` does no I/O."""
 
@@ -148,6 +250,8 @@ class LegController:
         reference: Reference,
         period_s: float,
         delay_s: float,
+        xy_gain: float = 1.0,
+        compiled: bool = True,
     ) -> None:
         if kind not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS} (got {kind!r})")
@@ -174,7 +278,8 @@ class LegController:
         mp = params.mpc
         if self.force_z:
             mp = replace(mp, q_diag=_zero_z(mp.q_diag), qv_diag=_zero_z(mp.qv_diag))
-        self.mpc = Mpc(mp, nx=self._nx)
+        self.mpc = Mpc(mp, nx=self._nx, compiled=compiled)
+        self._compiled = compiled
         self._u_lim = (params.mpc.u_min_n, params.mpc.u_max_n)
         self._mg = -plate.mass_kg * GRAVITY_A[2]
         self.gs = GsModule(params.gs)
@@ -189,38 +294,78 @@ class LegController:
         self._u_prev = np.zeros(6)
         self._x0 = np.zeros(self._nx)
         self._y_ref = np.zeros((self._np, self.mpc.ny))
+        # scale of the MPC's X, Y plate force (force_z legs only; the caller's, fixed at boot)
+        self._xy_gain = np.full(2, float(xy_gain))
+        self._scale_xy = self.force_z and float(xy_gain) != 1.0
+        self._lin = _Linearisation(geom, plate, self._nx, period_s, self._delay, cp)
+        self._w = np.zeros(6)
+        self._out = np.zeros(6)
         self.f_target = 0.0
-        self.f_correction = 0.0  # N, added to f_target by the caller (attitude feedback)
-        self.f_xy = np.zeros(2)  # N, X and Y force on the plate in A added by the caller (yaw)
-        self.xy_gain = np.ones(2)  # scale of the MPC's X, Y plate force (force_z legs only)
         self.z_offset = 0.0
+        self.last_inputs = LegInputs()  # what the last step was given (telemetry)
         self.last_result = None
         self.last_ref = reference.sample(0).copy()
+
+    def fill_msg(self, msg: dict, command: np.ndarray, est: LegEstimate) -> None:
+        """The "/fw/leg<i>/control" message (firmware/topics.py): `command` is what the app
+        sent this cycle (N), `est` the estimate the step used."""
+        res = self.last_result
+        inp = self.last_inputs
+        msg["controller"] = self.kind
+        msg["outer"] = self.outer
+        msg["ref"] = self.last_ref.tolist()
+        msg["command"] = command.tolist()
+        if res is not None:
+            msg["mpc_status"] = res.status
+            msg["mpc_iterations"] = res.iterations
+            msg["mpc_solve_time_s"] = res.solve_time_s
+            msg["mpc_cost"] = res.cost
+            msg["mpc_slack"] = res.slack
+            msg["fallback"] = bool(res.fallback)
+        else:
+            msg["mpc_status"] = "none"
+            msg["mpc_iterations"] = 0
+            msg["mpc_solve_time_s"] = 0.0
+            msg["mpc_cost"] = 0.0
+            msg["mpc_slack"] = 0.0
+            msg["fallback"] = False
+        msg["z_offset"] = self.z_offset
+        msg["f_target"] = self.f_target
+        msg["f_correction"] = inp.f_correction
+        msg["f_xy"] = inp.f_xy.tolist()
+        msg["f_meas"] = est.support_force
+        st = self.impedance.state if self.impedance is not None else None
+        msg["imp_e"] = float(st.e) if st is not None else 0.0
+        msg["imp_e_dot"] = float(st.e_dot) if st is not None else 0.0
+        msg["imp_w"] = float(getattr(st, "w", 0.0)) if st is not None else 0.0
 
     def activate(self, est: LegEstimate, f_target: float) -> None:
         """Bumpless start: previous command = measured strut forces, loops reset."""
         self._u_prev = est.strut_forces.copy()
         self.f_target = f_target
-        self.f_correction = 0.0
-        self.f_xy[:] = 0.0
+        self.last_inputs.clear()
         self.z_offset = 0.0
         self.gs.reset()
         self.pi.reset()
         if self.impedance is not None:
             self.impedance.reset()
 
-    def step(self, est: LegEstimate, t_ns: int, t_sample_ns: int | None = None) -> np.ndarray:
+    def step(self, est: LegEstimate, t_ns: int, t_sample_ns: int | None = None,
+             inputs: LegInputs | None = None) -> np.ndarray:
         """Six strut force commands (N), computed at `t_ns` from sensors sampled at `t_sample_ns`.
 
         t_sample_ns: the cycle's SYNC instant t_k (the estimate's time, which the dead time
         `delay_s` counts from). None: the start of the period containing t_ns, which is t_k when
         the ticks sit on multiples of the period (the lockstep harness); the executive's
-        `tick_start_ns(tick)` is the general answer.
+        `tick_start_ns(tick)` is the general answer. inputs: the body-level loop's inputs this
+        cycle (None: none).
         """
+        inp = _NO_INPUTS if inputs is None else inputs
+        self.last_inputs.copy_from(inp)
         t_k = t_ns - t_ns % self._dt_ns if t_sample_ns is None else int(t_sample_ns)
+        f_goal = self.f_target + inp.f_correction
         if self.impedance is not None:
-            self.z_offset = self.impedance.step(
-                est.support_force, self.f_target + self.f_correction, self._dt)
+            self.z_offset = self.impedance.step(est.support_force, f_goal, self._dt)
         ref_now = self._reference.sample(t_k).copy()
         ref_now[2] += self.z_offset
         self.last_ref = ref_now
@@ -230,6 +375,32 @@ class LegController:
             return u
         correction = self.gs.step(ref_now - est.pose, self._dt)
         preview = self._preview(t_k, correction)
+        if self._compiled:
+            model_d, x0, J = self._lin.update(est, self._u_prev)
+        else:
+            model_d, x0, J = self._linearise_ref(est)
+        res = self.mpc.solve(model_d, x0, preview, self._u_prev)
+        self.last_result = res
+        u = res.u
+        f_xy = inp.f_xy
+        push = bool(f_xy[0] != 0.0 or f_xy[1] != 0.0)
+        if self.force_z or push:
+            # the wrench edits below act on w = J_p u (Eq. 10) at the estimated pose
+            if J is None:
+                pose = est.pose
+                J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
+            if self.force_z:
+                u = self._z_force(est, ref_now[2], u, J, f_goal)
+            if self._scale_xy:
+                u = self._scale_xy_force(J, u)
+            if push:
+                u = self._add_xy_force(J, u, f_xy)
+        self._u_prev = u
+        return u
+
+    def _linearise_ref(self, est: LegEstimate):
+        """The numpy reference of `_Linearisation.update`: Eq. (11) with the drives' lag, the
+        exact holds over the period and the dead time (general expm), x0 over the dead time."""
         cp = self._cp
         model_c = continuous_model(
             self._geom, self._plate, est.pose, est.twist,
@@ -242,55 +413,50 @@ class LegController:
             model_c = with_actuator_lag(model_c, cp.actuator_lag_s, cp.pretension_n)
             x0[12:] = est.strut_forces
         model_d, dead = discretize_with_delay(model_c, self._dt, self._delay)
-        x0 = dead.Ad @ x0 + dead.Bd @ self._u_prev + dead.cd
-        res = self.mpc.solve(model_d, x0, preview, self._u_prev)
-        self.last_result = res
-        u = res.u
-        scale_xy = self.force_z and bool((self.xy_gain != 1.0).any())
-        if self.force_z or self.f_xy.any():
-            # the wrench edits below act on w = J_p u (Eq. 10) at the estimated pose
-            pose = est.pose
-            J = jacobian(self._geom, pose, rotation_matrix(pose[3], pose[4], pose[5]))
-            if self.force_z:
-                u = self._z_force(est, ref_now[2], u, J)
-            if scale_xy:
-                u = self._scale_xy_force(J, u)
-            if self.f_xy.any():
-                u = self._add_xy_force(J, u)
-        self._u_prev = u
-        return u
+        return model_d, dead.Ad @ x0 + dead.Bd @ self._u_prev + dead.cd, None
 
-    def _z_force(self, est: LegEstimate, z_ref: float, u: np.ndarray, J: np.ndarray) -> np.ndarray:
+    def _z_force(self, est: LegEstimate, z_ref: float, u: np.ndarray, J: np.ndarray,
+                 f_goal: float) -> np.ndarray:
         """Replace the Z force of the MPC's command by the force law of a force-tracking leg.
 
         Desired support force (N), with the plate's Z and Z rate predicted to when the command
         lands (t_k + delay):  F_d = F_r + k_z (z - z_ref) + b_z (ż - ė),  ė = the outer loop's
-        Z velocity; in static balance (Eq. 10) the struts' Z force on the plate is then
-        (J_p u)_z = m_p g - F_d. Only the Z force changes: u += δ J_p⁻¹ e_z.
+        Z velocity, F_r = f_goal (the target plus the caller's correction); in static balance
+        (Eq. 10) the struts' Z force on the plate is then (J_p u)_z = m_p g - F_d. Only the Z
+        force changes: u += δ J_p⁻¹ e_z.
         """
         cp = self._cp
         pose = est.pose
         z_dot = float(est.twist[2])
         z = float(pose[2]) + z_dot * self._delay
         v_ref = self.impedance.state.e_dot if self.impedance is not None else 0.0
-        f_d = (self.f_target + self.f_correction + cp.z_stiffness_n_per_m * (z - z_ref)
+        f_d = (f_goal + cp.z_stiffness_n_per_m * (z - z_ref)
                + cp.z_damping_n_s_per_m * (z_dot - v_ref))
         delta = (self._mg - f_d) - float(J[2] @ u)
-        out = u + delta * np.linalg.solve(J, _E_Z)
-        return np.clip(out, *self._u_lim)
+        w = self._w
+        w[:] = 0.0
+        w[2] = delta
+        return self._apply_wrench(J, u, w)
 
     def _scale_xy_force(self, J: np.ndarray, u: np.ndarray) -> np.ndarray:
         """u with the plate's X and Y force (Eq. 10, w = J_p u) scaled by `xy_gain`, the other
         four wrench components unchanged: u += J_p⁻¹ ((g - 1) ∘ w_xy)."""
-        w = np.zeros(6)
-        w[:2] = (self.xy_gain - 1.0) * (J[:2] @ u)
-        return np.clip(u + np.linalg.solve(J, w), *self._u_lim)
+        w = self._w
+        w[:] = 0.0
+        w[:2] = (self._xy_gain - 1.0) * (J[:2] @ u)
+        return self._apply_wrench(J, u, w)
 
-    def _add_xy_force(self, J: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def _add_xy_force(self, J: np.ndarray, u: np.ndarray, f_xy: np.ndarray) -> np.ndarray:
         """u + J_p⁻¹ (F_x e_x + F_y e_y): only the plate's X and Y force change (Eq. 10)."""
-        w = np.zeros(6)
-        w[:2] = self.f_xy
-        return np.clip(u + np.linalg.solve(J, w), *self._u_lim)
+        w = self._w
+        w[:] = 0.0
+        w[:2] = f_xy
+        return self._apply_wrench(J, u, w)
+
+    def _apply_wrench(self, J: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """clip(u + J_p⁻¹ w) into the input box (a fresh array: the caller may keep it)."""
+        du = self._lin.solve_jacobian(J, w) if self._compiled else np.linalg.solve(J, w)
+        return np.clip(u + du, *self._u_lim)
 
     def _preview(self, t_k: int, correction: np.ndarray) -> np.ndarray:
         """References of y_1..y_Np at t_k + delay + i·T: poses (np, 6), plus twists (np, 12)

@@ -32,17 +32,20 @@ FAULT is counted in `repeated` and its reason kept in `last_refused`, nothing is
 A request for the current mode is likewise counted in `repeated`, not as illegal.
 
 Every transition is published on "/fw/mode" as {mode, previous, reason}, stamped with the clock's
-`now_ns()`; the entry into BOOT at construction is published with previous = null.
+`now_ns()`; the entry into BOOT at construction is published with previous = "NONE" (a string,
+so that viewers which cannot parse nullable fields plot the channel). Callbacks registered with
+`on_transition` receive a `Transition` at every mode change, in the phase it happens.
 """
 
 from __future__ import annotations
 
 import enum
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 from firmware.clock import Clock
 from firmware.errors import FirmwareError
-from firmware.telemetry import Telemetry, nullable, obj, string
+from firmware.telemetry import Telemetry, obj, string
 
 TOPIC = "/fw/mode"
 
@@ -60,6 +63,25 @@ class Mode(enum.Enum):
     ACTIVE = "ACTIVE"
     FAULT = "FAULT"
     SAFE = "SAFE"
+
+    @property
+    def is_terminal(self) -> bool:
+        """FAULT or SAFE: the actuators are (being) put in the safe state; no control."""
+        return self is Mode.FAULT or self is Mode.SAFE
+
+
+NO_MODE = "NONE"
+"""`previous` of the boot entry on "/fw/mode" (there was no mode before BOOT)."""
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One mode change: at firmware time t_ns (ns), from `previous` to `mode`, and why."""
+
+    t_ns: int
+    previous: Mode
+    mode: Mode
+    reason: str
 
 
 def _table() -> dict[Mode, frozenset[Mode]]:
@@ -86,7 +108,7 @@ def mode_schema() -> dict:
     return obj(
         "a mode transition",
         mode=string("the mode entered", enum=names),
-        previous=nullable(string("the mode left (null at boot)", enum=names)),
+        previous=string(f"the mode left ({NO_MODE} at boot)", enum=[NO_MODE, *names]),
         reason=string("why the transition was requested"),
     )
 
@@ -119,7 +141,8 @@ class ModeMachine:
         self.refused = 0
         self.repeated = 0
         self.last_refused: tuple[Mode, Mode, str] | None = None
-        self._msg: dict[str, str | None] = {"mode": "BOOT", "previous": None, "reason": "boot"}
+        self._listeners: list[Callable[[Transition], object]] = []
+        self._msg: dict[str, str] = {"mode": "BOOT", "previous": NO_MODE, "reason": "boot"}
         telemetry.declare(TOPIC, mode_schema())
         telemetry.publish(TOPIC, self._since_ns, self._msg)
 
@@ -127,6 +150,10 @@ class ModeMachine:
     def mode(self) -> Mode:
         """The current mode."""
         return self._mode
+
+    def on_transition(self, cb: Callable[[Transition], object]) -> None:
+        """Call `cb(Transition)` after every mode change from now on (registration at boot)."""
+        self._listeners.append(cb)
 
     @property
     def since_ns(self) -> int:
@@ -170,6 +197,10 @@ class ModeMachine:
         self._telemetry.publish(TOPIC, now, msg)
         if self._on_enter is not None:
             self._on_enter(mode, previous, reason)
+        if self._listeners:
+            tr = Transition(now, previous, mode, reason)
+            for cb in self._listeners:
+                cb(tr)
         return True
 
     def fault(self, reason: str) -> bool:

@@ -402,11 +402,11 @@ class Mpc:
         self._use_full = full
         qp = self._full if full else self._lean
         nr = self._nr
+        h_l, h_u = (qp.h_l, qp.h_u) if nr else (self._empty, self._empty)
         kappa, ups = kc.fill_qp(
             theta, self._ew, self._sqrt_2q, self._su, self._r2, u_prev, self._umin_s,
             self._umax_s, self._dumin_s, self._dumax_s, self._span_lo_1d, self._span_hi_1d,
-            qp.P, qp.c, qp.x_l, qp.x_u, qp.h_l if nr else self._empty, qp.h_u if nr else self._empty,
-            self._thw)
+            qp.P, qp.c, qp.x_l, qp.x_u, h_l, h_u, self._thw)
         self._kappa = kappa
         if full:
             self._s_sigma = s_sig = math.sqrt(kappa / (2.0 * p.rho))

@@ -1,17 +1,28 @@
-"""The firmware's telemetry topics: their JSON Schemas and the per-cycle publisher.
+"""The firmware's telemetry channels: every JSON Schema in one place, and the per-cycle publisher.
 
-docs/topics.md lists every topic with fields, units, rate and producer. Messages are plain dicts
-reused cycle after cycle (the telemetry sink consumes them before `publish` returns).
+`channel_schemas` is the one owner of every firmware channel's schema (the app's, the
+executive's and the mode machine's): producers declare from it and log tools import it.
+Every schema uses only shapes that Foxglove, Lichtblick and PlotJuggler parse: objects with
+declared properties, arrays of numbers or of objects; no maps, no nested arrays, no nullable
+unions. docs/topics.md lists every topic with fields, units, rate and producer.
+
+Messages are plain dicts reused cycle after cycle (the telemetry sink consumes them before
+`publish` returns); each component fills its own message (`fill_msg`), the publisher only
+calls them, so it knows nothing of the firmware's internals.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
 
-from firmware.telemetry import array_of, boolean, integer, map_of, number, obj, string
-
-if TYPE_CHECKING:
-    from firmware.app import Firmware
+from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
+from firmware.executive import TOPIC as EXECUTIVE_TOPIC
+from firmware.executive import executive_schema
+from firmware.modes import TOPIC as MODE_TOPIC
+from firmware.modes import mode_schema
+from firmware.telemetry import Telemetry, array_of, boolean, integer, number, obj, string
+from hal.health import BusHealth, NodeHealth
 
 _V6 = array_of(number(), 6)
 
@@ -20,8 +31,44 @@ def _vec(desc: str, n: int = 6) -> dict:
     return array_of(number(), n, desc)
 
 
+def _counter_schema(cls: type, description: str, **keys: dict) -> dict:
+    """An object of the dataclass's numeric counters (ints, bools as 0/1), plus `keys`."""
+    props = dict(keys)
+    for f in fields(cls):
+        if f.type in ("int", "bool", int, bool):
+            props[f.name] = number(f"{f.name} (count; booleans as 0/1)")
+    return obj(description, **props)
+
+
+def counter_names(cls: type) -> tuple[str, ...]:
+    """The numeric counters of a hal health dataclass, in field order (the /fw/hal fields)."""
+    return tuple(f.name for f in fields(cls) if f.type in ("int", "bool", int, bool))
+
+
+def hal_schema() -> dict:
+    """JSON Schema of "/fw/hal": HAL counters per bus and per node, as arrays of objects."""
+    return obj(
+        "HAL counters per bus and node (cumulative)",
+        buses=array_of(_counter_schema(BusHealth, "one bus's counters",
+                                       bus=string("bus name")), description="per bus"),
+        nodes=array_of(_counter_schema(NodeHealth, "one node's counters",
+                                       bus=string("bus name"), node=integer("node id")),
+                       description="per node, bus by bus"),
+    )
+
+
+def channel_schemas(n_legs: int, use_imu: bool) -> dict[str, tuple[dict, tuple[str, ...]]]:
+    """Every firmware channel: topic -> (JSON Schema, nondeterministic top-level fields)."""
+    out = {t: (s, NONDETERMINISTIC.get(t.split("/")[-1], ()))
+           for t, s in schemas(n_legs, use_imu).items()}
+    out[MODE_TOPIC] = (mode_schema(), ())
+    out[EXECUTIVE_TOPIC] = (executive_schema(), EXECUTIVE_NONDETERMINISTIC)
+    return out
+
+
 def schemas(n_legs: int, use_imu: bool) -> dict[str, dict]:
-    """Every topic the firmware app declares (the executive and mode machine declare their own)."""
+    """The topics the firmware app declares itself (`channel_schemas` adds the executive's and
+    the mode machine's)."""
     out: dict[str, dict] = {}
     for i in range(n_legs):
         out[f"/fw/leg{i}/estimate"] = obj(
@@ -66,14 +113,7 @@ def schemas(n_legs: int, use_imu: bool) -> dict[str, dict]:
             pitch=number("complementary-filter pitch [rad]"),
             valid=boolean("IMU reading valid"),
         )
-    out["/fw/hal"] = obj(
-        "HAL counters per bus and node (cumulative)",
-        buses=map_of(
-            map_of(map_of(number())),
-            "bus -> node id (or 'bus') -> counter: frames_ok, crc, length, repeated, skipped, "
-            "late, early, out_of_range, timeouts, timed_out, ...",
-        ),
-    )
+    out["/fw/hal"] = hal_schema()
     return out
 
 
@@ -81,79 +121,54 @@ NONDETERMINISTIC: dict[str, tuple[str, ...]] = {"control": ("mpc_solve_time_s",)
 """Fields whose values depend on wall time, by the last path element of their topic."""
 
 
-class CyclePublisher:
-    """Fills the reusable messages from the firmware's state and publishes them each cycle."""
+@dataclass
+class Channel:
+    """One published topic: its reused message, who fills it, and every how many ticks."""
 
-    def __init__(self, fw: Firmware) -> None:
-        self._fw = fw
-        n = len(fw.controllers)
-        self._est_topics = [f"/fw/leg{i}/estimate" for i in range(n)]
-        self._ctl_topics = [f"/fw/leg{i}/control" for i in range(n)]
-        self._est_msgs = [{} for _ in range(n)]
-        self._ctl_msgs = [{} for _ in range(n)]
-        self._imu_msg: dict = {}
+    topic: str
+    msg: dict
+    fill: Callable[[dict], object]
+    every: int = 1
+
+
+class CyclePublisher:
+    """Publishes its channels each due tick; each component fills its own message."""
+
+    def __init__(self, telemetry: Telemetry, channels: Sequence[Channel]) -> None:
+        self._tel = telemetry
+        self._channels = tuple(channels)
 
     def publish(self, tick: int, now: int) -> None:
-        fw = self._fw
-        tel = fw.telemetry
-        for i, (est_s, ctrl) in enumerate(zip(fw.estimators, fw.controllers, strict=True)):
-            e = est_s.est
-            m = self._est_msgs[i]
-            m["pose"] = e.pose.tolist()
-            m["twist"] = e.twist.tolist()
-            m["strut_lengths"] = list(map(float, e.lengths))
-            m["strut_forces"] = list(map(float, e.strut_forces))
-            m["wrench_ext"] = e.wrench_ext.tolist()
-            m["support_force"] = e.support_force
-            m["fk_iterations"] = e.fk_iterations
-            m["fk_status"] = e.fk_status
-            m["valid"] = e.valid
-            tel.publish(self._est_topics[i], now, m)
-            c = self._ctl_msgs[i]
-            res = ctrl.last_result
-            imp = ctrl.impedance
-            c["controller"] = ctrl.kind
-            c["outer"] = ctrl.outer
-            c["ref"] = ctrl.last_ref.tolist()
-            c["command"] = fw.commands[i].tolist()
-            c["mpc_status"] = res.status if res is not None else "none"
-            c["mpc_iterations"] = res.iterations if res is not None else 0
-            c["mpc_solve_time_s"] = res.solve_time_s if res is not None else 0.0
-            c["mpc_cost"] = res.cost if res is not None else 0.0
-            c["mpc_slack"] = res.slack if res is not None else 0.0
-            c["fallback"] = bool(res.fallback) if res is not None else False
-            c["z_offset"] = ctrl.z_offset
-            c["f_target"] = ctrl.f_target
-            c["f_correction"] = ctrl.f_correction
-            c["f_xy"] = ctrl.f_xy.tolist()
-            c["f_meas"] = e.support_force
-            st = imp.state if imp is not None else None
-            c["imp_e"] = float(getattr(st, "e", 0.0))
-            c["imp_e_dot"] = float(getattr(st, "e_dot", 0.0))
-            c["imp_w"] = float(getattr(st, "w", 0.0))
-            tel.publish(self._ctl_topics[i], now, c)
-        if fw.body_rx is not None:
-            r = fw.body_rx.imu.reading
-            m = self._imu_msg
-            m["gyro"] = r.gyro_radps.tolist()
-            m["accel"] = r.accel_mps2.tolist()
-            m["roll"] = fw.attitude.roll
-            m["pitch"] = fw.attitude.pitch
-            m["valid"] = bool(r.valid)
-            tel.publish("/fw/imu", now, m)
-        if tick % fw.hal_telemetry_every == 0:
-            buses = {name: _nodes(rx) for name, rx in zip(fw.leg_names, fw.rx, strict=True)}
-            if fw.body_rx is not None:
-                buses["body"] = _nodes(fw.body_rx)
-            tel.publish("/fw/hal", now, {"buses": buses})
+        tel = self._tel
+        for ch in self._channels:
+            if tick % ch.every == 0:
+                ch.fill(ch.msg)
+                tel.publish(ch.topic, now, ch.msg)
 
 
-def _nodes(rx) -> dict:
-    out = {"bus": {k: float(v) for k, v in rx.bus_health.as_dict().items() if _num(v)}}
-    for nid, h in rx.health.items():
-        out[str(nid)] = {k: float(v) for k, v in h.as_dict().items() if _num(v)}
-    return out
+class HalCounters:
+    """Fills "/fw/hal" from the HAL receivers' public health counters (messages preallocated)."""
 
+    _BUS = counter_names(BusHealth)
+    _NODE = counter_names(NodeHealth)
 
-def _num(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, str)
+    def __init__(self, receivers: Sequence[tuple[str, object]]) -> None:
+        self._buses = []
+        self._nodes = []
+        for name, rx in receivers:
+            self._buses.append((rx.bus_health, {"bus": name, **dict.fromkeys(self._BUS, 0.0)}))
+            for nid, h in rx.health.items():
+                self._nodes.append((h, {"bus": name, "node": int(nid),
+                                        **dict.fromkeys(self._NODE, 0.0)}))
+        self._bus_msgs = [m for _, m in self._buses]
+        self._node_msgs = [m for _, m in self._nodes]
+
+    def fill(self, msg: dict) -> None:
+        for src, m in self._buses:
+            for k in self._BUS:
+                m[k] = float(getattr(src, k))
+        for src, m in self._nodes:
+            for k in self._NODE:
+                m[k] = float(getattr(src, k))
+        msg["buses"] = self._bus_msgs
+        msg["nodes"] = self._node_msgs
