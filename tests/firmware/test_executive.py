@@ -344,7 +344,8 @@ def test_an_exception_in_a_task_reaches_on_fault_and_the_task_is_disabled():
     s = ex.task_stats("boom")
     assert (s["faults"], s["enabled"], s["count"]) == (1, False, 2)
     assert isinstance(ex.last_exception["boom"], ZeroDivisionError)
-    assert [m["faults"]["boom"] for m in tm.messages(TOPIC)] == [0, 1, 1]
+    assert [m["faults"][0] for m in tm.messages(TOPIC)] == [{"task": "boom", "count": c}
+                                                            for c in (0, 1, 1)]
 
 
 def test_on_fault_wired_to_the_mode_machine_sends_it_to_fault():
@@ -388,14 +389,14 @@ def test_telemetry_is_declared_and_published_every_n_ticks_and_matches_its_schem
     ex = Executive(table, T, clock, tm, publish_every=2)
     for k in range(5):
         run_tick(ex, clock, k * T + 7)
-    assert tm.nondeterministic[TOPIC] == ("exec_ns", "overruns", "cycle_ns", "cycle_overruns")
+    assert tm.nondeterministic[TOPIC] == ("tasks", "cycle_ns", "cycle_overruns")
     msgs = tm.messages(TOPIC)
     assert [m["tick"] for m in msgs] == [0, 2, 4]
     assert tm.stamps(TOPIC) == [7, 2 * T + 7, 4 * T + 7]
     # mpc runs at odd ticks only, so at the even published ticks it shows 0, but its overruns count
-    assert msgs[1]["exec_ns"] == {"sync": 1_000, "mpc": 0}
-    assert msgs[1]["overruns"] == {"sync": 0, "mpc": 1}
-    assert msgs[2]["overruns"]["mpc"] == 2
+    assert msgs[1]["tasks"] == [{"task": "sync", "exec_ns": 1_000, "overruns": 0},
+                                {"task": "mpc", "exec_ns": 0, "overruns": 1}]
+    assert msgs[2]["tasks"][1]["overruns"] == 2
     for m in msgs:
         jsonschema.validate(m, executive_schema())
 

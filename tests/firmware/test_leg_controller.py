@@ -1,20 +1,23 @@
-"""firmware/leg_controller.py: the caller's X/Y force (IMU yaw damping) on top of the inner loop."""
+"""firmware/leg_controller.py: the body-level inputs of `step` (IMU yaw damping, attitude
+correction) on top of the inner loop, and the compiled step against its numpy reference."""
 
 import numpy as np
 import pytest
 
 from firmware.estimator import LegEstimate
 from firmware.kinematics import jacobian
-from firmware.leg_controller import LegController
+from firmware.leg_controller import LegController, LegInputs
 from firmware.params import load_params
 from firmware.references import NEUTRAL_POSE, Hold
 from firmware.rotation import rotation_matrix
 
 
-def _controller(outer: str) -> tuple[LegController, LegEstimate]:
+def _controller(outer: str, xy_gain: float = 1.0, compiled: bool = True
+                ) -> tuple[LegController, LegEstimate]:
     p = load_params()
     ctrl = LegController(p.geometry, p.plate, p.controllers, kind="mpc", outer=outer,
-                         reference=Hold(), period_s=0.003, delay_s=0.0015)
+                         reference=Hold(), period_s=0.003, delay_s=0.0015, xy_gain=xy_gain,
+                         compiled=compiled)
     pose = np.array(NEUTRAL_POSE, dtype=float)
     pose[:2] = (0.001, -0.002)  # off the reference, so the MPC pushes in X and Y itself
     est = LegEstimate(pose=pose, strut_forces=np.full(6, -100.0), support_force=600.0,
@@ -33,11 +36,27 @@ def test_xy_force_changes_only_the_plates_x_and_y_force(outer):
     ctrl, est = _controller(outer)
     base = _wrench(est, ctrl.step(est, 3_000_000))
     ctrl2, est2 = _controller(outer)
-    ctrl2.f_xy[:] = (40.0, -60.0)
-    pushed = _wrench(est2, ctrl2.step(est2, 3_000_000))
+    inputs = LegInputs(f_xy=np.array([40.0, -60.0]))
+    pushed = _wrench(est2, ctrl2.step(est2, 3_000_000, inputs=inputs))
     assert pushed - base == pytest.approx([40.0, -60.0, 0.0, 0.0, 0.0, 0.0], abs=1e-6)
+    assert ctrl2.last_inputs.f_xy.tolist() == [40.0, -60.0]  # what telemetry reports
     ctrl2.activate(est2, f_target=600.0)
-    assert np.all(ctrl2.f_xy == 0.0)
+    assert np.all(ctrl2.last_inputs.f_xy == 0.0)
+
+
+def test_the_attitude_correction_is_an_input_of_step_added_to_the_target():
+    # a force-tracking leg: +50 N of correction asks the Z force law for 50 N more support
+    ctrl, est = _controller("adaptive")
+    base = _wrench(est, ctrl.step(est, 3_000_000))
+    ctrl2, est2 = _controller("adaptive")
+    more = _wrench(est2, ctrl2.step(est2, 3_000_000, inputs=LegInputs(f_correction=50.0)))
+    # (J u)_z = m g - F_d with F_d = F_r + k_z (z - z_ref): the 50 N, less the spring on the
+    # impedance's Z offset, which moves with the larger target
+    k_z = load_params().controllers.control.z_stiffness_n_per_m
+    d_off = ctrl2.z_offset - ctrl.z_offset
+    assert d_off != 0.0
+    assert more[2] - base[2] == pytest.approx(-50.0 + k_z * d_off, abs=1e-6)
+    assert more[:2] == pytest.approx(base[:2], abs=1e-6)
 
 
 def test_xy_gain_scales_only_the_mpcs_x_and_y_plate_force():
@@ -46,14 +65,32 @@ def test_xy_gain_scales_only_the_mpcs_x_and_y_plate_force():
     ctrl, est = _controller("adaptive")
     base = _wrench(est, ctrl.step(est, 3_000_000))
     assert np.abs(base[:2]).min() > 1.0  # the MPC really pushes in X and Y here
-    ctrl2, est2 = _controller("adaptive")
-    ctrl2.xy_gain[:] = (0.5, 0.25)
+    ctrl2, est2 = _controller("adaptive", xy_gain=0.5)
     scaled = _wrench(est2, ctrl2.step(est2, 3_000_000))
-    assert scaled[:2] == pytest.approx(base[:2] * (0.5, 0.25), rel=1e-6, abs=1e-6)
+    assert scaled[:2] == pytest.approx(base[:2] * 0.5, rel=1e-6, abs=1e-6)
     assert scaled[2:] == pytest.approx(base[2:], abs=1e-6)
     # a pose-holding leg's command is never scaled (its MPC keeps every axis)
     hold, est3 = _controller("off")
     ref = _wrench(est3, hold.step(est3, 3_000_000))
-    hold2, est4 = _controller("off")
-    hold2.xy_gain[:] = 0.5
+    hold2, est4 = _controller("off", xy_gain=0.5)
     assert _wrench(est4, hold2.step(est4, 3_000_000)) == pytest.approx(ref, abs=1e-9)
+
+
+@pytest.mark.parametrize("outer", ["off", "adaptive"])
+def test_the_compiled_step_matches_the_numpy_reference(outer):
+    # the whole MPC path (linearise, both holds, x0 over the dead time, condense, piqp, the
+    # wrench edits) on the kernels against the reference path, over a moving estimate
+    rng = np.random.default_rng(7)
+    a, est_a = _controller(outer, compiled=True)
+    b, est_b = _controller(outer, compiled=False)
+    for k in range(30):
+        pose = np.array(NEUTRAL_POSE) + rng.normal(0, [2e-3] * 3 + [5e-3] * 3)
+        twist = rng.normal(0, [0.02] * 3 + [0.1] * 3)
+        wrench = rng.normal(0, [20.0, 20.0, 100.0, 5.0, 5.0, 5.0])
+        for e in (est_a, est_b):
+            e.pose, e.twist, e.wrench_ext = pose.copy(), twist.copy(), wrench.copy()
+            e.strut_forces = rng.normal(-100, 0.0, 6)
+        inputs = LegInputs(f_correction=float(k), f_xy=np.array([k * 1.0, -k * 2.0]))
+        ua = a.step(est_a, (k + 1) * 3_000_000, inputs=inputs)
+        ub = b.step(est_b, (k + 1) * 3_000_000, inputs=inputs)
+        assert ua == pytest.approx(ub, abs=1e-6)  # N, of commands of ~100 N

@@ -74,7 +74,7 @@ def test_every_transition_is_published_with_its_reason_and_time():
     mm.request(M.SAFE, "safe state confirmed")
     msgs = tm.messages(TOPIC)
     assert msgs == [
-        {"mode": "BOOT", "previous": None, "reason": "boot"},
+        {"mode": "BOOT", "previous": "NONE", "reason": "boot"},
         {"mode": "WAIT_SENSORS", "previous": "BOOT", "reason": "boot done"},
         {"mode": "STANDBY", "previous": "WAIT_SENSORS", "reason": "all sensors valid"},
         {"mode": "ACTIVE", "previous": "STANDBY", "reason": "scenario enable"},
