@@ -48,6 +48,7 @@ the budgets of the due tasks sum to ≤ T × utilisation.
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -343,10 +344,11 @@ class Executive:
         self._overruns = [0] * n
         self._faults = [0] * n
         self._ring_len = ring
-        # preallocated lists: storing into a list is cheaper than a numpy scalar store
-        self._ring = [[0] * ring for _ in range(n)]
+        # preallocated int64 buffers (array.array: a store is as cheap as into a list, and the
+        # ring holds no Python int objects, so filling it allocates nothing)
+        self._ring = [array("q", bytes(8 * ring)) for _ in range(n)]
         self._ring_pos = [0] * n
-        self._cycle_ring = [0] * ring
+        self._cycle_ring = array("q", bytes(8 * ring))
         self._cycle_count = 0
         self._cycle_last = 0
         self._cycle_max = 0
@@ -530,6 +532,6 @@ class Executive:
         }
 
 
-def _p99(ring: list[int], count: int) -> float:
-    filled = ring[: min(count, len(ring))]
-    return float(np.percentile(filled, 99)) if filled else 0.0
+def _p99(ring: array, count: int) -> float:
+    n = min(count, len(ring))
+    return float(np.percentile(np.frombuffer(ring, dtype=np.int64, count=n), 99)) if n else 0.0
