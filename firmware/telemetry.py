@@ -2,7 +2,9 @@
 
 The firmware never knows where telemetry goes (the MCAP recorder in tools/, nothing, or memory in
 tests). Schemas are plain JSON-Schema dicts, written with the small helpers below, because the
-firmware must not import tools/.
+firmware must not import tools/. The helpers build only what Foxglove, Lichtblick and
+PlotJuggler parse: objects with declared properties, arrays of numbers or of objects (no maps,
+no nullable unions; firmware/topics.py).
 
 Contract of `publish` (what lets the firmware keep its hot path allocation-free): a publisher may
 reuse and mutate the same message dict on every call, so a sink must consume (serialize or copy)
@@ -65,16 +67,6 @@ def string(description: str = "", enum: Sequence[str] | None = None) -> dict:
     if enum is not None:
         s["enum"] = list(enum)
     return _described(s, description)
-
-
-def nullable(schema: dict) -> dict:
-    """`schema` or JSON null."""
-    return {"anyOf": [schema, {"type": "null"}]}
-
-
-def map_of(value_schema: dict, description: str = "") -> dict:
-    """An object whose keys are free (e.g. task names) and whose values follow `value_schema`."""
-    return _described({"type": "object", "additionalProperties": value_schema}, description)
 
 
 def array_of(item_schema: dict, length: int | None = None, description: str = "") -> dict:

@@ -51,7 +51,7 @@ import can
 import numpy as np
 
 from firmware.clock import DEFAULT_SPIN_NS, MonotonicClock
-from firmware.telemetry import integer, map_of, obj, string
+from firmware.telemetry import integer, obj, string
 from hal.codec import Protocol
 from hal.errors import WheellegError
 from tools.recorder import Recorder, encode_message
@@ -252,7 +252,8 @@ def jitter_schema() -> dict:
         overruns=integer("cycles so far that ended after their deadline"),
         skipped=integer("deadlines skipped so far (overrun policy)"),
         window_timeouts=integer("cycles so far whose sensor frames were not all in by the window"),
-        late_frames=map_of(integer("count"), "frames so far that missed their window, per bus"),
+        late_frames={"type": "object", "additionalProperties": integer("count"),
+                     "description": "frames so far that missed their window, per bus"},
         gc_collections=integer("young-generation collections run in slack so far"),
         mode=string("firmware mode at the end of the window"),
     )

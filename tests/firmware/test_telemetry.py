@@ -11,8 +11,6 @@ from firmware.telemetry import (
     TelemetryError,
     array_of,
     integer,
-    map_of,
-    nullable,
     number,
     obj,
     string,
@@ -23,21 +21,20 @@ SCHEMA = obj(
     t=integer("ns"),
     f=number("N"),
     name=string(enum=["a", "b"]),
-    maybe=nullable(number()),
-    per=map_of(integer()),
+    per=array_of(obj("one", name=string(), n=integer())),
     q=array_of(number("m"), 3),
 )
 
 
 def test_schema_helpers_build_a_valid_schema_that_accepts_and_refuses():
     jsonschema.Draft202012Validator.check_schema(SCHEMA)
-    good = {"t": 1, "f": 2.5, "name": "a", "maybe": None, "per": {"x": 1}, "q": [0.0, 1.0, 2.0]}
+    good = {"t": 1, "f": 2.5, "name": "a", "per": [{"name": "x", "n": 1}], "q": [0.0, 1.0, 2.0]}
     jsonschema.validate(good, SCHEMA)
     for bad in (
         {**good, "t": 1.5},
         {**good, "name": "c"},
         {**good, "q": [0.0, 1.0]},
-        {**good, "per": {"x": "1"}},
+        {**good, "per": [{"name": "x", "n": "1"}]},
         {**good, "extra": 0},
         {k: v for k, v in good.items() if k != "f"},
     ):

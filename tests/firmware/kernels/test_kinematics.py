@@ -52,7 +52,7 @@ def test_fk_matches_the_reference_on_random_warm_starts():
         lengths = inverse_kinematics(g, q)[0]
         guess = q + rng.normal(0, 0.01, 6)
         ref = forward_kinematics(g, lengths, guess)
-        st, pose, it, res, cond = _fk(g, lengths, guess)
+        st, pose, it, _res, cond = _fk(g, lengths, guess)
         assert (st, it) == (ref.status, ref.iterations)
         assert np.abs(pose - ref.pose).max() < 1e-12
         assert cond == pytest.approx(ref.cond, rel=1e-9)
@@ -76,7 +76,7 @@ def test_fk_edge_cases_agree_with_the_reference(case):
         guess = q.copy()
         guess[5] = math.pi + 2e-3
     ref = forward_kinematics(g, lengths, guess, max_iter=max_iter)
-    st, pose, it, res, _ = _fk(g, lengths, guess, max_iter)
+    st, pose, _it, _res, _ = _fk(g, lengths, guess, max_iter)
     assert st is ref.status
     if case != "wrapped_yaw":
         assert st is not FkStatus.CONVERGED
