@@ -106,7 +106,7 @@ def attitude_force_corrections(
     sx = np.asarray(LEG_SIGN_X[:n_legs])
     sy = np.asarray(LEG_SIGN_Y[:n_legs])
     lim = p.max_correction_n
-    return np.clip(-sy * mr + sx * mp, -lim, lim)
+    return np.minimum(np.maximum(-sy * mr + sx * mp, -lim), lim)
 
 
 def yaw_damping_forces(p: AttitudeParams, yaw_rate: float, n_legs: int = 4) -> np.ndarray:
@@ -118,8 +118,8 @@ def yaw_damping_forces(p: AttitudeParams, yaw_rate: float, n_legs: int = 4) -> n
     sx = np.asarray(LEG_SIGN_X[:n_legs])
     sy = np.asarray(LEG_SIGN_Y[:n_legs])
     lim = p.max_correction_n
-    fx = np.clip(-sy * p.yaw_longitudinal_n_s_per_rad * yaw_rate, -lim, lim)
-    fy = np.clip(sx * p.yaw_lateral_n_s_per_rad * yaw_rate, -lim, lim)
+    fx = np.minimum(np.maximum(-sy * p.yaw_longitudinal_n_s_per_rad * yaw_rate, -lim), lim)
+    fy = np.minimum(np.maximum(sx * p.yaw_lateral_n_s_per_rad * yaw_rate, -lim), lim)
     return np.stack([fx, fy], axis=1)
 
 
@@ -181,7 +181,8 @@ class AttitudeFeedback:
             dz = float(np.mean(plate_z)) - self.heave_ref
             raw = raw + (self.p.heave_stiffness_n_per_m * dz
                          + self.p.heave_damping_n_s_per_m * float(np.mean(plate_z_rate)))
-            raw = np.clip(raw, -self.p.max_correction_n, self.p.max_correction_n)
+            lim = self.p.max_correction_n
+            raw = np.minimum(np.maximum(raw, -lim), lim)
         alpha, alpha_y = self._alphas(dt_s)
         self.corrections += alpha * (raw - self.corrections)
         raw_yaw = yaw_damping_forces(self.p, att.yaw_rate, self.n_legs) * self._yaw_mask[:, None]

@@ -85,5 +85,6 @@ class GsModule:
             if np.isfinite(e).all():
                 k = self.p.gain if self.p.mode == "per_sample" else self.p.gain * dt_s
                 self.correction += (k * self._mask) * e
-                np.clip(self.correction, -self._clamp, self._clamp, out=self.correction)
+                c = self.correction
+                np.minimum(np.maximum(c, -self._clamp, out=c), self._clamp, out=c)
         return self.correction.copy()

@@ -456,7 +456,8 @@ class LegController:
     def _apply_wrench(self, J: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
         """clip(u + J_p⁻¹ w) into the input box (a fresh array: the caller may keep it)."""
         du = self._lin.solve_jacobian(J, w) if self._compiled else np.linalg.solve(J, w)
-        return np.clip(u + du, *self._u_lim)
+        lo, hi = self._u_lim
+        return np.minimum(np.maximum(u + du, lo), hi)
 
     def _preview(self, t_k: int, correction: np.ndarray) -> np.ndarray:
         """References of y_1..y_Np at t_k + delay + i·T: poses (np, 6), plus twists (np, 12)
@@ -469,6 +470,16 @@ class LegController:
             pv += correction
             return pv
         ext = self._reference.preview(t1 - dt_ns, dt_ns, n + 2)
+        if self._compiled:
+            km.twist_preview_into(np.ascontiguousarray(ext, dtype=np.float64), self._dt,
+                                  self.z_offset, np.ascontiguousarray(correction, np.float64),
+                                  self._y_ref)
+            return self._y_ref
+        return self._preview_ref(ext, correction)
+
+    def _preview_ref(self, ext: np.ndarray, correction: np.ndarray) -> np.ndarray:
+        """Numpy reference of `kernels.model.twist_preview_into`."""
+        n = self._np
         out = self._y_ref
         out[:, :6] = ext[1:-1]
         out[:, 2] += self.z_offset

@@ -309,3 +309,29 @@ def affine_step_into(Ad: np.ndarray, Bd: np.ndarray, cd: np.ndarray, x: np.ndarr
         for j in range(6):
             s += Bd[i, j] * u[j]
         out[i] = s
+
+
+@kernel
+def twist_preview_into(ext: np.ndarray, dt_s: float, z_offset: float,
+                       correction: np.ndarray, out: np.ndarray) -> None:
+    """MPC references (np, 12) from poses ext (np+2, 6) one period apart around y_1..y_Np:
+    pose + Z offset + G/s correction, twist by central differences with ω = T(ε) ε̇ (Eq. 1's
+    rate map at the reference's own angles). Reference: `LegController._preview_ref`."""
+    n = out.shape[0]
+    k = 0.5 / dt_s
+    for i in range(n):
+        for j in range(6):
+            v = ext[i + 1, j]
+            if j == 2:
+                v += z_offset
+            out[i, j] = v + correction[j]
+        for j in range(3):
+            out[i, 6 + j] = (ext[i + 2, j] - ext[i, j]) * k
+        r0 = (ext[i + 2, 3] - ext[i, 3]) * k
+        r1 = (ext[i + 2, 4] - ext[i, 4]) * k
+        r2 = (ext[i + 2, 5] - ext[i, 5]) * k
+        cp, sp = math.cos(ext[i + 1, 4]), math.sin(ext[i + 1, 4])
+        cy, sy = math.cos(ext[i + 1, 5]), math.sin(ext[i + 1, 5])
+        out[i, 9] = cy * cp * r0 - sy * r1
+        out[i, 10] = sy * cp * r0 + cy * r1
+        out[i, 11] = -sp * r0 + r2

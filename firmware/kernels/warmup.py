@@ -49,6 +49,7 @@ def warm_up() -> None:
         Z = np.zeros((3, nx, 7))
         theta, yfree = np.zeros((12, 6)), np.zeros(12)
         kc.predict_into(Ad, Bd, cd, x, z6, 6, Z, theta, yfree)
+    km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
     ew = np.zeros(12)
     kc.cost_terms(theta, yfree, np.zeros(12), np.ones(12), 1.0, np.zeros(12), np.ones(12), ew)
     P, G = np.zeros((7, 7), order="F"), np.zeros((24, 7), order="F")

@@ -2,7 +2,9 @@
 mass and Coriolis matrices, and the LTV model with its zero-order-hold discretisation.
 
 FK is timed the way the firmware calls it: each solve warm-started from the previous pose of a
-motion sampled every 0.5 ms (paper's T_s), so the guess is one step behind the truth.
+motion sampled every 0.5 ms (paper's T_s), so the guess is one step behind the truth. The
+compiled kernels (firmware/kernels) are timed beside their numpy references in the same run,
+with the ratio reference/compiled.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import math
 import numpy as np
 
 from firmware.dynamics import coriolis_matrix, mass_matrix
+from firmware.kernels import kinematics as kk
+from firmware.kernels import model as km
 from firmware.kinematics import FkStatus, forward_kinematics, inverse_kinematics, jacobian
 from firmware.model import continuous_model, discretize
 from firmware.params import load_params
@@ -79,4 +83,53 @@ def run(quick: bool = False) -> dict:
     out["model_and_discretize_3ms"] = measure(
         lambda: discretize(continuous_model(g, plate, q, nu), 3e-3), repeat=repeat
     )
+    out.update(_compiled(g, plate, q, nu, repeat))
+    return out
+
+
+def _compiled(g, plate, q, nu, repeat: int) -> dict[str, dict]:
+    """FK and the lag model's linearisation + hold on the kernels, with the reference ratio."""
+    from firmware.model import with_actuator_lag
+
+    base, plate_cols = np.array(g.base_cols), np.array(g.plate_cols)
+    poses = _motions(g.neutral_pose(), 1000)["pitch_sine_2hz"]
+    lengths = np.array([inverse_kinematics(g, p)[0] for p in poses])
+    work, piv, guess = np.zeros((8, 6, 6)), np.zeros(6, dtype=np.int64), np.zeros(6)
+    k = [0]
+
+    def fk_kernel() -> None:
+        i = k[0] % (len(poses) - 1) + 1
+        k[0] += 1
+        guess[:] = poses[i - 1]
+        kk.forward_kinematics_into(base, plate_cols, lengths[i], guess, 1e-10, 30, 1e8, work,
+                                   piv)
+
+    def fk_ref() -> None:
+        i = k[0] % (len(poses) - 1) + 1
+        k[0] += 1
+        forward_kinematics(g, lengths[i], poses[i - 1])
+
+    J, Ti, W, K, gg = (np.zeros((6, 6)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((6, 6)),
+                       np.zeros(6))
+    Ad, Bd, cd = np.zeros((18, 18)), np.zeros((18, 6)), np.zeros(18)
+    dwork, phi = np.zeros((12, 3, 6)), np.zeros(km.MAX_TERMS + 3)
+    inertia, inertia_inv = np.array(plate.inertia), np.array(plate.inertia_inv)
+    grav, w0 = np.array([0.0, 0.0, -9.81]), np.zeros(6)
+
+    def model_kernel() -> None:
+        km.linearise_into(base, plate_cols, plate.mass_kg, inertia, inertia_inv, q, nu, w0,
+                          grav, J, Ti, W, K, gg, work)
+        km.discretise_into(Ti, W, K, gg, 1.0 / 1.5e-3, 10.0, 3e-3, Ad, Bd, cd, dwork, phi)
+
+    def model_ref() -> None:
+        discretize(with_actuator_lag(continuous_model(g, plate, q, nu), 1.5e-3, 10.0), 3e-3)
+
+    out: dict[str, dict] = {}
+    for name, fk, ref in (("fk_warm_pitch_sine_2hz", fk_kernel, fk_ref),
+                          ("lag_model_and_hold_3ms", model_kernel, model_ref)):
+        c = measure(fk, repeat=repeat)
+        r = measure(ref, repeat=max(repeat // 4, 50))
+        c["reference_median_us"] = r["median_us"]
+        c["reference_over_compiled"] = r["median_us"] / c["median_us"]
+        out[f"{name} (compiled)"] = c
     return out

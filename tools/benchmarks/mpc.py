@@ -3,6 +3,9 @@
 Each case runs a closed loop on the nominal plant (re-linearised every cycle, 0.5 ms, a pitch
 sine plus an X sine as reference) so the QPs differ from call to call like in a run; the timed
 call is `Mpc.solve` (condensing + piqp), and, separately, linearisation + discretisation + solve.
+"per leg" times what the firmware's controller does each 3 ms cycle (the lag model: linearise,
+the exact holds over T and the dead time, x0 over the dead time, condense, piqp) on the compiled
+kernels and on the numpy reference in the same run, with their ratio.
 """
 
 from __future__ import annotations
@@ -10,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from firmware.dynamics import inverse_dynamics
+from firmware.estimator import LegEstimate
+from firmware.leg_controller import LegController
 from firmware.model import continuous_model, discretize
 from firmware.mpc import Mpc, MpcParams
 from firmware.params import load_params
@@ -76,9 +81,45 @@ def _case(p: MpcParams, repeat: int) -> dict[str, dict]:
     return {"solve": fig, "linearise+solve": fig2}
 
 
+def _per_leg(repeat: int) -> dict[str, dict]:
+    """The controller's MPC path of one leg at 3 ms, compiled and reference, same inputs."""
+    fp = load_params()
+    g = fp.geometry
+    rng = np.random.default_rng(0)
+    states = []
+    for _ in range(200):
+        pose = g.neutral_pose() + rng.normal(0, [2e-3] * 3 + [5e-3] * 3)
+        states.append(LegEstimate(pose=pose, twist=rng.normal(0, [0.02] * 3 + [0.1] * 3),
+                                  strut_forces=np.full(6, -100.0), support_force=600.0,
+                                  wrench_ext=rng.normal(0, [20.0, 20.0, 100.0, 5.0, 5.0, 5.0]),
+                                  valid=True))
+    out: dict[str, dict] = {}
+    for name, compiled in (("compiled", True), ("reference", False)):
+        ctrl = LegController(g, fp.plate, fp.controllers, kind="mpc", outer="off",
+                             reference=Sine("pitch", 0.05, 2.0), period_s=3e-3, delay_s=1.5e-3,
+                             compiled=compiled)
+        ctrl.activate(states[0], f_target=600.0)
+        k = [0]
+        piqp_s: list[float] = []
+
+        def step(ctrl=ctrl, k=k, piqp_s=piqp_s) -> None:
+            est = states[k[0] % len(states)]
+            k[0] += 1
+            ctrl.step(est, k[0] * 3_000_000)
+            piqp_s.append(ctrl.last_result.solve_time_s)
+
+        fig = measure(step, repeat=repeat if compiled else max(repeat // 4, 50), warmup=20)
+        fig["piqp_median_us"] = float(np.median(piqp_s) * 1e6)
+        out[f"per leg, 3 ms, lag model: controller step ({name})"] = fig
+    c = out["per leg, 3 ms, lag model: controller step (compiled)"]
+    r = out["per leg, 3 ms, lag model: controller step (reference)"]
+    c["reference_over_compiled"] = r["median_us"] / c["median_us"]
+    return out
+
+
 def run(quick: bool = False) -> dict[str, dict]:
     repeat = 200 if quick else 2000
-    out: dict[str, dict] = {}
+    out: dict[str, dict] = _per_leg(repeat)
     for n_p, n_c in ((5, 2), (5, 1), (5, 4), (10, 2)):
         res = _case(MpcParams(np=n_p, nc=n_c), repeat)
         out[f"np{n_p}_nc{n_c} solve"] = res["solve"]
