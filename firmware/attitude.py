@@ -152,6 +152,7 @@ class AttitudeFeedback:
         sel = (() if not tracking else hold if p.yaw_legs == "holding" and hold
                else range(n_legs))
         self._yaw_mask = np.array([float(i in sel) for i in range(n_legs)])
+        self._yaw_mask_f = tuple(float(m) for m in self._yaw_mask)
 
     def reset(self, att: AttitudeFilter | None = None,
               plate_z: np.ndarray | None = None) -> None:
@@ -173,22 +174,35 @@ class AttitudeFeedback:
                plate_z_rate: np.ndarray | None = None) -> np.ndarray:
         """Low-passed corrections (N) from the filter `att` and, when heave is free, the legs'
         plate Z (m) and Z rates (m/s) in A."""
+        # scalar loops over the legs: the same arithmetic as `attitude_force_corrections` and
+        # `yaw_damping_forces` (their numpy form is the reference), without small-array calls
+        p = self.p
         rf, pf = float(self.roll_free), float(self.pitch_free)
-        raw = attitude_force_corrections(
-            self.p, rf * (att.roll - self.roll_ref), pf * (att.pitch - self.pitch_ref),
-            rf * att.roll_rate, pf * att.pitch_rate, self.n_legs)
+        roll, pitch = rf * (att.roll - self.roll_ref), pf * (att.pitch - self.pitch_ref)
+        mr = p.roll_stiffness_n_per_rad * roll + p.roll_damping_n_s_per_rad * (rf * att.roll_rate)
+        mp = (p.pitch_stiffness_n_per_rad * pitch
+              + p.pitch_damping_n_s_per_rad * (pf * att.pitch_rate))
+        lim = p.max_correction_n
+        heave = None
         if self.heave_free and plate_z is not None and plate_z_rate is not None:
-            dz = float(np.mean(plate_z)) - self.heave_ref
-            raw = raw + (self.p.heave_stiffness_n_per_m * dz
-                         + self.p.heave_damping_n_s_per_m * float(np.mean(plate_z_rate)))
-            lim = self.p.max_correction_n
-            raw = np.minimum(np.maximum(raw, -lim), lim)
+            n = len(plate_z)
+            dz = sum(float(z) for z in plate_z) / n - self.heave_ref
+            heave = (p.heave_stiffness_n_per_m * dz
+                     + p.heave_damping_n_s_per_m * (sum(float(v) for v in plate_z_rate) / n))
         alpha, alpha_y = self._alphas(dt_s)
-        self.corrections += alpha * (raw - self.corrections)
-        raw_yaw = yaw_damping_forces(self.p, att.yaw_rate, self.n_legs) * self._yaw_mask[:, None]
-        self.yaw_forces += alpha_y * (raw_yaw - self.yaw_forces)
-        return self.corrections
-
+        c, yf, mask = self.corrections, self.yaw_forces, self._yaw_mask_f
+        r = att.yaw_rate
+        for i in range(self.n_legs):
+            sx, sy = LEG_SIGN_X[i], LEG_SIGN_Y[i]
+            raw = min(max(-sy * mr + sx * mp, -lim), lim)
+            if heave is not None:
+                raw = min(max(raw + heave, -lim), lim)
+            c[i] += alpha * (raw - c[i])
+            fx = min(max(-sy * p.yaw_longitudinal_n_s_per_rad * r, -lim), lim) * mask[i]
+            fy = min(max(sx * p.yaw_lateral_n_s_per_rad * r, -lim), lim) * mask[i]
+            yf[i, 0] += alpha_y * (fx - yf[i, 0])
+            yf[i, 1] += alpha_y * (fy - yf[i, 1])
+        return c
 
     def _alphas(self, dt_s: float) -> tuple[float, float]:
         """First-order low-pass factors of the corrections and the yaw forces for period dt_s

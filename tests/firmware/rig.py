@@ -33,7 +33,7 @@ class Rig:
     else the single-leg rig (MPC holding the neutral pose)."""
 
     def __init__(self, robot: bool = True, telemetry: Telemetry | None = None,
-                 enable_at_ns: int = 30_000_000, seed: int = 1) -> None:
+                 enable_at_ns: int = 30_000_000, seed: int = 1, perf=None) -> None:
         rp = load_robot()
         self.plant = make_robot(rp, load_terrain("flat"), seed) if robot else make_rig(rp, seed)
         n = self.plant.n_legs
@@ -51,7 +51,7 @@ class Rig:
         outer = ("adaptive", "adaptive", "off", "off") if robot else ("off",)
         missions = tuple(LegMission("mpc", o, Hold()) for o in outer[:n])
         cfg = FirmwareConfig(PERIOD_NS, WINDOW_NS + LATENCY_NS, missions, has_imu, enable_at_ns)
-        self.clock = SimClock(0)
+        self.clock = SimClock(0, perf=perf)
         self.fw = Firmware(load_params(), protocol, hal, self.fw_buses, self.clock,
                            telemetry or NullTelemetry(), cfg, timelines)
         self.tick = 0
