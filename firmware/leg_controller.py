@@ -176,29 +176,18 @@ class _Linearisation:
                  delay_s: float, cp: ControlParams) -> None:
         self._base = np.array(geom.base_cols)
         self._plate_cols = np.array(geom.plate_cols)
-        self._mass = plate.mass_kg
         self._inertia = np.array(plate.inertia)
         self._inertia_inv = np.array(plate.inertia_inv)
-        self._gravity = np.array(GRAVITY_A, dtype=float)
         self._use_wrench = cp.use_external_wrench
         self._lag = cp.lag_model
-        self._k = 1.0 / cp.actuator_lag_s if cp.lag_model else 0.0
-        self._f0 = cp.pretension_n if cp.lag_model else 0.0
-        self._period = period_s
-        self._delay = delay_s
+        k = 1.0 / cp.actuator_lag_s if cp.lag_model else 0.0
+        f0 = cp.pretension_n if cp.lag_model else 0.0
+        self._consts = np.array([plate.mass_kg, *GRAVITY_A, k, f0, period_s, delay_s])
         self._zero6 = np.zeros(6)
         self.J = np.zeros((6, 6))
-        self._Tinv = np.zeros((3, 3))
-        self._W = np.zeros((3, 3))
-        self._K = np.zeros((6, 6))
-        self._g = np.zeros(6)
-        self._work = np.zeros((8, 6, 6))
-        self._dwork = np.zeros((12, 3, 6))
-        self._phi = np.zeros(km.MAX_TERMS + 3)
+        self._ws = np.zeros(km.LEG_WS)
         self.model = DiscreteModel(np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx),
                                    period_s)
-        self.dead = DiscreteModel(np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx), delay_s)
-        self._x = np.zeros(nx)
         self.x0 = np.zeros(nx)
         self._du = np.zeros(6)
         self._lu = np.zeros((6, 6))
@@ -208,25 +197,16 @@ class _Linearisation:
         """(model over T, x0 at t_k + delay, J_p at the estimated pose) for this cycle."""
         wrench = est.wrench_ext if self._use_wrench else self._zero6
         pose = np.ascontiguousarray(est.pose, dtype=np.float64)
-        twist = np.ascontiguousarray(est.twist, dtype=np.float64)
-        if not km.linearise_into(self._base, self._plate_cols, self._mass, self._inertia,
-                                 self._inertia_inv, pose, twist,
-                                 np.ascontiguousarray(wrench, dtype=np.float64), self._gravity,
-                                 self.J, self._Tinv, self._W, self._K, self._g, self._work):
+        m = self.model
+        if not km.leg_model_into(
+                self._base, self._plate_cols, self._inertia, self._inertia_inv, self._consts,
+                pose, np.ascontiguousarray(est.twist, dtype=np.float64),
+                np.ascontiguousarray(wrench, dtype=np.float64),
+                np.ascontiguousarray(est.strut_forces, dtype=np.float64),
+                np.ascontiguousarray(u_prev, dtype=np.float64), self.J, m.Ad, m.Bd, m.cd,
+                self.x0, self._ws):
             raise KinematicsError(
                 f"Euler rates undefined at pitch = {pose[4]:.6g} rad (gimbal lock)")
-        m, d = self.model, self.dead
-        km.discretise_into(self._Tinv, self._W, self._K, self._g, self._k, self._f0,
-                           self._period, m.Ad, m.Bd, m.cd, self._dwork, self._phi)
-        km.discretise_into(self._Tinv, self._W, self._K, self._g, self._k, self._f0,
-                           self._delay, d.Ad, d.Bd, d.cd, self._dwork, self._phi)
-        x = self._x
-        x[:6] = pose
-        x[6:12] = twist
-        if self._lag:
-            x[12:] = est.strut_forces
-        km.affine_step_into(d.Ad, d.Bd, d.cd, x, np.ascontiguousarray(u_prev, dtype=np.float64),
-                            self.x0)
         return m, self.x0, self.J
 
     def solve_jacobian(self, J: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -335,3 +335,64 @@ def twist_preview_into(ext: np.ndarray, dt_s: float, z_offset: float,
         out[i, 9] = cy * cp * r0 - sy * r1
         out[i, 10] = sy * cp * r0 + cy * r1
         out[i, 11] = -sp * r0 + r2
+
+
+LEG_WS = 8 * 36 + 12 * 18 + 3 * 9 + 6 * 6 + 6 + (MAX_TERMS + 3) + 18 * 18 + 18 * 6 + 18 + 18
+"""Size of the scratch `ws` of `leg_model_into` (float64)."""
+
+
+@kernel
+def leg_model_into(base: np.ndarray, plate_cols: np.ndarray, inertia: np.ndarray,
+                   inertia_inv: np.ndarray, consts: np.ndarray, pose: np.ndarray,
+                   twist: np.ndarray, wrench: np.ndarray, strut_forces: np.ndarray,
+                   u_prev: np.ndarray, J: np.ndarray, Ad: np.ndarray, Bd: np.ndarray,
+                   cd: np.ndarray, x0: np.ndarray, ws: np.ndarray) -> bool:
+    """One leg's prediction model for this cycle, in one call (fewer arguments to check):
+    `linearise_into`, the holds over the period and the dead time (`discretise_into`), and
+    x0 = the estimate propagated over the dead time with the previous command.
+
+    consts: [mass kg, gravity x, y, z m/s², k 1/s (0: no lag model), pretension N, period s,
+    dead time s]. ws: (LEG_WS,) scratch. False at gimbal lock.
+    """
+    nx = Ad.shape[0]
+    o = 0
+    work = ws[o:o + 288].reshape((8, 6, 6))
+    o += 288
+    dwork = ws[o:o + 216].reshape((12, 3, 6))
+    o += 216
+    Tinv = ws[o:o + 9].reshape((3, 3))
+    o += 9
+    W = ws[o:o + 9].reshape((3, 3))
+    o += 9
+    grav = ws[o:o + 3]
+    o += 9
+    K = ws[o:o + 36].reshape((6, 6))
+    o += 36
+    g = ws[o:o + 6]
+    o += 6
+    phi = ws[o:o + MAX_TERMS + 3]
+    o += MAX_TERMS + 3
+    Add = ws[o:o + nx * nx].reshape((nx, nx))
+    o += 18 * 18
+    Bdd = ws[o:o + nx * 6].reshape((nx, 6))
+    o += 18 * 6
+    cdd = ws[o:o + nx]
+    o += 18
+    x = ws[o:o + nx]
+    grav[0] = consts[1]
+    grav[1] = consts[2]
+    grav[2] = consts[3]
+    if not linearise_into(base, plate_cols, consts[0], inertia, inertia_inv, pose, twist,
+                          wrench, grav, J, Tinv, W, K, g, work):
+        return False
+    k, f0, period, delay = consts[4], consts[5], consts[6], consts[7]
+    discretise_into(Tinv, W, K, g, k, f0, period, Ad, Bd, cd, dwork, phi)
+    discretise_into(Tinv, W, K, g, k, f0, delay, Add, Bdd, cdd, dwork, phi)
+    for i in range(6):
+        x[i] = pose[i]
+        x[6 + i] = twist[i]
+    if nx == 18:
+        for i in range(6):
+            x[12 + i] = strut_forces[i]
+    affine_step_into(Add, Bdd, cdd, x, u_prev, x0)
+    return True

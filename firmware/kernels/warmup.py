@@ -40,8 +40,11 @@ def warm_up() -> None:
     Ti, W, K, g = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((6, 6)), np.zeros(6)
     km.linearise_into(base, plate, 1.0, I3.copy(), I3.copy(), q, z6.copy(), z6.copy(),
                       np.zeros(3), J, Ti, W, K, g, work)
+    consts = np.array([1.0, 0.0, 0.0, -9.81, 1.0, 0.0, 1e-3, 1e-3])
     for nx in (12, 18):
         Ad, Bd, cd = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx)
+        km.leg_model_into(base, plate, I3.copy(), I3.copy(), consts, q, z6.copy(), z6.copy(),
+                          z6.copy(), z6.copy(), J, Ad, Bd, cd, np.zeros(nx), np.zeros(km.LEG_WS))
         km.discretise_into(Ti, W, K, g, 1.0, 0.0, 1e-3, Ad, Bd, cd, np.zeros((12, 3, 6)),
                            np.zeros(km.MAX_TERMS + 3))
         x = np.zeros(nx)
