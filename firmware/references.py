@@ -100,6 +100,12 @@ class Hold(_Base):
     def _offset(self, s: float) -> np.ndarray:
         return self._zero
 
+    def sample(self, t_ns: int) -> np.ndarray:
+        return self.base.copy()
+
+    def preview(self, t_ns: int, dt_ns: int, n: int) -> np.ndarray:
+        return np.repeat(self.base[None, :], n, axis=0)
+
 
 class Step(_Base):
     """`amplitude` (m or rad) added on `axis` from `t0_ns` on."""
