@@ -160,14 +160,14 @@ class LegEstimator:
         target = np.ascontiguousarray(lengths, dtype=np.float64)
         if target.shape != (6,):
             raise ValueError(f"lengths must have shape (6,), got {target.shape}")
-        if not (np.isfinite(target).all() and target.min() > 0.0):
-            raise KinematicsError(
-                f"strut lengths must be finite and positive (got {target.tolist()})")
         q = self._q
         q[:] = self._guess
         status, iters, _, _ = kk.forward_kinematics_into(
             self._base, self._plate_cols, target, q, FK_TOL_M, self._p.fk_max_iter, FK_COND_MAX,
             self._fk_work, self._piv)
+        if status == kk.FK_BAD_LENGTHS:
+            raise KinematicsError(
+                f"strut lengths must be finite and positive (got {target.tolist()})")
         est.fk_iterations = iters
         est.fk_status = _FK_STATUS[status]
         if status != kk.FK_CONVERGED:

@@ -18,6 +18,8 @@ from firmware.kernels.linalg import inverse_into
 FK_CONVERGED = 0
 FK_NOT_CONVERGED = 1
 FK_SINGULAR = 2
+FK_BAD_LENGTHS = 3
+"""The target lengths are not all finite and positive (the reference raises KinematicsError)."""
 
 
 @kernel
@@ -121,6 +123,9 @@ def forward_kinematics_into(base: np.ndarray, plate: np.ndarray, target: np.ndar
     `piv` a (6,) int64 scratch. On FK_CONVERGED roll and yaw of `q` are wrapped to [-pi, pi];
     otherwise `q` holds the last iterate (the caller keeps its own guess).
     """
+    for i in range(6):
+        if not (target[i] > 0.0 and target[i] < math.inf):
+            return FK_BAD_LENGTHS, 0, math.nan, math.nan
     R = work[0, :3, :3]
     L = work[1, 0]
     s = work[2, :3]

@@ -7,7 +7,9 @@ whenever FK converges.
 """
 
 import numpy as np
+import pytest
 
+from firmware.errors import KinematicsError
 from firmware.estimator import LegEstimator
 from firmware.kinematics import inverse_kinematics
 from firmware.params import load_params
@@ -46,3 +48,13 @@ def test_the_compiled_estimate_matches_the_reference_along_a_motion():
             b.reset(q)
         _same(a.update(lengths, vel, forces, valid, 0.003),
               b.update(lengths, vel, forces, valid, 0.003))
+
+
+@pytest.mark.parametrize("bad", [np.nan, 0.0, -1.0, np.inf])
+def test_non_physical_lengths_raise_like_the_reference(bad):
+    a, b, g = _pair()
+    lengths = inverse_kinematics(g, g.neutral_pose())[0]
+    lengths[2] = bad
+    for est in (a, b):
+        with pytest.raises(KinematicsError, match="finite and positive"):
+            est.update(lengths, np.zeros(6), np.zeros(6), True, 0.003)
