@@ -28,7 +28,6 @@ from firmware.errors import KinematicsError
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.kernels import estimator as ke
 from firmware.kernels import kinematics as kk
-from firmware.kernels.linalg import solve_into
 from firmware.kinematics import FkStatus, forward_kinematics, jacobian
 from firmware.rotation import rotation_matrix
 from hal.config import Table
@@ -90,26 +89,16 @@ class LegEstimator:
         self._base = np.array(geom.base_cols)
         self._plate_cols = np.array(geom.plate_cols)
         self._inertia = np.array(plate.inertia)
-        self._q = np.zeros(6)
-        self._J = np.zeros((6, 6))
-        self._JT = np.zeros((6, 6))
-        self._R = np.zeros((3, 3))
-        self._L = np.zeros(6)
-        self._s = np.zeros((3, 6))
-        self._rb = np.zeros((3, 6))
-        self._fk_work = np.zeros((8, 6, 6))
-        self._piv = np.zeros(6, dtype=np.int64)
-        self._solve_work = np.zeros((6, 6))
-        self._w_work = np.zeros((3, 3, 3))
         self._twist_k = np.zeros(6)
-        self._twist_prev_k = np.zeros(6)
-        self._w_struts = np.zeros(6)
-        self._w_struts_prev_k = np.zeros(6)
         self._wrench_k = np.zeros(6)
-        self._have_prev = False
-        self._have_filter = False
+        self._piv = np.zeros(6, dtype=np.int64)
         self._alpha_dt = -1.0
         self._alpha = 0.0
+        self._pose_k = np.zeros(6)
+        self._ws = np.zeros(ke.EST_WS)
+        self._flags = np.zeros(2, dtype=np.int64)  # have a previous twist, filter started
+        self._consts = np.array([FK_TOL_M, float(p.fk_max_iter), FK_COND_MAX, plate.mass_kg,
+                                 0.0, 0.0])
         self._twist_prev: np.ndarray | None = None
         self._w_struts_prev = np.zeros(6)
         self._w_g = gravity_wrench(plate)
@@ -132,11 +121,10 @@ class LegEstimator:
 
     def reset(self, guess: np.ndarray | None = None) -> None:
         """Forget the filter state; warm-start FK from `guess` (default: the neutral pose)."""
-        self._guess = (self._geom.neutral_pose() if guess is None else np.asarray(guess)).copy()
+        self._guess = np.array(self._geom.neutral_pose() if guess is None else guess, dtype=float)
         self._wrench_f = None
         self._twist_prev = None
-        self._have_prev = False
-        self._have_filter = False
+        self._flags[:] = 0
         self.est = LegEstimate(pose=self._guess.copy())
 
     def update(
@@ -160,43 +148,31 @@ class LegEstimator:
         target = np.ascontiguousarray(lengths, dtype=np.float64)
         if target.shape != (6,):
             raise ValueError(f"lengths must have shape (6,), got {target.shape}")
-        q = self._q
-        q[:] = self._guess
-        status, iters, _, _ = kk.forward_kinematics_into(
-            self._base, self._plate_cols, target, q, FK_TOL_M, self._p.fk_max_iter, FK_COND_MAX,
-            self._fk_work, self._piv)
+        if dt_s != self._alpha_dt:
+            self._alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
+            self._alpha_dt = dt_s
+            self._consts[4] = dt_s
+            self._consts[5] = self._alpha
+        if est.twist is not self._twist_k:  # the estimate's vectors become this object's buffers
+            self._pose_k[:] = est.pose
+            self._twist_k[:] = est.twist
+            self._wrench_k[:] = est.wrench_ext
+            est.pose, est.twist, est.wrench_ext = self._pose_k, self._twist_k, self._wrench_k
+        status, iters = ke.estimate_into(
+            self._base, self._plate_cols, self._inertia, self._consts, target,
+            np.ascontiguousarray(velocities, dtype=np.float64),
+            np.ascontiguousarray(forces, dtype=np.float64), self._guess, self._pose_k,
+            self._twist_k, self._wrench_k, self._w_g, self._flags, self._ws, self._piv)
         if status == kk.FK_BAD_LENGTHS:
             raise KinematicsError(
                 f"strut lengths must be finite and positive (got {target.tolist()})")
+        if iters < 0:
+            raise np.linalg.LinAlgError("strut Jacobian is singular; twist undefined")
         est.fk_iterations = iters
         est.fk_status = _FK_STATUS[status]
         if status != kk.FK_CONVERGED:
             est.valid = False
             return est
-        self._guess[:] = q
-        pose = est.pose
-        pose[:] = q
-        J, JT = self._J, self._JT
-        kk.jacobian_into(self._base, self._plate_cols, pose, J, self._R, self._L, self._s,
-                         self._rb)
-        JT[:] = J.T
-        twist = self._twist_k
-        if not solve_into(JT, np.ascontiguousarray(velocities, dtype=np.float64), twist,
-                          self._solve_work, self._piv):
-            raise np.linalg.LinAlgError("strut Jacobian is singular; twist undefined")
-        if est.twist is not twist:
-            est.twist = twist
-        if dt_s != self._alpha_dt:
-            self._alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
-            self._alpha_dt = dt_s
-        ke.wrench_update(J, self._R, self._plate.mass_kg, self._inertia, twist,
-                         self._twist_prev_k, self._have_prev,
-                         np.ascontiguousarray(forces, dtype=np.float64), self._w_struts,
-                         self._w_struts_prev_k, self._w_g, dt_s, self._alpha, self._have_filter,
-                         self._wrench_k, self._w_work)
-        self._have_prev = self._have_filter = True
-        if est.wrench_ext is not self._wrench_k:
-            est.wrench_ext = self._wrench_k
         est.support_force = float(self._wrench_k[2])
         est.valid = True
         return est

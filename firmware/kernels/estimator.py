@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from firmware.kernels import kinematics as kk
 from firmware.kernels.jit import kernel
+from firmware.kernels.linalg import solve_into
 
 
 @kernel
@@ -72,3 +74,72 @@ def wrench_update(J: np.ndarray, R: np.ndarray, mass: float, inertia: np.ndarray
     for r in range(6):
         twist_prev[r] = twist[r]
         w_struts_prev[r] = w_struts[r]
+
+
+EST_WS = 8 * 36 + 36 + 36 + 9 + 18 + 18 + 6 + 36 + 27 + 4 * 6
+"""Size of the scratch `ws` of `estimate_into` (float64)."""
+
+
+@kernel
+def estimate_into(base: np.ndarray, plate_cols: np.ndarray, inertia: np.ndarray,
+                  consts: np.ndarray, target: np.ndarray, velocities: np.ndarray,
+                  forces: np.ndarray, guess: np.ndarray, pose: np.ndarray, twist: np.ndarray,
+                  wrench_f: np.ndarray, w_g: np.ndarray, flags: np.ndarray, ws: np.ndarray,
+                  piv: np.ndarray) -> tuple[int, int]:
+    """One leg's estimate step in one call: FK from `guess` (updated on success), J_p, the
+    twist J_p⁻ᵀ L̇, and `wrench_update`. Reference: `LegEstimator._update_ref`.
+
+    consts: [tol m, max_iter, cond_max, mass kg, dt s, alpha]. flags: int64 [have_prev,
+    have_filter] (updated). Returns (FK status, iterations); status FK_SINGULAR also when J_p
+    is singular for the twist (iterations then -1). pose/twist/wrench_f are written only on
+    success.
+    """
+    o = 0
+    work = ws[o:o + 288].reshape((8, 6, 6))
+    o += 288
+    J = ws[o:o + 36].reshape((6, 6))
+    o += 36
+    JT = ws[o:o + 36].reshape((6, 6))
+    o += 36
+    R = ws[o:o + 9].reshape((3, 3))
+    o += 9
+    s = ws[o:o + 18].reshape((3, 6))
+    o += 18
+    rb = ws[o:o + 18].reshape((3, 6))
+    o += 18
+    L = ws[o:o + 6]
+    o += 6
+    lu = ws[o:o + 36].reshape((6, 6))
+    o += 36
+    w_work = ws[o:o + 27].reshape((3, 3, 3))
+    o += 27
+    q = ws[o:o + 6]
+    o += 6
+    w_struts = ws[o:o + 6]
+    o += 6
+    twist_prev = ws[o:o + 6]  # kept across calls (as is w_prev)
+    o += 6
+    w_prev = ws[o:o + 6]
+    for i in range(6):
+        q[i] = guess[i]
+    st, it, _, _ = kk.forward_kinematics_into(base, plate_cols, target, q, consts[0],
+                                              int(consts[1]), consts[2], work, piv)
+    if st != kk.FK_CONVERGED:
+        return st, it
+    for i in range(6):
+        guess[i] = q[i]
+    kk.jacobian_into(base, plate_cols, q, J, R, L, s, rb)
+    for i in range(6):
+        for j in range(6):
+            JT[i, j] = J[j, i]
+    tw = work[0, 0]
+    if not solve_into(JT, velocities, tw, lu, piv):
+        return kk.FK_SINGULAR, -1
+    for i in range(6):
+        pose[i] = q[i]
+        twist[i] = tw[i]
+    wrench_update(J, R, consts[3], inertia, twist, twist_prev, flags[0] != 0, forces, w_struts,
+                  w_prev, w_g, consts[4], consts[5], flags[1] != 0, wrench_f, w_work)
+    flags[0] = 1
+    flags[1] = 1
+    return st, it
