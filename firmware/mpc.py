@@ -313,8 +313,6 @@ class Mpc:
         y_min = np.tile(np.concatenate([p.y_min, -free]), n_p)
         y_max = np.tile(np.concatenate([p.y_max, free]), n_p)
         self._y_min, self._y_max = y_min, y_max
-        self._ew = np.zeros(nyr)
-        self._thw = np.zeros((nyr, nzu))
         mid = 0.5 * np.add(p.y_min, p.y_max)
         self._y_mid = np.tile(np.concatenate([mid, np.zeros(ny - NY)]), n_p)
         self._y_half = np.tile(np.concatenate([0.5 * np.subtract(p.y_max, p.y_min), free]), n_p)
@@ -332,8 +330,6 @@ class Mpc:
         blk = np.maximum(r // ny + 1 - c // NU, 0)
         self._theta_idx = (blk * na + r % ny) * (1 + NU) + 1 + c % NU
         self._yfree_idx = ((np.arange(nyr) // ny + 1) * na + np.arange(nyr) % ny) * (1 + NU)
-        self._theta = np.zeros((nyr, nzu))
-        self._yfree = np.zeros(nyr)
         self._e = np.zeros(nyr)
         # two fixed-size QPs, both set up once: "lean" (box + input rows; used when no output row
         # can be active, then σ = 0 exactly) and "full" (adds the soft output rows and σ)
@@ -349,7 +345,22 @@ class Mpc:
         self._span_lo_1d = np.ascontiguousarray(self._span_lo[:, 0])
         self._span_hi_1d = np.ascontiguousarray(self._span_hi[:, 0])
         self._empty = np.zeros(0)
-        self._Zk = np.zeros((n_p + 1, nx, 1 + NU))
+        # the compiled condensing's constants and one flat workspace (mpc kernels' layout);
+        # Θ and y_free are views into it, so `build_qp` and the reference see the same arrays
+        self._sc = np.array([su, self._dumin_s, self._dumax_s, p.rho])
+        mv = np.zeros((10, nyr))
+        mv[0], mv[1], mv[2], mv[3], mv[4] = sqrt_2q, self._y_mid, self._y_half, y_min, y_max
+        mv[5, :nzu] = self._r2
+        mv[6, :NU], mv[7, :NU] = self._umin_s, self._umax_s
+        mv[8, : n_c - 1], mv[9, : n_c - 1] = self._span_lo_1d, self._span_hi_1d
+        self._mv = mv
+        # the rows are the arrays themselves (one copy of each limit, shared by both paths)
+        self._sqrt_2q, self._y_mid, self._y_half, self._y_min, self._y_max = mv[:5]
+        self._r2_set = self._r2
+        nz = (n_p + 1) * nx * (1 + NU)
+        self._ws = np.zeros(nz + 2 * nyr * nzu + 2 * nyr)
+        self._theta = self._ws[nz : nz + nyr * nzu].reshape(nyr, nzu)
+        self._yfree = self._ws[nz + nyr * nzu : nz + nyr * nzu + nyr]
         for qp in (self._lean, self._full):
             qp.x_l[:nzu] = self._dumin_s
             qp.x_u[:nzu] = self._dumax_s
@@ -392,26 +403,20 @@ class Mpc:
         if dt is not None and dt != self._r_dt:
             self._r_dt = dt
             self._r2 = self._r2_ref * (dt / p.r_period_s) ** p.r_period_exponent
-        theta, yfree = self._theta, self._yfree
-        u_prev = _f64(u_prev)
-        kc.predict_into(_f64(Ad), _f64(Bd), _f64(cd), _f64(x0), u_prev, self.ny, self._Zk,
-                        theta, yfree)
-        const, full = kc.cost_terms(theta, yfree, _f64(y_ref).reshape(-1), self._sqrt_2q,
-                                    self._su, self._y_mid, self._y_half, self._ew)
+        if self._r2_set is not self._r2:  # the period changed R (rare): refresh its row
+            self._mv[5, : self._nzu] = self._r2
+            self._r2_set = self._r2
+        lean, full_qp = self._lean, self._full
+        const, full, kappa, ups, s_sig = kc.condense_into(
+            _f64(Ad), _f64(Bd), _f64(cd), _f64(x0), _f64(u_prev), _f64(y_ref).reshape(-1),
+            self.ny, self._sc, self._mv, self._ws, lean.P, lean.c, lean.x_l, lean.x_u,
+            lean.h_l if self._nr else self._empty, lean.h_u if self._nr else self._empty,
+            full_qp.P, full_qp.c, full_qp.G, full_qp.x_l, full_qp.x_u, full_qp.h_l, full_qp.h_u)
         self._const = const
         self._use_full = full
-        qp = self._full if full else self._lean
-        nr = self._nr
-        h_l, h_u = (qp.h_l, qp.h_u) if nr else (self._empty, self._empty)
-        kappa, ups = kc.fill_qp(
-            theta, self._ew, self._sqrt_2q, self._su, self._r2, u_prev, self._umin_s,
-            self._umax_s, self._dumin_s, self._dumax_s, self._span_lo_1d, self._span_hi_1d,
-            qp.P, qp.c, qp.x_l, qp.x_u, h_l, h_u, self._thw)
         self._kappa = kappa
         if full:
-            self._s_sigma = s_sig = math.sqrt(kappa / (2.0 * p.rho))
-            kc.fill_output_rows(theta, yfree, self._y_min, self._y_max, self._su, s_sig, nr,
-                                qp.P, qp.G, qp.h_l, qp.h_u)
+            self._s_sigma = s_sig
         return math.isfinite(kappa + const + ups)
 
     def _build_ref(

@@ -168,3 +168,52 @@ def finish_into(zs: np.ndarray, P: np.ndarray, c: np.ndarray, su: float, u_prev:
             u = u_prev[j] + acc * su
             plan[k, j] = min(max(u, u_min[j]), u_max[j])
     return obj
+
+
+@kernel
+def condense_into(Ad: np.ndarray, Bd: np.ndarray, cd: np.ndarray, x0: np.ndarray,
+                  u_prev: np.ndarray, y_ref: np.ndarray, ny: int, sc: np.ndarray,
+                  mv: np.ndarray, ws: np.ndarray, lP: np.ndarray, lc: np.ndarray,
+                  lxl: np.ndarray, lxu: np.ndarray, lhl: np.ndarray, lhu: np.ndarray,
+                  fP: np.ndarray, fc: np.ndarray, fG: np.ndarray, fxl: np.ndarray,
+                  fxu: np.ndarray, fhl: np.ndarray, fhu: np.ndarray
+                  ) -> tuple[float, bool, float, float, float]:
+    """This cycle's QP in one call: `predict_into`, `cost_terms`, then `fill_qp` into the lean
+    QP (l*) or, when an output limit is reachable, the full one (f*) with `fill_output_rows`.
+
+    sc: [su, Δu_min/su, Δu_max/su, ρ]. mv (10, nyr): rows √(2Q), y_mid, y_half, y_min, y_max,
+    then (leading entries) R₂ (nzu), u_min/su, u_max/su (6), span_lo, span_hi (Nc-1).
+    ws: Z (np+1, nx, 1+NU), Θ (nyr, nzu), y_free (nyr), ew (nyr), Θ_w (nyr, nzu), flat.
+    y_ref: (nyr,). Returns (const, full, κ, Σ u_prev/su, s_σ (0 if lean)).
+    """
+    nx = Ad.shape[0]
+    nyr = mv.shape[1]
+    nzu = lP.shape[0]
+    n_p = nyr // ny
+    nr = lhl.shape[0]
+    o = 0
+    Z = ws[o:o + (n_p + 1) * nx * (1 + NU)].reshape((n_p + 1, nx, 1 + NU))
+    o += (n_p + 1) * nx * (1 + NU)
+    theta = ws[o:o + nyr * nzu].reshape((nyr, nzu))
+    o += nyr * nzu
+    yfree = ws[o:o + nyr]
+    o += nyr
+    ew = ws[o:o + nyr]
+    o += nyr
+    thw = ws[o:o + nyr * nzu].reshape((nyr, nzu))
+    predict_into(Ad, Bd, cd, x0, u_prev, ny, Z, theta, yfree)
+    const, full = cost_terms(theta, yfree, y_ref, mv[0], sc[0], mv[1], mv[2], ew)
+    su = sc[0]
+    n_rows = nr // NU
+    if full:
+        kappa, ups = fill_qp(theta, ew, mv[0], su, mv[5, :nzu], u_prev, mv[6, :NU], mv[7, :NU],
+                             sc[1], sc[2], mv[8, :n_rows], mv[9, :n_rows], fP, fc, fxl, fxu,
+                             fhl, fhu, thw)
+        s_sig = math.sqrt(kappa / (2.0 * sc[3]))
+        fill_output_rows(theta, yfree, mv[3], mv[4], su, s_sig, nr, fP, fG, fhl, fhu)
+    else:
+        kappa, ups = fill_qp(theta, ew, mv[0], su, mv[5, :nzu], u_prev, mv[6, :NU], mv[7, :NU],
+                             sc[1], sc[2], mv[8, :n_rows], mv[9, :n_rows], lP, lc, lxl, lxu,
+                             lhl, lhu, thw)
+        s_sig = 0.0
+    return const, full, kappa, ups, s_sig

@@ -41,18 +41,17 @@ def warm_up() -> None:
         Ad, Bd, cd = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx)
         km.leg_model_into(base, plate, I3.copy(), I3.copy(), consts, q, z6.copy(), z6.copy(),
                           z6.copy(), z6.copy(), J, Ad, Bd, cd, np.zeros(nx), np.zeros(km.LEG_WS))
-        x = np.zeros(nx)
-        Z = np.zeros((3, nx, 7))
-        theta, yfree = np.zeros((12, 6)), np.zeros(12)
-        kc.predict_into(Ad, Bd, cd, x, z6, 6, Z, theta, yfree)
+        for nr, nzu in ((0, 6), (6, 12)):  # Nc = 1 (no input rows) and Nc > 1
+            mv = np.ones((10, 12))
+            P, G = np.zeros((nzu + 1, nzu + 1), order="F"), np.zeros((nr + 24, nzu + 1), order="F")
+            lP = np.zeros((nzu, nzu), order="F")
+            kc.condense_into(Ad, Bd, cd, np.zeros(nx), z6, np.zeros(12), 6,
+                             np.array([1.0, -1.0, 1.0, 1.0]), mv,
+                             np.zeros(3 * nx * 7 + 2 * 12 * nzu + 24), lP, np.zeros(nzu),
+                             np.zeros(nzu), np.zeros(nzu), np.zeros(nr), np.zeros(nr), P,
+                             np.zeros(nzu + 1), G, np.zeros(nzu + 1), np.zeros(nzu + 1),
+                             np.zeros(nr + 24), np.zeros(nr + 24))
     km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
-    ew = np.zeros(12)
-    kc.cost_terms(theta, yfree, np.zeros(12), np.ones(12), 1.0, np.zeros(12), np.ones(12), ew)
-    P, G = np.zeros((7, 7), order="F"), np.zeros((24, 7), order="F")
-    c, xl, xu = np.zeros(7), np.zeros(7), np.zeros(7)
-    hl, hu = np.zeros(24), np.zeros(24)
-    kc.fill_qp(theta, ew, np.ones(12), 1.0, np.ones(6), z6, -np.ones(6), np.ones(6), -1.0, 1.0,
-               np.zeros(0), np.zeros(0), P, c, xl, xu, hl, hu, np.zeros((12, 6)))
-    kc.fill_output_rows(theta, yfree, -np.ones(12), np.ones(12), 1.0, 1.0, 0, P, G, hl, hu)
-    kc.finish_into(np.zeros(7), P, c, 1.0, z6, -np.ones(6), np.ones(6), np.zeros((1, 6)))
+    kc.finish_into(np.zeros(7), np.zeros((7, 7), order="F"), np.zeros(7), 1.0, z6, -np.ones(6),
+                   np.ones(6), np.zeros((1, 6)))
     _done = True
