@@ -9,12 +9,16 @@ Per cycle, in this order (all in the leg base frame A, SI):
    (firmware/gs.py);
 4. inner loop: the MPC (Eq. 13) on the prediction model of Eqs. (11)-(12), re-linearised at the
    estimated state with the measured external wrench as a known disturbance; or the PI baseline.
-5. the caller's X/Y plate force `f_xy` (the IMU yaw damping, firmware/attitude.py) is added to
+5. the X/Y plate force `LegInputs.f_xy` (the IMU yaw damping, firmware/attitude.py) is added to
    the MPC's command (only those two wrench components change; not on the PI path).
 
+The body-level loop's inputs (`LegInputs`: the attitude correction of the force target and the
+yaw-damping plate force) are arguments of `step`, filled by the caller in a structure it
+allocated at boot; the controller keeps a copy of the last ones (`last_inputs`, telemetry).
+
 When no leg holds pose (`--legs all`), a force-tracking leg has the MPC's X and Y plate force
-scaled by `xy_gain` (the caller's, from `[control] free_tilt_xy_gain`): the MPC models the plate
-on an inertial base, but with every leg soft in Z a lateral plate force also tilts the light
+scaled by `xy_gain` (fixed at construction, from `[control] free_tilt_xy_gain`): the MPC models
+the plate on an inertial base, but with every leg soft in Z a lateral plate force also tilts the light
 body about its CoM (roll 14.4 kg m², ~1 m above the plates: ~3.6 kg per leg against the 6.4 kg
 plate), so the lateral loop's gain was ~2.8 times its design and, with the dead time, it
 limit-cycled at ~38 Hz (roll; ~40 Hz in pitch with X; docs/controllers.md).
@@ -22,7 +26,7 @@ limit-cycled at ~38 Hz (roll; ~40 Hz in pitch with X; docs/controllers.md).
 Force-tracking legs on the robot (`[control] z_force_mode`, docs/controllers.md "Whole robot"):
 hybrid force/position. The MPC keeps x, y and the attitude (its Z weights are 0 for that leg)
 and the Z force of its command is replaced by the force law of `_z_force`: the support-force
-target (plus the caller's attitude correction) and a soft spring to the impedance's Z
+target (plus `LegInputs.f_correction`) and a soft spring to the impedance's Z
 reference. A stiff Z pose loop against the 2e5 N/m tyre cannot track force to a few percent
 with ~5 ms of dead time and lag (measured: 40-60 % RMS).
 
@@ -37,6 +41,10 @@ with the previous command, exactly (zero-order hold, `discretize_with_delay`). T
 outputs y_1..y_Np then refer to t_k + delay + i·T, and the reference preview is sampled at those
 instants (with twist references from its differences when the MPC weights the twist). Without
 `lag_model` the lag is treated as extra dead time (kept for comparison, docs/controllers.md).
+
+Numerics: the model, both holds, the initial state, the twist preview and the condensing run as
+compiled kernels (firmware/kernels) on buffers allocated at construction; `compiled=False`
+runs the numpy reference instead (`_linearise_ref`, `_preview_ref`), which the tests compare.
 
 Time base: the reference is sampled at the SYNC instant t_k the estimate belongs to, not at the
 compute-phase time the task runs at (t_k + sensor window): reading it 1 ms late made both
