@@ -18,9 +18,9 @@ allocated at boot; the controller keeps a copy of the last ones (`last_inputs`, 
 
 When no leg holds pose (`--legs all`), a force-tracking leg has the MPC's X and Y plate force
 scaled by `xy_gain` (fixed at construction, from `[control] free_tilt_xy_gain`): the MPC models
-the plate on an inertial base, but with every leg soft in Z a lateral plate force also tilts the light
-body about its CoM (roll 14.4 kg m², ~1 m above the plates: ~3.6 kg per leg against the 6.4 kg
-plate), so the lateral loop's gain was ~2.8 times its design and, with the dead time, it
+the plate on an inertial base, but with every leg soft in Z a lateral plate force also tilts the
+light body about its CoM (roll 14.4 kg m², ~1 m above the plates: ~3.6 kg per leg against the
+6.4 kg plate), so the lateral loop's gain was ~2.8 times its design and, with the dead time, it
 limit-cycled at ~38 Hz (roll; ~40 Hz in pitch with X; docs/controllers.md).
 
 Force-tracking legs on the robot (`[control] z_force_mode`, docs/controllers.md "Whole robot"):
