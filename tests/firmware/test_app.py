@@ -141,3 +141,19 @@ def test_the_control_path_does_not_grow_memory_cycle_by_cycle(robot):
                  if any(f in (s.traceback[0].filename or "") for f in fw_files))
     assert robot.fw.mode is Mode.ACTIVE
     assert growth < 200 * 8, f"firmware/hal memory grew {growth} B over 200 cycles"
+
+
+def test_a_fault_brakes_then_goes_safe_and_safe_state_is_reached(robot):
+    robot.run(20)
+    fw = robot.fw
+    seen = []
+    fw.on_transition(seen.append)
+    fw.modes.fault("test fault")  # as the supervisor or the executive's failure policy would
+    assert fw.mode is Mode.FAULT and not fw.safe_state_reached
+    robot.run(2)
+    assert [(t.previous, t.mode) for t in seen] == [(Mode.ACTIVE, Mode.FAULT),
+                                                    (Mode.FAULT, Mode.SAFE)]
+    assert fw.safe_state_reached
+    fw.request_safe_stop("late operator stop")  # nothing more to do once SAFE
+    robot.run(1)
+    assert fw.mode is Mode.SAFE and len(seen) == 2
