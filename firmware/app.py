@@ -178,6 +178,9 @@ class Firmware:
             schedule, config.period_ns, clock, telemetry, on_fault=self.modes.fault
         )
         self._publisher = CyclePublisher(telemetry, self._channels(params))
+        self._health = tuple(
+            h for rx in (*self.rx, *((self.body_rx,) if self.body_rx is not None else ()))
+            for h in rx.health.values())
 
     def _channels(self, params: FirmwareParams) -> list[Channel]:
         """What the telemetry task publishes; each component fills its own message."""
@@ -298,10 +301,10 @@ class Firmware:
             timed_out = self._timed_out_nodes()
             if timed_out:
                 m.fault("node timeout: " + ", ".join(timed_out))
-            elif (self._fk_fail >= sp.fk_fault_cycles).any():
+            elif self._fk_fail.max() >= sp.fk_fault_cycles:
                 m.fault(f"forward kinematics failed {sp.fk_fault_cycles} cycles on leg "
                         f"{int(np.argmax(self._fk_fail >= sp.fk_fault_cycles))}")
-            elif (self._fallback_run >= sp.fallback_fault_cycles).any():
+            elif self._fallback_run.max() >= sp.fallback_fault_cycles:
                 m.fault(f"MPC fallback {sp.fallback_fault_cycles} cycles in a row")
         elif m.mode is Mode.FAULT:
             m.request(Mode.SAFE, "safe state commanded")
@@ -384,6 +387,8 @@ class Firmware:
         return out
 
     def _timed_out_nodes(self) -> list[str]:
+        if not any(h.timed_out for h in self._health):
+            return []  # the every-cycle case: no list of names built
         out = []
         for name, rx in zip(self.leg_names, self.rx, strict=True):
             out += [f"{name} node {nid}" for nid, h in rx.health.items() if h.timed_out]
