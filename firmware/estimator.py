@@ -24,7 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware.dynamics import coriolis_matrix, gravity_wrench, mass_matrix
+from firmware.errors import KinematicsError
 from firmware.geometry import LegGeometry, PlateParams
+from firmware.kernels import estimator as ke
+from firmware.kernels import kinematics as kk
 from firmware.kinematics import FkStatus, forward_kinematics, jacobian
 from firmware.rotation import rotation_matrix
 from hal.config import Table
@@ -62,13 +65,40 @@ class LegEstimate:
     valid: bool = False
 
 
-class LegEstimator:
-    """Pose, twist and external wrench of one leg from its encoder and load-cell readings."""
+_FK_STATUS = {kk.FK_CONVERGED: "converged", kk.FK_NOT_CONVERGED: "not_converged",
+              kk.FK_SINGULAR: "singular"}
+FK_TOL_M = 1e-10
+"""Forward kinematics converges at max |L_i(q) - L_i| <= this, m (firmware/kinematics.py)."""
+FK_COND_MAX = 1e8
+"""Forward kinematics reports SINGULAR above this condition number of dL/dq (-)."""
 
-    def __init__(self, geom: LegGeometry, plate: PlateParams, p: EstimatorParams) -> None:
+
+class LegEstimator:
+    """Pose, twist and external wrench of one leg from its encoder and load-cell readings.
+
+    compiled: the step runs on firmware/kernels (FK, Jacobian, the wrench balance) on buffers
+    allocated here; False: the numpy reference `_update_ref`, which the kernel tests hold it to.
+    """
+
+    def __init__(self, geom: LegGeometry, plate: PlateParams, p: EstimatorParams, *,
+                 compiled: bool = True) -> None:
         self._geom = geom
         self._plate = plate
         self._p = p
+        self._compiled = compiled
+        self._base = np.array(geom.base_cols)
+        self._plate_cols = np.array(geom.plate_cols)
+        self._inertia = np.array(plate.inertia)
+        self._twist_k = np.zeros(6)
+        self._wrench_k = np.zeros(6)
+        self._piv = np.zeros(6, dtype=np.int64)
+        self._alpha_dt = -1.0
+        self._alpha = 0.0
+        self._pose_k = np.zeros(6)
+        self._ws = np.zeros(ke.EST_WS)
+        self._flags = np.zeros(2, dtype=np.int64)  # have a previous twist, filter started
+        self._consts = np.array([FK_TOL_M, float(p.fk_max_iter), FK_COND_MAX, plate.mass_kg,
+                                 0.0, 0.0])
         self._twist_prev: np.ndarray | None = None
         self._w_struts_prev = np.zeros(6)
         self._w_g = gravity_wrench(plate)
@@ -76,11 +106,25 @@ class LegEstimator:
         self._wrench_f: np.ndarray | None = None
         self.est = LegEstimate(pose=self._guess.copy())
 
+    def fill_msg(self, msg: dict) -> None:
+        """The "/fw/leg<i>/estimate" message of the current estimate (firmware/topics.py)."""
+        e = self.est
+        msg["pose"] = e.pose.tolist()
+        msg["twist"] = e.twist.tolist()
+        msg["strut_lengths"] = list(map(float, e.lengths))
+        msg["strut_forces"] = list(map(float, e.strut_forces))
+        msg["wrench_ext"] = e.wrench_ext.tolist()
+        msg["support_force"] = e.support_force
+        msg["fk_iterations"] = e.fk_iterations
+        msg["fk_status"] = e.fk_status
+        msg["valid"] = e.valid
+
     def reset(self, guess: np.ndarray | None = None) -> None:
         """Forget the filter state; warm-start FK from `guess` (default: the neutral pose)."""
-        self._guess = (self._geom.neutral_pose() if guess is None else np.asarray(guess)).copy()
+        self._guess = np.array(self._geom.neutral_pose() if guess is None else guess, dtype=float)
         self._wrench_f = None
         self._twist_prev = None
+        self._flags[:] = 0
         self.est = LegEstimate(pose=self._guess.copy())
 
     def update(
@@ -92,6 +136,56 @@ class LegEstimator:
         dt_s: float,
     ) -> LegEstimate:
         """One estimate step; `est.valid` is False unless every sensor and FK succeeded."""
+        if not self._compiled:
+            return self._update_ref(lengths, velocities, forces, sensors_valid, dt_s)
+        est = self.est
+        est.lengths = lengths
+        est.strut_forces = forces
+        if not sensors_valid:
+            est.valid = False
+            est.fk_status = "sensors_invalid"
+            return est
+        target = np.ascontiguousarray(lengths, dtype=np.float64)
+        if target.shape != (6,):
+            raise ValueError(f"lengths must have shape (6,), got {target.shape}")
+        if dt_s != self._alpha_dt:
+            self._alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
+            self._alpha_dt = dt_s
+            self._consts[4] = dt_s
+            self._consts[5] = self._alpha
+        if est.twist is not self._twist_k:  # the estimate's vectors become this object's buffers
+            self._pose_k[:] = est.pose
+            self._twist_k[:] = est.twist
+            self._wrench_k[:] = est.wrench_ext
+            est.pose, est.twist, est.wrench_ext = self._pose_k, self._twist_k, self._wrench_k
+        status, iters = ke.estimate_into(
+            self._base, self._plate_cols, self._inertia, self._consts, target,
+            np.ascontiguousarray(velocities, dtype=np.float64),
+            np.ascontiguousarray(forces, dtype=np.float64), self._guess, self._pose_k,
+            self._twist_k, self._wrench_k, self._w_g, self._flags, self._ws, self._piv)
+        if status == kk.FK_BAD_LENGTHS:
+            raise KinematicsError(
+                f"strut lengths must be finite and positive (got {target.tolist()})")
+        if iters < 0:
+            raise np.linalg.LinAlgError("strut Jacobian is singular; twist undefined")
+        est.fk_iterations = iters
+        est.fk_status = _FK_STATUS[status]
+        if status != kk.FK_CONVERGED:
+            est.valid = False
+            return est
+        est.support_force = float(self._wrench_k[2])
+        est.valid = True
+        return est
+
+    def _update_ref(
+        self,
+        lengths: np.ndarray,
+        velocities: np.ndarray,
+        forces: np.ndarray,
+        sensors_valid: bool,
+        dt_s: float,
+    ) -> LegEstimate:
+        """The numpy reference of `update` (same results to rounding)."""
         est = self.est
         est.lengths = lengths
         est.strut_forces = forces

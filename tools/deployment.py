@@ -20,7 +20,6 @@ from firmware.app import Firmware
 from firmware.clock import MonotonicClock
 from tools.assembly import RunPlan
 from tools.bus_config import BusSpec, open_buses
-from tools.firmware_port import runtime_interface
 from tools.realtime_bus import RtBus, expected_tpdo_ids
 from tools.realtime_log import DeferredLog
 from tools.realtime_runner import RealtimeRunner, RtOptions, RtOutcome
@@ -60,8 +59,8 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
             recorder = _recorder(plan, specs, opts.out, epoch_offset)
         log = DeferredLog(recorder, epoch_offset)
         buses = {n: RtBus(n, b, clock, log=log.frame) for n, b in raw.items()}
-        fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
-                                        plan.firmware_config()))
+        fw = Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
+                                        plan.firmware_config())
         for name, ids in expected_tpdo_ids(plan.protocol, fw.expected_nodes).items():
             buses[name].expected = frozenset(ids)
         if opts.dry_run:

@@ -20,12 +20,12 @@ import numpy as np
 
 from firmware.app import Firmware
 from firmware.clock import SimClock
+from firmware.executive import ExecutiveStats
 from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
 from tools.faults import FaultInjector, parse_faults
-from tools.firmware_port import executive_figures, runtime_interface
 from tools.harness import Lockstep, VirtualNetwork
 from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
 from tools.logtools.plot import plot_log
@@ -99,8 +99,8 @@ def run_scenario(req: RunRequest) -> RunResult:
     try:
         tel = Tee(recorder, capture)
         clock = SimClock(0)
-        fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock,
-                                        tel, plan.firmware_config(), timelines))
+        fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, tel,
+                      plan.firmware_config(), timelines)
         injector.bind(clock.now_ns, tel)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         frames = FrameLog(recorder, firmware_ids(plan.protocol))
@@ -165,7 +165,7 @@ def _run_figures(capture: Capture, fw, timing) -> dict[str, Any]:
         "mpc_solve_time_p50_us": float(np.median(st) * 1e6) if st.size else None,
         "mpc_solve_time_p99_us": float(np.percentile(st, 99) * 1e6) if st.size else None,
         "qp_status_counts": dict(capture.status),
-        **executive_figures(fw.executive_stats()),
+        **_executive_figures(fw.executive_stats()),
         "final_mode": fw.mode.value,
         "real_time_factor": timing.real_time_factor,
         "sim_s": timing.sim_s,
@@ -179,3 +179,13 @@ def _progress(total: int, enabled: bool, desc: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="tick", file=sys.stderr, leave=False, disable=None)
+
+
+def _executive_figures(stats: ExecutiveStats) -> dict[str, Any]:
+    """The executive's overrun and cycle-time figures of a run."""
+    return {
+        "overruns": {t.name: t.overruns for t in stats.tasks},
+        "cycle_overruns": stats.cycle.overruns,
+        "firmware_cycle_mean_us": stats.cycle.mean_ns / 1e3,
+        "firmware_cycle_p99_us": stats.cycle.p99_ns / 1e3,
+    }

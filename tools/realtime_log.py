@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 
-from firmware.telemetry import integer, map_of, obj, string
+from firmware.telemetry import array_of, integer, obj, string
 from tools.recorder import Recorder, encode_message
 
 JITTER_TOPIC = "/rt/jitter"
@@ -70,7 +70,9 @@ def jitter_schema() -> dict:
         overruns=integer("cycles so far that ended after their deadline"),
         skipped=integer("deadlines skipped so far (overrun policy)"),
         window_timeouts=integer("cycles so far whose sensor frames were not all in by the window"),
-        late_frames=map_of(integer("count"), "frames so far that missed their window, per bus"),
+        late_frames=array_of(
+            obj("one bus", bus=string("bus name"), count=integer("frames")),
+            description="frames so far that missed their window, per bus"),
         gc_collections=integer("young-generation collections run in slack so far"),
         mode=string("firmware mode at the end of the window"),
     )

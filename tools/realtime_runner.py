@@ -1,8 +1,8 @@
 """The real-time runtime: the firmware's executive paced on the monotonic clock, on real CAN buses.
 
 The firmware (firmware/app.py) is the same object as in lockstep, seen through its runtime
-interface only (tools/firmware_port.py); its clock is a `firmware.clock.MonotonicClock` and its
-buses are `RtBus` wrappers (tools/realtime_bus.py) around python-can buses.
+interface only (firmware/app.py); its clock is a `firmware.clock.MonotonicClock` and its buses
+are `RtBus` wrappers (tools/realtime_bus.py) around python-can buses.
 
 One cycle k (deadline due_k on the firmware clock, due_{k+1} = due_k + T):
 
@@ -290,7 +290,8 @@ class RealtimeRunner:
             "compute_p50_ns": _pct(comp, 50), "compute_p99_ns": _pct(comp, 99),
             "overruns": self.overruns, "skipped": self.skipped,
             "window_timeouts": self.window_timeouts,
-            "late_frames": {b.name: b.late_frames for b in self.buses.values()},
+            "late_frames": [{"bus": b.name, "count": b.late_frames}
+                            for b in self.buses.values()],
             "gc_collections": self.gc_collections, "mode": self.fw.mode.value,
         })
 

@@ -19,14 +19,13 @@ import can
 import numpy as np
 import pytest
 
-from firmware.modes import Mode
+from firmware.modes import Mode, Transition
 from hal.codec import load_protocol
 from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
 from tools.benchmarks.realtime import FakeNodes
 from tools.bus_config import bus_specs, parse_bus_spec
 from tools.cli import main
 from tools.errors import UsageError
-from tools.firmware_port import Transition
 from tools.logtools.reader import open_log
 from tools.realtime_bus import RtBus
 from tools.realtime_log import DeferredLog

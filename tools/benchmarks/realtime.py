@@ -107,7 +107,6 @@ def run_fake(n_legs: int, cycles: int, *, controller: str = "pi", rt: bool = Tru
     from firmware.app import Firmware
     from firmware.clock import MonotonicClock
     from tools.assembly import plan_run
-    from tools.firmware_port import runtime_interface
     from tools.realtime_bus import RtBus, expected_tpdo_ids
     from tools.realtime_log import DeferredLog
     from tools.realtime_runner import RealtimeRunner, RtOptions
@@ -123,8 +122,8 @@ def run_fake(n_legs: int, cycles: int, *, controller: str = "pi", rt: bool = Tru
     log = DeferredLog(None, 0)
     buses = {n: RtBus(n, b, clock) for n, b in nodes.firmware_side.items()}
     try:
-        fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
-                                        plan.firmware_config()))
+        fw = Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
+                                        plan.firmware_config())
         for name, ids in expected_tpdo_ids(plan.protocol, fw.expected_nodes).items():
             buses[name].expected = frozenset(ids)
         opts = RtOptions(period_ns=profile.period_ns, sensor_window_ns=profile.sensor_window_ns,

@@ -1,0 +1,57 @@
+"""Load (or, on a fresh installation, compile) every kernel the firmware calls, at boot.
+
+numba compiles a kernel at its first call for the argument types it sees, and loads it from
+the cache on later runs: either way the first call is slow (compile: seconds; cache load:
+milliseconds). `warm_up` makes those first calls with arrays of the very types the firmware
+uses (float64 C-contiguous and writable; piqp's F-ordered matrices; int64 pivots), so the
+first control cycle runs at its normal speed and no task overruns its budget at start-up.
+Kernels only called from inside other kernels need no warm-up of their own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from firmware.kernels import condense as kc
+from firmware.kernels import estimator as ke
+from firmware.kernels import linalg as kl
+from firmware.kernels import model as km
+
+_done = False
+
+
+def warm_up() -> None:
+    """Call every kernel the firmware dispatches once, on small valid inputs (once a process)."""
+    global _done
+    if _done:
+        return
+    z6, e6, I3 = np.zeros(6), np.eye(6), np.eye(3)
+    base = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 5, 6)]).T.copy()
+    plate = 0.7 * base
+    q = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    piv = np.zeros(6, dtype=np.int64)
+    J = np.zeros((6, 6))
+    ke.estimate_into(base, plate, I3.copy(), np.array([1e-10, 30.0, 1e8, 1.0, 1e-3, 0.5]),
+                     np.ones(6), z6.copy(), z6.copy(), q.copy(), np.zeros(6), np.zeros(6),
+                     np.zeros(6), z6.copy(), np.zeros(2, dtype=np.int64), np.zeros(ke.EST_WS),
+                     piv)
+    kl.solve_into(e6, z6, np.zeros(6), np.zeros((6, 6)), piv)
+    consts = np.array([1.0, 0.0, 0.0, -9.81, 1.0, 0.0, 1e-3, 1e-3])
+    for nx in (12, 18):
+        Ad, Bd, cd = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx)
+        km.leg_model_into(base, plate, I3.copy(), I3.copy(), consts, q, z6.copy(), z6.copy(),
+                          z6.copy(), z6.copy(), J, Ad, Bd, cd, np.zeros(nx), np.zeros(km.LEG_WS))
+        for nr, nzu in ((0, 6), (6, 12)):  # Nc = 1 (no input rows) and Nc > 1
+            mv = np.ones((10, 12))
+            P, G = np.zeros((nzu + 1, nzu + 1), order="F"), np.zeros((nr + 24, nzu + 1), order="F")
+            lP = np.zeros((nzu, nzu), order="F")
+            kc.condense_into(Ad, Bd, cd, np.zeros(nx), z6, np.zeros(12), 6,
+                             np.array([1.0, -1.0, 1.0, 1.0]), mv,
+                             np.zeros(3 * nx * 7 + 2 * 12 * nzu + 24), lP, np.zeros(nzu),
+                             np.zeros(nzu), np.zeros(nzu), np.zeros(nr), np.zeros(nr), P,
+                             np.zeros(nzu + 1), G, np.zeros(nzu + 1), np.zeros(nzu + 1),
+                             np.zeros(nr + 24), np.zeros(nr + 24))
+    km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
+    kc.finish_into(np.zeros(7), np.zeros((7, 7), order="F"), np.zeros(7), 1.0, z6, -np.ones(6),
+                   np.ones(6), np.zeros((1, 6)))
+    _done = True
