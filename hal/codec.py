@@ -6,8 +6,11 @@ linear conversion, the same arithmetic as cantools so results agree bit for bit)
 `round((x - offset) / scale)` as cantools does, then saturates at the bit field's limits (a real
 sensor saturates; the receiver then rejects the value as out of its DBC range).
 
-The hot path is `encode(payload, counter)` and `decode_payload(data)`: the E2E counter and CRC
-are handled here (`hal.e2e`), so callers never see a byte offset.
+The hot path is `encode(payload, counter)` (sender) and `unpack(data)` (receiver: CRC, counter,
+payload and range mask in one call); the E2E counter and CRC are handled here (`hal.e2e`), so
+callers never see a byte offset. Both are straight-line Python generated from the specs at load,
+with the CRC computed from the payload integer by table look-ups (`hal.e2e.crc_chunks`), no
+per-byte loop: Python's per-operation cost, not arithmetic, is what a frame costs.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from hal.e2e import CRC8_TABLE, data_id_seed
+from hal.e2e import CRC8_TABLE, crc_chunks, crc_seed_term, data_id_seed
 from hal.errors import ProtocolError
 from hal.spec import COUNTER_SIGNAL, CRC_SIGNAL, MessageSpec, parse_specs, read_dbc
 
@@ -38,11 +41,24 @@ def _field(s) -> tuple:
     )
 
 
-def _source(name: str, pay, dlc: int, crc_byte: int, ctr_shift: int, seed: int) -> str:
-    """Python source of `encode` and `decode_payload` for one message, every constant inlined.
+def _crc_expr(dlc: int, crc_byte: int, seed: int, scope: dict) -> str:
+    """Python expression of the profile 1 CRC of payload integer `v` (tables put in `scope`)."""
+    terms = [str(crc_seed_term(seed, dlc))]
+    for first, n, table in crc_chunks(dlc, crc_byte):
+        name = f"CRC_T{first}_{n}_{dlc}_{crc_byte}"
+        scope[name] = table
+        shifted = f"(v >> {8 * first})" if first else "v"
+        top = first + n == dlc  # the highest chunk needs no mask
+        terms.append(f"{name}[{shifted}]" if top else f"{name}[{shifted} & {(1 << 8 * n) - 1}]")
+    return " ^ ".join(terms)
 
-    The same arithmetic as `MessageCodec.pack` / `decode` (which stay the loop-based reference),
-    unrolled: about twice as fast, and the tests check it bit for bit against cantools.
+
+def _source(name: str, pay, dlc: int, crc_byte: int, ctr_shift: int, crc: str) -> str:
+    """Python source of `encode`, `decode_payload` and `unpack` for one message, every constant
+    inlined (straight-line code; the CRC as table look-ups on the payload integer, `_crc_expr`).
+
+    The same arithmetic as `MessageCodec.pack` / `decode` and `hal.e2e.e2e_crc` (which stay the
+    loop-based references); the tests check it bit for bit against cantools and the reference.
     """
     xs = [f"x{i}" for i in range(len(pay))]
     enc = [f"def encode(payload, counter=0):  # {name}"]
@@ -63,27 +79,31 @@ def _source(name: str, pay, dlc: int, crc_byte: int, ctr_shift: int, seed: int) 
         parts.append(f"((r{i} & {mask}) << {s.start})")
     if crc_byte >= 0:
         parts.append(f"((counter & 15) << {ctr_shift})")
-    enc.append(f"    d = ({' | '.join(parts) or '0'}).to_bytes({dlc}, 'little')")
+    enc.append(f"    v = {' | '.join(parts) or '0'}")
     if crc_byte >= 0:
-        enc.append(f"    crc = {seed}")
-        head = f"d[:{crc_byte}] + " if crc_byte else ""
-        if crc_byte:
-            enc.append(f"    for b in d[:{crc_byte}]:\n        crc = CRC8_TABLE[crc ^ b]")
-        enc.append(f"    for b in d[{crc_byte + 1}:]:\n        crc = CRC8_TABLE[crc ^ b]")
-        enc.append(f"    return {head}bytes((crc,)) + d[{crc_byte + 1}:]")
-    else:
-        enc.append("    return d")
-    dec = [f"def decode_payload(data):  # {name}", "    v = int.from_bytes(data, 'little')"]
-    vals, bads = [], []
+        enc.append(f"    v |= ({crc})" + (f" << {8 * crc_byte}" if crc_byte else ""))
+    enc.append(f"    return v.to_bytes({dlc}, 'little')")
+    body, vals, bads = [], [], []
     for i, s in enumerate(pay):
         mask = (1 << s.length) - 1
-        dec.append(f"    r{i} = (v >> {s.start}) & {mask}")
+        field = f"(v >> {s.start})" if s.start else "v"
+        body.append(f"    r{i} = {field} & {mask}")
         if s.signed:
-            dec.append(f"    if r{i} & {1 << (s.length - 1)}:\n        r{i} -= {mask + 1}")
+            body.append(f"    if r{i} & {1 << (s.length - 1)}:\n        r{i} -= {mask + 1}")
         vals.append(f"r{i} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else ""))
         bads.append(f"(0 if {s.raw_min} <= r{i} <= {s.raw_max} else {1 << i})")
-    dec.append(f"    return [{', '.join(vals)}], {' | '.join(bads) or '0'}")
-    return "\n".join(enc) + "\n\n\n" + "\n".join(dec) + "\n"
+    ret = f"[{', '.join(vals)}], {' | '.join(bads) or '0'}"
+    dec = [f"def decode_payload(data):  # {name}", "    v = int.from_bytes(data, 'little')"]
+    dec += [*body, f"    return {ret}"]
+    unp = [f"def unpack(data):  # {name}", "    v = int.from_bytes(data, 'little')"]
+    if crc_byte >= 0:
+        got = f"(v >> {8 * crc_byte}) & 255" if crc_byte else "v & 255"
+        unp.append(f"    if ({got}) != ({crc}):\n        return None")
+        unp.append(f"    counter = (v >> {ctr_shift}) & 15")
+    else:
+        unp.append("    counter = 0")
+    unp += [*body, f"    return counter, {ret}"]
+    return "\n\n\n".join("\n".join(f) for f in (enc, dec, unp)) + "\n"
 
 
 class MessageCodec:
@@ -105,6 +125,7 @@ class MessageCodec:
         "seed",
         "source",
         "spec",
+        "unpack",
     )
 
     def __init__(self, spec: MessageSpec) -> None:
@@ -127,10 +148,12 @@ class MessageCodec:
             self.crc_byte = -1
             self._ctr_shift = 0
             self.seed = 0
-        self.source = _source(self.name, pay, spec.dlc, self.crc_byte, self._ctr_shift, self.seed)
-        scope: dict = {"CRC8_TABLE": CRC8_TABLE}
+        scope: dict = {}
+        crc = _crc_expr(spec.dlc, self.crc_byte, self.seed, scope) if spec.e2e else ""
+        self.source = _source(self.name, pay, spec.dlc, self.crc_byte, self._ctr_shift, crc)
         exec(compile(self.source, f"<codec {self.name}>", "exec"), scope)
         self._enc, self._dec = scope["encode"], scope["decode_payload"]
+        self.unpack = scope["unpack"]
 
     def __repr__(self) -> str:
         return f"MessageCodec({self.name}, 0x{self.frame_id:03X}, dlc={self.dlc})"
@@ -187,6 +210,9 @@ class MessageCodec:
         raw value lies outside their DBC [min, max] (bit i = payload signal i; 0 = all plausible).
         """
         return self._dec(data)
+
+    # unpack(data) -> (counter, payload values, out-of-range mask), or None if the CRC fails:
+    # the receive path's one call per frame (generated; an attribute, so no method call layer)
 
     def crc_ok(self, data: bytes | bytearray) -> bool:
         """True if the E2E CRC matches (always True for unprotected messages)."""

@@ -54,6 +54,62 @@ def e2e_crc(data: bytes | bytearray, seed: int, crc_byte: int) -> int:
     return crc
 
 
+def _power(k: int) -> bytes:
+    """T^k: the CRC state after k zero bytes from each start state (T applied k times)."""
+    out = bytearray(range(256))
+    for _ in range(k):
+        out = bytearray(CRC8_TABLE[c] for c in out)
+    return bytes(out)
+
+
+_CHUNK_TABLES: dict[tuple[int, ...], bytes] = {}
+
+
+def _chunk_table(powers: tuple[int, ...]) -> bytes:
+    """CRC term of a little-endian chunk of 1 or 2 bytes whose bytes sit `powers` bytes before
+    the end of the covered data: entry x (the chunk's value) = XOR of T^k(byte) over its bytes."""
+    table = _CHUNK_TABLES.get(powers)
+    if table is None:
+        lo = _power(powers[0])
+        if len(powers) == 1:
+            table = lo
+        else:
+            hi = _power(powers[1])
+            table = bytes(lo[x & 0xFF] ^ hi[x >> 8] for x in range(1 << 16))
+        _CHUNK_TABLES[powers] = table
+    return table
+
+
+def crc_chunks(dlc: int, crc_byte: int) -> list[tuple[int, int, bytes]]:
+    """The profile 1 CRC of a `dlc`-byte frame as a sum of table look-ups on its payload integer.
+
+    The CRC has no final XOR, so it is affine in the data over GF(2): the state after the m
+    covered bytes is T^m(seed) XOR the XOR over covered bytes b_i of T^(m-i)(b_i) (i = 0..m-1).
+    Adjacent covered bytes are taken two at a time. Returns (first byte, byte count, table) per
+    chunk; `crc = T^m(seed) ^ XOR(table[(v >> 8*first) & mask])` with v the frame as a
+    little-endian integer (any value in the CRC byte itself is ignored). `crc_seed_term` gives
+    T^m(seed).
+    """
+    covered = [j for j in range(dlc) if j != crc_byte]
+    m = len(covered)
+    power = {j: m - i for i, j in enumerate(covered)}
+    chunks, j = [], 0
+    while j < dlc:
+        if j == crc_byte:
+            j += 1
+            continue
+        n = 2 if j + 1 < dlc and j + 1 != crc_byte else 1
+        powers = tuple(power[j + q] for q in range(n))
+        chunks.append((j, n, _chunk_table(powers)))
+        j += n
+    return chunks
+
+
+def crc_seed_term(seed: int, dlc: int) -> int:
+    """T^m(seed) for the m = dlc - 1 covered payload bytes (see `crc_chunks`)."""
+    return _power(dlc - 1)[seed]
+
+
 def next_counter(counter: int) -> int:
     """The alive counter after `counter` (0..14, wraps)."""
     return (counter + 1) % COUNTER_MODULO

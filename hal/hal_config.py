@@ -6,13 +6,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import can
-
+from hal.bus import SIM_INTERFACES
 from hal.config import Table, apply_overrides, load_toml
 
 DEFAULT_HAL_TOML = Path(__file__).with_name("hal.toml")
-# python-can's own registry of backends, so a new backend needs no change here
-INTERFACES = tuple(sorted(can.interfaces.VALID_INTERFACES))
 
 
 @dataclass(frozen=True)
@@ -37,7 +34,7 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
     doc = apply_overrides(load_toml(p), overrides, source)
     root = Table(doc, source)
     bus = root.table("bus")
-    interface = bus.str("interface", choices=INTERFACES)
+    interface = bus.str("interface", choices=SIM_INTERFACES)
     bitrate = bus.int("bitrate_bps", "bit/s", min=10_000, max=1_000_000)
     bus.done()
     rx = root.table("rx")

@@ -1,10 +1,16 @@
-"""The lockstep harness: plant + python-can virtual buses + firmware, deterministic.
+"""The lockstep harness: plant + in-process CAN buses + firmware, deterministic.
 
-The firmware and the plant meet only through CAN frames on python-can `virtual` buses (one channel
-per bus name and run, so parallel runs never cross-talk). Both ends of a bus stamp their frames
-through one shared `hal.timeline.BusTimeline`, whose `tap` is the recorder's view of the wire:
-every frame either side sends, with its bus timestamp (a third bus endpoint would cost a deep copy
-of every frame).
+The firmware and the plant meet only through CAN frames on in-process python-can buses (one
+channel per bus name and run, so parallel runs never cross-talk): `lockstep` (hal/lockstep_bus.py)
+or python-can's `virtual`, chosen by hal.toml `[bus] interface`; both give the same message
+stream. Both ends of a bus stamp their frames through one shared `hal.timeline.BusTimeline`
+(`BusNetwork.timelines`), whose `tap` is the recorder's view of the wire: every frame either side
+sends, with its bus timestamp (a third bus endpoint would cost one more copy of every frame).
+
+Between a bus and its ends sits the `bus_wrapper` hook of `BusNetwork.open` (fault injection):
+
+    net = BusNetwork.open(names, bitrate, interface, bus_wrapper=lambda name, end, bus, tl: ...)
+    Firmware(..., net.firmware, ..., net.timelines); PlantGateway(plant, net.plant, ...)
 
 One tick k (t_k = k·T, integer ns), in this order:
 
@@ -33,7 +39,9 @@ from typing import Any
 import can
 
 from firmware.clock import SimClock
-from hal.bus import open_bus
+from hal.bus import open_sim_pair
+from hal.hal_config import load_hal_config
+from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from tools.profiles import Profile
 
@@ -53,28 +61,68 @@ class RunTiming:
         return self.sim_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
+BusWrapper = Callable[[str, str, can.BusABC, BusTimeline], can.BusABC]
+"""`bus_wrapper(bus_name, end, bus, timeline) -> bus`: `end` is "firmware" or "plant"; returns the
+object that end will use instead of `bus` (any `can.BusABC`, e.g. a fault-injecting proxy that
+forwards `send`/`recv` to `bus`)."""
+
+FIRMWARE_END = "firmware"
+PLANT_END = "plant"
+
+
 @dataclass
-class VirtualNetwork:
-    """One python-can virtual channel per bus name: the firmware's and the plant's ends."""
+class BusNetwork:
+    """The run's buses: per bus name one in-process channel, its firmware and plant ends, and the
+    `BusTimeline` both ends stamp with (a frame cannot start while another is on the wire).
+
+    `raw` keeps the endpoints as opened (what `shutdown` closes); `firmware` / `plant` are what
+    each end is handed, i.e. the endpoints after `bus_wrapper`.
+    """
 
     names: tuple[str, ...]
+    interface: str
+    timelines: dict[str, BusTimeline] = field(default_factory=dict)
     firmware: dict[str, can.BusABC] = field(default_factory=dict)
     plant: dict[str, can.BusABC] = field(default_factory=dict)
+    raw: list[can.BusABC] = field(default_factory=list)
 
     @classmethod
-    def open(cls, names: tuple[str, ...], bitrate: int) -> VirtualNetwork:
+    def open(
+        cls,
+        names: tuple[str, ...],
+        bitrate: int,
+        interface: str | None = None,
+        bus_wrapper: BusWrapper | None = None,
+    ) -> BusNetwork:
+        """Open every bus of `names` on `interface` (default: hal.toml `[bus] interface`).
+
+        `bus_wrapper` is the hook for anything that sits between a bus and its ends (fault
+        injection): it is called once per (bus, end), firmware end first, with the bus timeline.
+        """
+        interface = interface or load_hal_config().interface
         run = f"wheelleg-{id(object())}-{next(_RUN_IDS)}"
-        net = cls(names)
-        for name in names:
-            channel = f"{run}:{name}"
-            for end in (net.firmware, net.plant):
-                end[name] = open_bus(name, "virtual", channel, bitrate=bitrate)
+        net = cls(tuple(names), interface)
+        try:
+            for name in names:
+                tl = net.timelines[name] = BusTimeline(bitrate)
+                fw_end, plant_end = open_sim_pair(run, name, interface)
+                net.raw += [fw_end, plant_end]
+                if bus_wrapper is not None:
+                    fw_end = bus_wrapper(name, FIRMWARE_END, fw_end, tl)
+                    plant_end = bus_wrapper(name, PLANT_END, plant_end, tl)
+                net.firmware[name], net.plant[name] = fw_end, plant_end
+        except BaseException:
+            net.shutdown()
+            raise
         return net
 
     def shutdown(self) -> None:
-        for end in (self.firmware, self.plant):
-            for bus in end.values():
-                bus.shutdown()
+        for bus in self.raw:
+            bus.shutdown()
+
+
+VirtualNetwork = BusNetwork
+"""The former name (the network was python-can `virtual` only)."""
 
 
 class Lockstep:
@@ -84,7 +132,7 @@ class Lockstep:
         self,
         *,
         plant: Any,
-        network: VirtualNetwork,
+        network: BusNetwork,
         gateway: PlantGateway,
         firmware: Any,
         clock: SimClock,

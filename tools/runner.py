@@ -27,12 +27,11 @@ from firmware.params import DEFAULT_PATH as FIRMWARE_PARAMS
 from firmware.params import load_params
 from hal.codec import load_protocol
 from hal.hal_config import DEFAULT_HAL_TOML, load_hal_config
-from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from plant.params import load_robot
 from tools.errors import UsageError
-from tools.harness import Lockstep, VirtualNetwork
+from tools.harness import BusNetwork, Lockstep
 from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC
 from tools.logtools.schema import anything, object_schema
@@ -139,9 +138,9 @@ def run_scenario(req: RunRequest) -> RunResult:
     plant = _make_plant(setup, plant_params, req.seed)
     has_imu = plant.sample_imu() is not None
     bus_names = tuple(f"leg{i}" for i in range(plant.n_legs)) + (("body",) if has_imu else ())
-    net = VirtualNetwork.open(bus_names, profile.bitrate_bps)
+    net = BusNetwork.open(bus_names, profile.bitrate_bps, hal_cfg.interface)
     # one timeline per bus shared by both ends: a frame cannot start while another is on the wire
-    timelines = {b: BusTimeline(profile.bitrate_bps) for b in bus_names}
+    timelines = net.timelines
     gateway = PlantGateway(plant, net.plant, protocol, hal_cfg, timelines=timelines)
     log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
     _check_writable(log_path)

@@ -1,14 +1,15 @@
-"""hal/bus.py: python-can buses, virtual channels per run, sim-time stamps preserved."""
+"""hal/bus.py: in-process buses per run (lockstep and virtual), sim-time stamps preserved."""
 
 import can
 import pytest
 
-from hal.bus import open_bus, open_virtual_pair, timestamp_ns, virtual_channel
+from hal.bus import SIM_INTERFACES, open_bus, open_sim_pair, sim_channel, timestamp_ns
 from hal.errors import BusError
 
 
-def test_virtual_pair_preserves_sim_time_stamps_to_the_ns():
-    a, b = open_virtual_pair("bus-test-1", "leg0")
+@pytest.mark.parametrize("interface", SIM_INTERFACES)
+def test_sim_pair_preserves_sim_time_stamps_to_the_ns(interface):
+    a, b = open_sim_pair(f"bus-test-1-{interface}", "leg0", interface)
     try:
         t_ns = 123_456_789_012_345  # ~34 h of sim time
         a.send(
@@ -17,24 +18,30 @@ def test_virtual_pair_preserves_sim_time_stamps_to_the_ns():
             )
         )
         msg = b.recv(timeout=0)
-        assert timestamp_ns(msg) == t_ns and msg.data == b"\x01"
+        assert timestamp_ns(msg) == t_ns and msg.data == b"\x01" and msg.is_rx
         assert a.recv(timeout=0) is None  # no echo of own frames
     finally:
         a.shutdown()
         b.shutdown()
 
 
-def test_runs_on_different_channels_never_cross_talk():
-    a1, b1 = open_virtual_pair("run-A", "leg0")
-    a2, b2 = open_virtual_pair("run-B", "leg0")
+@pytest.mark.parametrize("interface", SIM_INTERFACES)
+def test_runs_on_different_channels_never_cross_talk(interface):
+    a1, b1 = open_sim_pair("run-A", "leg0", interface)
+    a2, b2 = open_sim_pair("run-B", "leg0", interface)
     try:
         a1.send(can.Message(arbitration_id=0x80, dlc=0, is_extended_id=False))
         assert b2.recv(timeout=0) is None
         assert b1.recv(timeout=0) is not None
-        assert virtual_channel("run-A", "leg0") != virtual_channel("run-B", "leg0")
+        assert sim_channel("run-A", "leg0") != sim_channel("run-B", "leg0")
     finally:
         for bus in (a1, b1, a2, b2):
             bus.shutdown()
+
+
+def test_a_non_sim_interface_is_refused_for_a_sim_pair():
+    with pytest.raises(BusError, match="'socketcan' is not one of lockstep, virtual"):
+        open_sim_pair("run-C", "leg0", "socketcan")
 
 
 def test_unknown_interface_is_one_bus_error_line():
@@ -49,3 +56,8 @@ def test_a_real_interface_that_cannot_open_is_a_bus_error():
     # socketcan on a channel that does not exist (or no socketcan at all) fails to open
     with pytest.raises(BusError, match="bus leg1 \\(socketcan:wheelleg_no_such_if\\): cannot open"):
         open_bus("leg1", "socketcan", "wheelleg_no_such_if", 1_000_000)
+
+
+def test_a_lockstep_option_typo_is_a_bus_error():
+    with pytest.raises(BusError, match=r"unknown option.*recieve_own"):
+        open_bus("leg0", "lockstep", "typo-test", recieve_own_messages=True)

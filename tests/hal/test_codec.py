@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hal.codec import load_protocol
-from hal.e2e import crc8
+from hal.e2e import crc8, e2e_crc
 from hal.errors import ProtocolError
 from hal.spec import DEFAULT_DBC
 
@@ -149,3 +149,23 @@ def test_encode_dict_refuses_unknown_signals():
     assert c.encode_dict({"drive_mode": 1, "force_cmd": 10.0}, 3) == c.encode((1, 10.0), 3)
     with pytest.raises(ProtocolError, match="unknown"):
         c.encode_dict({"drive_mode": 1, "force_cmd": 10.0, "forse": 1.0})
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if PROTO.message(n).e2e])
+@settings(max_examples=40, deadline=None)
+@given(data=st.data(), counter=st.integers(0, 15))
+def test_unpack_is_crc_counter_and_decode_in_one_call(name, data, counter):
+    codec = PROTO.message(name)
+    raws = data.draw(_raw_strategy(codec))
+    raws = [counter if n == "e2e_counter" else r for n, r in zip(codec.names, raws, strict=True)]
+    frame = bytearray(codec.pack_raw(raws))
+    # the reference CRC in place: unpack must agree with the loop-based pieces
+    frame[codec.crc_byte] = e2e_crc(frame, codec.seed, codec.crc_byte)
+    got = codec.unpack(bytes(frame))
+    assert got is not None and codec.crc_ok(frame)
+    assert got[0] == codec.counter(frame) == counter
+    assert (got[1], got[2]) == codec.decode_payload(frame)
+    # any single flipped bit anywhere is a CRC failure
+    bit = data.draw(st.integers(0, 8 * codec.dlc - 1))
+    frame[bit // 8] ^= 1 << (bit % 8)
+    assert codec.unpack(bytes(frame)) is None and not codec.crc_ok(frame)

@@ -54,3 +54,22 @@ def test_counter_check_tolerates_configured_losses():
     assert c.check(5) == SEQ_SKIPPED
     with pytest.raises(ValueError):
         CounterCheck(max_delta=0)
+
+
+@pytest.mark.parametrize("dlc", [1, 2, 3, 4, 5, 8])
+def test_the_table_crc_equals_the_byte_loop_for_every_layout(dlc):
+    import random
+
+    from hal.e2e import crc_chunks, crc_seed_term
+
+    rng = random.Random(dlc)
+    for crc_byte in range(dlc):
+        chunks = crc_chunks(dlc, crc_byte)
+        for _ in range(300):
+            seed = rng.randrange(256)
+            data = bytes(rng.randrange(256) for _ in range(dlc))
+            v = int.from_bytes(data, "little")
+            crc = crc_seed_term(seed, dlc)
+            for first, n, table in chunks:
+                crc ^= table[(v >> 8 * first) & ((1 << 8 * n) - 1)]
+            assert crc == e2e_crc(data, seed, crc_byte), (crc_byte, data.hex())

@@ -11,7 +11,7 @@ def test_defaults_load_in_si_and_ns():
     assert cfg.bitrate_bps == 1_000_000
     assert cfg.timeout_cycles == 3
     assert cfg.heartbeat_period_ns == 100_000_000
-    assert cfg.interface == "virtual"
+    assert cfg.interface == "lockstep"
 
 
 def test_override_goes_through_the_same_checks():

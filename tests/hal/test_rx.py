@@ -4,7 +4,7 @@ import can
 import numpy as np
 import pytest
 
-from hal.bus import open_virtual_pair
+from hal.bus import open_sim_pair
 from hal.codec import load_protocol
 from hal.hal_config import load_hal_config
 from hal.rx import BodyBusRx, LegBusRx
@@ -17,7 +17,7 @@ TPDO = [PROTO.node_message(n, "TPDO") for n in PROTO.cylinders]
 
 @pytest.fixture
 def buses(request):
-    fw, dev = open_virtual_pair(f"rx-{request.node.name}", "leg0")
+    fw, dev = open_sim_pair(f"rx-{request.node.name}", "leg0")
     yield fw, dev
     fw.shutdown()
     dev.shutdown()
@@ -199,7 +199,7 @@ def test_heartbeat_and_emcy_are_recorded(buses):
 
 
 def test_imu_is_valid_only_while_both_its_frames_are():
-    fw, dev = open_virtual_pair("rx-imu", "body")
+    fw, dev = open_sim_pair("rx-imu", "body")
     try:
         rx = BodyBusRx(PROTO, CFG, PERIOD)
         g, a = PROTO.message("IMU_GYRO"), PROTO.message("IMU_ACCEL")

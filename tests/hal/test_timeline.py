@@ -5,7 +5,7 @@ import itertools
 import can
 import pytest
 
-from hal.bus import open_virtual_pair, timestamp_ns
+from hal.bus import open_sim_pair, timestamp_ns
 from hal.timeline import BusTimeline, frame_bits
 
 
@@ -21,7 +21,7 @@ def test_frame_bits_match_the_hand_calculation():
 
 
 def test_batch_goes_in_arbitration_order_spaced_by_serialisation_time():
-    fw, rx = open_virtual_pair("timeline-test", "leg0")
+    fw, rx = open_sim_pair("timeline-test", "leg0")
     try:
         tl = BusTimeline(1_000_000)
         msgs = [

@@ -6,7 +6,7 @@ import math
 import cantools
 import pytest
 
-from hal.bus import open_virtual_pair, timestamp_ns
+from hal.bus import open_sim_pair, timestamp_ns
 from hal.codec import load_protocol
 from hal.errors import ProtocolError
 from hal.spec import DEFAULT_DBC
@@ -19,7 +19,7 @@ DB = cantools.database.load_file(DEFAULT_DBC)
 
 @pytest.fixture
 def buses(request):
-    fw, dev = open_virtual_pair(f"tx-{request.node.name}", "leg0")
+    fw, dev = open_sim_pair(f"tx-{request.node.name}", "leg0")
     yield fw, dev
     fw.shutdown()
     dev.shutdown()

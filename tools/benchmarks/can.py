@@ -1,7 +1,9 @@
 """Benchmark group `can`: codec cost per frame (ours vs cantools), one lockstep cycle of frames.
 
-The cycle case runs the real drivers and plant devices over python-can virtual buses: per leg
-1 SYNC + 6 TPDO + 6 RPDO (sent, received, checked, decoded) x 4 legs, plus the IMU's 2 frames.
+The cycle case runs the real drivers and plant devices over the in-process buses: per leg
+1 SYNC + 6 TPDO + 6 RPDO (sent, received, checked, decoded) x 4 legs, plus the IMU's 2 frames,
+through the bus timelines; once per backend of `hal.bus.SIM_INTERFACES` (the first is the one
+the 100 µs budget is for; `virtual` is python-can's, for comparison).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import itertools
 import cantools
 import numpy as np
 
-from hal.bus import open_bus, virtual_channel
+from hal.bus import SIM_INTERFACES, open_sim_pair
 from hal.codec import load_protocol
 from hal.hal_config import load_hal_config
 from hal.rx import BodyBusRx, LegBusRx
@@ -21,9 +23,7 @@ from plant.devices import PlantGateway
 from tools.benchmarks.timing import measure
 
 NAME = "can"
-HELP = (
-    "CAN codec encode/decode per frame (ours vs cantools) and one 4-leg cycle through virtual buses"
-)
+HELP = "CAN codec encode/decode per frame (ours vs cantools) and one 4-leg cycle of frames"
 
 PERIOD_NS = 3_000_000
 
@@ -76,14 +76,15 @@ def _codec_cases(repeat: int) -> dict:
     }
 
 
-def _cycle_case(repeat: int) -> dict:
+def _cycle_case(repeat: int, interface: str) -> dict:
     proto = load_protocol()
     cfg = load_hal_config()
     plant = _Plant()
     names = [f"leg{i}" for i in range(4)] + ["body"]
     run = f"bench-{id(plant)}"
-    fw = {n: open_bus(n, "virtual", virtual_channel(run, n)) for n in names}
-    dev = {n: open_bus(n, "virtual", virtual_channel(run, n)) for n in names}
+    pairs = {n: open_sim_pair(run, n, interface) for n in names}
+    fw = {n: p[0] for n, p in pairs.items()}
+    dev = {n: p[1] for n, p in pairs.items()}
     tl = {n: BusTimeline(cfg.bitrate_bps) for n in names}
     gw = PlantGateway(plant, dev, proto, cfg, tl)
     sync = SyncSender(proto)
@@ -113,7 +114,7 @@ def _cycle_case(repeat: int) -> dict:
         bad = sum(h.rejected for rx in legs for h in rx.health.values())
         fig["frames"] = 4 * 13 + 2
         fig["rejected"] = bad
-        return {"one cycle: 4 legs x (SYNC+6 TPDO+6 RPDO) + IMU": fig}
+        return {f"one cycle, {interface}: 4 legs x (SYNC+6 TPDO+6 RPDO) + IMU": fig}
     finally:
         for d in (fw, dev):
             for b in d.values():
@@ -122,5 +123,6 @@ def _cycle_case(repeat: int) -> dict:
 
 def run(quick: bool = False) -> dict:
     out = _codec_cases(200 if quick else 5000)
-    out.update(_cycle_case(50 if quick else 1000))
+    for interface in SIM_INTERFACES:
+        out.update(_cycle_case(50 if quick else 1000, interface))
     return out

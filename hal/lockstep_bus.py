@@ -1,0 +1,229 @@
+"""The lockstep CAN bus: a python-can interface (`lockstep`) for single-process simulation.
+
+Every `LockstepBus` opened on the same `channel` (any hashable) is one node on one wire: a frame
+sent by one endpoint is delivered to every other open endpoint (and to itself with
+`receive_own_messages=True`), in send order, as its own `can.Message` (`is_rx=True`, `channel`
+set), like python-can's `virtual` interface. It differs from `virtual` where lockstep simulation
+needs speed and a realistic controller state, never in what a receiver reads:
+
+- delivery is a `collections.deque` append of a shallow copy (the payload is shared when it is
+  immutable `bytes`, copied when it is a `bytearray`) instead of a `deepcopy` into a
+  `queue.Queue` per receiver; `recv(timeout=0)` is a `popleft`;
+- the time stamp the sender set is always kept (`virtual`'s `preserve_timestamps=True`): in
+  lockstep a frame's `timestamp` is sim time (`hal.timeline.BusTimeline` sets it);
+- each endpoint has a controller state (`state`, python-can's `BusState`) that can be set, as a
+  fault would: `ERROR` is bus-off (`send` raises `can.CanOperationError`, nothing is received),
+  `PASSIVE` is error-passive (frames still flow). Every change puts a SocketCAN-style error frame
+  (`is_error_frame`, error class in `arbitration_id`, `CAN_ERR_*` below) in that endpoint's own
+  receive queue, so a receiver sees the change the way it does on a Linux bus in deploy.
+
+Blocking `recv(timeout>0)` waits on a condition, so python-can tools that read from a thread (a
+`can.Notifier`, `can.Logger`) work; the lockstep harness itself only ever polls with timeout 0.
+
+Registered as python-can interface `lockstep` through the `can.interface` entry point of
+pyproject.toml: `can.Bus(interface="lockstep", channel="leg0")`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Hashable
+from typing import Any
+
+import can
+from can import BusState, CanOperationError, Message
+
+INTERFACE = "lockstep"
+
+# SocketCAN error classes (linux/can/error.h), carried in an error frame's identifier
+CAN_ERR_CRTL = 0x004  # controller problem; data[1] says which (CAN_ERR_CRTL_* below)
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100  # controller restarted (back to error-active)
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40  # recovered to error-active
+CAN_ERR_DLC = 8
+
+# options python-can or a config file pass to any interface: the wire time is hal.timeline's and
+# time stamps are always kept, so these change nothing here
+_IGNORED_OPTIONS = frozenset({"bitrate", "data_bitrate", "fd", "preserve_timestamps"})
+
+_channels: dict[Hashable, list[LockstepBus]] = {}
+_channels_lock = threading.Lock()
+_new = object.__new__
+
+
+def _error_frame(state: BusState, timestamp: float, channel: Hashable) -> Message:
+    """The SocketCAN error frame a controller reports on entering `state`."""
+    data = bytearray(CAN_ERR_DLC)
+    if state is BusState.ERROR:
+        err = CAN_ERR_BUSOFF
+    elif state is BusState.PASSIVE:
+        err = CAN_ERR_CRTL
+        data[1] = CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE
+    else:
+        err = CAN_ERR_CRTL | CAN_ERR_RESTARTED
+        data[1] = CAN_ERR_CRTL_ACTIVE
+    return Message(
+        timestamp=timestamp,
+        arbitration_id=err,
+        is_extended_id=False,
+        is_error_frame=True,
+        dlc=CAN_ERR_DLC,
+        data=data,
+        channel=channel,
+        is_rx=True,
+    )
+
+
+class LockstepBus(can.BusABC):
+    """One endpoint (controller) on a lockstep channel; see the module docstring."""
+
+    def __init__(
+        self,
+        channel: Hashable = "lockstep-0",
+        receive_own_messages: bool = False,
+        can_filters: can.typechecking.CanFilters | None = None,
+        **kwargs: Any,
+    ) -> None:
+        unknown = sorted(set(kwargs) - _IGNORED_OPTIONS)
+        if unknown:
+            raise ValueError(f"lockstep bus: unknown option(s) {', '.join(unknown)}")
+        self.channel_id = channel
+        self.channel_info = f"lockstep bus channel {channel}"
+        self.receive_own_messages = bool(receive_own_messages)
+        self._queue: deque[Message] = deque()
+        self._cv = threading.Condition()
+        self._waiters = 0
+        self._state = BusState.ACTIVE
+        self._last_timestamp = 0.0  # of the last frame on the wire: stamps a state change
+        self._targets: tuple[LockstepBus, ...] = ()
+        self.sent = 0
+        self.dropped = 0  # frames not taken in while this endpoint was bus-off
+        super().__init__(channel=channel, can_filters=can_filters)
+        with _channels_lock:
+            _channels.setdefault(channel, []).append(self)
+            _rewire(channel)
+
+    # -- python-can BusABC -------------------------------------------------------------------
+    def send(self, msg: Message, timeout: float | None = None) -> None:
+        """Deliver `msg` to every other endpoint now (lockstep: the wire time is the timeline's)."""
+        if self._is_shutdown:
+            raise CanOperationError(f"{self.channel_info}: bus is shut down")
+        if self._state is BusState.ERROR:
+            raise CanOperationError(f"{self.channel_info}: bus-off, cannot transmit")
+        data = msg.data
+        if type(data) is not bytes:
+            data = bytearray(data)  # a mutable payload must not change under the receiver
+        ts = msg.timestamp
+        self._last_timestamp = ts
+        for peer in self._targets:
+            peer._last_timestamp = ts
+            if peer._state is BusState.ERROR:
+                peer.dropped += 1
+                continue
+            c = _new(Message)
+            c.timestamp = ts
+            c.arbitration_id = msg.arbitration_id
+            c.is_extended_id = msg.is_extended_id
+            c.is_remote_frame = msg.is_remote_frame
+            c.is_error_frame = msg.is_error_frame
+            c.channel = self.channel_id
+            c.dlc = msg.dlc
+            c.data = data
+            c.is_fd = msg.is_fd
+            c.is_rx = peer is not self
+            c.bitrate_switch = msg.bitrate_switch
+            c.error_state_indicator = msg.error_state_indicator
+            peer._queue.append(c)
+            if peer._waiters:
+                with peer._cv:
+                    peer._cv.notify_all()
+        self.sent += 1
+
+    def recv(self, timeout: float | None = None) -> Message | None:
+        """The next frame, or None; `timeout=0` (the lockstep case) never waits."""
+        q = self._queue
+        if q and self._filters is None and not self._is_shutdown:
+            return q.popleft()
+        if self._is_shutdown:
+            raise CanOperationError(f"{self.channel_info}: bus is shut down")
+        return super().recv(timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        msg = self._next_matching()
+        if msg is not None or (timeout is not None and timeout <= 0):
+            return msg, True
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cv:
+            self._waiters += 1
+            try:
+                while msg is None and not self._is_shutdown:
+                    left = None if deadline is None else deadline - time.monotonic()
+                    if left is not None and left <= 0:
+                        break
+                    self._cv.wait_for(lambda: bool(self._queue) or self._is_shutdown, left)
+                    msg = self._next_matching()
+            finally:
+                self._waiters -= 1
+        return msg, True
+
+    def _next_matching(self) -> Message | None:
+        """Pop frames until one passes the filters (software filtering, as python-can's)."""
+        q = self._queue
+        while q:
+            msg = q.popleft()
+            if self._filters is None or self._matches_filters(msg):
+                return msg
+        return None
+
+    @property
+    def state(self) -> BusState:
+        """The controller state: ACTIVE, PASSIVE (error-passive) or ERROR (bus-off)."""
+        return self._state
+
+    @state.setter
+    def state(self, new_state: BusState) -> None:
+        self.set_state(new_state, self._last_timestamp)
+
+    def set_state(self, new_state: BusState, timestamp: float) -> None:
+        """Enter `new_state` at `timestamp` (s); the change is reported as an error frame."""
+        if not isinstance(new_state, BusState):
+            raise ValueError(f"state must be a can.BusState (got {new_state!r})")
+        if new_state is self._state:
+            return
+        self._state = new_state
+        self._queue.append(_error_frame(new_state, timestamp, self.channel_id))
+        if self._waiters:
+            with self._cv:
+                self._cv.notify_all()
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        with _channels_lock:
+            peers = _channels.get(self.channel_id, [])
+            if self in peers:
+                peers.remove(self)
+            if peers:
+                _rewire(self.channel_id)
+            else:
+                _channels.pop(self.channel_id, None)
+        self._targets = ()
+        with self._cv:
+            self._cv.notify_all()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        with _channels_lock:
+            return [{"interface": INTERFACE, "channel": ch} for ch in _channels]
+
+
+def _rewire(channel: Hashable) -> None:
+    """Recompute who receives what on `channel` (called with the lock held)."""
+    peers = _channels[channel]
+    for bus in peers:
+        bus._targets = tuple(p for p in peers if p is not bus or bus.receive_own_messages)
