@@ -135,6 +135,10 @@ class Table:
         """A `ConfigError` naming the file and dotted key (for checks made by the caller)."""
         return ConfigError(f"{self._source}: '{self.key(name)}' {problem}")
 
+    def names(self) -> tuple[str, ...]:
+        """The keys this table has (for tables whose keys are names, e.g. per-signal limits)."""
+        return tuple(self._data)
+
     def has(self, name: str) -> bool:
         return name in self._data
 

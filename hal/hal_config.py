@@ -23,8 +23,17 @@ class HalConfig:
     late_age_cycles: int
     max_counter_delta: int
     heartbeat_period_ns: int
+    heartbeat_timeout_ns: int
     command_timeout_cycles: int
+    rate_limits: tuple[tuple[str, float], ...] = ()  # (signal, largest plausible |d/dt| per s)
     source: str = "<defaults>"
+
+    def rate_limit(self, signal: str) -> float | None:
+        """The rate limit of `signal` (its unit per second), None if it has none."""
+        for name, limit in self.rate_limits:
+            if name == signal:
+                return limit
+        return None
 
 
 def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> HalConfig:
@@ -45,7 +54,15 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
     rx.done()
     hb = root.table("heartbeat")
     hb_ms = hb.int("period_ms", "ms", min=1, max=65535)
+    hb_timeout_ms = hb.int("consumer_timeout_ms", "ms", min=1, max=65535)
+    if hb_timeout_ms <= hb_ms:
+        raise hb.error("consumer_timeout_ms", f"must exceed period_ms ({hb_ms} ms)")
     hb.done()
+    plaus = root.table("plausibility")
+    rates = tuple(
+        (name, plaus.float(name, "signal unit/s", positive=True)) for name in plaus.names()
+    )
+    plaus.done()
     drive = root.table("drive")
     cmd_timeout = drive.int("command_timeout_cycles", "cycles", min=1, max=1000)
     drive.done()
@@ -58,6 +75,8 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
         late_age_cycles=late,
         max_counter_delta=delta,
         heartbeat_period_ns=hb_ms * 1_000_000,
+        heartbeat_timeout_ns=hb_timeout_ms * 1_000_000,
         command_timeout_cycles=cmd_timeout,
+        rate_limits=rates,
         source=source,
     )

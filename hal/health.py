@@ -1,8 +1,9 @@
-"""Receive-side checking of E2E-protected frames, and the counters that record every rejection.
+"""Receive-side checking of E2E-protected frames, and the health every receiver keeps per node.
 
 One `RxStream` per protected message a receiver expects (a cylinder's TPDO, the IMU's gyro and
 accel frames, a drive's RPDO). `RxStream.accept(msg, now_ns)` runs the checks in this order and
-stops at the first failure, counting it in the node's `NodeHealth`:
+stops at the first failure, counting it in the node's `NodeHealth` (and naming it in
+`NodeHealth.last_reject`):
 
 1. length: DLC and payload length equal the DBC's (`length`);
 2. integrity: the profile 1 CRC matches (`crc`);
@@ -11,16 +12,28 @@ stops at the first failure, counting it in the node's `NodeHealth`:
 5. freshness: the frame is older than `late_ns` when polled (`late`), or stamped after `now_ns`
    (`early`: on a real bus it would not have arrived yet; in lockstep it means the receiver
    polled before the frame's last bit, e.g. before the TPDO burst ended);
-6. plausibility: each payload signal inside its DBC [min, max] (`out_of_range`; the frame is
-   still the node's latest sign of life, and signals in range stay usable).
+6. range: every payload signal inside its DBC [min, max] (`out_of_range`);
+7. rate: no payload signal moved faster than its limit (hal.toml `[plausibility]`, units/s)
+   since the last accepted frame (`implausible`; the first frame after a (re)start has no
+   reference and is not rate-checked).
 
-`end_cycle()` is called once per poll: a stream with no frame passing steps 1-5 during that poll
-has missed a cycle; after `timeout_cycles` consecutive misses it is timed out (counted once per
-episode), and its counter reference is forgotten so the next frame resynchronises.
+A frame is accepted only if it passes all seven: then, and only then, its values, stamp and
+sequence reference are stored and the stream is fresh for this poll. Invalid is never fresh:
+`end_cycle()`, once per poll, counts a poll without an accepted frame as missed, whether the
+node was silent or sent garbage; after `timeout_cycles` consecutive misses the stream is timed
+out (counted once per episode) and its counter and rate references are forgotten, so the next
+frame resynchronises.
+
+`NodeHealth` also keeps what the node says of itself: its NMT state from the heartbeat (the
+DBC's `nmt_state` value table names `operational`), the heartbeat's age against the consumer
+timeout (hal.toml `[heartbeat] consumer_timeout_ms`), and its last EMCY (CiA 301: error code
+0x0000 means "no error / reset", anything else is an active emergency). `NodeHealth.problems()`
+says in words what is wrong with a node right now (empty when it is healthy).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import can
@@ -28,10 +41,15 @@ import can
 from hal.codec import MessageCodec
 from hal.e2e import SEQ_REPEATED, SEQ_SKIPPED, CounterCheck
 
+EMCY_NO_ERROR = 0x0000  # CiA 301 emergency error code "error reset or no error"
+
 
 @dataclass
 class NodeHealth:
-    """Counters of one CANopen node as seen by one receiver (frames, not cycles, unless noted)."""
+    """Counters and state of one CANopen node as seen by one receiver (frames unless noted).
+
+    `nmt_operational` is the NMT state value that means operational (from the DBC); -1 = none.
+    """
 
     name: str
     node_id: int
@@ -43,13 +61,22 @@ class NodeHealth:
     late: int = 0
     early: int = 0
     out_of_range: int = 0
+    implausible: int = 0  # a signal moved faster than its hal.toml rate limit
     timeouts: int = 0  # episodes: transitions into the timed-out state
     timed_out: bool = False
-    missed_cycles: int = 0  # consecutive polls without a usable frame (the worst of its streams)
+    missed_cycles: int = 0  # consecutive polls without an accepted frame (worst of its streams)
     heartbeats: int = 0
     nmt_state: int = -1  # last heartbeat's NMT state, -1 = none yet
+    hb_t_ns: int = -1  # time stamp of the last heartbeat, -1 = none yet
+    hb_lost: bool = False  # no heartbeat within the consumer timeout
+    hb_timeouts: int = 0  # episodes of hb_lost
     emcy: int = 0
+    emcy_active: bool = False  # the last EMCY's error code is not "no error"
     last_emcy_code: int = 0
+    last_emcy_register: int = 0
+    last_emcy_t_ns: int = -1
+    nmt_operational: int = -1
+    last_reject: str = ""  # why the last rejected frame was rejected ("" = none yet)
 
     @property
     def rejected(self) -> int:
@@ -62,7 +89,44 @@ class NodeHealth:
             + self.late
             + self.early
             + self.out_of_range
+            + self.implausible
         )
+
+    @property
+    def heard(self) -> bool:
+        """The node has delivered at least one accepted frame and is not timed out now."""
+        return self.frames_ok > 0 and not self.timed_out
+
+    @property
+    def operational(self) -> bool:
+        """The last heartbeat said NMT operational and it is not older than the timeout."""
+        return self.nmt_state == self.nmt_operational and not self.hb_lost
+
+    @property
+    def ok(self) -> bool:
+        """Healthy: heard, operational, no active emergency (what the firmware may rely on)."""
+        return self.heard and self.operational and not self.emcy_active
+
+    def problems(self, nmt_names: dict[int, str] | None = None) -> list[str]:
+        """What is wrong with this node now, one short phrase each (empty when `ok`)."""
+        out = []
+        if self.timed_out:
+            why = f", last rejected: {self.last_reject}" if self.last_reject else ""
+            out.append(f"timed out ({self.missed_cycles} cycles without a valid frame{why})")
+        elif self.frames_ok == 0:
+            out.append("not heard yet")
+        if self.hb_lost:
+            out.append("heartbeat lost")
+        elif self.nmt_state < 0:
+            out.append("no heartbeat yet")
+        elif self.nmt_state != self.nmt_operational:
+            name = (nmt_names or {}).get(self.nmt_state, str(self.nmt_state))
+            out.append(f"NMT {name}")
+        if self.emcy_active:
+            out.append(
+                f"EMCY 0x{self.last_emcy_code:04X} (error register 0x{self.last_emcy_register:02X})"
+            )
+        return out
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -70,19 +134,53 @@ class NodeHealth:
 
 @dataclass
 class BusHealth:
-    """Per-bus counters of frames that belong to no expected node."""
+    """Per-bus counters of frames that belong to no expected node, and the controller state.
+
+    The state comes from the bus object (`can.BusABC.state`) and from SocketCAN-style error
+    frames (`hal.lockstep_bus.CAN_ERR_*`), whichever reports worse; `hal.rx` updates it.
+    """
 
     name: str
     unknown_id: int = 0  # identifier not in the DBC for this bus (also remote / 29-bit frames)
     not_for_us: int = 0  # a protocol frame this receiver does not consume (e.g. another master's)
     error_frames: int = 0
+    bus_off: bool = False
+    error_passive: bool = False
+    bus_off_events: int = 0  # episodes of bus_off
+
+    @property
+    def state(self) -> str:
+        """"bus-off", "error-passive" or "active"."""
+        if self.bus_off:
+            return "bus-off"
+        return "error-passive" if self.error_passive else "active"
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
+# reasons a frame is rejected, as named in NodeHealth.last_reject (= the counter's name)
+REJECT_REASONS = (
+    "length", "crc", "out_of_range", "repeated", "skipped", "late", "early", "implausible",
+)  # fmt: skip
+
+
+def _rate_source(limits: Sequence[float | None]) -> str:
+    """`rate_bad(values, last, dt_s) -> mask`: bit i set when signal i moved faster than
+    limits[i] per second (None = not checked); generated so that no loop runs per frame."""
+    terms = [
+        f"({1 << i} if abs(values[{i}] - last[{i}]) > {lim!r} * dt_s else 0)"
+        for i, lim in enumerate(limits)
+        if lim is not None
+    ]
+    return f"def rate_bad(values, last, dt_s):\n    return {' | '.join(terms) or '0'}\n"
+
+
 class RxStream:
-    """Checker and last accepted payload of one E2E-protected message from one node."""
+    """Checker and last accepted payload of one E2E-protected message from one node.
+
+    `rate_limits`: per payload signal, its largest plausible |rate of change| (units/s) or None.
+    """
 
     __slots__ = (
         "bad",
@@ -94,9 +192,11 @@ class RxStream:
         "late_ns",
         "missed",
         "ok",
+        "rate_bad",
         "t_ns",
         "timed_out",
         "timeout_cycles",
+        "unpack",
         "values",
     )
 
@@ -108,8 +208,10 @@ class RxStream:
         timeout_cycles: int,
         late_ns: int,
         max_counter_delta: int,
+        rate_limits: Sequence[float | None] | None = None,
     ) -> None:
         self.codec = codec
+        self.unpack = codec.unpack
         self.health = health
         self.check = CounterCheck(max_counter_delta)
         self.timeout_cycles = timeout_cycles
@@ -117,55 +219,58 @@ class RxStream:
         self.missed = 0
         self.timed_out = False
         self.fresh = False
-        self.has_data = False
+        self.has_data = False  # values hold an accepted frame's payload (since the last timeout)
         self.ok = False  # the last frame was accepted
         self.t_ns = 0
-        self.bad = 0  # out-of-range mask of the last accepted frame
-        self.values: list[float] = [0.0] * len(codec.payload_names)
+        self.bad = 0  # out-of-range mask of the last frame that reached the range check
+        self.values: list[float] = [0.0] * len(codec.payload_names)  # of the last accepted frame
+        self.rate_bad = None
+        if rate_limits is not None and any(x is not None for x in rate_limits):
+            if len(rate_limits) != len(codec.payload_names):
+                raise ValueError(f"{codec.name}: one rate limit per payload signal")
+            scope: dict = {}
+            exec(compile(_rate_source(rate_limits), f"<rate {codec.name}>", "exec"), scope)
+            self.rate_bad = scope["rate_bad"]
+
+    def _reject(self, reason: str) -> bool:
+        h = self.health
+        setattr(h, reason, getattr(h, reason) + 1)
+        h.last_reject = reason
+        self.ok = False
+        return False
 
     def accept(self, msg: can.Message, now_ns: int) -> bool:
-        """Check one frame; on success store its payload, stamp and range mask. See module doc."""
-        h = self.health
-        c = self.codec
+        """Check one frame; on success store its payload and stamp. See the module doc."""
         data = msg.data
-        if msg.dlc != c.dlc or len(data) != c.dlc:
-            h.length += 1
-            self.ok = False
-            return False
-        if not c.crc_ok(data):
-            h.crc += 1
-            self.ok = False
-            return False
-        counter = c.counter(data)
+        dlc = self.codec.dlc
+        if msg.dlc != dlc or len(data) != dlc:
+            return self._reject("length")
+        got = self.unpack(data)
+        if got is None:
+            return self._reject("crc")
+        counter, values, bad = got
         if counter > 14:
-            h.out_of_range += 1
-            self.ok = False
-            return False
+            return self._reject("out_of_range")
         seq = self.check.check(counter)
         if seq == SEQ_REPEATED:
-            h.repeated += 1
-            self.ok = False
-            return False
+            return self._reject("repeated")
         if seq == SEQ_SKIPPED:
-            h.skipped += 1
-            self.ok = False
-            return False
+            return self._reject("skipped")
+        # from here on the frame was received in sequence: the counter reference has moved
         t = round(msg.timestamp * 1e9)  # = hal.bus.timestamp_ns, inlined on the hot path
-        if now_ns - t > self.late_ns:
-            h.late += 1
-            self.ok = False
-            return False
-        if t > now_ns:
-            h.early += 1
-            self.ok = False
-            return False
-        self.fresh = True
-        values, bad = c.decode_payload(data)
         self.bad = bad
-        if bad:
-            h.out_of_range += 1
-        else:
-            h.frames_ok += 1
+        if now_ns - t > self.late_ns or t > now_ns or bad or (
+            self.has_data
+            and self.rate_bad is not None
+            and self.rate_bad(values, self.values, (t - self.t_ns) * 1e-9)
+        ):
+            if t > now_ns:
+                return self._reject("early")
+            if now_ns - t > self.late_ns:
+                return self._reject("late")
+            return self._reject("out_of_range" if bad else "implausible")
+        self.health.frames_ok += 1
+        self.fresh = True
         self.values = values
         self.t_ns = t
         self.has_data = True
@@ -182,9 +287,12 @@ class RxStream:
         self.missed += 1
         if self.missed >= self.timeout_cycles and not self.timed_out:
             self.timed_out = True
+            self.ok = False
+            self.has_data = False  # no rate reference across a timeout
             self.health.timeouts += 1
             self.check.reset()
 
-    def usable(self, mask: int) -> bool:
-        """True if the payload signals in `mask` can be handed on as valid right now."""
-        return self.has_data and self.ok and not self.timed_out and not (self.bad & mask)
+    def usable(self, now_ns: int) -> bool:
+        """True if the stored payload can be handed on as valid at `now_ns`: the last frame was
+        accepted, the stream is not timed out and the payload is not older than `late_ns`."""
+        return self.ok and now_ns - self.t_ns <= self.late_ns  # ok is False once timed out

@@ -14,7 +14,7 @@ needs speed and a realistic controller state, never in what a receiver reads:
 - each endpoint has a controller state (`state`, python-can's `BusState`) that can be set, as a
   fault would: `ERROR` is bus-off (`send` raises `can.CanOperationError`, nothing is received),
   `PASSIVE` is error-passive (frames still flow). Every change puts a SocketCAN-style error frame
-  (`is_error_frame`, error class in `arbitration_id`, `CAN_ERR_*` below) in that endpoint's own
+  (`is_error_frame`, error class in `arbitration_id`, `hal.error_frames`) in that endpoint's own
   receive queue, so a receiver sees the change the way it does on a Linux bus in deploy.
 
 Blocking `recv(timeout>0)` waits on a condition, so python-can tools that read from a thread (a
@@ -35,16 +35,9 @@ from typing import Any
 import can
 from can import BusState, CanOperationError, Message
 
-INTERFACE = "lockstep"
+from hal.error_frames import error_frame
 
-# SocketCAN error classes (linux/can/error.h), carried in an error frame's identifier
-CAN_ERR_CRTL = 0x004  # controller problem; data[1] says which (CAN_ERR_CRTL_* below)
-CAN_ERR_BUSOFF = 0x040
-CAN_ERR_RESTARTED = 0x100  # controller restarted (back to error-active)
-CAN_ERR_CRTL_RX_PASSIVE = 0x10
-CAN_ERR_CRTL_TX_PASSIVE = 0x20
-CAN_ERR_CRTL_ACTIVE = 0x40  # recovered to error-active
-CAN_ERR_DLC = 8
+INTERFACE = "lockstep"
 
 # options python-can or a config file pass to any interface: the wire time is hal.timeline's and
 # time stamps are always kept, so these change nothing here
@@ -53,29 +46,6 @@ _IGNORED_OPTIONS = frozenset({"bitrate", "data_bitrate", "fd", "preserve_timesta
 _channels: dict[Hashable, list[LockstepBus]] = {}
 _channels_lock = threading.Lock()
 _new = object.__new__
-
-
-def _error_frame(state: BusState, timestamp: float, channel: Hashable) -> Message:
-    """The SocketCAN error frame a controller reports on entering `state`."""
-    data = bytearray(CAN_ERR_DLC)
-    if state is BusState.ERROR:
-        err = CAN_ERR_BUSOFF
-    elif state is BusState.PASSIVE:
-        err = CAN_ERR_CRTL
-        data[1] = CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE
-    else:
-        err = CAN_ERR_CRTL | CAN_ERR_RESTARTED
-        data[1] = CAN_ERR_CRTL_ACTIVE
-    return Message(
-        timestamp=timestamp,
-        arbitration_id=err,
-        is_extended_id=False,
-        is_error_frame=True,
-        dlc=CAN_ERR_DLC,
-        data=data,
-        channel=channel,
-        is_rx=True,
-    )
 
 
 class LockstepBus(can.BusABC):
@@ -195,7 +165,7 @@ class LockstepBus(can.BusABC):
         if new_state is self._state:
             return
         self._state = new_state
-        self._queue.append(_error_frame(new_state, timestamp, self.channel_id))
+        self._queue.append(error_frame(new_state, timestamp, self.channel_id))
         if self._waiters:
             with self._cv:
                 self._cv.notify_all()

@@ -5,12 +5,35 @@ Use, once per control cycle, after the plant has answered the SYNC:
     rx.poll(bus, now_ns)          # drain every pending frame, check, count (hal.health)
     enc = rx.encoder.read(now_ns) # lengths_m, velocities_mps, t_ns, age_ns, valid  (6,)
     frc = rx.force_sensor.read(now_ns)
+    imu = body_rx.imu.read(now_ns)  # gyro_radps, accel_mps2, t_ns, age_ns, valid
 
 A reading's `t_ns` is the time stamp of the frame that carried it (end of frame on the bus; the
-sample itself was taken at the SYNC that triggered it); `age_ns = now_ns - t_ns`; `valid[i]` is
-False whenever strut i's latest frame was rejected, its node is timed out, it never sent, or the
-value is outside the DBC range: an invalid value is never flagged valid. Readings are
-preallocated and updated in place by `read()`: copy them to keep a value across cycles.
+sample itself was taken at the SYNC that triggered it); `age_ns = now_ns - t_ns`. `valid[i]` is
+True only if strut i's latest frame passed every check of `hal.health.RxStream` (length, CRC,
+counter, freshness, DBC range, rate of change), its node is not timed out and the value is not
+older than the late window (hal.toml `late_age_cycles`). The values are always those of the last
+accepted frame (zeros before the first): a rejected frame's payload is never stored, so an
+invalid reading is stale at worst, never garbage. Readings are preallocated and updated in
+place by `read()`: copy them to keep a value across cycles.
+
+Health, for the firmware to act on (read-only; updated by `poll`):
+
+    rx.healthy -> bool                 # no fault below
+    rx.faults() -> tuple[str, ...]     # one line per problem now, e.g.
+        # "leg0: bus-off"
+        # "leg0 CYL3 (node 3): timed out (3 cycles without a valid frame, last rejected: crc)"
+        # "leg0 CYL2 (node 2): NMT stopped" / "heartbeat lost" / "EMCY 0x8611 (...)"
+    rx.nodes_ok -> tuple[bool, ...]    # per node, in `rx.node_ids` order: NodeHealth.ok
+    rx.health[node_id] -> NodeHealth   # counters and state (timed_out, nmt_state, hb_lost,
+                                       # emcy_active, last_emcy_code, last_reject, ...)
+    rx.bus_health -> BusHealth         # bus_off, error_passive, error_frames, unknown ids
+    rx.served_invalid -> int           # readings handed out as valid that an independent
+                                       # re-check (DBC range, age) finds invalid: must stay 0
+
+A node is ok when it has delivered an accepted frame and is not timed out, its last heartbeat
+(within hal.toml `consumer_timeout_ms`) says NMT operational, and it has no active EMCY. The bus
+state comes from the bus object's `state` (python-can `BusState`: `ERROR` = bus-off, `PASSIVE`)
+and from SocketCAN error frames, the same in lockstep (`hal.lockstep_bus`) and on a real bus.
 """
 
 from __future__ import annotations
@@ -20,9 +43,14 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from hal.codec import NodeInfo, Protocol
+from hal.codec import MessageCodec, NodeInfo, Protocol
+from hal.error_frames import controller_state
+from hal.errors import ConfigError
 from hal.hal_config import HalConfig
-from hal.health import BusHealth, NodeHealth, RxStream
+from hal.health import EMCY_NO_ERROR, BusHealth, NodeHealth, RxStream
+
+_ERROR = can.BusState.ERROR
+_PASSIVE = can.BusState.PASSIVE
 
 
 @dataclass
@@ -57,17 +85,12 @@ class ImuReading:
     valid: bool
 
 
-def _empty_strut_arrays(n: int) -> tuple[np.ndarray, ...]:
-    return (
-        np.zeros(n),
-        np.zeros(n, dtype=np.int64),
-        np.zeros(n, dtype=np.int64),
-        np.zeros(n, dtype=bool),
-    )
+def _rate_limits(config: HalConfig, codec: MessageCodec) -> list[float | None]:
+    return [config.rate_limit(n) for n in codec.payload_names]
 
 
 class _BusRx:
-    """Drains a bus and routes each frame by identifier; owns the per-node and per-bus counters."""
+    """Drains a bus and routes each frame by identifier; owns the per-node and per-bus health."""
 
     def __init__(
         self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str
@@ -77,16 +100,29 @@ class _BusRx:
         self.protocol = protocol
         self.config = config
         self.period_ns = period_ns
+        self.name = bus_name
+        self.late_ns = config.late_age_cycles * period_ns
         self.bus_health = BusHealth(bus_name)
         self.health: dict[int, NodeHealth] = {}
+        self.served_invalid = 0
         self._streams: list[RxStream] = []
         self._node_streams: list[tuple[NodeHealth, list[RxStream]]] = []
         self._routes: dict[int, object] = {}
+        self._hb_timeout_ns = config.heartbeat_timeout_ns
+        self._frame_state = can.BusState.ACTIVE  # as the last error frame announced it
+        self._healthy = False
+        self._nmt_names: dict[int, str] = {}
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        return tuple(self.health)
 
     def _add_node(self, node: NodeInfo) -> NodeHealth:
-        h = NodeHealth(node.name, node.node_id)
-        self.health[node.node_id] = h
         hb = self.protocol.node_message(node, "HB")
+        nmt = hb.spec.signal(hb.payload_names[0])
+        h = NodeHealth(node.name, node.node_id, nmt_operational=nmt.choice("operational"))
+        self._nmt_names = dict(nmt.choices)
+        self.health[node.node_id] = h
         emcy = self.protocol.node_message(node, "EMCY")
         self._routes[hb.frame_id] = lambda msg, now, h=h, c=hb: self._on_heartbeat(h, c, msg)
         self._routes[emcy.frame_id] = lambda msg, now, h=h, c=emcy: self._on_emcy(h, c, msg)
@@ -101,8 +137,9 @@ class _BusRx:
             codec,
             h,
             timeout_cycles=timeout_cycles,
-            late_ns=self.config.late_age_cycles * self.period_ns,
+            late_ns=self.late_ns,
             max_counter_delta=self.config.max_counter_delta,
+            rate_limits=_rate_limits(self.config, codec),
         )
         self._streams.append(s)
         for hh, lst in self._node_streams:
@@ -111,17 +148,27 @@ class _BusRx:
         self._routes[codec.frame_id] = s.accept
         return s
 
-    def _ignore(self, kind: str) -> None:
-        """Frames of the protocol on this bus that this receiver does not consume."""
+    def _finish(self, kind: str) -> None:
+        """Frames of the protocol on this bus that this receiver does not consume; config check."""
         for c in self.protocol.bus_messages(kind):
             if c.frame_id not in self._routes:
                 self._routes[c.frame_id] = self._not_for_us
+        received = {
+            n for c in self.protocol.messages.values() if c.spec.sender != "FW"
+            for n in c.payload_names
+        }  # fmt: skip
+        unknown = sorted(n for n, _ in self.config.rate_limits if n not in received)
+        if unknown:
+            raise ConfigError(
+                f"{self.config.source}: 'plausibility' names no received signal: "
+                + ", ".join(unknown)
+            )
 
     def _not_for_us(self, msg: can.Message, now_ns: int) -> None:
         self.bus_health.not_for_us += 1
 
     @staticmethod
-    def _on_heartbeat(h: NodeHealth, codec, msg: can.Message) -> None:
+    def _on_heartbeat(h: NodeHealth, codec: MessageCodec, msg: can.Message) -> None:
         if msg.dlc != codec.dlc or len(msg.data) != codec.dlc:
             h.length += 1
             return
@@ -131,14 +178,26 @@ class _BusRx:
             return
         h.heartbeats += 1
         h.nmt_state = int(state)
+        h.hb_t_ns = round(msg.timestamp * 1e9)
+        h.hb_lost = False
 
     @staticmethod
-    def _on_emcy(h: NodeHealth, codec, msg: can.Message) -> None:
+    def _on_emcy(h: NodeHealth, codec: MessageCodec, msg: can.Message) -> None:
         if msg.dlc != codec.dlc or len(msg.data) != codec.dlc:
             h.length += 1
             return
+        (code, register, _vendor), _bad = codec.decode_payload(msg.data)
         h.emcy += 1
-        h.last_emcy_code = int(codec.decode_payload(msg.data)[0][0])
+        h.last_emcy_code = int(code)
+        h.last_emcy_register = int(register)
+        h.last_emcy_t_ns = round(msg.timestamp * 1e9)
+        h.emcy_active = h.last_emcy_code != EMCY_NO_ERROR
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        self.bus_health.error_frames += 1
+        state = controller_state(msg)
+        if state is not None:
+            self._frame_state = state
 
     def poll(self, bus: can.BusABC, now_ns: int) -> int:
         """Drain every pending frame (recv(timeout=0)), check and count; returns frames read.
@@ -154,7 +213,7 @@ class _BusRx:
                 break
             n += 1
             if msg.is_error_frame:
-                bh.error_frames += 1
+                self._on_error_frame(msg)
                 continue
             route = (
                 None
@@ -165,13 +224,62 @@ class _BusRx:
                 bh.unknown_id += 1
                 continue
             route(msg, now_ns)
+        self._end_cycle(bus.state, now_ns)
+        return n
+
+    def _end_cycle(self, state: can.BusState, now_ns: int) -> None:
+        bh = self.bus_health
+        off = state is _ERROR or self._frame_state is _ERROR
+        if off and not bh.bus_off:
+            bh.bus_off_events += 1
+        bh.bus_off = off
+        bh.error_passive = not off and (state is _PASSIVE or self._frame_state is _PASSIVE)
         for s in self._streams:
             s.end_cycle()
+        healthy = not off
+        hb_timeout = self._hb_timeout_ns
         for h, streams in self._node_streams:
-            if streams:
+            if len(streams) == 1:
+                s = streams[0]
+                h.timed_out = s.timed_out
+                h.missed_cycles = s.missed
+            else:
                 h.timed_out = any(s.timed_out for s in streams)
                 h.missed_cycles = max(s.missed for s in streams)
-        return n
+            if h.hb_t_ns >= 0 and not h.hb_lost and now_ns - h.hb_t_ns > hb_timeout:
+                h.hb_lost = True
+                h.hb_timeouts += 1
+            if healthy and not (
+                h.frames_ok
+                and not h.timed_out
+                and h.nmt_state == h.nmt_operational
+                and not h.hb_lost
+                and not h.emcy_active
+            ):
+                healthy = False
+        self._healthy = healthy
+
+    @property
+    def healthy(self) -> bool:
+        """No fault on this bus or any of its nodes (as of the last poll)."""
+        return self._healthy
+
+    @property
+    def nodes_ok(self) -> tuple[bool, ...]:
+        return tuple(h.ok for h in self.health.values())
+
+    def faults(self) -> tuple[str, ...]:
+        """One line per problem on this bus now (as of the last poll); () when healthy."""
+        if self._healthy:
+            return ()
+        out = []
+        if self.bus_health.bus_off or self.bus_health.error_passive:
+            out.append(f"{self.name}: {self.bus_health.state}")
+        for h in self.health.values():
+            p = h.problems(self._nmt_names)
+            if p:
+                out.append(f"{self.name} {h.name} (node {h.node_id}): {'; '.join(p)}")
+        return tuple(out)
 
     def as_dict(self) -> dict:
         """All counters: {'bus': {...}, 'nodes': {node_id: {...}}}."""
@@ -181,48 +289,90 @@ class _BusRx:
         }
 
 
+class _Audit:
+    """Independent re-check of what a driver hands out as valid: inside the DBC's physical
+    range and not older than the late window (counts into the receiver's `served_invalid`)."""
+
+    def __init__(self, rx: _BusRx, codec: MessageCodec, indices: tuple[int, ...]) -> None:
+        self._rx = rx
+        sig = [codec.spec.signal(codec.payload_names[i]) for i in indices]
+        self._limits = [(s.minimum, s.maximum) for s in sig]
+        self._late_ns = rx.late_ns
+
+    def count(self, cols: list[list[float]], ts: list[int], valid: list[bool], now: int) -> None:
+        """cols: k signals' values, each a list over n struts; ts, valid: per strut."""
+        late = self._late_ns
+        if now - min(ts) <= late and max(ts) <= now and all(
+            lo <= min(c) and max(c) <= hi for c, (lo, hi) in zip(cols, self._limits, strict=True)
+        ):
+            return  # the common case: everything in range and fresh, valid or not
+        for i, ok in enumerate(valid):
+            if ok and not (
+                0 <= now - ts[i] <= late
+                and all(lo <= c[i] <= hi for c, (lo, hi) in zip(cols, self._limits, strict=True))
+            ):
+                self._rx.served_invalid += 1
+
+
+def _fresh(streams: list[RxStream], ts: list[int], now_ns: int, late_ns: int) -> list[bool]:
+    """Per stream: the last frame was accepted (so not timed out) and is not stale (usable)."""
+    return [s.ok and now_ns - t <= late_ns for s, t in zip(streams, ts, strict=True)]
+
+
 class StrutEncoder:
     """Strut length and velocity of the six cylinder nodes of one leg bus."""
 
-    def __init__(self, streams: list[RxStream], length_idx: int, velocity_idx: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream], li: int, vi: int) -> None:
         self._streams = streams
-        self._li, self._vi = length_idx, velocity_idx
-        self._mask = (1 << length_idx) | (1 << velocity_idx)
+        self._li, self._vi = li, vi
+        self._late_ns = rx.late_ns
         n = len(streams)
-        lengths, t, age, valid = _empty_strut_arrays(n)
-        self.reading = EncoderReading(lengths, np.zeros(n), t, age, valid)
+        z = np.zeros
+        self.reading = EncoderReading(z(n), z(n), z(n, np.int64), z(n, np.int64), z(n, bool))
+        self._audit = _Audit(rx, streams[0].codec, (li, vi))
 
     def read(self, now_ns: int) -> EncoderReading:
         r = self.reading
-        for i, s in enumerate(self._streams):
-            ok = s.usable(self._mask)
-            r.valid[i] = ok
-            if s.has_data:
-                r.lengths_m[i] = s.values[self._li]
-                r.velocities_mps[i] = s.values[self._vi]
-                r.t_ns[i] = s.t_ns
+        li, vi = self._li, self._vi
+        streams = self._streams
+        vals = [s.values for s in streams]
+        ls = [v[li] for v in vals]
+        vs = [v[vi] for v in vals]
+        ts = [s.t_ns for s in streams]
+        valid = _fresh(streams, ts, now_ns, self._late_ns)
+        r.lengths_m[:] = ls
+        r.velocities_mps[:] = vs
+        r.t_ns[:] = ts
+        r.valid[:] = valid
         np.subtract(now_ns, r.t_ns, out=r.age_ns)
+        self._audit.count([ls, vs], ts, valid, now_ns)
         return r
 
 
 class StrutForceSensor:
     """Axial force of the six cylinder nodes of one leg bus (the load cell in each strut)."""
 
-    def __init__(self, streams: list[RxStream], force_idx: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream], fi: int) -> None:
         self._streams = streams
-        self._fi = force_idx
-        self._mask = 1 << force_idx
-        forces, t, age, valid = _empty_strut_arrays(len(streams))
-        self.reading = ForceReading(forces, t, age, valid)
+        self._fi = fi
+        self._late_ns = rx.late_ns
+        n = len(streams)
+        z = np.zeros
+        self.reading = ForceReading(z(n), z(n, np.int64), z(n, np.int64), z(n, bool))
+        self._audit = _Audit(rx, streams[0].codec, (fi,))
 
     def read(self, now_ns: int) -> ForceReading:
         r = self.reading
-        for i, s in enumerate(self._streams):
-            r.valid[i] = s.usable(self._mask)
-            if s.has_data:
-                r.forces_n[i] = s.values[self._fi]
-                r.t_ns[i] = s.t_ns
+        fi = self._fi
+        streams = self._streams
+        fs = [s.values[fi] for s in streams]
+        ts = [s.t_ns for s in streams]
+        valid = _fresh(streams, ts, now_ns, self._late_ns)
+        r.forces_n[:] = fs
+        r.t_ns[:] = ts
+        r.valid[:] = valid
         np.subtract(now_ns, r.t_ns, out=r.age_ns)
+        self._audit.count([fs], ts, valid, now_ns)
         return r
 
 
@@ -237,31 +387,36 @@ class LegBusRx(_BusRx):
         for node in protocol.cylinders:
             h = self._add_node(node)
             streams.append(self._add_stream(h, "TPDO", node, config.timeout_cycles))
-        self._ignore("leg")
+        self._finish("leg")
         names = streams[0].codec.payload_names
         self.encoder = StrutEncoder(
-            streams, names.index("strut_length"), names.index("strut_velocity")
+            self, streams, names.index("strut_length"), names.index("strut_velocity")
         )
-        self.force_sensor = StrutForceSensor(streams, names.index("strut_force"))
+        self.force_sensor = StrutForceSensor(self, streams, names.index("strut_force"))
 
 
 class Imu:
     """The body IMU: its gyro and accelerometer frames, each checked on its own."""
 
-    def __init__(self, gyro: RxStream, accel: RxStream) -> None:
+    def __init__(self, rx: _BusRx, gyro: RxStream, accel: RxStream) -> None:
         self._gyro, self._accel = gyro, accel
+        self._late_ns = rx.late_ns
         self.reading = ImuReading(np.zeros(3), np.zeros(3), 0, 0, False)
+        self._audit_g = _Audit(rx, gyro.codec, (0, 1, 2))
+        self._audit_a = _Audit(rx, accel.codec, (0, 1, 2))
 
     def read(self, now_ns: int) -> ImuReading:
         r = self.reading
         g, a = self._gyro, self._accel
-        if g.has_data:
-            r.gyro_radps[:] = g.values
-        if a.has_data:
-            r.accel_mps2[:] = a.values
-        r.valid = g.usable(0b111) and a.usable(0b111)
+        gv, av = g.values, a.values
+        r.gyro_radps[:] = gv
+        r.accel_mps2[:] = av
         r.t_ns = min(g.t_ns, a.t_ns)
         r.age_ns = now_ns - r.t_ns
+        r.valid = g.ok and a.ok and r.age_ns <= self._late_ns
+        if r.valid:
+            self._audit_g.count([[x] for x in gv], [g.t_ns], [True], now_ns)
+            self._audit_a.count([[x] for x in av], [a.t_ns], [True], now_ns)
         return r
 
 
@@ -276,5 +431,5 @@ class BodyBusRx(_BusRx):
         h = self._add_node(node)
         gyro = self._add_stream(h, "GYRO", node, config.imu_timeout_cycles)
         accel = self._add_stream(h, "ACCEL", node, config.imu_timeout_cycles)
-        self._ignore("body")
-        self.imu = Imu(gyro, accel)
+        self._finish("body")
+        self.imu = Imu(self, gyro, accel)

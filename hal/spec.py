@@ -49,6 +49,14 @@ class SignalSpec:
     comment: str
     raw_min: int
     raw_max: int
+    choices: tuple[tuple[int, str], ...] = ()  # the DBC value table (VAL_), raw -> name
+
+    def choice(self, name: str) -> int:
+        """The raw value the value table names `name`."""
+        for raw, n in self.choices:
+            if n == name:
+                return raw
+        raise ProtocolError(f"signal {self.name}: no value named '{name}' in its value table")
 
     @property
     def field_min(self) -> int:
@@ -133,6 +141,7 @@ def _signal_spec(msg_name: str, sig) -> SignalSpec:
         comment=sig.comment or "",
         raw_min=lo,
         raw_max=hi,
+        choices=tuple(sorted((int(k), str(v)) for k, v in (sig.choices or {}).items())),
     )
 
 

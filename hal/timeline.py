@@ -57,6 +57,8 @@ class BusTimeline:
         self.busy_until_ns = 0
         self.frames = 0
         self.bits = 0
+        self.send_errors = 0
+        self.last_send_error = ""
         # duration of a frame of each DLC and of its interframe space, in integer ns (rounded up)
         self._dur = tuple(self.bits_ns(frame_bits(n)) for n in range(9))
         self._ifs = self.bits_ns(INTERFRAME_BITS)
@@ -76,12 +78,16 @@ class BusTimeline:
         """Send a batch that is ready at `earliest_ns`, lowest identifier first (CAN arbitration).
 
         Sets each `msg.timestamp` (s) and returns each message's stamp in ns, in the order of
-        `messages`.
+        `messages`. A frame the bus refuses (`can.CanError`, e.g. bus-off) takes no wire time,
+        is not tapped, gets stamp -1 and is counted in `send_errors` (`last_send_error` says why).
         """
-        order = sorted(range(len(messages)), key=lambda i: messages[i].arbitration_id)
-        bits_of = self._bits
-        stamps = [0] * len(messages)
+        n = len(messages)
+        ids = [m.arbitration_id for m in messages]
+        order = range(n) if ids == sorted(ids) else sorted(range(n), key=ids.__getitem__)
+        dur_of, ifs, bits_of, tap = self._dur, self._ifs, self._bits, self.tap
+        stamps = [0] * n
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
+        bits_total = 0
         for i in order:
             msg = messages[i]
             if msg.is_extended_id:
@@ -89,15 +95,23 @@ class BusTimeline:
                 dur = self.bits_ns(bits)
             else:
                 bits = bits_of[msg.dlc]
-                dur = self._dur[msg.dlc]
-            end = t + dur - self._ifs
+                dur = dur_of[msg.dlc]
+            end = t + dur - ifs
             msg.timestamp = end / 1e9
+            try:
+                bus.send(msg)
+            except can.CanError as e:
+                stamps[i] = -1
+                self.send_errors += 1
+                self.last_send_error = str(e).splitlines()[0] if str(e) else type(e).__name__
+                n -= 1
+                continue
             stamps[i] = end
-            t = end + self._ifs
-            bus.send(msg)
-            if self.tap is not None:
-                self.tap(msg, end)
-            self.frames += 1
-            self.bits += bits
+            t = end + ifs
+            if tap is not None:
+                tap(msg, end)
+            bits_total += bits
+        self.frames += n
+        self.bits += bits_total
         self.busy_until_ns = t
         return stamps

@@ -1,7 +1,9 @@
 """Firmware-side transmit drivers: the SYNC that starts a cycle and the six strut force commands.
 
 Both reuse preallocated `can.Message` objects (python-can's send copies what it needs: the
-virtual bus deep-copies, a real interface copies into its driver).
+lockstep and virtual buses copy per receiver, a real interface copies into its driver). A frame
+the bus refuses (`can.CanError`: bus-off, a full queue) never raises out of a driver: it is
+counted in `send_errors` with the reason in `last_send_error`, for the firmware to act on.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from collections.abc import Sequence
 import can
 
 from hal.codec import Protocol
-from hal.e2e import next_counter
+from hal.e2e import COUNTER_MODULO
 from hal.errors import ProtocolError
 from hal.timeline import BusTimeline
 
@@ -22,14 +24,23 @@ MODE_FORCE = 1  # track the commanded axial force
 
 def _send(
     bus: can.BusABC, msgs: list[can.Message], now_ns: int, timeline: BusTimeline | None
-) -> None:
+) -> tuple[int, str]:
+    """Send a batch; returns (frames the bus refused, the first refusal's reason)."""
     if timeline is not None:
+        before = timeline.send_errors
         timeline.stamp_and_send(bus, msgs, now_ns)
-        return
+        failed = timeline.send_errors - before
+        return failed, (timeline.last_send_error if failed else "")
     # without a timeline (a real bus) the interface stamps; keep arbitration order anyway
+    failed, why = 0, ""
     for m in msgs:
         m.timestamp = now_ns / 1e9
-        bus.send(m)
+        try:
+            bus.send(m)
+        except can.CanError as e:
+            failed += 1
+            why = why or (str(e).splitlines()[0] if str(e) else type(e).__name__)
+    return failed, why
 
 
 class SyncSender:
@@ -40,10 +51,16 @@ class SyncSender:
         self._msg = can.Message(
             arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=b""
         )
+        self._batch = [self._msg]
         self.sent = 0
+        self.send_errors = 0  # SYNCs the bus refused (e.g. bus-off)
+        self.last_send_error = ""
 
     def send(self, bus: can.BusABC, now_ns: int, timeline: BusTimeline | None = None) -> None:
-        _send(bus, [self._msg], now_ns, timeline)
+        failed, why = _send(bus, self._batch, now_ns, timeline)
+        if failed:
+            self.send_errors += failed
+            self.last_send_error = why
         self.sent += 1
 
 
@@ -72,10 +89,13 @@ class Actuator:
             )
             for c in self._codecs
         ]
+        self._encoders = [c.encode for c in self._codecs]
         self._counters = [0] * len(self._codecs)
         self.saturated = 0
         self.nonfinite = 0
         self.writes = 0
+        self.send_errors = 0  # command frames the bus refused (e.g. bus-off)
+        self.last_send_error = ""
 
     def write(
         self,
@@ -91,16 +111,22 @@ class Actuator:
         if len(forces_n) != len(self._codecs):
             raise ProtocolError(f"expected {len(self._codecs)} forces, got {len(forces_n)}")
         lo, hi = self.force_min_n, self.force_max_n
-        for i, c in enumerate(self._codecs):
+        counters, msgs = self._counters, self._msgs
+        for i, c in enumerate(self._encoders):
             f = float(forces_n[i])
             m = mode
-            if not math.isfinite(f):
-                f, m = 0.0, MODE_BRAKE
-                self.nonfinite += 1
-            elif f < lo or f > hi:
-                f = lo if f < lo else hi
-                self.saturated += 1
-            self._msgs[i].data = c.encode((m, f), self._counters[i])
-            self._counters[i] = next_counter(self._counters[i])
-        _send(bus, self._msgs, now_ns, timeline)
+            if not lo <= f <= hi:  # also true for NaN
+                if not math.isfinite(f):
+                    f, m = 0.0, MODE_BRAKE
+                    self.nonfinite += 1
+                else:
+                    f = lo if f < lo else hi
+                    self.saturated += 1
+            k = counters[i]
+            msgs[i].data = c((m, f), k)
+            counters[i] = (k + 1) % COUNTER_MODULO  # hal.e2e.next_counter, inlined
+        failed, why = _send(bus, msgs, now_ns, timeline)
+        if failed:
+            self.send_errors += failed
+            self.last_send_error = why
         self.writes += 1

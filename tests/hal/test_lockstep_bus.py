@@ -11,13 +11,14 @@ from pathlib import Path
 import can
 import pytest
 
-from hal.lockstep_bus import (
+from hal.error_frames import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CRTL,
     CAN_ERR_CRTL_RX_PASSIVE,
     CAN_ERR_RESTARTED,
-    LockstepBus,
+    controller_state,
 )
+from hal.lockstep_bus import LockstepBus
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -79,6 +80,7 @@ def test_bus_off_refuses_to_send_receives_nothing_and_reports_an_error_frame(wir
     b.state = can.BusState.ERROR
     err = b.recv(0)
     assert err.is_error_frame and err.arbitration_id & CAN_ERR_BUSOFF and err.timestamp == 0.5
+    assert controller_state(err) is can.BusState.ERROR
     with pytest.raises(can.CanOperationError, match="bus-off"):
         b.send(_msg())
     a.send(_msg())
@@ -86,6 +88,7 @@ def test_bus_off_refuses_to_send_receives_nothing_and_reports_an_error_frame(wir
     b.set_state(can.BusState.ACTIVE, 0.75)
     back = b.recv(0)
     assert back.is_error_frame and back.arbitration_id & CAN_ERR_RESTARTED
+    assert controller_state(back) is can.BusState.ACTIVE
     a.send(_msg())
     assert b.recv(0) is not None
 
@@ -95,6 +98,7 @@ def test_error_passive_still_communicates_and_is_reported(wire):
     b.state = can.BusState.PASSIVE
     err = b.recv(0)
     assert err.arbitration_id & CAN_ERR_CRTL and err.data[1] & CAN_ERR_CRTL_RX_PASSIVE
+    assert controller_state(err) is can.BusState.PASSIVE
     a.send(_msg())
     b.send(_msg(fid=0x201))
     assert b.recv(0).arbitration_id == 0x181 and a.recv(0).arbitration_id == 0x201

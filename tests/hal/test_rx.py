@@ -31,13 +31,18 @@ def _send(bus, codec, data, t_ns):
     )
 
 
+def _value(i):
+    """Strut i's (length, velocity, force): constant, so no rate limit is ever near."""
+    return (0.9 + 0.01 * i, 0.001 * i, 100.0 + i)
+
+
 def _cycle(dev, k, counters, skip=(), values=None, t0=None):
     """All six TPDOs of cycle k with the given counters (t = k * period + 100 us)."""
     t = (t0 if t0 is not None else k * PERIOD) + 100_000
     for i, c in enumerate(TPDO):
         if i in skip:
             continue
-        v = values[i] if values is not None else (0.9 + 0.01 * i, 0.001 * i, 100.0 + i)
+        v = values[i] if values is not None else _value(i)
         _send(dev, c, c.encode(v, counters[i]), t)
     return t
 
@@ -86,7 +91,7 @@ def test_a_corrupted_frame_is_rejected_counted_and_invalidates_only_its_strut(bu
     _run_good_cycles(rx, fw, dev, 2)
     t = 2 * PERIOD + 100_000
     for i, c in enumerate(TPDO):
-        frame = c.encode((1.0, 0.0, 0.0), 2)
+        frame = c.encode(_value(i), 2)
         _send(dev, c, mangle(c, frame) if i == 3 else frame, t)
     rx.poll(fw, t + 400_000)
     enc = rx.encoder.read(t + 400_000)
@@ -146,15 +151,18 @@ def test_unknown_and_foreign_identifiers_are_counted_per_bus(buses):
     assert all(h.rejected == 0 for h in rx.health.values())
 
 
-def test_out_of_range_force_invalidates_the_force_not_the_encoder(buses):
+def test_an_out_of_range_value_invalidates_the_whole_frame_and_keeps_the_last_good_one(buses):
     fw, dev = buses
     rx = LegBusRx(PROTO, CFG, PERIOD)
-    values = [(1.0, 0.0, 10.0)] * 5 + [(1.0, 0.0, 1630.0)]  # beyond the 1600 N plausible range
-    _cycle(dev, 0, [0] * 6, values=values)
-    rx.poll(fw, 500_000)
-    assert rx.encoder.read(0).valid.all()
-    assert rx.force_sensor.read(0).valid.tolist() == [True] * 5 + [False]
-    assert rx.health[6].out_of_range == 1
+    _run_good_cycles(rx, fw, dev, 1)
+    values = [_value(i) for i in range(5)] + [(0.95, 0.005, 1630.0)]  # beyond the 1600 N range
+    _cycle(dev, 1, [1] * 6, values=values)
+    rx.poll(fw, PERIOD + 500_000)
+    enc, frc = rx.encoder.read(PERIOD + 500_000), rx.force_sensor.read(PERIOD + 500_000)
+    assert enc.valid.tolist() == frc.valid.tolist() == [True] * 5 + [False]
+    assert rx.health[6].out_of_range == 1 and rx.health[6].last_reject == "out_of_range"
+    # the rejected payload never reaches the reading: the last accepted one is kept
+    assert frc.forces_n[5] == pytest.approx(105.0) and enc.lengths_m[5] == pytest.approx(0.95)
 
 
 @pytest.mark.parametrize("n", [1, 3, 5])
@@ -167,12 +175,12 @@ def test_a_silent_node_times_out_after_exactly_n_cycles(buses, n):
         _cycle(dev, k, [k] * 6, skip=(1,))  # node 2 goes silent
         rx.poll(fw, k * PERIOD + 500_000)
         h = rx.health[2]
+        enc = rx.encoder.read(k * PERIOD + 500_000)
+        assert not enc.valid[1] and enc.age_ns[1] > PERIOD  # stale is never valid
         if k - 2 + 1 < n:
             assert not h.timed_out and h.missed_cycles == k - 1
-            assert rx.encoder.read(0).valid[1]  # stale but inside the tolerance: age shows it
         else:
             assert h.timed_out and h.timeouts == 1
-            assert not rx.encoder.read(0).valid[1]
     assert not any(rx.health[i].timed_out for i in (1, 3, 4, 5, 6))
     # it comes back with any counter (resynchronised), valid again at once
     k = 2 + n
@@ -214,8 +222,8 @@ def test_imu_is_valid_only_while_both_its_frames_are():
                 assert r.valid and r.t_ns == t
                 assert r.gyro_radps == pytest.approx([0.01, -0.02, 0.5], abs=1e-12)
                 assert r.accel_mps2 == pytest.approx([0.1, 0.0, 9.81], abs=1e-12)
-        # accel silent for two polls < 3: still valid (stale); at the third it times out
-        assert r.valid
+        # accel silent: stale at once (invalid), timed out at the third poll
+        assert not r.valid and rx.health[PROTO.imu.node_id].timeouts == 0
         _send(dev, g, g.encode((0.0, 0.0, 0.0), 3), 3 * PERIOD)
         rx.poll(fw, 3 * PERIOD + 500_000)
         assert not rx.imu.read(3 * PERIOD + 500_000).valid
