@@ -53,6 +53,20 @@ def _crc_expr(dlc: int, crc_byte: int, seed: int, scope: dict) -> str:
     return " ^ ".join(terms)
 
 
+def field_source(pay) -> tuple[list[str], list[str]]:
+    """Statements that extract raw signal i of `pay` into `r{i}` from payload integer `v`
+    (indented 4), and the expression of each physical value (the DBC's linear conversion)."""
+    body, vals = [], []
+    for i, s in enumerate(pay):
+        mask = (1 << s.length) - 1
+        field = f"(v >> {s.start})" if s.start else "v"
+        body.append(f"    r{i} = {field} & {mask}")
+        if s.signed:
+            body.append(f"    if r{i} & {1 << (s.length - 1)}:\n        r{i} -= {mask + 1}")
+        vals.append(f"r{i} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else ""))
+    return body, vals
+
+
 def _source(name: str, pay, dlc: int, crc_byte: int, ctr_shift: int, crc: str) -> str:
     """Python source of `encode`, `decode_payload` and `unpack` for one message, every constant
     inlined (straight-line code; the CRC as table look-ups on the payload integer, `_crc_expr`).
@@ -83,15 +97,8 @@ def _source(name: str, pay, dlc: int, crc_byte: int, ctr_shift: int, crc: str) -
     if crc_byte >= 0:
         enc.append(f"    v |= ({crc})" + (f" << {8 * crc_byte}" if crc_byte else ""))
     enc.append(f"    return v.to_bytes({dlc}, 'little')")
-    body, vals, bads = [], [], []
-    for i, s in enumerate(pay):
-        mask = (1 << s.length) - 1
-        field = f"(v >> {s.start})" if s.start else "v"
-        body.append(f"    r{i} = {field} & {mask}")
-        if s.signed:
-            body.append(f"    if r{i} & {1 << (s.length - 1)}:\n        r{i} -= {mask + 1}")
-        vals.append(f"r{i} * {s.scale!r}" + (f" + {s.offset!r}" if s.offset else ""))
-        bads.append(f"(0 if {s.raw_min} <= r{i} <= {s.raw_max} else {1 << i})")
+    body, vals = field_source(pay)
+    bads = [f"(0 if {s.raw_min} <= r{i} <= {s.raw_max} else {1 << i})" for i, s in enumerate(pay)]
     ret = f"[{', '.join(vals)}], {' | '.join(bads) or '0'}"
     dec = [f"def decode_payload(data):  # {name}", "    v = int.from_bytes(data, 'little')"]
     dec += [*body, f"    return {ret}"]
@@ -113,15 +120,19 @@ class MessageCodec:
         "_all",
         "_ctr_shift",
         "_dec",
-        "_enc",
         "_pay",
+        "counter_shift",
         "crc_byte",
+        "crc_expr",
+        "crc_scope",
         "dlc",
         "e2e",
+        "encode",
         "frame_id",
         "name",
         "names",
         "payload_names",
+        "payload_specs",
         "seed",
         "source",
         "spec",
@@ -139,6 +150,7 @@ class MessageCodec:
         skip = (CRC_SIGNAL, COUNTER_SIGNAL) if spec.e2e else ()
         pay = [s for s in spec.signals if s.name not in skip]
         self.payload_names = tuple(s.name for s in pay)
+        self.payload_specs = tuple(pay)
         self._pay = tuple(_field(s) for s in pay)
         if spec.e2e:
             self.crc_byte = spec.signal(CRC_SIGNAL).start // 8
@@ -150,9 +162,17 @@ class MessageCodec:
             self.seed = 0
         scope: dict = {}
         crc = _crc_expr(spec.dlc, self.crc_byte, self.seed, scope) if spec.e2e else ""
+        # for receivers that generate their own checking code (hal.health): the CRC of payload
+        # integer `v` as an expression over the look-up tables in `crc_scope`
+        self.crc_expr, self.crc_scope = crc, dict(scope)
+        self.counter_shift = self._ctr_shift
         self.source = _source(self.name, pay, spec.dlc, self.crc_byte, self._ctr_shift, crc)
         exec(compile(self.source, f"<codec {self.name}>", "exec"), scope)
-        self._enc, self._dec = scope["encode"], scope["decode_payload"]
+        # encode(payload, counter=0) -> bytes: payload signals (`payload_names` order,
+        # physical); E2E messages get counter and CRC. The generated function itself (no
+        # method layer: it is the sender's one call per frame)
+        self.encode = scope["encode"]
+        self._dec = scope["decode_payload"]
         self.unpack = scope["unpack"]
 
     def __repr__(self) -> str:
@@ -201,10 +221,6 @@ class MessageCodec:
         return out
 
     # -- the hot path: straight-line functions generated from the spec (see `_compile`) -----------
-    def encode(self, payload: Sequence[float], counter: int = 0) -> bytes:
-        """Payload signals (`payload_names` order, physical); E2E messages get counter and CRC."""
-        return self._enc(payload, counter)
-
     def decode_payload(self, data: bytes | bytearray) -> tuple[list[float], int]:
         """Payload signals (physical, `payload_names` order) and a bit mask of the signals whose
         raw value lies outside their DBC [min, max] (bit i = payload signal i; 0 = all plausible).

@@ -33,13 +33,14 @@ says in words what is wrong with a node right now (empty when it is healthy).
 
 from __future__ import annotations
 
+import types
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import can
 
-from hal.codec import MessageCodec
-from hal.e2e import SEQ_REPEATED, SEQ_SKIPPED, CounterCheck
+from hal.codec import MessageCodec, field_source
+from hal.e2e import COUNTER_MODULO, SEQ_REPEATED, SEQ_SKIPPED, CounterCheck
 
 EMCY_NO_ERROR = 0x0000  # CiA 301 emergency error code "error reset or no error"
 
@@ -165,15 +166,90 @@ REJECT_REASONS = (
 )  # fmt: skip
 
 
-def _rate_source(limits: Sequence[float | None]) -> str:
-    """`rate_bad(values, last, dt_s) -> mask`: bit i set when signal i moved faster than
-    limits[i] per second (None = not checked); generated so that no loop runs per frame."""
-    terms = [
-        f"({1 << i} if abs(values[{i}] - last[{i}]) > {lim!r} * dt_s else 0)"
-        for i, lim in enumerate(limits)
-        if lim is not None
+def _accept_source(
+    codec: MessageCodec, late_ns: int, max_delta: int, limits: Sequence[float | None]
+) -> str:
+    """Python source of `accept(self, msg, now_ns)` for one stream: `RxStream.accept_reference`
+    (steps 1-7 of the module doc) unrolled with every constant inlined (the frame's layout and
+    CRC from the codec, the stream's late window, counter tolerance and rate limits), so a frame
+    costs one call. The tests hold it to the reference on a corpus of good and bad frames."""
+    pay = codec.payload_specs
+    body, vals = field_source(pay)
+    cb = codec.crc_byte
+    got = f"(v >> {8 * cb}) & 255" if cb else "v & 255"
+    src = [
+        f"def accept(self, msg, now_ns):  # {codec.name}",
+        "    data = msg.data",
+        f"    if msg.dlc != {codec.dlc} or len(data) != {codec.dlc}:",
+        "        return self._reject('length')",
+        "    v = int.from_bytes(data, 'little')",
+        f"    if ({got}) != ({codec.crc_expr}):",
+        "        return self._reject('crc')",
+        f"    counter = (v >> {codec.counter_shift}) & 15",
+        "    if counter > 14:",
+        "        return self._reject('out_of_range')",
+        "    chk = self.check",
+        "    last = chk.last",
+        "    chk.last = counter",
+        "    if last >= 0:",
+        f"        delta = (counter - last) % {COUNTER_MODULO}",
+        "        if delta == 0:",
+        "            chk.last = last",
+        "            return self._reject('repeated')",
+        f"        if delta > {max_delta}:",
+        "            return self._reject('skipped')",
+        "    t = round(msg.timestamp * 1e9)",
+        "    if t > now_ns:",
+        "        return self._reject('early')",
+        f"    if now_ns - t > {late_ns}:",
+        "        return self._reject('late')",
+        *body,
     ]
-    return f"def rate_bad(values, last, dt_s):\n    return {' | '.join(terms) or '0'}\n"
+    if pay:
+        ok = " and ".join(f"{s.raw_min} <= r{i} <= {s.raw_max}" for i, s in enumerate(pay))
+        bads = " | ".join(
+            f"(0 if {s.raw_min} <= r{i} <= {s.raw_max} else {1 << i})" for i, s in enumerate(pay)
+        )
+        src += [
+            f"    if not ({ok}):",
+            f"        self.bad = {bads}",
+            "        return self._reject('out_of_range')",
+        ]
+    src.append("    self.bad = 0")
+    src += [f"    x{i} = {e}" for i, e in enumerate(vals)]
+    rate = [
+        f"abs(x{i} - last[{i}]) > {lim!r} * dt_s" for i, lim in enumerate(limits) if lim is not None
+    ]
+    if rate:
+        src += [
+            "    if self.has_data:",
+            "        last = self.values",
+            "        dt_s = (t - self.t_ns) * 1e-9",
+            f"        if {' or '.join(rate)}:",
+            "            return self._reject('implausible')",
+        ]
+    src += [
+        f"    self.values = [{', '.join(f'x{i}' for i in range(len(pay)))}]",
+        "    self.t_ns = t",
+        "    self.has_data = self.ok = self.fresh = True",
+        "    self.health.frames_ok += 1",
+        "    return True",
+    ]
+    return "\n".join(src) + "\n"
+
+
+_ACCEPT_CACHE: dict[tuple, object] = {}
+
+
+def _compiled_accept(codec: MessageCodec, late_ns: int, max_delta: int, limits: tuple):
+    key = (id(codec), codec.name, late_ns, max_delta, limits)
+    fn = _ACCEPT_CACHE.get(key)
+    if fn is None:
+        scope = dict(codec.crc_scope)
+        source = _accept_source(codec, late_ns, max_delta, limits)
+        exec(compile(source, f"<accept {codec.name}>", "exec"), scope)
+        fn = _ACCEPT_CACHE[key] = scope["accept"]
+    return fn
 
 
 class RxStream:
@@ -183,6 +259,7 @@ class RxStream:
     """
 
     __slots__ = (
+        "accept",
         "bad",
         "check",
         "codec",
@@ -192,7 +269,7 @@ class RxStream:
         "late_ns",
         "missed",
         "ok",
-        "rate_bad",
+        "rate_limits",
         "t_ns",
         "timed_out",
         "timeout_cycles",
@@ -224,13 +301,13 @@ class RxStream:
         self.t_ns = 0
         self.bad = 0  # out-of-range mask of the last frame that reached the range check
         self.values: list[float] = [0.0] * len(codec.payload_names)  # of the last accepted frame
-        self.rate_bad = None
-        if rate_limits is not None and any(x is not None for x in rate_limits):
-            if len(rate_limits) != len(codec.payload_names):
-                raise ValueError(f"{codec.name}: one rate limit per payload signal")
-            scope: dict = {}
-            exec(compile(_rate_source(rate_limits), f"<rate {codec.name}>", "exec"), scope)
-            self.rate_bad = scope["rate_bad"]
+        limits = tuple(rate_limits) if rate_limits is not None else (None,) * len(self.values)
+        if len(limits) != len(self.values):
+            raise ValueError(f"{codec.name}: one rate limit per payload signal")
+        self.rate_limits = limits
+        # accept(msg, now_ns) -> bool: the generated form of `accept_reference`
+        fn = _compiled_accept(codec, late_ns, max_counter_delta, limits)
+        self.accept = types.MethodType(fn, self)
 
     def _reject(self, reason: str) -> bool:
         h = self.health
@@ -239,16 +316,17 @@ class RxStream:
         self.ok = False
         return False
 
-    def accept(self, msg: can.Message, now_ns: int) -> bool:
-        """Check one frame; on success store its payload and stamp. See the module doc."""
+    def accept_reference(self, msg: can.Message, now_ns: int) -> bool:
+        """Check one frame; on success store its payload and stamp (module doc, steps 1-7).
+
+        The plain form of the generated `accept`, which is what receivers call."""
         data = msg.data
-        dlc = self.codec.dlc
-        if msg.dlc != dlc or len(data) != dlc:
+        c = self.codec
+        if msg.dlc != c.dlc or len(data) != c.dlc:
             return self._reject("length")
-        got = self.unpack(data)
-        if got is None:
+        if not c.crc_ok(data):
             return self._reject("crc")
-        counter, values, bad = got
+        counter = c.counter(data)
         if counter > 14:
             return self._reject("out_of_range")
         seq = self.check.check(counter)
@@ -257,24 +335,24 @@ class RxStream:
         if seq == SEQ_SKIPPED:
             return self._reject("skipped")
         # from here on the frame was received in sequence: the counter reference has moved
-        t = round(msg.timestamp * 1e9)  # = hal.bus.timestamp_ns, inlined on the hot path
+        t = round(msg.timestamp * 1e9)  # = hal.bus.timestamp_ns
+        if t > now_ns:
+            return self._reject("early")
+        if now_ns - t > self.late_ns:
+            return self._reject("late")
+        values, bad = c.decode_payload(data)
         self.bad = bad
-        if now_ns - t > self.late_ns or t > now_ns or bad or (
-            self.has_data
-            and self.rate_bad is not None
-            and self.rate_bad(values, self.values, (t - self.t_ns) * 1e-9)
-        ):
-            if t > now_ns:
-                return self._reject("early")
-            if now_ns - t > self.late_ns:
-                return self._reject("late")
-            return self._reject("out_of_range" if bad else "implausible")
-        self.health.frames_ok += 1
-        self.fresh = True
+        if bad:
+            return self._reject("out_of_range")
+        if self.has_data:
+            dt_s = (t - self.t_ns) * 1e-9
+            for x, x0, lim in zip(values, self.values, self.rate_limits, strict=True):
+                if lim is not None and abs(x - x0) > lim * dt_s:
+                    return self._reject("implausible")
         self.values = values
         self.t_ns = t
-        self.has_data = True
-        self.ok = True
+        self.has_data = self.ok = self.fresh = True
+        self.health.frames_ok += 1
         return True
 
     def end_cycle(self) -> None:

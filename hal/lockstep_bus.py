@@ -115,9 +115,12 @@ class LockstepBus(can.BusABC):
 
     def recv(self, timeout: float | None = None) -> Message | None:
         """The next frame, or None; `timeout=0` (the lockstep case) never waits."""
-        q = self._queue
-        if q and self._filters is None and not self._is_shutdown:
-            return q.popleft()
+        if self._filters is None and not self._is_shutdown:
+            q = self._queue
+            if q:
+                return q.popleft()
+            if timeout == 0:
+                return None
         if self._is_shutdown:
             raise CanOperationError(f"{self.channel_info}: bus is shut down")
         return super().recv(timeout)

@@ -236,7 +236,7 @@ class _BusRx:
         bh.error_passive = not off and (state is _PASSIVE or self._frame_state is _PASSIVE)
         for s in self._streams:
             s.end_cycle()
-        healthy = not off
+        healthy = not (off or bh.error_passive)
         hb_timeout = self._hb_timeout_ns
         for h, streams in self._node_streams:
             if len(streams) == 1:
