@@ -117,7 +117,8 @@ class BusNetwork:
         return net
 
     def shutdown(self) -> None:
-        for bus in self.raw:
+        """Shut down the wrapped ends, then the endpoints as opened (each safe twice)."""
+        for bus in (*self.firmware.values(), *self.plant.values(), *self.raw):
             bus.shutdown()
 
 
