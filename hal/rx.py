@@ -234,16 +234,22 @@ class _BusRx:
             bh.bus_off_events += 1
         bh.bus_off = off
         bh.error_passive = not off and (state is _PASSIVE or self._frame_state is _PASSIVE)
-        for s in self._streams:
-            s.end_cycle()
         healthy = not (off or bh.error_passive)
         hb_timeout = self._hb_timeout_ns
         for h, streams in self._node_streams:
             if len(streams) == 1:
                 s = streams[0]
+                if s.fresh:  # RxStream.end_cycle's common case, inlined
+                    s.fresh = False
+                    s.missed = 0
+                    s.timed_out = False
+                else:
+                    s.end_cycle()
                 h.timed_out = s.timed_out
                 h.missed_cycles = s.missed
             else:
+                for s in streams:
+                    s.end_cycle()
                 h.timed_out = any(s.timed_out for s in streams)
                 h.missed_cycles = max(s.missed for s in streams)
             if h.hb_t_ns >= 0 and not h.hb_lost and now_ns - h.hb_t_ns > hb_timeout:
@@ -302,10 +308,12 @@ class _Audit:
     def count(self, cols: list[list[float]], ts: list[int], valid: list[bool], now: int) -> None:
         """cols: k signals' values, each a list over n struts; ts, valid: per strut."""
         late = self._late_ns
-        if now - min(ts) <= late and max(ts) <= now and all(
-            lo <= min(c) and max(c) <= hi for c, (lo, hi) in zip(cols, self._limits, strict=True)
-        ):
-            return  # the common case: everything in range and fresh, valid or not
+        if now - min(ts) <= late and max(ts) <= now:
+            for c, (lo, hi) in zip(cols, self._limits, strict=True):
+                if lo > min(c) or max(c) > hi:
+                    break
+            else:
+                return  # the common case: everything in range and fresh, valid or not
         for i, ok in enumerate(valid):
             if ok and not (
                 0 <= now - ts[i] <= late

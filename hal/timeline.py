@@ -82,8 +82,11 @@ class BusTimeline:
         is not tapped, gets stamp -1 and is counted in `send_errors` (`last_send_error` says why).
         """
         n = len(messages)
-        ids = [m.arbitration_id for m in messages]
-        order = range(n) if ids == sorted(ids) else sorted(range(n), key=ids.__getitem__)
+        if n == 1:
+            order: Sequence[int] = (0,)
+        else:
+            ids = [m.arbitration_id for m in messages]
+            order = range(n) if ids == sorted(ids) else sorted(range(n), key=ids.__getitem__)
         dur_of, ifs, bits_of, tap = self._dur, self._ifs, self._bits, self.tap
         stamps = [0] * n
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
