@@ -45,6 +45,7 @@ _IGNORED_OPTIONS = frozenset({"bitrate", "data_bitrate", "fd", "preserve_timesta
 
 _channels: dict[Hashable, list[LockstepBus]] = {}
 _channels_lock = threading.Lock()
+_BUS_OFF = BusState.ERROR
 _new = object.__new__
 
 
@@ -68,7 +69,7 @@ class LockstepBus(can.BusABC):
         self._cv = threading.Condition()
         self._waiters = 0
         self._state = BusState.ACTIVE
-        self._last_timestamp = 0.0  # of the last frame on the wire: stamps a state change
+        self._last_timestamp = 0.0  # of the last frame this endpoint sent
         self._targets: tuple[LockstepBus, ...] = ()
         self.sent = 0
         self.dropped = 0  # frames not taken in while this endpoint was bus-off
@@ -82,7 +83,7 @@ class LockstepBus(can.BusABC):
         """Deliver `msg` to every other endpoint now (lockstep: the wire time is the timeline's)."""
         if self._is_shutdown:
             raise CanOperationError(f"{self.channel_info}: bus is shut down")
-        if self._state is BusState.ERROR:
+        if self._state is _BUS_OFF:
             raise CanOperationError(f"{self.channel_info}: bus-off, cannot transmit")
         data = msg.data
         if type(data) is not bytes:
@@ -90,8 +91,7 @@ class LockstepBus(can.BusABC):
         ts = msg.timestamp
         self._last_timestamp = ts
         for peer in self._targets:
-            peer._last_timestamp = ts
-            if peer._state is BusState.ERROR:
+            if peer._state is _BUS_OFF:
                 peer.dropped += 1
                 continue
             c = _new(Message)
@@ -159,7 +159,11 @@ class LockstepBus(can.BusABC):
 
     @state.setter
     def state(self, new_state: BusState) -> None:
-        self.set_state(new_state, self._last_timestamp)
+        """Enter `new_state` at the time stamp of the last frame any endpoint sent on the wire."""
+        with _channels_lock:
+            peers = _channels.get(self.channel_id, [self])
+            t = max(p._last_timestamp for p in peers)
+        self.set_state(new_state, t)
 
     def set_state(self, new_state: BusState, timestamp: float) -> None:
         """Enter `new_state` at `timestamp` (s); the change is reported as an error frame."""

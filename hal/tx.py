@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 
 import can
+import numpy as np
 
 from hal.codec import Protocol
 from hal.e2e import COUNTER_MODULO
@@ -112,8 +113,9 @@ class Actuator:
             raise ProtocolError(f"expected {len(self._codecs)} forces, got {len(forces_n)}")
         lo, hi = self.force_min_n, self.force_max_n
         counters, msgs = self._counters, self._msgs
+        values = forces_n.tolist() if isinstance(forces_n, np.ndarray) else forces_n
         for i, c in enumerate(self._encoders):
-            f = float(forces_n[i])
+            f = float(values[i])
             m = mode
             if not lo <= f <= hi:  # also true for NaN
                 if not math.isfinite(f):
