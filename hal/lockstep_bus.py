@@ -125,6 +125,21 @@ class LockstepBus(can.BusABC):
             raise CanOperationError(f"{self.channel_info}: bus is shut down")
         return super().recv(timeout)
 
+    def drain(self) -> list[Message]:
+        """Every frame pending now, oldest first (what `recv(timeout=0)` in a loop would return,
+        in one call: a lockstep receiver polls once per cycle and takes everything)."""
+        if self._is_shutdown:
+            raise CanOperationError(f"{self.channel_info}: bus is shut down")
+        q = self._queue
+        if self._filters is None:
+            out = list(q)
+            q.clear()
+            return out
+        out = []
+        while (msg := self._next_matching()) is not None:
+            out.append(msg)
+        return out
+
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         msg = self._next_matching()
         if msg is not None or (timeout is not None and timeout <= 0):

@@ -39,6 +39,7 @@ and from SocketCAN error frames, the same in lockstep (`hal.lockstep_bus`) and o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import can
 import numpy as np
@@ -200,17 +201,17 @@ class _BusRx:
             self._frame_state = state
 
     def poll(self, bus: can.BusABC, now_ns: int) -> int:
-        """Drain every pending frame (recv(timeout=0)), check and count; returns frames read.
+        """Drain every pending frame (`recv(timeout=0)`, or the lockstep bus's `drain()`), check
+        and count; returns frames read.
 
         Call exactly once per control cycle: each call is one cycle for the timeouts.
         """
         routes = self._routes
         bh = self.bus_health
+        drain = getattr(bus, "drain", None)  # a lockstep bus hands over the cycle in one call
+        frames = drain() if drain is not None else iter(partial(bus.recv, 0), None)
         n = 0
-        while True:
-            msg = bus.recv(timeout=0)
-            if msg is None:
-                break
+        for msg in frames:
             n += 1
             if msg.is_error_frame:
                 self._on_error_frame(msg)

@@ -147,3 +147,13 @@ def test_the_entry_point_in_pyproject_registers_lockstep_with_python_can(tmp_pat
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["hal.lockstep_bus", "5"]
+
+
+def test_drain_takes_every_pending_frame_in_order_and_applies_filters(wire):
+    a, b = wire(), wire(can_filters=[{"can_id": 0x180, "can_mask": 0x7F0}])
+    c = wire()
+    for fid in (0x181, 0x201, 0x182):
+        a.send(_msg(fid=fid))
+    assert [m.arbitration_id for m in b.drain()] == [0x181, 0x182]
+    assert [m.arbitration_id for m in c.drain()] == [0x181, 0x201, 0x182]
+    assert b.drain() == [] and c.recv(0) is None
