@@ -60,7 +60,7 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
     hb.done()
     plaus = root.table("plausibility")
     rates = tuple(
-        (name, plaus.float(name, "signal unit/s", positive=True)) for name in plaus.names()
+        (name, plaus.float(name, "unit/s", positive=True)) for name in plaus.names()
     )
     plaus.done()
     drive = root.table("drive")
