@@ -71,3 +71,23 @@ def test_bad_mode_or_shape_is_a_protocol_error(buses):
         act.write(fw, [0.0] * 6, 2, 0)
     with pytest.raises(ProtocolError, match="expected 6 forces"):
         act.write(fw, [0.0] * 5, 1, 0)
+
+
+@pytest.mark.parametrize("with_timeline", [True, False])
+def test_a_bus_off_controller_refuses_frames_and_the_drivers_count_it(buses, with_timeline):
+    import can
+
+    fw, dev = buses
+    tl = BusTimeline(1_000_000) if with_timeline else None
+    sync, act = SyncSender(PROTO), Actuator(PROTO)
+    fw.state = can.BusState.ERROR
+    sync.send(fw, 0, tl)
+    act.write(fw, [1.0] * 6, 1, 100_000, tl)  # never raises out of the driver
+    assert sync.send_errors == 1 and act.send_errors == 6
+    assert "bus-off" in act.last_send_error and "bus-off" in sync.last_send_error
+    assert _drain(dev) == []
+    if tl is not None:  # refused frames take no wire time
+        assert tl.busy_until_ns == 0 and tl.frames == 0 and tl.send_errors == 7
+    fw.state = can.BusState.ACTIVE
+    act.write(fw, [1.0] * 6, 1, 200_000, tl)
+    assert act.send_errors == 6 and len(_drain(dev)) == 6
