@@ -116,5 +116,6 @@ class BusTimeline:
             bits_total += bits
         self.frames += n
         self.bits += bits_total
-        self.busy_until_ns = t
+        if n:  # a batch the bus refused entirely leaves the wire as it was
+            self.busy_until_ns = t
         return stamps
