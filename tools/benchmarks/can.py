@@ -71,7 +71,10 @@ def _codec_cases(repeat: int) -> dict:
         "decode TPDO (ours, range-checked)": measure(
             lambda: tpdo.decode_payload(frame), repeat=repeat
         ),
-        "check CRC TPDO (ours)": measure(lambda: tpdo.crc_ok(frame), repeat=repeat),
+        "check CRC TPDO (ours, byte loop)": measure(lambda: tpdo.crc_ok(frame), repeat=repeat),
+        "unpack TPDO (ours: CRC by tables, counter, decode, range)": measure(
+            lambda: tpdo.unpack(frame), repeat=repeat
+        ),
         "decode TPDO (cantools)": measure(lambda: db.decode_message(fid, frame), repeat=repeat),
     }
 
