@@ -242,7 +242,7 @@ _ACCEPT_CACHE: dict[tuple, object] = {}
 
 
 def _compiled_accept(codec: MessageCodec, late_ns: int, max_delta: int, limits: tuple):
-    key = (id(codec), codec.name, late_ns, max_delta, limits)
+    key = (codec.source, late_ns, max_delta, limits)  # the source is the whole layout and CRC
     fn = _ACCEPT_CACHE.get(key)
     if fn is None:
         scope = dict(codec.crc_scope)
