@@ -86,8 +86,7 @@ class LockstepBus(can.BusABC):
         if self._state is _BUS_OFF:
             raise CanOperationError(f"{self.channel_info}: bus-off, cannot transmit")
         data = msg.data
-        if type(data) is not bytes:
-            data = bytearray(data)  # a mutable payload must not change under the receiver
+        shared = type(data) is bytes  # immutable: one object for every receiver
         ts = msg.timestamp
         self._last_timestamp = ts
         for peer in self._targets:
@@ -102,7 +101,7 @@ class LockstepBus(can.BusABC):
             c.is_error_frame = msg.is_error_frame
             c.channel = self.channel_id
             c.dlc = msg.dlc
-            c.data = data
+            c.data = data if shared else bytearray(data)  # nobody's edit reaches another
             c.is_fd = msg.is_fd
             c.is_rx = peer is not self
             c.bitrate_switch = msg.bitrate_switch
