@@ -21,12 +21,11 @@ import numpy as np
 from firmware.app import Firmware
 from firmware.clock import SimClock
 from firmware.executive import ExecutiveStats
-from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
 from tools.faults import FaultInjector, parse_faults
-from tools.harness import Lockstep, VirtualNetwork
+from tools.harness import BusNetwork, Lockstep
 from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
 from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC
@@ -87,9 +86,9 @@ def run_scenario(req: RunRequest) -> RunResult:
     fault_specs = [*plan.options_doc.get("faults", ()), *req.faults]
     injector = FaultInjector(parse_faults(fault_specs, plan.protocol, names), plan.protocol,
                              req.seed)
-    net = VirtualNetwork.open(names, bitrate)
+    net = BusNetwork.open(names, bitrate, plan.hal.interface)
     # one timeline per bus shared by both ends: a frame cannot start while another is on the wire
-    timelines = {b: BusTimeline(bitrate) for b in names}
+    timelines = net.timelines
     device_plant = injector.install(net, timelines, plant)
     gateway = PlantGateway(device_plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
     meta = run_metadata(req.scenario, req.seed, list(req.overrides), "sim",

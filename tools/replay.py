@@ -185,7 +185,7 @@ def _run(meta, sets, net, raw, inj, polls, txs) -> ReplayResult:
 
 @dataclass
 class _Ends:
-    """The two ends' bus dicts, as tools.harness.VirtualNetwork holds them."""
+    """The two ends' bus dicts, as tools.harness.BusNetwork holds them."""
 
     firmware: dict
     plant: dict

@@ -77,7 +77,7 @@ class Harness:
     """One-leg firmware on a fake bus, stepped as tools/harness.py steps it."""
 
     def __init__(self, overrides=(), outer: str = "off", controller: str = "mpc",
-                 enable_at_ns: int = 5 * PERIOD_NS, pose=None) -> None:
+                 enable_at_ns: int = 5 * PERIOD_NS, pose=None, hal_overrides=()) -> None:
         self.params = load_params(None, list(overrides), period_s=PERIOD_NS * 1e-9)
         geom = self.params.geometry
         self.pose = np.array(pose if pose is not None else [0, 0, -geom.neutral_height_m, 0, 0, 0],
@@ -89,7 +89,7 @@ class Harness:
             period_ns=PERIOD_NS, actuation_delay_ns=SENSOR_WINDOW_NS + COMPUTE_NS,
             missions=(LegMission(controller, outer, Hold(self.pose)),), use_imu=False,
             enable_at_ns=enable_at_ns)
-        self.fw = Firmware(self.params, PROTOCOL, load_hal_config(None, []), {"leg0": self.bus},
+        self.fw = Firmware(self.params, PROTOCOL, load_hal_config(None, list(hal_overrides)), {"leg0": self.bus},
                            self.clock, NullTelemetry(), cfg)
         self.set_pose(self.pose)
         self.leg.forces[:] = self.hanging_forces()

@@ -13,7 +13,7 @@ from firmware.clock import SimClock
 from firmware.params import load_params
 from firmware.references import Hold
 from firmware.telemetry import NullTelemetry, Telemetry
-from hal.bus import open_virtual_pair
+from hal.bus import open_sim_pair
 from hal.codec import load_protocol
 from hal.hal_config import load_hal_config
 from hal.timeline import BusTimeline
@@ -42,7 +42,7 @@ class Rig:
         hal = load_hal_config()
         protocol = load_protocol()
         run = f"fwtest-{next(_IDS)}"
-        pairs = {b: open_virtual_pair(run, b) for b in names}
+        pairs = {b: open_sim_pair(run, b) for b in names}
         self.fw_buses = {b: p[0] for b, p in pairs.items()}
         self.plant_buses = {b: p[1] for b, p in pairs.items()}
         timelines = {b: BusTimeline(hal.bitrate_bps) for b in names}

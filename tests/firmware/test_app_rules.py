@@ -19,6 +19,7 @@ from tests.firmware.app_harness import Harness
 
 BRAKE, FORCE = 0, 1
 UNREACHABLE = [0.35, 1.9, 0.35, 1.9, 0.35, 1.9]  # m: no plate pose has these strut lengths
+NO_LENGTH_RATE = "plausibility.strut_length=1e9"  # m/s
 
 
 @pytest.fixture(autouse=True)
@@ -39,7 +40,9 @@ def _close():
 
 @pytest.mark.parametrize("n", [3, 5])
 def test_fk_failure_faults_after_fk_fault_cycles(n):
-    h = Harness([f"supervisor.fk_fault_cycles={n}"])
+    # the jump to unreachable lengths would also be refused by the HAL's rate plausibility
+    # (hal.toml [plausibility]); lifted here so the FK rule alone is what is tested
+    h = Harness([f"supervisor.fk_fault_cycles={n}"], hal_overrides=[NO_LENGTH_RATE])
     h.run_until_active()
     h.tick()
     h.leg.lengths[:] = UNREACHABLE
@@ -54,7 +57,7 @@ def test_fk_failure_faults_after_fk_fault_cycles(n):
 
 
 def test_fk_recovering_before_the_limit_does_not_fault():
-    h = Harness(["supervisor.fk_fault_cycles=3"])
+    h = Harness(["supervisor.fk_fault_cycles=3"], hal_overrides=[NO_LENGTH_RATE])
     h.run_until_active()
     good = h.leg.lengths.copy()
     for _ in range(4):  # two failures, one good solve, two failures: never 3 in a row
@@ -92,9 +95,7 @@ def _moving(h: Harness, k: int) -> None:
 
 
 @pytest.mark.parametrize("fault", [
-    pytest.param("lost", marks=pytest.mark.xfail(
-        strict=True, reason="a lost frame leaves the strut's previous reading usable (hal/rx.py "
-        "`usable` does not look at its age): the cycle controls on a one-period-old length")),
+    "lost",
     "bad_crc",
 ])
 def test_a_stale_sensor_cycle_repeats_the_last_command(fault):

@@ -6,7 +6,7 @@ import can
 import numpy as np
 import pytest
 
-from hal.bus import open_bus, timestamp_ns, virtual_channel
+from hal.bus import open_bus, sim_channel, timestamp_ns
 from hal.codec import load_protocol
 from hal.errors import BusError
 from hal.hal_config import load_hal_config
@@ -59,7 +59,7 @@ class Rig:
         names = [f"leg{i}" for i in range(plant.n_legs)] + (
             ["body"] if plant.sample_imu() is not None else []
         )
-        ch = {n: virtual_channel(run_id, n) for n in names}
+        ch = {n: sim_channel(run_id, n) for n in names}
         self.fw = {n: open_bus(n, "virtual", ch[n]) for n in names}
         self.dev = {n: open_bus(n, "virtual", ch[n]) for n in names}
         self.tap = {n: open_bus(n, "virtual", ch[n]) for n in names}

@@ -27,7 +27,7 @@ _OPEN: list = []
 
 
 class Net:
-    """A network of one bus, leg0, as tools.harness.VirtualNetwork holds it."""
+    """A network of one bus, leg0, as tools.harness.BusNetwork holds it."""
 
     def __init__(self) -> None:
         ch = f"faults-test-{next(_IDS)}"

@@ -1,7 +1,7 @@
 """Fault injection between the lockstep buses and their ends, and between the plant and its devices.
 
 `FaultInjector.install(network, timelines, plant)` wraps, in place, every firmware-side and
-plant-side python-can end of `tools.harness.VirtualNetwork` in a `FaultyBus`, swaps the timeline
+plant-side python-can end of `tools.harness.BusNetwork` in a `FaultyBus`, swaps the timeline
 of a bus with a babbling node for a `BabbleTimeline`, and returns the plant as the drives see it
 (`FaultyPlant`); `bind(clock, telemetry)` gives it the sim time and the `/faults` channel. Nothing
 in firmware/ or plant/ is changed or called differently: faults live on the wire (frames are
