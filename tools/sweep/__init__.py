@@ -1,0 +1,7 @@
+"""Sweeps and Monte Carlo over the run path, on Dask.
+
+`spec` reads a sweep file, `plan` expands it into deterministic points (validated before anything
+runs), `engine` runs callables on a Dask cluster, `worker` runs one point through
+`tools.runner.run_scenario`, `table` keeps the results (Parquet), `summary` and `report` read them,
+`criteria` parses `--pass` expressions.
+"""

@@ -1,0 +1,70 @@
+"""Pass criteria: `METRIC OP NUMBER` (OP one of < <= > >= == !=), parsed without eval.
+
+A point passes when its run finished (status ok) and every criterion holds; a missing or NaN
+metric fails its criterion. The pass fraction is over every point of the table.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from tools.errors import UsageError
+
+OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": operator.le,
+    ">=": operator.ge,
+    "==": operator.eq,
+    "!=": operator.ne,
+    "<": operator.lt,
+    ">": operator.gt,
+}
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_RE = re.compile(rf"^\s*([A-Za-z_][\w.]*)\s*(<=|>=|==|!=|<|>)\s*({_NUMBER})\s*$")
+
+
+@dataclass(frozen=True)
+class Criterion:
+    metric: str
+    op: str
+    threshold: float
+
+    def holds(self, value: Any) -> bool:
+        if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+            return False
+        return OPS[self.op](float(value), self.threshold)
+
+    @property
+    def higher_is_worse(self) -> bool | None:
+        """The metric's bad direction as the criterion implies it (None for == and !=)."""
+        return {"<": True, "<=": True, ">": False, ">=": False}.get(self.op)
+
+    def __str__(self) -> str:
+        return f"{self.metric} {self.op} {self.threshold:g}"
+
+
+def parse_criterion(text: str, known: Sequence[str] | None = None) -> Criterion:
+    """`"pitch_p2p_deg < 1.2"` -> Criterion; anything else is one UsageError line."""
+    m = _RE.match(text)
+    if not m:
+        raise UsageError(
+            f"--pass '{text}': expected METRIC OP NUMBER with OP one of < <= > >= == !="
+        )
+    metric, op, num = m.groups()
+    if known is not None and metric not in known:
+        raise UsageError(f"--pass '{text}': no metric '{metric}' in the results")
+    return Criterion(metric, op, float(num))
+
+
+def passes(row: dict[str, Any], criteria: Sequence[Criterion]) -> bool:
+    return row.get("status") == "ok" and all(c.holds(row.get(c.metric)) for c in criteria)
+
+
+def pass_fraction(rows: Sequence[dict[str, Any]], criteria: Sequence[Criterion]) -> float:
+    if not rows:
+        return math.nan
+    return sum(passes(r, criteria) for r in rows) / len(rows)

@@ -1,0 +1,175 @@
+"""`wheelleg sweep SPEC.toml`: plan, validate, run every point on the engine, keep the table.
+
+The table is rewritten (atomically) as points finish, so an interrupted or killed sweep leaves
+every finished point on disk; `resume` reads it and runs only the points not finished there (a
+failed point runs again). A lost task (worker died `allowed_failures` times) is recorded as a
+failed point with Dask's error line, like a run that raised.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tools.errors import UsageError
+from tools.runner import RunRequest, RunResult, run_scenario
+from tools.sweep.criteria import Criterion, parse_criterion
+from tools.sweep.engine import Engine
+from tools.sweep.plan import Point, plan
+from tools.sweep.settings import settings
+from tools.sweep.spec import SweepSpec, load_spec
+from tools.sweep.table import read_table, write_table
+from tools.sweep.worker import FIGURES_PREFIX, error_line, run_point
+
+
+@dataclass
+class SweepOutcome:
+    spec: SweepSpec
+    points: list[Point]
+    rows: list[dict[str, Any]]
+    meta: dict[str, Any]
+    table: Path
+    ran: int  # points run now (the rest came from the resumed table)
+    criteria: tuple[Criterion, ...]
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [r for r in self.rows if r["status"] != "ok"]
+
+    @property
+    def metrics(self) -> list[str]:
+        return list(self.meta["metrics"])
+
+
+def default_table(spec: SweepSpec) -> Path:
+    return Path("logs") / "sweeps" / f"{spec.name}.parquet"
+
+
+def run_sweep(
+    spec_path: str | Path,
+    *,
+    out: Path | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    keep_logs: Path | None = None,
+    csv: bool = False,
+    resume: bool = False,
+    progress: bool = False,
+    runner: Callable[[RunRequest], RunResult] = run_scenario,
+) -> SweepOutcome:
+    """Run the sweep; every input mistake is raised before the first point starts."""
+    spec = load_spec(spec_path)
+    criteria = tuple(parse_criterion(c) for c in spec.criteria)
+    points = plan(spec)
+    table = out or default_table(spec)
+    if table.suffix != ".parquet":
+        raise UsageError(f"--out {table}: the results table is a .parquet file")
+    if table.exists() and not resume:
+        raise UsageError(f"{table}: exists; --resume to continue it, or another --out")
+    done = _resumed(table, points) if resume and table.exists() else {}
+    if keep_logs is not None:
+        try:
+            keep_logs.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UsageError(f"--keep-logs {keep_logs}: cannot create folder: {e}") from None
+    meta = _meta(spec, criteria)
+    rows = list(done.values())
+    todo = [p for p in points if p.point_id not in done]
+    if todo:
+        n = workers if workers is not None or scheduler else min(len(todo), _cores())
+        with Engine(scheduler, n) as eng:
+            _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, spec.name)
+    _note_columns(meta, rows)
+    write_table(table, rows, meta, csv)
+    rows.sort(key=lambda r: r["point"])
+    return SweepOutcome(spec, points, rows, meta, table, len(todo), criteria)
+
+
+def _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, name) -> None:
+    from tqdm import tqdm
+
+    flush_s = settings().flush_interval_s
+    off = None if progress else True  # None: shown on a terminal only
+    bar = tqdm(total=len(todo), desc=name, unit="point", file=sys.stderr, disable=off)
+    last = time.monotonic()
+    failed = 0
+    logs = str(keep_logs) if keep_logs is not None else None
+    try:
+        for i, row, err in eng.map_unordered(run_point, todo, logs, runner):
+            if err is not None:  # the task itself was lost (worker died, cluster gone)
+                p = todo[i]
+                row = {
+                    "point": p.index, "point_id": p.point_id, **p.axes, "seed": p.seed,
+                    "command": p.command(), "status": "failed", "error": error_line(err),
+                }
+            failed += row["status"] != "ok"
+            rows.append(row)
+            bar.update(1)
+            bar.set_postfix(failed=failed, refresh=False)
+            if time.monotonic() - last >= flush_s:
+                _note_columns(meta, rows)
+                write_table(table, rows, meta, csv)
+                last = time.monotonic()
+    finally:
+        bar.close()
+        _note_columns(meta, rows)
+        write_table(table, rows, meta, csv)  # an interrupted sweep keeps what finished
+
+
+def _resumed(table: Path, points: list[Point]) -> dict[str, dict[str, Any]]:
+    rows, _ = read_table(table)
+    planned = {p.point_id: p for p in points}
+    foreign = [r for r in rows if r.get("point_id") not in planned]
+    if foreign:
+        raise UsageError(
+            f"{table}: {len(foreign)} row(s) are not points of this spec (was it changed?); "
+            f"use another --out"
+        )
+    done = {}
+    for r in rows:
+        if r.get("status") == "ok":
+            r["point"] = planned[r["point_id"]].index
+            done[r["point_id"]] = r
+    return done
+
+
+def _meta(spec: SweepSpec, criteria: tuple[Criterion, ...]) -> dict[str, Any]:
+    grid = [ax.name for ax in spec.grid] + (["terrain"] if spec.terrains else [])
+    random = [ax.name for ax in spec.random]
+    return {
+        "name": spec.name,
+        "spec": str(spec.path),
+        "scenario": spec.scenario,
+        "grid": grid,
+        "random": random,
+        "axes": [*grid, *random, *(["sample"] if random else []), "replicate"],
+        "apply": {ax.name: ax.apply for ax in (*spec.grid, *spec.random)},
+        "criteria": [str(c) for c in criteria],
+        "metrics": [],
+        "figures": [],
+    }
+
+
+def _note_columns(meta: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    """Record which columns are metrics and figures (from the finished rows)."""
+    known = set(meta["axes"]) | {
+        "point", "point_id", "status", "error", "final_mode", "wall_s", "seed", "command", "log",
+    }
+    metrics = dict.fromkeys(meta["metrics"])
+    figures = dict.fromkeys(meta["figures"])
+    for r in rows:
+        for k in r:
+            if k in known:
+                continue
+            (figures if k.startswith(FIGURES_PREFIX) else metrics)[k] = None
+    meta["metrics"], meta["figures"] = list(metrics), list(figures)
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 1

@@ -1,0 +1,256 @@
+"""A sweep file expanded into points: one deterministic `wheelleg run` each, all validated first.
+
+Points are the product grid x random samples x terrains x replicates, in that nesting order.
+Random axes draw `samples` values each from their own generator, seeded from the sweep's seed and
+the axis name (adding an axis leaves the others' draws unchanged). A replicate's run seed is
+derived from the sweep's seed, the sample, the terrain and the replicate index — not from the grid
+values, so every grid value meets the same noise (common random numbers: a box per grid value
+compares like with like). Every point is checked with the run path's own validation
+(`tools.runner.prepare_scenario`) before the sweep starts; the first bad one is one line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import shlex
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware.params import DEFAULT_PATH as FIRMWARE_PARAMS
+from hal.config import apply_overrides, load_toml
+from hal.errors import ConfigError, WheellegError
+from hal.hal_config import DEFAULT_HAL_TOML
+from plant.params import DEFAULT_PATH as PLANT_PARAMS
+from tools.runner import RunRequest, prepare_scenario, split_overrides
+from tools.scenarios import get_scenario
+from tools.sweep.spec import Axis, SweepSpec
+
+SEED_DOMAIN = 0x5EED  # separates the run-seed stream from the axes' draw streams
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of the sweep: its axis values (table columns) and the exact run it stands for."""
+
+    index: int
+    point_id: str  # stable across re-plans of the same spec: what --resume matches on
+    axes: dict[str, Any]  # axis name -> grid value / drawn value; terrain label; replicate
+    scenario: str
+    controller: str
+    overrides: tuple[str, ...]  # every --set of the run, fixed ones first
+    duration_s: float | None
+    seed: int
+    terrain: str | None  # absolute path or built-in name
+
+    def request(self, out: Path | None) -> RunRequest:
+        extra = (f"terrain={_literal(self.terrain)}",) if self.terrain is not None else ()
+        return RunRequest(
+            scenario=self.scenario,
+            controller=self.controller,
+            overrides=self.overrides,
+            duration_s=self.duration_s,
+            seed=self.seed,
+            out=out,
+            extra_scenario_options=extra,
+        )
+
+    def command(self) -> str:
+        """The `wheelleg run` line that reproduces this point alone."""
+        words = ["wheelleg", "run", self.scenario]
+        if self.controller != "mpc":
+            words += ["--controller", self.controller]
+        if self.duration_s is not None:
+            words += ["--duration", repr(self.duration_s)]
+        words += ["--seed", str(self.seed)]
+        for o in self.overrides:
+            words += ["--set", o]
+        if self.terrain is not None:
+            words += ["--terrain", _display_path(self.terrain)]
+        return shlex.join(words)
+
+
+def plan(spec: SweepSpec) -> list[Point]:
+    """Every point of the sweep, validated; raises one `ConfigError` line for the first bad one."""
+    scen = get_scenario(spec.scenario)
+    nominal = _Nominal(scen)
+    draws = {ax.name: draw(ax, spec.seed, spec.samples) for ax in spec.random}
+    grid = list(itertools.product(*[ax.values for ax in spec.grid])) if spec.grid else [()]
+    terrains = list(spec.terrains) or [None]
+    n_rep = len(spec.seeds) if isinstance(spec.seeds, tuple) else spec.seeds
+    points: list[Point] = []
+    for g in grid:
+        for s in range(spec.samples):
+            for ter in terrains:
+                for r in range(n_rep):
+                    axes: dict[str, Any] = {}
+                    controller = spec.controller
+                    over = list(spec.fixed)
+                    for ax, v in zip(spec.grid, g, strict=True):
+                        axes[ax.name] = v
+                        if ax.keys == ("controller",):
+                            controller = str(v)
+                        else:
+                            over += _settings(ax, v, nominal, spec)
+                    for ax in spec.random:
+                        v = draws[ax.name][s]
+                        axes[ax.name] = v
+                        over += _settings(ax, v, nominal, spec)
+                    if spec.random:
+                        axes["sample"] = s
+                    if ter is not None:
+                        axes["terrain"] = ter.label
+                    axes["replicate"] = r
+                    seed = (
+                        spec.seeds[r]
+                        if isinstance(spec.seeds, tuple)
+                        else run_seed(spec.seed, s, ter.label if ter else "", r)
+                    )
+                    pid = _point_id(spec, controller, over, ter.label if ter else None, seed)
+                    points.append(
+                        Point(
+                            len(points), pid, axes, scen.name, controller, tuple(over),
+                            spec.duration_s, seed, ter.path if ter else None,
+                        )
+                    )
+    for p in points:
+        validate(spec, p)
+    return points
+
+
+def validate(spec: SweepSpec, p: Point) -> None:
+    """The run path's own checks of one point (parameter files, scenario options, terrain)."""
+    req = p.request(None)
+    try:
+        prepare_scenario(req.scenario, req.controller, req.overrides, req.extra_scenario_options)
+    except WheellegError as e:
+        where = ", ".join(f"{k}={_short(v)}" for k, v in p.axes.items())
+        raise ConfigError(f"{spec.path}: point {p.index} ({where}): {e}") from None
+
+
+def draw(ax: Axis, seed: int, n: int) -> list[float]:
+    """`n` draws of a random axis from its own generator (sweep seed, axis name)."""
+    rng = np.random.default_rng([seed, zlib.crc32(ax.name.encode())])
+    a, b = ax.params
+    if ax.dist == "uniform":
+        x = rng.uniform(a, b, n)
+    elif ax.dist == "log-uniform":
+        x = np.exp(rng.uniform(math.log(a), math.log(b), n))
+    else:
+        x = rng.normal(a, b, n)
+    return [float(v) for v in x]
+
+
+def run_seed(seed: int, sample: int, terrain: str, replicate: int) -> int:
+    """A run seed derived from the sweep seed and the point's sample, terrain and replicate."""
+    ter = zlib.crc32(terrain.encode())
+    ss = np.random.SeedSequence([seed, SEED_DOMAIN, sample, ter, replicate])
+    return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
+
+
+def _settings(ax: Axis, v: Any, nominal: _Nominal, spec: SweepSpec) -> list[str]:
+    out = []
+    for key in ax.keys:
+        if ax.apply == "value":
+            value = v
+        else:
+            value = _combine(nominal.get(key, spec), v, ax.apply, key, spec)
+        out.append(f"{key}={_literal(value)}")
+    return out
+
+
+def _combine(nom: Any, v: float, apply: str, key: str, spec: SweepSpec) -> Any:
+    if isinstance(nom, list):
+        return [_combine(x, v, apply, key, spec) for x in nom]
+    if isinstance(nom, bool) or not isinstance(nom, int | float):
+        raise ConfigError(f"{spec.path}: '{key}' = {nom!r} is not a number: cannot {apply} it")
+    out = nom * v if apply == "scale" else nom + v
+    return round(out) if isinstance(nom, int) else float(out)
+
+
+class _Nominal:
+    """The value a --set key has before the sweep touches it: the file it routes to."""
+
+    def __init__(self, scen) -> None:
+        self._scen = scen
+        self._docs: dict[str, dict] = {}
+
+    def _doc(self, target: str) -> dict:
+        if target not in self._docs:
+            opts = self._scen.options_doc()
+            self._docs[target] = {
+                "plant": lambda: load_toml(PLANT_PARAMS),
+                "hal": lambda: load_toml(DEFAULT_HAL_TOML),
+                "scenario": lambda: opts,
+                "firmware": lambda: apply_overrides(
+                    load_toml(FIRMWARE_PARAMS),
+                    opts.get("firmware_overrides", []),
+                    FIRMWARE_PARAMS.name,
+                ),
+            }[target]()
+        return self._docs[target]
+
+    def get(self, key: str, spec: SweepSpec) -> Any:
+        routed = split_overrides([f"{key}=0"])
+        target, (sub,) = next((t, v) for t, v in routed.items() if v)
+        sub_key = sub.split("=", 1)[0]
+        doc = self._doc(target)
+        try:
+            apply_overrides(doc, [sub], f"{spec.path}: {target}")  # the same unknown-key check
+        except ConfigError as e:
+            raise ConfigError(f"{e} (axis key '{key}')") from None
+        node: Any = doc
+        for part in sub_key.split("."):
+            node = node[part]
+        return node
+
+
+def _literal(v: Any) -> str:
+    """A value as the TOML literal `--set` parses back to the same value (floats round-trip)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else repr(v))
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_literal(x) for x in v) + "]"
+    raise ConfigError(f"cannot write {v!r} as a --set value")
+
+
+def _short(v: Any) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def _display_path(path: str) -> str:
+    """A terrain path relative to the working folder when it is below it (shorter commands)."""
+    p = Path(path)
+    if not p.is_absolute():
+        return path
+    try:
+        return os.path.relpath(p) if p.is_relative_to(Path.cwd()) else path
+    except ValueError:
+        return path
+
+
+def _point_id(
+    spec: SweepSpec, controller: str, over: list[str], terrain: str | None, seed: int
+) -> str:
+    ident = {
+        "scenario": spec.scenario,
+        "controller": controller,
+        "duration_s": spec.duration_s,
+        "overrides": over,
+        "terrain": terrain,
+        "seed": seed,
+    }
+    return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
