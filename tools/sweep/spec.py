@@ -16,9 +16,14 @@ impedance = ["adaptive", "constant"]
 
 [random]                       # `samples` joint draws, one generator per axis from `seed`
 "plant.body.com_forward_m" = { dist = "uniform", low = -0.05, high = 0.05, apply = "offset" }
-tyre = { dist = "log-uniform", low = 0.5, high = 2.0, apply = "scale",
-         keys = ["plant.contact.tire_stiffness_n_per_m"] }
 "plant.sensors.load_cell_bias_n" = { dist = "normal", mean = 5.0, std = 1.0 }
+
+[random.friction]              # one axis moving several keys together
+dist = "log-uniform"
+low = 1.0
+high = 2.0
+apply = "scale"
+keys = ["plant.actuator.static_friction_coeff", "plant.actuator.dynamic_friction_coeff"]
 
 [terrain]                      # relative to this file; a built-in name ("speed-bumps") also works
 files = ["../tests/data/bump1_near.csv"]   # or: folder = "../tests/data" (every *.csv in it)
