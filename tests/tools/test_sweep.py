@@ -1,0 +1,115 @@
+"""`wheelleg sweep` end to end on a 2-worker LocalCluster: a handful of short leg-step points."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from tools.cli import main
+from tools.runner import run_scenario
+from tools.sweep.execute import run_sweep
+from tools.sweep.table import read_table, write_table
+
+SPEC = """
+scenario = "leg-step"
+seed = 11
+duration_s = 0.3
+samples = 1
+pass = ["overshoot_pct < 5.0"]
+[grid]
+"mpc.nc" = [1, 2]
+[random]
+"plant.plate.mass_kg" = { dist = "uniform", low = 0.9, high = 1.1, apply = "scale" }
+"""
+
+
+def _spec(tmp_path, text=SPEC):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+def raise_on_nc2(req):
+    """A run that raises on the points with mpc.nc=2 (the others run normally)."""
+    if "mpc.nc=2" in req.overrides:
+        raise RuntimeError("injected failure")
+    return run_scenario(req)
+
+
+def die_on_nc2(req):
+    """The worker process dies on the points with mpc.nc=2."""
+    if "mpc.nc=2" in req.overrides:
+        os._exit(3)
+    return run_scenario(req)
+
+
+@pytest.mark.slow
+def test_table_equals_single_runs_bit_for_bit_and_resume_skips_done_points(tmp_path):
+    out = tmp_path / "r.parquet"
+    res = run_sweep(_spec(tmp_path), out=out, workers=2, csv=True)
+    assert [r["status"] for r in res.rows] == ["ok", "ok"]
+    assert out.with_suffix(".csv").stat().st_size > 0
+    rows, meta = read_table(out)
+    assert meta["grid"] == ["mpc.nc"] and meta["random"] == ["plant.plate.mass_kg"]
+    assert "overshoot_pct" in meta["metrics"] and "run.wall_s" in meta["figures"]
+    assert not set(meta["metrics"]) & set(meta["figures"])
+    for row, point in zip(rows, res.points, strict=True):
+        alone = run_scenario(point.request(tmp_path / f"alone{point.index}.mcap"))
+        det = {k: v for k, v in alone.metrics.items() if k in meta["metrics"]}
+        assert len(det) == len(meta["metrics"]) > 3
+        assert {k: row[k] for k in det} == det  # bit-identical, the None/NaN-free ones and all
+        assert row["final_mode"] == alone.metrics["final_mode"]
+        assert row["mpc.nc"] == int(point.overrides[0].split("=")[1])
+    assert rows[0]["seed"] == rows[1]["seed"]  # common random numbers across the grid
+
+    # drop one finished row: --resume runs that one only and keeps the other row as it was
+    write_table(out, rows[:1], meta, csv=False)
+    again = run_sweep(_spec(tmp_path), out=out, workers=2, resume=True)
+    assert again.ran == 1
+    assert again.rows[0]["wall_s"] == rows[0]["wall_s"]  # not re-run: the stored row
+    assert again.rows[1]["overshoot_pct"] == rows[1]["overshoot_pct"]
+    assert again.rows[1]["wall_s"] != rows[1]["wall_s"]
+    done = run_sweep(_spec(tmp_path), out=out, workers=2, resume=True)
+    assert done.ran == 0 and len(done.rows) == 2
+
+
+@pytest.mark.slow
+def test_a_point_that_raises_is_recorded_failed_and_the_sweep_finishes(tmp_path):
+    out = tmp_path / "r.parquet"
+    res = run_sweep(_spec(tmp_path), out=out, workers=2, runner=raise_on_nc2)
+    by_nc = {r["mpc.nc"]: r for r in res.rows}
+    assert by_nc[1]["status"] == "ok" and by_nc[1]["overshoot_pct"] is not None
+    assert by_nc[2]["status"] == "failed"
+    assert by_nc[2]["error"].startswith("RuntimeError: injected failure (test_sweep.py:")
+    assert by_nc[2]["command"].startswith("wheelleg run leg-step")
+    rows, _ = read_table(out)
+    assert [r["status"] for r in rows] == ["ok", "failed"]
+    # a resume runs the failed point again (and it fails again: the same error line)
+    again = run_sweep(_spec(tmp_path), out=out, workers=2, resume=True, runner=raise_on_nc2)
+    assert again.ran == 1 and again.rows[1]["error"] == by_nc[2]["error"]
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_is_a_failed_point_after_daskss_retries(tmp_path):
+    res = run_sweep(_spec(tmp_path), out=tmp_path / "r.parquet", workers=2, runner=die_on_nc2)
+    by_nc = {r["mpc.nc"]: r for r in res.rows}
+    assert by_nc[1]["status"] == "ok"
+    assert by_nc[2]["status"] == "failed" and "KilledWorker" in by_nc[2]["error"]
+
+
+@pytest.mark.slow
+def test_cli_sweep_keeps_logs_and_report_exit_status_follows_pass(tmp_path, capsys):
+    out, logs = tmp_path / "r.parquet", tmp_path / "logs"
+    spec = _spec(tmp_path, SPEC.replace('"mpc.nc" = [1, 2]', '"mpc.nc" = [2]'))
+    code = main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--keep-logs", str(logs)])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "1 finished, 0 failed" in text and "worst alone: wheelleg run leg-step" in text
+    assert "pass (overshoot_pct < 5): 100.0% of 1 points" in text
+    (row,), _ = read_table(out)
+    assert os.path.getsize(row["log"]) > 0 and row["log"].startswith(str(logs))
+    assert main(["sweep", "report", str(out), "-o", str(tmp_path / "rep")]) == 0
+    assert main(["sweep", "report", str(out), "--pass", "overshoot_pct < -1"]) == 1
+    assert "0 of 1 points" in capsys.readouterr().out
+    assert main(["sweep", str(spec), "--out", str(out)]) == 2  # exists, no --resume

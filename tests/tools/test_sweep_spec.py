@@ -1,0 +1,162 @@
+"""Sweep files: parsing, expansion into points, per-point validation, criteria (no runs)."""
+
+from __future__ import annotations
+
+import re
+import shlex
+import tomllib
+
+import pytest
+
+from plant.params import DEFAULT_PATH as ROBOT_TOML
+from tools.cli import build_parser, main
+from tools.commands.run import robot_overrides
+from tools.errors import UsageError
+from tools.sweep.criteria import parse_criterion, pass_fraction
+from tools.sweep.plan import plan
+from tools.sweep.spec import load_spec
+from tools.sweep.summary import summarize
+
+BASE = """
+scenario = "speed-bumps"
+seed = 7
+seeds = 2
+duration_s = 0.5
+samples = 3
+[grid]
+impedance = ["adaptive", "constant"]
+[random]
+mass = { dist = "uniform", low = 0.8, high = 1.2, apply = "scale", keys = [MASS] }
+"plant.body.com_forward_m" = { dist = "normal", mean = 0.0, std = 0.01, apply = "offset" }
+""".replace("MASS", '"plant.body.total_mass_kg"')
+
+
+def _spec(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _robot():
+    with ROBOT_TOML.open("rb") as fh:
+        return tomllib.load(fh)
+
+
+def test_points_are_the_product_and_apply_scale_and_offset_to_the_files_nominal(tmp_path):
+    pts = plan(load_spec(_spec(tmp_path, BASE)))
+    assert len(pts) == 2 * 3 * 2
+    robot = _robot()
+    mass, com = robot["body"]["total_mass_kg"], robot["body"]["com_forward_m"]
+    for p in pts:
+        over = dict(o.split("=", 1) for o in p.overrides)
+        assert float(over["plant.body.total_mass_kg"]) == mass * p.axes["mass"]
+        assert float(over["plant.body.com_forward_m"]) == com + p.axes["plant.body.com_forward_m"]
+        assert over["scenario.impedance"] == f'"{p.axes["impedance"]}"'
+        assert 0.8 <= p.axes["mass"] <= 1.2
+    assert len({p.point_id for p in pts}) == len(pts)
+    # the replicates of one sample meet different noise; the grid values meet the same noise
+    by = {(p.axes["impedance"], p.axes["sample"], p.axes["replicate"]): p.seed for p in pts}
+    assert by[("adaptive", 0, 0)] == by[("constant", 0, 0)]
+    assert by[("adaptive", 0, 0)] != by[("adaptive", 0, 1)]
+    assert by[("adaptive", 0, 0)] != by[("adaptive", 1, 0)]
+
+
+def test_plan_is_deterministic_and_an_added_axis_leaves_the_other_draws(tmp_path):
+    a = plan(load_spec(_spec(tmp_path, BASE)))
+    b = plan(load_spec(_spec(tmp_path, BASE)))
+    assert [(p.point_id, p.overrides, p.seed) for p in a] == [
+        (p.point_id, p.overrides, p.seed) for p in b
+    ]
+    extra = BASE + '"plant.contact.friction_coeff" = { dist = "uniform", low = 0.6, high = 0.9 }\n'
+    c = plan(load_spec(_spec(tmp_path, extra, "t.toml")))
+    assert [p.axes["mass"] for p in a] == [p.axes["mass"] for p in c]
+    other = plan(load_spec(_spec(tmp_path, BASE.replace("seed = 7", "seed = 8"), "u.toml")))
+    assert [p.axes["mass"] for p in a] != [p.axes["mass"] for p in other]
+
+
+def test_a_points_command_line_parses_back_to_the_same_run(tmp_path):
+    spec = BASE + '[terrain]\nfiles = ["data/bump.csv", "speed-bumps"]\n'
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "bump.csv").write_text("x_m,z_left_m,z_right_m\n0,0,0\n1,0.01,0\n")
+    pts = plan(load_spec(_spec(tmp_path, spec)))
+    assert {p.axes["terrain"] for p in pts} == {"data/bump.csv", "speed-bumps"}
+    for p in pts[:: len(pts) // 5]:
+        args = build_parser().parse_args(shlex.split(p.command())[1:])
+        req = p.request(None)
+        assert args.scenario == req.scenario and args.seed == req.seed
+        assert args.duration == req.duration_s and args.overrides == list(req.overrides)
+        assert robot_overrides(args) == list(req.extra_scenario_options)
+
+
+BAD = [
+    ('"plant.body.mass_kg" = [1.0, 2.0]', "unknown key 'body.mass_kg'"),
+    ('"mpc.np" = [5, 0]', "'mpc.np' must be >= 2"),
+    ('impedance = ["adaptive", "stiff"]', "impedance"),
+    ('"plant.body.com_forward_m" = { values = [1, 2], apply = "scale", bogus = 1 }', "bogus"),
+    ('"plant.sensors.load_cell_bias_n" = { values = ["a"], apply = "scale" }', "needs numbers"),
+]
+
+
+@pytest.mark.parametrize(("grid", "expected"), BAD)
+def test_a_bad_spec_is_one_line_and_exit_2_before_anything_runs(tmp_path, capsys, grid, expected):
+    p = _spec(tmp_path, f'scenario = "speed-bumps"\nseed = 1\nduration_s = 0.3\n[grid]\n{grid}\n')
+    out = tmp_path / "r.parquet"
+    assert main(["sweep", str(p), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and expected in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
+def test_a_random_draw_out_of_range_is_refused_naming_the_point(tmp_path, capsys):
+    text = (
+        'scenario = "speed-bumps"\nseed = 1\nsamples = 50\n[random]\n'
+        'mass = { dist = "normal", mean = 0.0, std = 200.0, keys = ["plant.body.total_mass_kg"] }\n'
+    )
+    assert main(["sweep", str(_spec(tmp_path, text)), "--out", str(tmp_path / "r.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "point " in err and "must be positive" in err and err.count("\n") == 1, err
+
+
+def test_spec_structure_errors(tmp_path):
+    cases = {
+        'scenario = "speed-bumps"\nseed = 1\ncolour = 3\n': "colour",
+        'scenario = "nope"\nseed = 1\n': "unknown scenario",
+        'scenario = "speed-bumps"\nseed = 1\nsamples = 3\n': "needs a [random]",
+        'scenario = "speed-bumps"\nseed = 1\n[grid]\nseed = [1, 2]\n': "reserved",
+        'scenario = "speed-bumps"\nseed = 1\nset = ["mpc.np=5"]\n[grid]\n"mpc.np" = [3]\n': "both",
+        'scenario = "speed-bumps"\nseed = 1\n[terrain]\nfolder = "nowhere"\n': "not a folder",
+    }
+    from hal.errors import WheellegError
+
+    for text, expected in cases.items():
+        with pytest.raises(WheellegError, match=re.escape(expected)):
+            plan(load_spec(_spec(tmp_path, text)))
+
+
+def test_criteria_parse_safely_and_judge_failed_and_missing_values_as_failing():
+    c = parse_criterion("pitch_p2p_deg < 1.2")
+    assert (c.metric, c.op, c.threshold) == ("pitch_p2p_deg", "<", 1.2)
+    for bad in ("__import__('os').system('x') < 1", "a < b", "pitch < 1 or 1", "x<"):
+        with pytest.raises(UsageError):
+            parse_criterion(bad)
+    rows = [
+        {"status": "ok", "pitch_p2p_deg": 1.0},
+        {"status": "ok", "pitch_p2p_deg": 1.2},
+        {"status": "ok", "pitch_p2p_deg": None},
+        {"status": "failed"},
+    ]
+    assert pass_fraction(rows, [c]) == 0.25
+    assert pass_fraction(rows, [parse_criterion("pitch_p2p_deg <= 1.2")]) == 0.5
+
+
+def test_summary_worst_follows_the_criterion_else_farthest_from_median():
+    rows = [
+        {"status": "ok", "point": i, "command": f"c{i}", "m": v}
+        for i, v in enumerate([1.0, 2.0, 3.0, -10.0, 2.5])
+    ]
+    (s,) = summarize(rows, ["m"])
+    assert s.worst_point == 3 and s.median == 2.0
+    (s,) = summarize(rows, ["m"], [parse_criterion("m < 2")])
+    assert s.worst_point == 2 and s.worst_command == "c2"
+    (s,) = summarize(rows, ["m"], [parse_criterion("m > 0")])
+    assert s.worst_point == 3
