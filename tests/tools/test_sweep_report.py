@@ -62,9 +62,11 @@ def test_report_cli_pass_fraction_sets_the_exit_status(tmp_path, capsys):
     write_table(table, _rows(), META, csv=False)
     assert main(["sweep", "report", str(table)]) == 1  # 5/9 against the stored criterion
     assert main(["sweep", "report", str(table), "--min-pass", "0.5"]) == 0
-    assert main(["sweep", "report", str(table), "--pass", "pitch_p2p_deg < 9"]) == 1  # failed pt
+    # < 9 holds everywhere, but the failed point and the one ending in FAULT do not pass: 7/9
+    assert main(["sweep", "report", str(table), "--pass", "pitch_p2p_deg < 9"]) == 1
     assert main(["sweep", "report", str(table), "--pass", "pitch_p2p_deg < 9",
-                 "--min-pass", "0.88"]) == 0
+                 "--min-pass", "0.77"]) == 0
+    assert "7 of 9 points" in capsys.readouterr().out
     capsys.readouterr()
     for bad in (["--pass", "pitch_p2p_deg < x"], ["--metric", "nope"], ["--min-pass", "2"]):
         assert main(["sweep", "report", str(table), *bad]) == 2

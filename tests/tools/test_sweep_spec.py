@@ -144,9 +144,10 @@ def test_criteria_parse_safely_and_judge_failed_and_missing_values_as_failing():
         {"status": "ok", "pitch_p2p_deg": 1.2},
         {"status": "ok", "pitch_p2p_deg": None},
         {"status": "failed"},
+        {"status": "ok", "pitch_p2p_deg": 0.1, "final_mode": "FAULT"},
     ]
-    assert pass_fraction(rows, [c]) == 0.25
-    assert pass_fraction(rows, [parse_criterion("pitch_p2p_deg <= 1.2")]) == 0.5
+    assert pass_fraction(rows, [c]) == 1 / 5
+    assert pass_fraction(rows, [parse_criterion("pitch_p2p_deg <= 1.2")]) == 2 / 5
 
 
 def test_summary_worst_follows_the_criterion_else_farthest_from_median():

@@ -1,7 +1,8 @@
 """Pass criteria: `METRIC OP NUMBER` (OP one of < <= > >= == !=), parsed without eval.
 
-A point passes when its run finished (status ok) and every criterion holds; a missing or NaN
-metric fails its criterion. The pass fraction is over every point of the table.
+A point passes when its run finished (status ok) out of a terminal mode (FAULT, SAFE: the
+mission was not completed) and every criterion holds; a missing or NaN metric fails its criterion.
+The pass fraction is over every point of the table.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from firmware.modes import Mode
 from tools.errors import UsageError
 
 OPS: dict[str, Callable[[float, float], bool]] = {
@@ -23,6 +25,8 @@ OPS: dict[str, Callable[[float, float], bool]] = {
     "<": operator.lt,
     ">": operator.gt,
 }
+# the firmware's terminal modes as the table spells them (Mode.is_terminal, where it exists)
+TERMINAL_MODES = (Mode.FAULT.value, Mode.SAFE.value)
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _RE = re.compile(rf"^\s*([A-Za-z_][\w.]*)\s*(<=|>=|==|!=|<|>)\s*({_NUMBER})\s*$")
 
@@ -61,7 +65,9 @@ def parse_criterion(text: str, known: Sequence[str] | None = None) -> Criterion:
 
 
 def passes(row: dict[str, Any], criteria: Sequence[Criterion]) -> bool:
-    return row.get("status") == "ok" and all(c.holds(row.get(c.metric)) for c in criteria)
+    if row.get("status") != "ok" or row.get("final_mode") in TERMINAL_MODES:
+        return False
+    return all(c.holds(row.get(c.metric)) for c in criteria)
 
 
 def pass_fraction(rows: Sequence[dict[str, Any]], criteria: Sequence[Criterion]) -> float:

@@ -17,12 +17,16 @@ from typing import Any
 import numpy as np
 
 from tools.errors import UsageError
-from tools.sweep.criteria import Criterion, parse_criterion, pass_fraction, passes
+from tools.sweep.criteria import (
+    TERMINAL_MODES,
+    Criterion,
+    parse_criterion,
+    pass_fraction,
+    passes,
+)
 from tools.sweep.settings import settings
 from tools.sweep.summary import finite, summarize
 from tools.sweep.table import read_table
-
-TERMINAL_MODES = ("FAULT", "SAFE")  # a run that ended here did not finish its mission
 
 
 @dataclass
@@ -191,7 +195,7 @@ def _page(
     if crit:
         lines += [
             f"**Pass** ({' and '.join(map(str, crit))}): {rep.passed} of {rep.n} points = "
-            f"{rep.pass_fraction:.1%} (a failed run does not pass).",
+            f"{rep.pass_fraction:.1%} (a failed run or one ending in FAULT/SAFE does not pass).",
             "",
         ]
     sums = summarize(rows, metrics, crit)
