@@ -161,3 +161,12 @@ def test_summary_worst_follows_the_criterion_else_farthest_from_median():
     assert s.worst_point == 2 and s.worst_command == "c2"
     (s,) = summarize(rows, ["m"], [parse_criterion("m > 0")])
     assert s.worst_point == 3
+
+
+def test_points_subset_parses_ranges_and_refuses_indices_outside_the_plan():
+    from tools.sweep.execute import parse_points
+
+    assert parse_points("0-2,7", 10) == {0, 1, 2, 7}
+    for bad in ("3-1", "10", "a", "-1"):
+        with pytest.raises(UsageError):
+            parse_points(bad, 10)

@@ -13,7 +13,7 @@ NAME = "sweep"
 HELP = "run a sweep / Monte Carlo of runs on Dask (SPEC.toml), or `sweep report RESULTS`"
 
 DESCRIPTION = """\
-wheelleg sweep SPEC.toml [--out R.parquet] [--resume] [--csv] [--keep-logs DIR]
+wheelleg sweep SPEC.toml [--out R.parquet] [--resume] [--csv] [--keep-logs DIR] [--points 0-3]
                          [--scheduler ADDRESS | --workers N]
 wheelleg sweep report RESULTS.parquet [-o DIR] [--pass "METRIC < X" ...] [--min-pass F]
 
@@ -34,6 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     g.add_argument("--csv", action="store_true", help="also write the table as CSV")
     g.add_argument("--keep-logs", type=Path, default=None, metavar="DIR",
                    help="keep every point's MCAP log in DIR (off: logs are deleted)")
+    g.add_argument("--points", default=None, metavar="LIST",
+                   help="run only these points of the plan, e.g. 0-3,17 (resumable)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="an existing Dask scheduler (default: a LocalCluster, one worker per core)")
     g.add_argument("--workers", type=int, default=None, metavar="N",
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         csv=args.csv,
         resume=args.resume,
         progress=True,
+        only=args.points,
     )
     n, failed = len(res.rows), res.failed
     print(

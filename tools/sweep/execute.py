@@ -59,9 +59,14 @@ def run_sweep(
     csv: bool = False,
     resume: bool = False,
     progress: bool = False,
+    only: str | None = None,
     runner: Callable[[RunRequest], RunResult] = run_scenario,
 ) -> SweepOutcome:
-    """Run the sweep; every input mistake is raised before the first point starts."""
+    """Run the sweep; every input mistake is raised before the first point starts.
+
+    `only` ("0-3,17") runs just those points of the plan (same ids: a later --resume of the
+    whole sweep keeps them).
+    """
     spec = load_spec(spec_path)
     criteria = tuple(parse_criterion(c) for c in spec.criteria)
     points = plan(spec)
@@ -78,7 +83,10 @@ def run_sweep(
             raise UsageError(f"--keep-logs {keep_logs}: cannot create folder: {e}") from None
     meta = _meta(spec, criteria)
     rows = list(done.values())
-    todo = [p for p in points if p.point_id not in done]
+    chosen = parse_points(only, len(points)) if only is not None else None
+    todo = [
+        p for p in points if p.point_id not in done and (chosen is None or p.index in chosen)
+    ]
     if todo:
         n = workers if workers is not None or scheduler else min(len(todo), _cores())
         with Engine(scheduler, n) as eng:
@@ -118,6 +126,21 @@ def _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, name) -
         bar.close()
         _note_columns(meta, rows)
         write_table(table, rows, meta, csv)  # an interrupted sweep keeps what finished
+
+
+def parse_points(text: str, n: int) -> set[int]:
+    """ "0-3,17" -> {0, 1, 2, 3, 17}; each index must be a point of the plan (0..n-1)."""
+    out: set[int] = set()
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        try:
+            a, b = int(lo), int(hi or lo)
+        except ValueError:
+            raise UsageError(f"--points '{text}': expected indices like 0-3,17") from None
+        if not 0 <= a <= b < n:
+            raise UsageError(f"--points '{text}': the plan has points 0..{n - 1}")
+        out.update(range(a, b + 1))
+    return out
 
 
 def _resumed(table: Path, points: list[Point]) -> dict[str, dict[str, Any]]:
