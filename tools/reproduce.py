@@ -1,6 +1,6 @@
 """`wheelleg reproduce`: every scenario the paper reports, one table, and the paper's figures.
 
-Runs (in parallel over the machine's cores) Table 2's Nc and Np sweeps, the 2 Hz sine, Table 3's
+Runs (on the Dask sweep engine, all cores) Table 2's Nc and Np sweeps, the 2 Hz sine, Table 3's
 three frequencies for MPC and PI, the Bezier swing for MPC and PI and the speed bumps with
 adaptive and constant impedance (plus the passive baseline), then prints one row per paper
 figure: the paper's value, ours, and whether ours is at least as good. Where the paper's figure
@@ -13,12 +13,12 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tools.runner import RunRequest, run_scenario
+from tools.sweep.engine import run_all
 
 
 @dataclass(frozen=True)
@@ -334,14 +334,13 @@ def reproduce(
     n = workers or max(1, min(len(todo), os.cpu_count() or 1))
     # the longest runs first, so the pool stays busy to the end
     todo.sort(key=lambda j: j.scenario != "speed-bumps")
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        futures = [pool.submit(_run_one, j, str(out_dir)) for j in todo]
-        for fut in futures:
-            key, metrics, log = fut.result()
-            rep.results[key] = metrics
-            rep.logs[key] = log
-            if progress:
-                progress(key)
+    done = run_all(
+        _run_one, todo, str(out_dir), workers=n,
+        on_done=(lambda i: progress(todo[i].key)) if progress else None,
+    )
+    for key, metrics, log in done:
+        rep.results[key] = metrics
+        rep.logs[key] = log
     for row in rows():
         ours = row.ours(rep.results)
         rep.table.append(

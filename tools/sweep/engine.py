@@ -44,7 +44,7 @@ class Engine:
                     n_workers=n,
                     threads_per_worker=s.threads_per_worker,
                     processes=True,
-                    dashboard_address=None,
+                    dashboard_address=":0",  # any free port: several clusters may share a host
                     silence_logs=logging.ERROR,
                 )
             self.client = Client(self._cluster)
