@@ -99,10 +99,18 @@ def test_a_worker_that_dies_is_a_failed_point_after_daskss_retries(tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_sweep_keeps_logs_and_report_exit_status_follows_pass(tmp_path, capsys):
+def test_cli_sweep_on_an_existing_cluster_keeps_logs_and_report_exit_follows_pass(
+    tmp_path, capsys
+):
+    from distributed import LocalCluster
+
     out, logs = tmp_path / "r.parquet", tmp_path / "logs"
     spec = _spec(tmp_path, SPEC.replace('"mpc.nc" = [1, 2]', '"mpc.nc" = [2]'))
-    code = main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--keep-logs", str(logs)])
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=":0") as cluster:
+        code = main(
+            ["sweep", str(spec), "--out", str(out), "--scheduler", cluster.scheduler_address,
+             "--keep-logs", str(logs)]
+        )
     text = capsys.readouterr().out
     assert code == 0, text
     assert "1 finished, 0 failed" in text and "worst alone: wheelleg run leg-step" in text

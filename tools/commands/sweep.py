@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from tools.errors import UsageError
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
                 "points": n,
                 "ran": res.ran,
                 "failed": len(failed),
-                "summary": [s.__dict__ for s in sums],
+                "summary": [asdict(s) for s in sums],
             }
         )
     return 1 if failed else 0

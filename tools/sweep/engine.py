@@ -61,10 +61,6 @@ class Engine:
         if self._cluster is not None:
             self._cluster.close()
 
-    @property
-    def n_workers(self) -> int:
-        return len(self.client.scheduler_info()["workers"])
-
     def map_unordered(
         self, fn: Callable[..., Any], items: Iterable[Any], *args: Any, **kwargs: Any
     ) -> Iterator[tuple[int, Any, BaseException | None]]:

@@ -76,6 +76,10 @@ def run_sweep(
     if table.exists() and not resume:
         raise UsageError(f"{table}: exists; --resume to continue it, or another --out")
     done = _resumed(table, points) if resume and table.exists() else {}
+    try:
+        table.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"--out {table}: cannot create folder: {e.strerror}") from None
     if keep_logs is not None:
         try:
             keep_logs.mkdir(parents=True, exist_ok=True)

@@ -217,7 +217,7 @@ def _literal(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else repr(v))
+        return repr(v)  # shortest round-trip form; inf, -inf and nan are TOML literals too
     if isinstance(v, int):
         return str(v)
     if isinstance(v, str):
