@@ -113,7 +113,7 @@ def test_cli_sweep_on_an_existing_cluster_keeps_logs_and_report_exit_follows_pas
         )
     text = capsys.readouterr().out
     assert code == 0, text
-    assert "1 finished, 0 failed" in text and "worst alone: wheelleg run leg-step" in text
+    assert "1 finished, 0 failed" in text and "point 0: wheelleg run leg-step" in text
     assert "pass (overshoot_pct < 5): 100.0% of 1 points" in text
     (row,), _ = read_table(out)
     assert os.path.getsize(row["log"]) > 0 and row["log"].startswith(str(logs))

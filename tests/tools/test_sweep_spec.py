@@ -150,15 +150,16 @@ def test_criteria_parse_safely_and_judge_failed_and_missing_values_as_failing():
     assert pass_fraction(rows, [parse_criterion("pitch_p2p_deg <= 1.2")]) == 2 / 5
 
 
-def test_summary_worst_follows_the_criterion_else_farthest_from_median():
+def test_summary_worst_follows_the_criterion_else_the_largest_magnitude():
     rows = [
         {"status": "ok", "point": i, "command": f"c{i}", "m": v}
-        for i, v in enumerate([1.0, 2.0, 3.0, -10.0, 2.5])
+        for i, v in enumerate([0.0, 5.0, 5.1, -5.3, 5.2])
     ]
+    rows.append({"status": "failed", "point": 5, "command": "c5"})
     (s,) = summarize(rows, ["m"])
-    assert s.worst_point == 3 and s.median == 2.0
+    assert (s.worst_point, s.median, s.n) == (3, 5.0, 5)
     (s,) = summarize(rows, ["m"], [parse_criterion("m < 2")])
-    assert s.worst_point == 2 and s.worst_command == "c2"
+    assert s.worst_point == 4 and s.worst_command == "c4"
     (s,) = summarize(rows, ["m"], [parse_criterion("m > 0")])
     assert s.worst_point == 3
 

@@ -1,7 +1,8 @@
 """The end-of-sweep summary: per metric the median, p5/p95 and the worst point with its command.
 
 "Worst" follows the pass criterion on that metric when there is one (`x < 1.2`: the largest is
-worst); otherwise it is the point farthest from the median, in either direction.
+worst); otherwise it is the value of largest magnitude (the scenarios' metrics are errors,
+excursions and times, signed minima negative).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def summarize(
         if m in direction:
             k = int(np.argmax(x) if direction[m] else np.argmin(x))
         else:
-            k = int(np.argmax(np.abs(x - med)))
+            k = int(np.argmax(np.abs(x)))
         out.append(
             MetricSummary(
                 m, len(pts), med, float(np.percentile(x, 5)), float(np.percentile(x, 95)),
@@ -59,7 +60,7 @@ def summarize(
 
 
 def format_summary(summaries: Sequence[MetricSummary]) -> list[str]:
-    """Printable lines: a row per metric, its worst point's command under it."""
+    """Printable lines: a row per metric, then each worst point's command once."""
     if not summaries:
         return ["no finite metric in any finished point"]
     w = max(len(s.metric) for s in summaries)
@@ -69,5 +70,7 @@ def format_summary(summaries: Sequence[MetricSummary]) -> list[str]:
             f"{s.metric:{w}s}  {s.n:4d}  {s.median:10.4g}  {s.p5:10.4g}  {s.p95:10.4g}  "
             f"{s.worst:.4g} (point {s.worst_point})"
         )
-        lines.append(f"{'':{w}s}    worst alone: {s.worst_command}")
+    commands = {s.worst_point: s.worst_command for s in summaries}
+    lines.append("worst points, each alone:")
+    lines += [f"  point {p}: {c}" for p, c in sorted(commands.items())]
     return lines
