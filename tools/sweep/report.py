@@ -98,9 +98,15 @@ def _metric_png(rows: list[dict[str, Any]], meta: dict[str, Any], metric: str, o
     axes = [("grid", a) for a in meta["grid"]] + [("random", a) for a in meta["random"]]
     if not axes:
         axes = [("grid", "replicate")]
-    fig, panels = plt.subplots(1, len(axes), figsize=(3.6 * len(axes) + 0.6, 3.4), squeeze=False)
+    ncol = min(len(axes), s.max_columns)
+    nrow = -(-len(axes) // ncol)
+    fig, panels = plt.subplots(
+        nrow, ncol, figsize=(3.6 * ncol + 0.6, 3.2 * nrow + 0.3), squeeze=False
+    )
+    for ax in panels.flat[len(axes):]:
+        ax.set_visible(False)
     rng = np.random.default_rng(0)  # jitter only: the same picture every time
-    for ax, (kind, name) in zip(panels[0], axes, strict=True):
+    for ax, (kind, name) in zip(panels.flat, axes, strict=False):
         pts = [r for r in rows if finite(r.get(metric))]
         y = np.array([float(r[metric]) for r in pts])
         bad = np.array([_bad(r) for r in pts], dtype=bool)
@@ -166,6 +172,7 @@ def _heat_png(rows: list[dict[str, Any]], meta: dict[str, Any], metric: str, out
 
 def _label(v: Any) -> str:
     s = f"{v:.4g}" if isinstance(v, float) else str(v)
+    s = s.rsplit("/", 1)[-1]  # a terrain file by its name
     return s if len(s) <= 24 else "…" + s[-23:]
 
 

@@ -19,6 +19,7 @@ class Settings:
     flush_interval_s: float
     dpi: int
     jitter: float
+    max_columns: int
 
 
 @cache
@@ -33,6 +34,7 @@ def settings() -> Settings:
         flush_interval_s=tab.float("flush_interval_s", "s", positive=True),
         dpi=rep.int("dpi", min=30),
         jitter=rep.float("jitter", "-", nonneg=True, max=0.5),
+        max_columns=rep.int("max_columns", min=1),
     )
     for sub in (eng, tab, rep, t):
         sub.done()
