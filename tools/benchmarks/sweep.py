@@ -3,8 +3,9 @@
 For speed-bump runs of a given length: the same points run (1) one by one in this process with
 plain `run_scenario` calls, (2) through the engine on a one-worker cluster, (3) through the engine
 on the default LocalCluster (one worker per core). Reported: points/min of (2) and (3) and their
-ratio, and the engine's overhead per point, (2) minus (1) per point (scheduling, pickling, the
-worker's row: reading the log's summary). Cluster start-up is timed apart, not in the rates.
+ratio, and the engine's overhead per point in two parts: the worker's row (temporary log, reading
+its summary back; `run_point` against `run_scenario` in this process, interleaved) and Dask's own
+(the one-worker wall time not spent inside `run_point`). Cluster start-up is timed apart.
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ def _points(d: Path, duration_s: float, n: int) -> list[Point]:
     return plan(load_spec(spec))
 
 
-def _engine_rate(points: list[Point], workers: int) -> tuple[float, float]:
-    """(points per minute, cluster start-up s) on a local cluster of `workers`."""
+def _engine_rate(points: list[Point], workers: int) -> tuple[float, float, float]:
+    """(points per minute, Dask's own overhead s/point, cluster start-up s) on `workers`."""
     t0 = time.perf_counter()
     with Engine(None, workers) as eng:
         started = time.perf_counter() - t0
@@ -43,21 +44,30 @@ def _engine_rate(points: list[Point], workers: int) -> tuple[float, float]:
         t1 = time.perf_counter()
         out = list(eng.map_unordered(run_point, points))
         wall = time.perf_counter() - t1
-    assert all(r is not None and r["status"] == "ok" for _, r, _ in out), out
-    return 60.0 * len(points) / wall, started
+    rows = [r for _, r, _ in out]
+    assert all(r is not None and r["status"] == "ok" for r in rows), out
+    # wall time not spent inside run_point on a worker: scheduling, transfer, result handling
+    dask_s = (wall * workers - sum(r["wall_s"] for r in rows)) / len(rows)
+    return 60.0 * len(points) / wall, dask_s, started
 
 
 def _case(duration_s: float, n: int) -> dict[str, float]:
     cores = os.cpu_count() or 1
+    plain, wrapped = [], []
     with tempfile.TemporaryDirectory() as d:
         points = _points(Path(d), duration_s, n)
         run_scenario(points[0].request(Path(d) / "warm.mcap"))  # imports, caches
-        t0 = time.perf_counter()
-        for p in points:
+        for p in points:  # interleaved, so a change of machine load hits both alike
+            t0 = time.perf_counter()
             run_scenario(p.request(Path(d) / "plain.mcap"))
-        plain_s = (time.perf_counter() - t0) / len(points)
-    one, start_one = _engine_rate(points, 1)
-    many, start_many = _engine_rate(points, cores)
+            t1 = time.perf_counter()
+            run_point(p)
+            wrapped.append(time.perf_counter() - t1)
+            plain.append(t1 - t0)
+    one, dask_one, start_one = _engine_rate(points, 1)
+    many, _, start_many = _engine_rate(points, cores)
+    plain_s = sum(plain) / len(plain)
+    wrap_s = sum(wrapped) / len(wrapped) - plain_s
     return {
         "points": len(points),
         "sim_s_per_point": duration_s,
@@ -66,7 +76,8 @@ def _case(duration_s: float, n: int) -> dict[str, float]:
         "cluster_workers": cores,
         "cluster_points_per_min": many,
         "cluster_over_one_worker": many / one,
-        "engine_overhead_s_per_point": 60.0 / one - plain_s,
+        "worker_row_overhead_s_per_point": wrap_s,  # temp log, summary read, row (same process)
+        "dask_overhead_s_per_point": dask_one,  # one worker: scheduling and transfer
         "cluster_start_s": start_many,
         "one_worker_start_s": start_one,
     }
