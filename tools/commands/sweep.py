@@ -75,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
     )
     n, failed = len(res.rows), res.failed
     print(
-        f"sweep {res.spec.name}: {n} points ({res.ran} run now), {n - len(failed)} finished, "
-        f"{len(failed)} failed"
+        f"sweep {res.spec.name}: {n} of {len(res.points)} points in the table ({res.ran} run "
+        f"now), {n - len(failed)} finished, {len(failed)} failed"
     )
     for r in failed[:10]:
         print(f"  failed point {r['point']}: {r['error']}")

@@ -8,6 +8,7 @@ failed point with Dask's error line, like a run that raised.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -23,7 +24,7 @@ from tools.sweep.plan import Point, plan
 from tools.sweep.settings import settings
 from tools.sweep.spec import SweepSpec, load_spec
 from tools.sweep.table import read_table, write_table
-from tools.sweep.worker import FIGURES_PREFIX, error_line, run_point
+from tools.sweep.worker import FIGURES_PREFIX, base_row, error_line, run_point
 
 
 @dataclass
@@ -113,11 +114,7 @@ def _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, name) -
     try:
         for i, row, err in eng.map_unordered(run_point, todo, logs, runner):
             if err is not None:  # the task itself was lost (worker died, cluster gone)
-                p = todo[i]
-                row = {
-                    "point": p.index, "point_id": p.point_id, **p.axes, "seed": p.seed,
-                    "command": p.command(), "status": "failed", "error": error_line(err),
-                }
+                row = {**base_row(todo[i]), "status": "failed", "error": error_line(err)}
             failed += row["status"] != "ok"
             rows.append(row)
             bar.update(1)
@@ -197,6 +194,4 @@ def _note_columns(meta: dict[str, Any], rows: list[dict[str, Any]]) -> None:
 
 
 def _cores() -> int:
-    import os
-
     return os.cpu_count() or 1

@@ -29,13 +29,7 @@ def run_point(
     runner: Callable[[RunRequest], RunResult] = run_scenario,
 ) -> dict[str, Any]:
     """Run `point` through `runner`; return its table row (status ok, or failed + error line)."""
-    row: dict[str, Any] = {
-        "point": point.index,
-        "point_id": point.point_id,
-        **point.axes,
-        "seed": point.seed,
-        "command": point.command(),
-    }
+    row = base_row(point)
     t0 = time.perf_counter()
     try:
         if keep_logs is not None:
@@ -55,6 +49,17 @@ def run_point(
     row.update(flatten(metrics))
     row.update(flatten(figures, FIGURES_PREFIX))
     return row
+
+
+def base_row(point: Point) -> dict[str, Any]:
+    """The columns a point has whether or not its run finished."""
+    return {
+        "point": point.index,
+        "point_id": point.point_id,
+        **point.axes,
+        "seed": point.seed,
+        "command": point.command(),
+    }
 
 
 def error_line(e: BaseException) -> str:
