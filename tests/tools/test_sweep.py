@@ -91,7 +91,7 @@ def test_a_point_that_raises_is_recorded_failed_and_the_sweep_finishes(tmp_path)
 
 
 @pytest.mark.slow
-def test_a_worker_that_dies_is_a_failed_point_after_daskss_retries(tmp_path):
+def test_a_worker_that_dies_is_a_failed_point_after_dasks_retries(tmp_path):
     res = run_sweep(_spec(tmp_path), out=tmp_path / "r.parquet", workers=2, runner=die_on_nc2)
     by_nc = {r["mpc.nc"]: r for r in res.rows}
     assert by_nc[1]["status"] == "ok"
