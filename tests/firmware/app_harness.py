@@ -89,7 +89,8 @@ class Harness:
             period_ns=PERIOD_NS, actuation_delay_ns=SENSOR_WINDOW_NS + COMPUTE_NS,
             missions=(LegMission(controller, outer, Hold(self.pose)),), use_imu=False,
             enable_at_ns=enable_at_ns)
-        self.fw = Firmware(self.params, PROTOCOL, load_hal_config(None, list(hal_overrides)), {"leg0": self.bus},
+        hal = load_hal_config(None, list(hal_overrides))
+        self.fw = Firmware(self.params, PROTOCOL, hal, {"leg0": self.bus},
                            self.clock, NullTelemetry(), cfg)
         self.set_pose(self.pose)
         self.leg.forces[:] = self.hanging_forces()
