@@ -42,7 +42,7 @@ def _step_fig(logs, keys, labels, title, out) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for k, lab in have:
         s, t = _truth(logs[k])
-        ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 0] * 1e3, label=lab)
+        ax.plot(t, s.field(TRUTH, "legs.*.plate_pose")[:, 0, 0] * 1e3, label=lab)
     s, t = _truth(logs[have[0][0]])
     ax.plot(
         s.t_s("/fw/leg0/control"),
@@ -105,7 +105,7 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(7, 4))
         for k in sorted(sines):
             s, t = _truth(logs[k])
-            ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 4], label=f"P={k[6:]}")
+            ax.plot(t, s.field(TRUTH, "legs.*.plate_pose")[:, 0, 4], label=f"P={k[6:]}")
         ax.plot(
             s.t_s("/fw/leg0/control"),
             s.field("/fw/leg0/control", "ref")[:, 4],
@@ -126,7 +126,7 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
             if k not in logs:
                 continue
             s, t = _truth(logs[k])
-            p = s.field(TRUTH, "plate_poses")[:, 0, :]
+            p = s.field(TRUTH, "legs.*.plate_pose")[:, 0, :]
             ref = s.field("/fw/leg0/control", "ref")
             a1.plot(p[:, 0] * 1e3, (p[:, 2] - NEUTRAL_Z) * 1e3, label=lab)
             n = min(len(ref), len(p))
@@ -146,7 +146,7 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
                 k = f"att_{ctrl}_{f}"
                 if k in logs:
                     s, t = _truth(logs[k])
-                    ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 4], label=ctrl.upper())
+                    ax.plot(t, s.field(TRUTH, "legs.*.plate_pose")[:, 0, 4], label=ctrl.upper())
             ax.plot(
                 s.t_s("/fw/leg0/control"),
                 s.field("/fw/leg0/control", "ref")[:, 4],
@@ -174,7 +174,7 @@ def draw_figures(logs: dict[str, str], out_dir: Path) -> list[Path]:
     if "bumps_adaptive" in logs:
         s = load_series(logs["bumps_adaptive"], [TRUTH])
         t = s.t_s(TRUTH)
-        z = s.field(TRUTH, "plate_poses")[:, :, 2]
+        z = s.field(TRUTH, "legs.*.plate_pose")[:, :, 2]
         fig, ax = plt.subplots(figsize=(8, 3.5))
         for i, name in ((0, "LF"), (1, "LH")):
             ax.plot(t, (z[0, i] - z[:, i]) * 100, label=name)

@@ -34,15 +34,14 @@ from plant.params import load_robot
 from tools.errors import UsageError
 from tools.harness import Lockstep, VirtualNetwork
 from tools.logtools.plot import plot_log
-from tools.logtools.report import SUMMARY_TOPIC
-from tools.logtools.schema import anything, object_schema
+from tools.logtools.report import SUMMARY_TOPIC, summary_schema
 from tools.logtools.series import LogSeries
 from tools.output import to_jsonable
 from tools.profiles import load_profile
 from tools.recorder import Recorder, run_metadata
 from tools.scenarios import get_scenario
 from tools.scenarios.base import SCENARIOS_TOML
-from tools.truth import TRUTH_TOPIC, truth_schema
+from tools.truth import TRUTH_TOPIC, truth_message, truth_schema
 
 
 @dataclass
@@ -193,7 +192,7 @@ def run_scenario(req: RunRequest) -> RunResult:
             if drive_at_ns is not None and t_ns >= drive_at_ns:
                 plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's
                 drive_at_ns = None
-            tel.publish(TRUTH_TOPIC, t_ns, plant.ground_truth().to_dict())
+            tel.publish(TRUTH_TOPIC, t_ns, truth_message(plant.ground_truth()))
 
         lock = Lockstep(
             plant=plant,
@@ -211,8 +210,9 @@ def run_scenario(req: RunRequest) -> RunResult:
         metrics = to_jsonable(scen.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
         # the run's own figures depend on wall time: `compare` must not see them as a difference
-        recorder.channel(SUMMARY_TOPIC, SUMMARY_SCHEMA, nondeterministic_fields=("run",))
-        recorder.publish(SUMMARY_TOPIC, lock.t_ns, {**metrics, "run": figures})
+        summary = {**metrics, "run": figures}
+        recorder.channel(SUMMARY_TOPIC, summary_schema(summary), nondeterministic_fields=("run",))
+        recorder.publish(SUMMARY_TOPIC, lock.t_ns, summary)
     finally:
         recorder.close()
         net.shutdown()
@@ -220,13 +220,6 @@ def run_scenario(req: RunRequest) -> RunResult:
     if req.plot and scen.key_signals:
         png = plot_log(log_path, list(scen.key_signals), log_path.with_suffix(".png"))[0]
     return RunResult(metrics={**metrics, **figures}, log_path=log_path, png=png)
-
-
-SUMMARY_SCHEMA = object_schema(
-    {"run": anything("timing figures of the run (wall clock: nondeterministic)")},
-    title="run summary: the scenario's metrics (top level) and the run's figures",
-    closed=False,
-)
 
 
 def _make_plant(setup, plant_params, seed: int):

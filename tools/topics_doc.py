@@ -9,14 +9,9 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
-from firmware.executive import executive_schema
-from firmware.modes import mode_schema
-from firmware.topics import NONDETERMINISTIC, schemas
-from tools.realtime import JITTER_TOPIC, jitter_schema
-from tools.recorder import CAN_FRAME_SCHEMA
-from tools.runner import SUMMARY_SCHEMA
-from tools.truth import TRUTH_TOPIC, truth_schema
+from tools.logtools.channels import deploy_channels, sim_channels
+from tools.realtime import JITTER_TOPIC
+from tools.truth import TRUTH_TOPIC
 
 HEADER = """\
 # Log topics
@@ -49,21 +44,16 @@ TOPICS: dict[str, tuple[str, str]] = {
 
 
 def _schemas() -> dict[str, tuple[dict, tuple[str, ...]]]:
-    fw = schemas(1, True)
+    def generic(topic: str) -> str:
+        for old, new in (("/leg0/", "/leg<i>/"), ("/can/leg0", "/can/<bus>")):
+            topic = topic.replace(old, new)
+        return topic
 
-    def leg(topic: str) -> str:
-        return topic.replace("/leg0/", "/leg<i>/")
-
-    out: dict[str, tuple[dict, tuple[str, ...]]] = {
-        "/can/<bus>": (CAN_FRAME_SCHEMA, ()),
-        "/fw/mode": (mode_schema(), ()),
-        "/fw/executive": (executive_schema(), EXECUTIVE_NONDETERMINISTIC),
-    }
-    for topic, schema in fw.items():
-        out[leg(topic)] = (schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
-    out[TRUTH_TOPIC] = (truth_schema(1), ())
-    out["/run/summary"] = (SUMMARY_SCHEMA, ("run",))
-    out[JITTER_TOPIC] = (jitter_schema(), ("*",))
+    out: dict[str, tuple[dict, tuple[str, ...]]] = {}
+    for topic, c in {**sim_channels(1, True), **deploy_channels()}.items():
+        if topic != "/can/body":
+            out.setdefault(generic(topic), (c.schema, c.nondeterministic))
+    out["/run/summary"] = ({"type": "object"}, ("run",))
     return out
 
 
@@ -97,16 +87,26 @@ def render() -> str:
             lines += [schema["description"], ""]
         props = schema.get("properties", {})
         if not props:
-            lines.append("Free-form object (the scenario's metric names).")
+            lines.append("The scenario's metrics, each declared in the channel's schema when the "
+                         "run ends; `run` holds the run's own timing figures.")
             continue
         lines += ["| field | type | description |", "|---|---|---|"]
         for name, s in props.items():
             mark = " *nondet.*" if name in nondet or "*" in nondet else ""
-            desc = _description(s) if isinstance(s, dict) else ""
-            lines.append(
-                f"| `{name}` | {_type(s) if isinstance(s, dict) else 'any'} | {desc}{mark} |"
-            )
+            lines += _rows(name, s, mark)
     return "\n".join(lines) + "\n"
+
+
+def _rows(name: str, s: dict[str, Any], mark: str) -> list[str]:
+    """The field's row, then one row per field of the objects it holds (``legs[].plate_pose``)."""
+    out = [f"| `{name}` | {_type(s)} | {_description(s)}{mark} |"]
+    inner, path = s, name
+    if s.get("type") == "array" and isinstance(s.get("items"), dict):
+        inner, path = s["items"], name + "[]"
+    if inner.get("type") == "object":
+        for sub, ss in (inner.get("properties") or {}).items():
+            out += _rows(f"{path}.{sub}", ss, mark)
+    return out
 
 
 if __name__ == "__main__":

@@ -30,19 +30,19 @@ def test_ndjson_window_and_topics(log, capsys):
         (t, k * 3_000_000) for k in (2, 3, 4) for t in ("/fw/imu", "/plant/truth")
     ]
     assert rows[0]["sequence"] == 2
-    assert len(rows[1]["message"]["plate_poses"]) == 4
+    assert len(rows[1]["message"]["legs"]) == 4
 
 
 def test_csv_flattens_arrays_and_nested_objects(log):
     buf = io.StringIO()
-    n = cat(log, ["/fw/executive"], fmt="csv", out=buf)
+    n = cat(log, ["/fw/leg1/estimate"], fmt="csv", out=buf)
     rows = list(csv.DictReader(io.StringIO(buf.getvalue())))
     assert n == len(rows) == 30
-    assert "exec_ns.control" in rows[0] and rows[5]["tick"] == "5"
+    assert "strut_forces.5" in rows[0] and rows[5]["fk_status"] == "converged"
     buf = io.StringIO()
     cat(log, ["/plant/truth"], end_s=0.001, fmt="csv", out=buf)
     (row,) = list(csv.DictReader(io.StringIO(buf.getvalue())))
-    assert float(row["plate_poses.3.2"]) == pytest.approx(-0.976, abs=1e-3)
+    assert float(row["legs.3.plate_pose.2"]) == pytest.approx(-0.976, abs=1e-3)
     assert row["log_time_ns"] == "0"
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
 from tools.cli import main
 from tools.logtools.compare import field_difference, first_difference
 from tools.logtools.synthetic import SyntheticRobot, record_cycles
@@ -51,7 +52,7 @@ def test_nondeterministic_fields_are_ignored(tmp_path, capsys):
     diff, n, ignored = first_difference(a, b)
     assert diff is None and n > 1000
     assert ignored["/fw/leg0/control"] == frozenset({"mpc_solve_time_s"})
-    assert ignored["/fw/executive"] == frozenset({"exec_ns", "overruns"})
+    assert ignored["/fw/executive"] == frozenset(EXECUTIVE_NONDETERMINISTIC)
     assert main(["log", "compare", a, b, "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["identical"] is True

@@ -6,6 +6,7 @@ import json
 
 from mcap.reader import make_reader
 
+from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
 from tools.cli import main
 from tools.logtools.info import log_info
 from tools.logtools.synthetic import SyntheticRobot, record_cycles
@@ -37,7 +38,7 @@ def test_info_reports_the_summary_without_reading_chunks(tmp_path, capsys):
     ch = {c["topic"]: c for c in info["channels"]}
     assert ch["/can/leg2"]["messages"] == 13 * 101
     assert ch["/fw/imu"]["rate_hz"] == 100 / info["duration_s"]  # 101 messages, log span
-    assert ch["/fw/executive"]["nondeterministic"] == ["exec_ns", "overruns"]
+    assert ch["/fw/executive"]["nondeterministic"] == sorted(EXECUTIVE_NONDETERMINISTIC)
     assert ch["/plant/truth"]["schema"] == "wheelleg.plant.truth"
     run = info["metadata"]["run"]
     assert run["scenario"] == "speed_bump" and run["seed"] == "11"

@@ -32,11 +32,11 @@ def test_plot_writes_a_png_of_the_signals(tmp_path, capsys):
         record_cycles(rec, SyntheticRobot(seed=2), 50)
     out = tmp_path / "p.png"
     assert main(["log", "plot", str(log), "/plant/truth.body_pose.2",
-                 "/fw/leg0/estimate.strut_forces", "/fw/executive.exec_ns.control",
+                 "/fw/leg0/estimate.strut_forces", "/fw/leg1/control.f_target",
                  "-o", str(out)]) == 0
     assert out.read_bytes()[:4] == b"\x89PNG"
     assert "3 signals" in capsys.readouterr().out
     assert main(["log", "plot", str(log), "/fw/mode.mode", "-o", str(out)]) == 2
     assert "is text, not a number" in capsys.readouterr().err
     assert main(["log", "plot", str(log), "/plant/truth", "-o", str(out)]) == 2
-    assert "names a topic, add a field: body_pose[6]" in capsys.readouterr().err
+    assert "names a topic, add a field: t_ns, body_pose[6]" in capsys.readouterr().err

@@ -93,10 +93,12 @@ def test_numpy_values_and_nan_encode_as_plain_json():
     assert json.loads(encode_message({"x": 0.1 + 0.2}))["x"] == 0.1 + 0.2  # exact round trip
 
 
-def test_nan_message_still_validates_against_number_schema(tmp_path):
+def test_nan_is_written_as_null_which_the_schema_reports(tmp_path):
     schema = object_schema({"p": vector(3, "m"), "q": number("N")})
     body = json.loads(encode_message({"p": np.array([np.nan, 1, 2]), "q": math.nan}))
-    jsonschema.Draft202012Validator(schema).validate(body)
+    assert body == {"p": [None, 1.0, 2.0], "q": None}
+    errors = list(jsonschema.Draft202012Validator(schema).iter_errors(body))
+    assert len(errors) == 2  # a NaN in a log is a finding: the message check shows it
 
 
 def test_fast_path_writes_the_same_bytes_as_the_library(tmp_path):

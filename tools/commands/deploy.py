@@ -32,6 +32,7 @@ import can
 from hal.config import Table
 from hal.errors import BusError, ConfigError
 from tools.errors import UsageError
+from tools.logtools.report import summary_schema
 from tools.output import print_json
 
 NAME = "deploy"
@@ -355,7 +356,7 @@ def run(args: argparse.Namespace) -> int:
             outcome = runner.run()
         log.drain()
         summary = _summary(outcome, rt.notes, buses, out)
-        recorder.declare("/run/summary", _summary_schema(), ("*",))
+        recorder.declare("/run/summary", summary_schema(summary), ("*",))
         recorder.publish("/run/summary", clock.now_ns() + epoch_offset, summary)
     finally:
         if recorder is not None:
@@ -438,12 +439,6 @@ def _recorder(out, args, setup, profile, specs, doc, epoch_offset, protocol):
         ("wheelleg.dbc", protocol.dbc_text.encode(), "text/x-dbc"),
     ]
     return Recorder(out, metadata=meta, attachments=attachments, chunk_size=RT_CHUNK_BYTES)
-
-
-def _summary_schema() -> dict:
-    from tools.logtools.topics import RUN_SUMMARY
-
-    return RUN_SUMMARY
 
 
 def _summary(outcome, notes, buses, out) -> dict[str, Any]:

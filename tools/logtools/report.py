@@ -19,12 +19,23 @@ from tools.errors import LogFileError
 from tools.logtools.cat import flatten
 from tools.logtools.plot import plot_series
 from tools.logtools.reader import LogReader, open_log
+from tools.logtools.schema import object_schema, schema_of
 from tools.logtools.series import load_series
 from tools.logtools.signals import resolve_signal
 from tools.output import print_json, to_jsonable
 
 HELP = "recompute the scenario's metrics from the log, plot its key signals"
 SUMMARY_TOPIC = "/run/summary"
+
+
+def summary_schema(summary: dict[str, Any]) -> dict[str, Any]:
+    """The JSON Schema of one `/run/summary` message, every metric declared (viewers need that).
+
+    The metric names are the scenario's, known once the run has ended, so the schema is derived
+    from the message itself (`schema_of`); the recorder registers the channel then.
+    """
+    fields = {str(k): schema_of(v) for k, v in summary.items()}
+    return object_schema(fields, title="run summary: the metrics the run printed")
 
 
 def generic_metrics(log: LogReader) -> dict[str, Any]:

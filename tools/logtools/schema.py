@@ -2,8 +2,10 @@
 
 A producer declares its message as ``object_schema({"pose": vector(6, "m, m, m, rad, rad, rad"),
 ...})``; every field carries its unit in ``description`` so Foxglove/Lichtblick/PlotJuggler users
-and `wheelleg log info` see it. Real-valued fields also accept ``null``: the recorder writes
-NaN/inf as ``null`` (JSON has no NaN), and the schema must still hold for such a message.
+and `wheelleg log info` see it. Every shape here is one the viewers parse
+(`tools.logtools.viewer_rules`): one type per field, objects with declared properties, arrays of
+numbers or of objects. JSON has no NaN: the recorder writes NaN/inf as ``null``, which a message
+validator reports against a ``number`` field (a NaN in a log is a finding, not a format).
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ def _desc(schema: dict[str, Any], unit: str, description: str) -> dict[str, Any]
 
 
 def number(unit: str, description: str = "") -> FieldSpec:
-    """A real number in SI `unit` (``null`` stands for NaN/inf)."""
-    return FieldSpec(_desc({"type": ["number", "null"]}, unit, description))
+    """A real number in SI `unit`."""
+    return FieldSpec(_desc({"type": "number"}, unit, description))
 
 
 def integer(unit: str = "", description: str = "", *, minimum: int | None = None) -> FieldSpec:
@@ -62,13 +64,15 @@ def boolean(description: str = "") -> FieldSpec:
 
 def vector(length: int, unit: str, description: str = "") -> FieldSpec:
     """A fixed-length array of real numbers (a pose, a twist, six strut lengths)."""
-    item = {"type": ["number", "null"]}
+    item = {"type": "number"}
     s = {"type": "array", "items": item, "minItems": length, "maxItems": length}
     return FieldSpec(_desc(s, unit, description), f"[{length}]")
 
 
 def array(item: FieldSpec, length: int | None = None, description: str = "") -> FieldSpec:
-    """An array of `item` (fixed `length` if given): e.g. one 6-vector per leg."""
+    """An array of `item` (fixed `length` if given), a scalar or an object: one object per leg."""
+    if item.schema.get("type") == "array":
+        raise ValueError("an array of arrays does not load in the viewers: use objects")
     s: dict[str, Any] = {"type": "array", "items": dict(item.schema)}
     if length is not None:
         s["minItems"] = s["maxItems"] = length
@@ -81,15 +85,27 @@ def nested(fields: Mapping[str, FieldSpec], description: str = "") -> FieldSpec:
     return FieldSpec(_desc(_object(fields), "", description), "{" + ",".join(fields) + "}")
 
 
-def mapping(value: FieldSpec, key: str = "key", description: str = "") -> FieldSpec:
-    """An object with free keys (task names, node names) and values of one kind."""
-    s = {"type": "object", "additionalProperties": dict(value.schema)}
-    return FieldSpec(_desc(s, "", description), "{" + key + "}" + value.shape)
+def schema_of(value: Any, description: str = "") -> FieldSpec:
+    """The schema of a JSON value built at run time (e.g. a run's metrics): every key declared.
 
-
-def anything(description: str = "") -> FieldSpec:
-    """Any JSON value (e.g. the free-form metrics of /run/summary)."""
-    return FieldSpec(_desc({}, "", description))
+    ``None`` (a metric not defined for this run) is typed as a number: the viewers need one type.
+    """
+    if isinstance(value, bool):
+        return boolean(description)
+    if isinstance(value, int):
+        return integer("", description)
+    if value is None or isinstance(value, float):
+        return number("", description)
+    if isinstance(value, str):
+        return string(description)
+    if isinstance(value, Mapping):
+        return nested({str(k): schema_of(v) for k, v in value.items()}, description)
+    if isinstance(value, list | tuple):
+        kinds = {type(v) for v in value}
+        if not value or kinds <= {int, float, type(None)}:
+            return array(number(""), None, description)
+        return array(schema_of(value[0]), None, description)
+    raise ValueError(f"cannot describe a value of type {type(value).__name__} in a schema")
 
 
 def _object(fields: Mapping[str, FieldSpec]) -> dict[str, Any]:

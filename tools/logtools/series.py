@@ -1,7 +1,8 @@
 """Time series of a log's topics as numpy arrays: what metrics, `plot` and `report` compute on.
 
 `load_series(path, topics)` decodes only the requested topics. A field is addressed by its name
-or a dotted path into nested objects/arrays (``exec_ns.control``, ``plate_poses.2``); vector fields
+or a dotted path into nested objects/arrays (``legs.2.plate_pose``); ``*`` takes every element
+(``legs.*.plate_pose`` is N messages x legs x 6); vector fields
 come back stacked (N messages x 6), ``null`` (NaN in the producer) as NaN.
 """
 
@@ -110,13 +111,10 @@ class LogSeries:
         parts = path.split(".")
         values = []
         for i, msg in enumerate(self._msgs[topic]):
-            v: Any = msg
-            for p in parts:
-                try:
-                    v = v[int(p)] if isinstance(v, list) else v[p]
-                except (KeyError, IndexError, ValueError, TypeError):
-                    raise self._missing(topic, path, i) from None
-            values.append(v)
+            try:
+                values.append(_resolve(msg, parts))
+            except (KeyError, IndexError, ValueError, TypeError):
+                raise self._missing(topic, path, i) from None
         if not values:
             return np.empty(0)
         if all(isinstance(v, str) for v in values):
@@ -136,6 +134,17 @@ class LogSeries:
         return LogFileError(
             f"{self.source}: no field '{path}' in {topic} (message {index}); fields: {fields}"
         )
+
+
+def _resolve(v: Any, parts: Sequence[str]) -> Any:
+    """Follow a dotted path; ``*`` maps the rest of the path over every element of a list."""
+    for k, p in enumerate(parts):
+        if p == "*":
+            if not isinstance(v, list):
+                raise TypeError("'*' needs an array")
+            return [_resolve(x, parts[k + 1 :]) for x in v]
+        v = v[int(p)] if isinstance(v, list) else v[p]
+    return v
 
 
 def load_series(path: str | Path, topics: Iterable[str]) -> LogSeries:

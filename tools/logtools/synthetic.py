@@ -5,6 +5,10 @@ One cycle k (t_k = k·period_ns) carries what the lockstep harness will log (doc
 frame on ``body``), the four legs' ``estimate`` and ``control``, ``/fw/imu``, ``/fw/executive``,
 ``/plant/truth``, ``/fw/hal`` every 100 cycles and ``/fw/mode`` on transitions.
 
+Every message has its producer's shape (`tools.logtools.channels`): the realistic values below
+are poured into the schema (`conform`), and fields the generator does not know are sampled from
+the schema, so a producer's schema change cannot leave the synthetic stream behind.
+
 Values are smooth functions of time plus seeded noise, stored as numpy arrays as producers hold
 them. Fields the contract marks nondeterministic come from a *separate* generator
 (``noise_seed``), so two runs with the same ``seed`` and different ``noise_seed`` differ only in
@@ -19,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from tools.logtools import topics
+from tools.logtools.channels import sim_channels
 
 LEGS = 4
 SYNC_ID = 0x080
@@ -31,15 +35,34 @@ Frame = tuple[str, int, int, bytes, str]  # bus, t_ns, id, data, direction
 
 def schemas(legs: int = LEGS) -> dict[str, tuple[dict, tuple[str, ...]]]:
     """Topic -> (schema, nondeterministic fields) of everything but ``/can/*``."""
-    out: dict[str, tuple[dict, tuple[str, ...]]] = {"/fw/mode": (topics.FW_MODE, ())}
-    for i in range(legs):
-        out[f"/fw/leg{i}/estimate"] = (topics.FW_ESTIMATE, ())
-        out[f"/fw/leg{i}/control"] = (topics.FW_CONTROL, ("mpc_solve_time_s",))
-    out["/fw/imu"] = (topics.FW_IMU, ())
-    out["/fw/executive"] = (topics.FW_EXECUTIVE, topics.EXECUTIVE_NONDETERMINISTIC)
-    out["/fw/hal"] = (topics.FW_HAL, ())
-    out["/plant/truth"] = (topics.plant_truth_schema(), ())
-    return out
+    return {
+        t: (c.schema, c.nondeterministic)
+        for t, c in sim_channels(legs, True).items()
+        if not t.startswith("/can/")
+    }
+
+
+def conform(schema: dict, values: Any, rng: np.random.Generator) -> Any:
+    """`values` shaped by `schema`: known fields kept, missing ones sampled, unknown dropped."""
+    t = schema.get("type")
+    if t == "object":
+        have = values if isinstance(values, dict) else {}
+        return {k: conform(sub, have.get(k), rng) for k, sub in schema.get("properties", {}).items()}
+    if values is not None and t != "array":
+        return values
+    if t == "array":
+        if values is not None and (schema["items"].get("type") != "object"):
+            return values
+        n = schema.get("minItems", 2)
+        items = list(values) if values is not None else [None] * n
+        return [conform(schema["items"], v, rng) for v in items]
+    if t == "string":
+        return schema["enum"][0] if "enum" in schema else "none"
+    if t == "integer":
+        return int(rng.integers(0, 100))
+    if t == "boolean":
+        return True
+    return float(rng.normal())
 
 
 @dataclass
@@ -57,6 +80,7 @@ class SyntheticRobot:
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.random.default_rng([self.noise_seed, 1])
         self._mode = "BOOT"
+        self._schemas = {t: sc for t, (sc, _) in schemas(self.legs).items()}
 
     def frames(self, k: int) -> list[Frame]:
         t = k * self.period_ns
@@ -128,15 +152,18 @@ class SyntheticRobot:
             "body_pose": np.array([0.5 * s, 0, 1.2 + (z + 0.976), 0, 0, 0]),
             "body_twist": np.array([0.5, 0, 0, 0, 0, 0.0]) + r.normal(0, 1e-3, 6),
             "body_accel_z": float(r.normal(0, 0.1)),
-            "plate_poses": plate, "strut_lengths": 1.05 + r.normal(0, 1e-3, (self.legs, 6)),
-            "strut_forces": 250 + r.normal(0, 2, (self.legs, 6)),
+            "legs": [{
+                "plate_pose": plate[i], "strut_lengths": 1.05 + r.normal(0, 1e-3, 6),
+                "strut_forces": 250 + r.normal(0, 2, 6), "drive_modes": np.ones(6),
+                "plate_twist": r.normal(0, 1e-3, 6),
+            } for i in range(self.legs)],
+            "support_n": 1200 + r.normal(0, 5, self.legs),
             "contact_normal_n": 1200 + r.normal(0, 5, self.legs),
             "contact_tangential_n": r.normal(0, 5, self.legs),
             "wheel_x_m": 0.5 * s + np.array([0.4, -0.4, 0.4, -0.4])[: self.legs],
             "distance_m": 0.5 * s,
-            "drive_modes": np.ones((self.legs, 6), dtype=np.int64),
         }))
-        return [(topic, tt, msg) for tt, topic, msg in out]
+        return [(topic, tt, conform(self._schemas[topic], msg, r)) for tt, topic, msg in out]
 
     def cycles(self, n: int) -> Iterator[tuple[list[Frame], list[tuple[str, int, dict]]]]:
         for k in range(n):

@@ -47,7 +47,7 @@ def _setup(t: Table, ctx: dict[str, Any], reference, context: dict | None = None
 
 def _truth_pose(series: LogSeries) -> tuple[np.ndarray, np.ndarray]:
     t = series.t_s(TRUTH)
-    poses = series.field(TRUTH, "plate_poses")
+    poses = series.field(TRUTH, "legs.*.plate_pose")
     return t, poses.reshape(len(t), -1)[:, :6]
 
 
@@ -162,16 +162,16 @@ def _qp_metrics(series: LogSeries) -> dict[str, Any]:
 
 LEG_SCENARIOS = (
     Scenario("leg-step", _build_step, _metrics_step, TOPICS,
-             (f"{TRUTH}.plate_poses.0.0", f"{CONTROL}.ref.0", f"{CONTROL}.command.0"),
+             (f"{TRUTH}.legs.0.plate_pose.0", f"{CONTROL}.ref.0", f"{CONTROL}.command.0"),
              ("rise_time_s", "overshoot_pct", "steady_state_error_pct")),
     Scenario("leg-sine", _build_sine, _metrics_sine, TOPICS,
-             (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
+             (f"{TRUTH}.legs.0.plate_pose.4", f"{CONTROL}.ref.4"),
              ("amplitude_error", "delay_s")),
     Scenario("leg-attitude", _build_sine, _metrics_sine, TOPICS,
-             (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
+             (f"{TRUTH}.legs.0.plate_pose.4", f"{CONTROL}.ref.4"),
              ("amplitude_error", "delay_s")),
     Scenario("leg-bezier", _build_bezier, _metrics_bezier, TOPICS,
-             (f"{TRUTH}.plate_poses.0.0", f"{TRUTH}.plate_poses.0.2", f"{CONTROL}.ref.0",
+             (f"{TRUTH}.legs.0.plate_pose.0", f"{TRUTH}.legs.0.plate_pose.2", f"{CONTROL}.ref.0",
               f"{CONTROL}.ref.2"),
              ("max_error_mm", "rms_error_mm")),
 )

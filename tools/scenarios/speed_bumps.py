@@ -131,7 +131,7 @@ def _metrics(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
         out[f"{leg}_force_rms_pct"] = 100.0 * rms / f_ref if f_ref else math.nan
         out[f"{leg}_force_max_pct"] = 100.0 * mx / f_ref if f_ref else math.nan
     wheel_x = series.field(TRUTH, "wheel_x_m")
-    z = series.field(TRUTH, "plate_poses")[:, :, 2]
+    z = series.field(TRUTH, "legs.*.plate_pose")[:, :, 2]
     bumps = ctx.get("bumps", {})
     for i, leg in enumerate(LEG_NAMES):
         side = bumps.get("left" if i in LEFT else "right", [])
