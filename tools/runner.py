@@ -34,7 +34,7 @@ from plant.params import load_robot
 from tools.errors import UsageError
 from tools.harness import Lockstep, VirtualNetwork
 from tools.logtools.plot import plot_log
-from tools.logtools.report import SUMMARY_TOPIC, summary_schema
+from tools.logtools.report import SUMMARY_TOPIC, summary_message, summary_schema
 from tools.logtools.series import LogSeries
 from tools.output import to_jsonable
 from tools.profiles import load_profile
@@ -210,7 +210,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         metrics = to_jsonable(scen.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
         # the run's own figures depend on wall time: `compare` must not see them as a difference
-        summary = {**metrics, "run": figures}
+        summary = summary_message({**metrics, "run": figures})
         recorder.channel(SUMMARY_TOPIC, summary_schema(summary), nondeterministic_fields=("run",))
         recorder.publish(SUMMARY_TOPIC, lock.t_ns, summary)
     finally:

@@ -2,7 +2,8 @@
 
 Per-leg 6-vectors go into one object per leg (``legs[i].plate_pose``): the viewers parse arrays
 of numbers and arrays of objects but not arrays of arrays. Per-leg scalars stay arrays of numbers
-(``support_n[i]``). Plot paths: ``/plant/truth.legs[0].plate_pose[2]``, ``/plant/truth.support_n[1]``.
+(``support_n[i]``). Foxglove plot paths: ``/plant/truth.legs[0].plate_pose[2]``,
+``/plant/truth.support_n[1]``.
 """
 
 from __future__ import annotations

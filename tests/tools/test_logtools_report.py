@@ -10,7 +10,7 @@ import pytest
 from tools import metrics
 from tools.cli import main
 from tools.errors import LogFileError, UsageError
-from tools.logtools.report import summary_schema
+from tools.logtools.report import summary_message, summary_schema
 from tools.logtools.series import LogSeries, load_series
 from tools.logtools.synthetic import SyntheticRobot, record_cycles
 from tools.recorder import Recorder
@@ -59,8 +59,9 @@ def _record(path, summary=None, seed=4):
     with Recorder(path, metadata={"scenario": SCENARIO, "seed": str(seed)}) as rec:
         record_cycles(rec, SyntheticRobot(seed=seed), CYCLES)
         if summary is not None:
-            cid = rec.channel("/run/summary", summary_schema(summary))
-            rec.write(cid, CYCLES * 3_000_000, summary)
+            msg = summary_message(summary)
+            cid = rec.channel("/run/summary", summary_schema(msg))
+            rec.write(cid, CYCLES * 3_000_000, msg)
     return path
 
 

@@ -32,7 +32,7 @@ import can
 from hal.config import Table
 from hal.errors import BusError, ConfigError
 from tools.errors import UsageError
-from tools.logtools.report import summary_schema
+from tools.logtools.report import summary_message, summary_schema
 from tools.output import print_json
 
 NAME = "deploy"
@@ -356,8 +356,9 @@ def run(args: argparse.Namespace) -> int:
             outcome = runner.run()
         log.drain()
         summary = _summary(outcome, rt.notes, buses, out)
-        recorder.declare("/run/summary", summary_schema(summary), ("*",))
-        recorder.publish("/run/summary", clock.now_ns() + epoch_offset, summary)
+        logged = summary_message(summary)
+        recorder.declare("/run/summary", summary_schema(logged), ("*",))
+        recorder.publish("/run/summary", clock.now_ns() + epoch_offset, logged)
     finally:
         if recorder is not None:
             recorder.close()

@@ -19,7 +19,7 @@ from tools.errors import LogFileError
 from tools.logtools.cat import flatten
 from tools.logtools.plot import plot_series
 from tools.logtools.reader import LogReader, open_log
-from tools.logtools.schema import object_schema, schema_of
+from tools.logtools.schema import array, object_schema, schema_of, string
 from tools.logtools.series import load_series
 from tools.logtools.signals import resolve_signal
 from tools.output import print_json, to_jsonable
@@ -28,13 +28,35 @@ HELP = "recompute the scenario's metrics from the log, plot its key signals"
 SUMMARY_TOPIC = "/run/summary"
 
 
+def summary_message(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The `/run/summary` message of a run's metrics: a metric that is not defined for the run
+    (``None``) is left out and named in ``undefined`` (dotted path), so every field has one type.
+    """
+    undefined: list[str] = []
+
+    def keep(d: dict[str, Any], prefix: str) -> dict[str, Any]:
+        out = {}
+        for k, v in d.items():
+            if v is None:
+                undefined.append(prefix + str(k))
+            else:
+                out[str(k)] = keep(v, f"{prefix}{k}.") if isinstance(v, dict) else v
+        return out
+
+    msg = keep(to_jsonable(metrics), "")
+    msg["undefined"] = undefined
+    return msg
+
+
 def summary_schema(summary: dict[str, Any]) -> dict[str, Any]:
-    """The JSON Schema of one `/run/summary` message, every metric declared (viewers need that).
+    """The JSON Schema of one `summary_message`, every metric declared (viewers need that).
 
     The metric names are the scenario's, known once the run has ended, so the schema is derived
     from the message itself (`schema_of`); the recorder registers the channel then.
     """
     fields = {str(k): schema_of(v) for k, v in summary.items()}
+    if "undefined" in fields:
+        fields["undefined"] = array(string(), None, "metrics not defined for this run")
     return object_schema(fields, title="run summary: the metrics the run printed")
 
 

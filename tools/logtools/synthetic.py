@@ -47,7 +47,8 @@ def conform(schema: dict, values: Any, rng: np.random.Generator) -> Any:
     t = schema.get("type")
     if t == "object":
         have = values if isinstance(values, dict) else {}
-        return {k: conform(sub, have.get(k), rng) for k, sub in schema.get("properties", {}).items()}
+        props = schema.get("properties", {})
+        return {k: conform(sub, have.get(k), rng) for k, sub in props.items()}
     if values is not None and t != "array":
         return values
     if t == "array":

@@ -1,0 +1,96 @@
+"""Every channel of every scenario's log loads in the viewers; every message fits its schema."""
+
+from __future__ import annotations
+
+import jsonschema
+import pytest
+
+from tools.logtools.channels import deploy_channels, sim_channels
+from tools.logtools.reader import open_log
+from tools.logtools.schema import array, nested, number, object_schema, vector
+from tools.logtools.viewer_rules import viewer_problems
+from tools.runner import RunRequest, run_scenario
+from tools.scenarios import SCENARIOS
+
+# firmware channels whose schemas the firmware is still changing to the viewer-safe shapes
+# (no nullable previous mode, no maps): strict xfail below turns red once they are fixed
+PENDING = {"/fw/mode", "/fw/hal", "/fw/executive", "/rt/jitter"}
+
+GOOD = object_schema({"p": vector(6, "m"), "legs": array(nested({"f": number("N")}))})
+
+
+def test_a_viewer_safe_schema_has_no_problems():
+    assert viewer_problems(GOOD) == []
+
+
+@pytest.mark.parametrize(
+    ("field", "why"),
+    [
+        ({"type": ["number", "null"]}, "one type string"),
+        ({"anyOf": [{"type": "string"}, {"type": "null"}]}, "'anyOf' is not read"),
+        ({"type": "object", "additionalProperties": {"type": "number"}}, "declare its properties"),
+        ({"type": "object", "properties": {}, "additionalProperties": True}, "a map"),
+        ({"type": "array", "items": {"type": "array", "items": {"type": "number"}}}, "nested"),
+        ({"type": "array"}, "one 'items' schema"),
+        ({}, "one type string"),
+        ({"type": "null"}, "unsupported type"),
+        ({"type": "string", "contentEncoding": "hex"}, "contentEncoding"),
+        ({"oneOf": [{"const": "a"}]}, "number consts"),
+    ],
+)
+def test_each_rule_is_reported_with_the_field_path(field, why):
+    schema = {"type": "object", "properties": {"ok": {"type": "number"}, "bad": field}}
+    problems = viewer_problems(schema)
+    assert problems and all(p.startswith("bad") for p in problems)
+    assert any(why in p for p in problems), problems
+
+
+def test_a_root_that_is_not_an_object_is_refused():
+    assert viewer_problems({"type": "array", "items": {"type": "number"}})
+
+
+def _channel_problems(specs) -> dict[str, list[str]]:
+    return {t: p for t, c in specs.items() if (p := viewer_problems(c.schema))}
+
+
+def test_every_declared_channel_is_viewer_safe_except_the_pending_ones():
+    problems = _channel_problems({**sim_channels(4, True), **deploy_channels()})
+    assert set(problems) <= PENDING, problems
+
+
+@pytest.mark.xfail(strict=True, reason="firmware/realtime schemas not yet viewer-safe")
+def test_the_pending_channels_are_viewer_safe():
+    problems = _channel_problems({**sim_channels(4, True), **deploy_channels()})
+    assert not set(problems) & PENDING, problems
+
+
+@pytest.fixture(scope="module")
+def scenario_logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("viewer")
+    out = {}
+    for name in SCENARIOS:
+        res = run_scenario(RunRequest(scenario=name, duration_s=0.06, out=d / f"{name}.mcap"))
+        out[name] = res.log_path
+    return out
+
+
+def test_every_channel_of_every_scenario_log_loads_and_every_message_fits(scenario_logs):
+    bad: dict[str, list[str]] = {}
+    for name, path in scenario_logs.items():
+        with open_log(path) as log:
+            topics = log.topics()
+            assert {"/plant/truth", "/run/summary", "/fw/mode"} <= set(topics)
+            for topic, ch in topics.items():
+                if topic not in PENDING and (p := viewer_problems(ch.schema)):
+                    bad[f"{name} {topic}"] = p
+            validators = {
+                t: jsonschema.Draft202012Validator(c.schema) for t, c in topics.items()
+            }
+            counts = dict.fromkeys(topics, 0)
+            for ch, _, msg in log.decoded(None):
+                counts[ch.topic] += 1
+                err = jsonschema.exceptions.best_match(validators[ch.topic].iter_errors(msg))
+                if err is not None:
+                    bad.setdefault(f"{name} {ch.topic} message", []).append(err.message)
+            assert all(counts.values()), counts
+    assert not bad, bad
