@@ -12,8 +12,10 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
   object flushed then, so a killed run loses at most the chunk in progress (one flush period);
 - the summary (schemas, channels, statistics, chunk/attachment/metadata indexes) on `close()`.
 
-``log_time == publish_time ==`` sim time in ns; ``sequence`` counts each channel's messages from 0.
-log_time must not decrease within a channel (the recorder refuses it: the tools rely on it).
+``log_time == publish_time ==`` sim time + ``sim_epoch_ns`` (the run's start on the calendar,
+recorded in the run metadata as ``sim_epoch_ns``; see `tools.logtools.timebase`); callers pass sim
+time. ``sequence`` counts each channel's messages from 0. log_time must not decrease within a
+channel (the recorder refuses it: the tools rely on it).
 
 Cost: the mcap Writer spends ≈4 µs of Python per message, which at ≈70 messages per whole-robot
 cycle would eat most of the cycle budget (DESIGN.md), so `_FastWriter` appends message records
@@ -32,6 +34,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
@@ -45,7 +48,7 @@ from tools.logtools.schema import (
     object_schema,
     string,
 )
-from tools.output import to_jsonable
+from tools.logtools.timebase import EPOCH_KEY
 
 __all__ = [
     "CAN_FRAME_SCHEMA",
@@ -87,25 +90,19 @@ class RecorderError(WheellegError, ValueError):
 
 
 def _default(o: Any) -> Any:
-    if hasattr(o, "tolist"):  # numpy arrays and scalars: one C call, no per-element loop
+    if hasattr(o, "tolist"):  # numpy values orjson does not take natively (e.g. 0-d, bool_)
         return o.tolist()
     if isinstance(o, bytes | bytearray | memoryview):
         return bytes(o).hex()
     raise TypeError(f"cannot log a value of type {type(o).__name__}")
 
 
-_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, default=_default).encode
+_OPTS = orjson.OPT_SERIALIZE_NUMPY
 
 
 def encode_message(msg: Mapping[str, Any]) -> bytes:
-    """Compact JSON of `msg`; numpy values converted in C; NaN/inf become ``null``.
-
-    The common case (no NaN) costs one C-level encode; a message with NaN is encoded twice.
-    """
-    s = _encode(msg)
-    if "NaN" in s or "Infinity" in s:
-        s = _encode(to_jsonable(msg))
-    return s.encode()
+    """Compact JSON of `msg` (orjson, numpy arrays in C); NaN/inf become ``null``."""
+    return orjson.dumps(msg, default=_default, option=_OPTS)
 
 
 def schema_name(topic: str) -> str:
@@ -182,6 +179,7 @@ class Recorder:
         attachments: Sequence[tuple[str, bytes, str]] = (),
         flush_period_ns: int = 1_000_000_000,
         chunk_size: int = 1 << 20,
+        sim_epoch_ns: int = 0,
     ) -> None:
         bad = [k for k, v in metadata.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
@@ -196,6 +194,11 @@ class Recorder:
                 raise RecorderError(f"attachment {item!r:.60}: expected (name, bytes, media_type)")
         if not isinstance(flush_period_ns, int) or flush_period_ns <= 0:
             raise RecorderError(f"flush_period_ns must be a positive int (got {flush_period_ns!r})")
+        if not isinstance(sim_epoch_ns, int) or sim_epoch_ns < 0:
+            raise RecorderError(f"sim_epoch_ns must be an int >= 0 (got {sim_epoch_ns!r})")
+        if sim_epoch_ns:
+            metadata = {**metadata, EPOCH_KEY: str(sim_epoch_ns)}
+        self.sim_epoch_ns = sim_epoch_ns
         self.path = Path(path)
         try:
             self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
@@ -324,7 +327,7 @@ class Recorder:
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         self.messages += 1
-        self._writer.append(cid, t_ns, data, seq)  # type: ignore[union-attr]
+        self._writer.append(cid, t_ns + self.sim_epoch_ns, data, seq)  # type: ignore[union-attr]
 
     def _cadence_flush(self, t_ns: int) -> None:
         w = self._open_writer()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ from tools.harness import Lockstep, VirtualNetwork
 from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC, summary_message, summary_schema
 from tools.logtools.series import LogSeries
+from tools.logtools.timebase import default_start_ns
 from tools.output import to_jsonable
 from tools.profiles import load_profile
 from tools.recorder import Recorder, run_metadata
@@ -57,6 +58,7 @@ class RunRequest:
     progress: bool = False
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
     plot: bool = False  # write a PNG of the scenario's key signals next to the log
+    start_time_ns: int = field(default_factory=default_start_ns)  # log_time of sim time 0
 
 
 @dataclass
@@ -165,7 +167,9 @@ def run_scenario(req: RunRequest) -> RunResult:
         ("wheelleg.dbc", protocol.dbc_text.encode(), "text/x-dbc"),
     ]
     capture = _Capture(set(scen.topics))
-    recorder = Recorder(log_path, metadata=meta, attachments=attachments)
+    recorder = Recorder(
+        log_path, metadata=meta, attachments=attachments, sim_epoch_ns=req.start_time_ns
+    )
     try:
         tel = _Tee(recorder, capture)
         clock = SimClock(0)

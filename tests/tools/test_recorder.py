@@ -149,7 +149,7 @@ def test_refuses_what_a_log_cannot_hold(tmp_path):
         rec.frame("leg0", 5, 0x10, b"", "both")
     with pytest.raises(RecorderError, match="bus name"):
         rec.frame("leg 0", 5, 0x10, b"", "tx")
-    with pytest.raises(RecorderError, match="cannot log a value of type object"):
+    with pytest.raises(RecorderError, match="not JSON serializable: object"):
         rec.write(cid, 300, {"x": object(), "s": ""})
     rec.close()
     with pytest.raises(RecorderError, match="closed"):

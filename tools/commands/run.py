@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tools.logtools.options import add_log_arguments, log_options
 from tools.output import print_json
 from tools.runner import RunRequest, run_scenario
 from tools.scenarios import DEFAULT_SCENARIO, get_scenario
@@ -36,6 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG of key signals")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     add_robot_options(p)
+    add_log_arguments(p)
     return p
 
 
@@ -65,6 +67,7 @@ def robot_overrides(args: argparse.Namespace) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     scen = get_scenario(args.scenario)
+    log_opts = log_options(args)
     req = RunRequest(
         scenario=scen.name,
         controller=args.controller,
@@ -75,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
         plot=not args.no_plot,
         extra_scenario_options=robot_overrides(args),
+        start_time_ns=log_opts.start_time_ns,
     )
     res = run_scenario(req)
     print_summary(scen, res)

@@ -93,7 +93,7 @@ def plot_log(path: str | Path, signal_texts: Sequence[str], out: str | Path) -> 
     with open_log(path) as log:
         topics = log.topics()
         signals = [resolve_signal(s, topics, str(path)) for s in signal_texts]
-        origin, _ = log.time_range()
+        origin = log.time_range()[0] - log.sim_epoch_ns()  # series times are sim time
         scenario = log.run_metadata().get("scenario", "")
     series = load_series(path, [s.topic for s in signals])
     for s in signals:

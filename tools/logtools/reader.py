@@ -30,6 +30,7 @@ from mcap.records import Channel, Chunk, Footer, Header, Schema, Statistics
 from mcap.summary import Summary
 
 from tools.errors import LogFileError
+from tools.logtools.timebase import EPOCH_KEY
 from tools.recorder import NONDETERMINISTIC_KEY
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
@@ -309,6 +310,13 @@ class LogReader:
 
     def run_metadata(self) -> dict[str, str]:
         return self.metadata().get("run", {})
+
+    def sim_epoch_ns(self) -> int:
+        """log_time of sim time 0 (the run's start on the calendar; 0 in older logs)."""
+        text = self.run_metadata().get(EPOCH_KEY, "0")
+        if not text.isdigit():
+            raise LogFileError(f"{self.path}: run metadata {EPOCH_KEY}={text!r} is not ns")
+        return int(text)
 
     def attachments(self) -> list[Any]:
         """The Attachment records (name, media_type, data, log_time, create_time)."""

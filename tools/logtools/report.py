@@ -92,7 +92,19 @@ def _recorded_summary(log: LogReader) -> dict[str, Any] | None:
     last = None
     for _, _, msg in log.decoded([SUMMARY_TOPIC]):
         last = msg
-    return last
+    return None if last is None else metrics_of_summary(last)
+
+
+def metrics_of_summary(msg: dict[str, Any]) -> dict[str, Any]:
+    """The metrics a `summary_message` was made from (undefined ones back as ``None``)."""
+    out = {k: v for k, v in msg.items() if k != "undefined"}
+    for path in msg.get("undefined", []):
+        *parents, leaf = path.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = None
+    return out
 
 
 def _disagreements(recomputed: dict[str, Any], recorded: dict[str, Any]) -> list[str]:

@@ -148,15 +148,19 @@ def _resolve(v: Any, parts: Sequence[str]) -> Any:
 
 
 def load_series(path: str | Path, topics: Iterable[str]) -> LogSeries:
-    """Decode only `topics` of the log at `path` (an unknown topic is one clear error)."""
+    """Decode only `topics` of the log at `path` (an unknown topic is one clear error).
+
+    Times are sim time (log_time minus the run's ``sim_epoch_ns``), as the metrics saw them.
+    """
     wanted = list(dict.fromkeys(topics))
     with open_log(path) as log:
         by_topic = log.topics()
         log.resolve_topics(wanted)
+        epoch = log.sim_epoch_ns()
         recs: dict[str, tuple[list[int], list[dict]]] = {t: ([], []) for t in wanted}
         for ch, t, msg in log.decoded(wanted):
             ts, ms = recs[ch.topic]
-            ts.append(t)
+            ts.append(t - epoch)
             ms.append(msg)
         schemas = {t: by_topic[t].schema for t in wanted}
     return LogSeries(recs, schemas, source=str(path))
