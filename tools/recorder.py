@@ -220,6 +220,7 @@ class Recorder:
         self._seq: list[int] = [0]
         self._by_topic: dict[str, int] = {}
         self._schema_of: dict[str, tuple[dict, tuple[str, ...]]] = {}
+        self._observers: dict[str, list[Any]] = {}
 
     # -- channels ---------------------------------------------------------------------------
     def channel(
@@ -255,6 +256,28 @@ class Recorder:
         self._schema_of[topic] = (dict(schema), fields)
         return cid
 
+    def binary_channel(
+        self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
+        message_encoding: str,
+    ) -> int:
+        """Register a channel of another encoding (e.g. protobuf with the schema as Foxglove's SDK
+        gives it for its well-known types); messages go in through `write_encoded`."""
+        w = self._open_writer()
+        if not isinstance(topic, str) or not topic.startswith("/") or topic in self._by_topic:
+            raise RecorderError(f"topic {topic!r} is already registered or lacks '/'")
+        sid = w.register_schema(schema_name, schema_encoding, bytes(schema_data))
+        cid = w.register_channel(topic, message_encoding, sid, {})
+        self._topic_of.append(topic)
+        self._last.append(-1)
+        self._seq.append(0)
+        self._by_topic[topic] = cid
+        return cid
+
+    def observe(self, topic: str, callback: Any) -> None:
+        """Call `callback(t_ns, msg)` on every message published on `topic` (before it is kept
+        by nobody: the callback must not keep `msg`). Used by the derived views (3D scene)."""
+        self._observers.setdefault(topic, []).append(callback)
+
     def declare(
         self, topic: str, schema: Mapping[str, Any], nondeterministic_fields: Sequence[str] = ()
     ) -> None:
@@ -286,6 +309,10 @@ class Recorder:
         if cid is None:
             raise RecorderError(f"topic {topic!r} published before it was declared")
         self.write(cid, t_ns, msg)
+        obs = self._observers.get(topic)
+        if obs is not None:
+            for cb in obs:
+                cb(t_ns, msg)
 
     def frame(self, bus: str, t_ns: int, can_id: int, data: bytes, direction: str) -> None:
         """One CAN frame on topic ``/can/<bus>``; `direction` "tx" = sent by the firmware."""

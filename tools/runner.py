@@ -32,6 +32,7 @@ from plant.devices import PlantGateway
 from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from plant.params import load_robot
 from tools.errors import UsageError
+from tools.foxglove.record import attach_scene, scene_shape
 from tools.harness import Lockstep, VirtualNetwork
 from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC, summary_message, summary_schema
@@ -170,6 +171,7 @@ def run_scenario(req: RunRequest) -> RunResult:
     recorder = Recorder(
         log_path, metadata=meta, attachments=attachments, sim_epoch_ns=req.start_time_ns
     )
+    attach_scene(recorder, scene_shape(setup, plant_params, plant.n_legs))
     try:
         tel = _Tee(recorder, capture)
         clock = SimClock(0)

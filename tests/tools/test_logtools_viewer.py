@@ -5,6 +5,7 @@ from __future__ import annotations
 import jsonschema
 import pytest
 
+from tools.foxglove.scene import CHANNEL_TYPES
 from tools.logtools.channels import deploy_channels, sim_channels
 from tools.logtools.reader import open_log
 from tools.logtools.schema import array, nested, number, object_schema, vector
@@ -80,15 +81,20 @@ def test_every_channel_of_every_scenario_log_loads_and_every_message_fits(scenar
         with open_log(path) as log:
             topics = log.topics()
             assert {"/plant/truth", "/run/summary", "/fw/mode"} <= set(topics)
-            for topic, ch in topics.items():
+            json_topics = {t: c for t, c in topics.items() if c.encoding == "json"}
+            assert {"/tf/truth", "/scene/robot", "/log"} <= set(topics) - set(json_topics)
+            assert set(topics) - set(json_topics) <= set(CHANNEL_TYPES)
+            for topic, ch in json_topics.items():
                 if topic not in PENDING and (p := viewer_problems(ch.schema)):
                     bad[f"{name} {topic}"] = p
             validators = {
-                t: jsonschema.Draft202012Validator(c.schema) for t, c in topics.items()
+                t: jsonschema.Draft202012Validator(c.schema) for t, c in json_topics.items()
             }
             counts = dict.fromkeys(topics, 0)
-            for ch, _, msg in log.decoded(None):
+            for ch, _, msg in log.decoded(None):  # protobuf channels: decoding is the check
                 counts[ch.topic] += 1
+                if ch.topic not in validators:
+                    continue
                 err = jsonschema.exceptions.best_match(validators[ch.topic].iter_errors(msg))
                 if err is not None:
                     bad.setdefault(f"{name} {ch.topic} message", []).append(err.message)

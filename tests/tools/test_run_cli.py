@@ -94,10 +94,12 @@ def test_every_message_validates_against_its_schema(two_runs):
         validators = {
             cid: jsonschema.Draft202012Validator(json.loads(summary.schemas[ch.schema_id].data))
             for cid, ch in summary.channels.items()
+            if ch.message_encoding == "json"  # the others: Foxglove's protobuf schemas
         }
         n = 0
         for _, channel, message in reader.iter_messages():
-            validators[channel.id].validate(json.loads(message.data))
+            if channel.id in validators:
+                validators[channel.id].validate(json.loads(message.data))
             n += 1
     assert n > 1000
     topics = {ch.topic for ch in summary.channels.values()}

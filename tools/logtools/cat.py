@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from tools.errors import UsageError
-from tools.logtools.reader import LogReader, open_log
+from tools.logtools.reader import LogReader, decode_message, open_log
 
 HELP = "print messages as ndjson or csv, filtered by topic and log time"
 
@@ -68,8 +68,10 @@ def cat(
         start, end = time_window(log, start_s, end_s)
         if fmt == "ndjson":
             for ch, t, seq, data in log.messages(topics, start, end):
+                body = data.decode() if ch.encoding == "json" else json.dumps(
+                    decode_message(ch, data), separators=(",", ":"))
                 out.write(f'{{"topic":{json.dumps(ch.topic)},"log_time_ns":{t},"sequence":{seq},'
-                          f'"message":{data.decode()}}}\n')
+                          f'"message":{body}}}\n')
                 n += 1
             return n
         writer: csv.DictWriter | None = None

@@ -11,14 +11,13 @@ Exit status: 0 identical, 1 different (like cmp).
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tools.logtools.cat import flatten
-from tools.logtools.reader import ChannelInfo, LogReader, open_log
+from tools.logtools.reader import ChannelInfo, LogReader, decode_message, open_log
 from tools.logtools.report import SUMMARY_TOPIC, compute_report
 from tools.output import print_json, to_jsonable
 
@@ -98,7 +97,7 @@ def first_difference(path_a: str | Path, path_b: str | Path) -> tuple[Difference
             if ta != tb:
                 return Difference(i, cha.topic, ta, "<log_time_ns>", ta, tb), i, ignored
             if da != db:
-                ma, mb = json.loads(da), json.loads(db)
+                ma, mb = decode_message(cha, da), decode_message(chb, db)
                 for f in ignored.get(cha.topic, ()):
                     ma.pop(f, None)
                     mb.pop(f, None)

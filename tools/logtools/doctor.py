@@ -44,6 +44,13 @@ def _read(cls: Any, body: bytes) -> Any:
 def _validator(schema_record: Schema | None) -> Any:
     if schema_record is None:
         return None
+    if schema_record.encoding == "protobuf":
+        from tools.logtools.protobuf import decoder
+
+        try:
+            return _Protobuf(decoder(schema_record.name, schema_record.data))
+        except LogFileError as e:
+            return e
     try:
         import jsonschema
     except ImportError:  # a test dependency; doctor still checks everything else
@@ -53,6 +60,22 @@ def _validator(schema_record: Schema | None) -> Any:
         return jsonschema.Draft202012Validator(schema)
     except (ValueError, jsonschema.SchemaError) as e:
         return e
+
+
+class _Protobuf:
+    """A protobuf channel's check: every message decodes with the channel's descriptor."""
+
+    def __init__(self, decode: Any) -> None:
+        self.decode = decode
+
+    def iter_errors(self, data: bytes) -> list[Any]:
+        from google.protobuf.message import DecodeError
+
+        try:
+            self.decode(data)
+        except DecodeError as e:
+            return [ValueError(f"does not decode: {e}")]
+        return []
 
 
 def diagnose(path: str | Path) -> dict[str, Any]:
@@ -189,6 +212,11 @@ def _validate(cid: int, n: int, data: bytes, channels: dict, schemas: dict, vali
         errors.append(f"{ch.topic}: schema unusable: {v}")
         validators[cid] = None
         return 0
+    if isinstance(v, _Protobuf):
+        bad = v.iter_errors(data)
+        if bad:
+            errors.append(f"{ch.topic} message {n}: {bad[0]}")
+        return 1
     try:
         msg = json.loads(data)
     except ValueError as e:

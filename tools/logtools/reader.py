@@ -80,6 +80,7 @@ class ChannelInfo:
     schema_name: str
     schema: dict[str, Any]
     nondeterministic: frozenset[str] = field(default_factory=frozenset)
+    schema_data: bytes = b""  # the raw schema of a non-JSON channel (protobuf descriptor set)
 
     @property
     def wholly_nondeterministic(self) -> bool:
@@ -101,7 +102,25 @@ def channel_info(channel: Channel, schema: Schema | None) -> ChannelInfo:
         schema_name=schema.name if schema is not None else "",
         schema=parsed,
         nondeterministic=frozenset(f for f in text.split(",") if f),
+        schema_data=schema.data if schema is not None and not parsed else b"",
     )
+
+
+def decode_message(ch: ChannelInfo, data: bytes) -> dict[str, Any]:
+    """A message as a dict: JSON as is, protobuf (Foxglove's schemas) through its descriptor.
+
+    Raises ValueError on a message that does not decode.
+    """
+    if ch.encoding == "protobuf":
+        from google.protobuf.message import DecodeError
+
+        from tools.logtools.protobuf import decoder
+
+        try:
+            return decoder(ch.schema_name, ch.schema_data)(data)
+        except DecodeError as e:
+            raise ValueError(str(e)) from e
+    return json.loads(data)
 
 
 # --- chunks ----------------------------------------------------------------------------------
@@ -394,7 +413,7 @@ class LogReader:
         """(channel, log_time, message dict) in file order."""
         for ch, t, _, data in self.messages(topics, start_ns, end_ns):
             try:
-                yield ch, t, json.loads(data)
+                yield ch, t, decode_message(ch, data)
             except ValueError as e:
                 raise LogFileError(f"{self.path}: {ch.topic} at {t} ns is not JSON: {e}") from e
 

@@ -1,0 +1,83 @@
+"""The 3D view in a real whole-robot log: the frame tree, the struts, the mode log."""
+
+from __future__ import annotations
+
+import math
+
+import foxglove.messages as fm
+import numpy as np
+import pytest
+
+from tools.foxglove.scene import quaternion, rotation
+from tools.logtools.protobuf import decoder
+from tools.logtools.reader import open_log
+from tools.runner import RunRequest, run_scenario
+
+
+@pytest.fixture(scope="module")
+def bumps(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scene") / "sb.mcap"
+    return run_scenario(RunRequest(scenario="speed-bumps", duration_s=0.1, out=out)).log_path
+
+
+def _last(log, topic):
+    msgs = [m for _, _, m in log.decoded([topic])]
+    assert msgs, topic
+    return msgs
+
+
+def test_truth_frames_form_world_body_leg_plate_wheel(bumps):
+    with open_log(bumps) as log:
+        tf = _last(log, "/tf/truth")[-1]["transforms"]
+        truth = _last(log, "/plant/truth")
+    edges = {(t["parent_frame_id"], t["child_frame_id"]) for t in tf}
+    want = {("world", "body")}
+    for i in range(4):
+        want |= {("body", f"leg{i}"), (f"leg{i}", f"leg{i}/plate"),
+                 (f"leg{i}/plate", f"leg{i}/wheel")}
+    assert edges == want
+    body = next(t for t in tf if t["child_frame_id"] == "body")
+    # the last transform is the truth of its own cycle: find that truth message
+    match = [m for m in truth if math.isclose(m["body_pose"][2], body["translation"]["z"])]
+    assert match, "the body transform is not a logged truth pose"
+
+
+def test_estimate_frames_hang_off_the_body(bumps):
+    with open_log(bumps) as log:
+        tf = _last(log, "/tf/estimate")[-1]["transforms"]
+    assert {t["child_frame_id"] for t in tf} == {
+        f"est/leg{i}{s}" for i in range(4) for s in ("", "/plate", "/wheel")
+    }
+
+
+def test_scene_has_body_24_struts_4_wheels_and_terrain(bumps):
+    with open_log(bumps) as log:
+        ents = _last(log, "/scene/robot")[-1]["entities"]
+        terrain = _last(log, "/scene/terrain")
+        modes = _last(log, "/log")
+        fw_modes = _last(log, "/fw/mode")
+    ids = {e["id"] for e in ents}
+    assert {"body"} | {f"leg{i}/{k}" for i in range(4) for k in ("struts", "wheel")} <= ids
+    struts = [e for e in ents if e["id"].endswith("/struts")]
+    assert sum(len(e["lines"][0]["points"]) for e in struts) == 2 * 24
+    assert len(terrain) == 1 and len(terrain[0]["entities"][0]["lines"]) == 2
+    assert [m["message"].split(":")[0] for m in modes] == [
+        f"mode {m['previous'] or '-'} -> {m['mode']}" for m in fw_modes
+    ]
+
+
+def test_quaternion_matches_the_rotation_matrix():
+    sc = fm.FrameTransforms.get_schema()
+    decode = decoder(sc.name, sc.data)
+    rng = np.random.default_rng(0)
+    for r, p, y in rng.uniform(-1.2, 1.2, (20, 3)):
+        tf = fm.FrameTransform(parent_frame_id="a", child_frame_id="b",
+                               rotation=quaternion(r, p, y))
+        q = decode(fm.FrameTransforms(transforms=[tf]).encode())["transforms"][0]["rotation"]
+        x, yy, z, w = (q.get(k, 0.0) for k in ("x", "y", "z", "w"))
+        m = np.array([
+            [1 - 2 * (yy * yy + z * z), 2 * (x * yy - z * w), 2 * (x * z + yy * w)],
+            [2 * (x * yy + z * w), 1 - 2 * (x * x + z * z), 2 * (yy * z - x * w)],
+            [2 * (x * z - yy * w), 2 * (yy * z + x * w), 1 - 2 * (x * x + yy * yy)],
+        ])
+        np.testing.assert_allclose(m, rotation(r, p, y), atol=1e-12)
