@@ -1,5 +1,5 @@
 """`wheelleg log SUBVERB ...`: inspect MCAP logs (info, cat, plot, candump, report, compare,
-doctor, recover). Each sub-verb lives in its own module of `tools/logtools/`, which exposes
+doctor, recover, attachments, metadata, layout). Each sub-verb lives in its own module of `tools/logtools/`, which exposes
 `HELP`, `add_arguments(parser)` and `run(args) -> int`; all of them read through
 `tools.logtools.reader`, so a bad file gets the same one-line `LogFileError` everywhere.
 """
@@ -10,8 +10,11 @@ import argparse
 import importlib
 
 NAME = "log"
-HELP = "inspect MCAP logs: info, cat, plot, candump, report, compare, doctor, recover"
-SUBVERBS = ("info", "cat", "plot", "candump", "report", "compare", "doctor", "recover")
+HELP = "inspect MCAP logs: info, cat, plot, candump, report, compare, doctor, recover, ..."
+SUBVERBS = (
+    "info", "cat", "plot", "candump", "report", "compare", "doctor", "recover",
+    "attachments", "metadata", "layout",
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
