@@ -1,7 +1,8 @@
 """`wheelleg log SUBVERB ...`: inspect MCAP logs (info, cat, plot, candump, report, compare,
 doctor, recover, attachments, metadata, layout, filter, merge, decode). Each sub-verb lives in its
-own module of `tools/logtools/`, which exposes `HELP`, `add_arguments(parser)` and `run(args) -> int`; all of them read through
-`tools.logtools.reader`, so a bad file gets the same one-line `LogFileError` everywhere.
+own module of `tools/logtools/`, which exposes `HELP`, `add_arguments(parser)` and
+`run(args) -> int`; all of them read through `tools.logtools.reader`, so a bad file gets the
+same one-line `LogFileError` everywhere.
 """
 
 from __future__ import annotations
