@@ -17,7 +17,7 @@ import numpy as np
 from tools.errors import LogFileError
 from tools.logtools.reader import open_log
 from tools.logtools.series import LogSeries, load_series
-from tools.logtools.signals import Signal, resolve_signal
+from tools.logtools.signals import Signal, expand_signals, resolve_signal
 
 WIDTH_IN, DPI = 16.0, 100
 PLOT_COLUMNS = 1400  # pixel columns of the data area of a 1600-px-wide figure
@@ -92,7 +92,8 @@ def plot_log(path: str | Path, signal_texts: Sequence[str], out: str | Path) -> 
     """Resolve `signal_texts` in the log at `path`, plot them into `out`; (out, samples read)."""
     with open_log(path) as log:
         topics = log.topics()
-        signals = [resolve_signal(s, topics, str(path)) for s in signal_texts]
+        signals = [resolve_signal(s, topics, str(path))
+                   for s in expand_signals(list(signal_texts), topics)]
         origin = log.time_range()[0] - log.sim_epoch_ns()  # series times are sim time
         scenario = log.run_metadata().get("scenario", "")
     series = load_series(path, [s.topic for s in signals])
@@ -109,7 +110,8 @@ HELP = "plot signals (topic.field[.index]) against log time into a PNG"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE", help="MCAP log")
     p.add_argument("signals", nargs="+", metavar="SIGNAL",
-                   help="topic.field[.index], e.g. /plant/truth.body_pose.2 (no index: all)")
+                   help="topic.field[.index], e.g. /plant/truth.body_pose.2 (no index: all); "
+                        "the topic may be a glob: /fw/leg*/control.f_target")
     p.add_argument("-o", "--output", metavar="OUT.png",
                    help="image to write (default: FILE with .png next to it)")
 

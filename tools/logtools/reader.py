@@ -29,8 +29,9 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Header, Schema, Statistics
 from mcap.summary import Summary
 
-from tools.errors import LogFileError
+from tools.errors import LogFileError, UsageError
 from tools.logtools.timebase import EPOCH_KEY
+from tools.logtools.topicsel import select
 from tools.recorder import NONDETERMINISTIC_KEY
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
@@ -346,17 +347,16 @@ class LogReader:
 
     # -- messages ---------------------------------------------------------------------------
     def resolve_topics(self, topics: Iterable[str] | None) -> set[int] | None:
-        """Channel ids of `topics` (None = all); an unknown topic is an error naming the known."""
+        """Channel ids of `topics`: names, globs or ``re:`` patterns (`tools.logtools.topicsel`);
+        None = all; a pattern matching nothing is an error naming the known topics."""
         if topics is None:
             return None
         by_topic = self.topics()
-        ids = set()
-        for t in topics:
-            if t not in by_topic:
-                known = ", ".join(sorted(by_topic)) or "none"
-                raise LogFileError(f"{self.path}: no topic '{t}' (topics: {known})")
-            ids.add(by_topic[t].id)
-        return ids
+        try:
+            chosen = select(by_topic, list(topics))
+        except UsageError as e:
+            raise LogFileError(f"{self.path}: {e}") from None
+        return {by_topic[t].id for t in chosen}
 
     def messages(
         self,

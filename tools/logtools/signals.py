@@ -1,4 +1,7 @@
-"""Signal names ``topic.field[.index]`` (``/plant/truth.body_pose.4``), checked against schemas."""
+"""Signal names ``topic.field[.index]`` (``/plant/truth.body_pose.4``), checked against schemas.
+
+The topic part may be a glob: ``/fw/leg*/control.f_target`` is one signal per matching topic.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ from typing import Any
 from tools.errors import LogFileError
 from tools.logtools.reader import ChannelInfo
 from tools.logtools.schema import describe_fields
+from tools.logtools.topicsel import compile_pattern
 
 
 @dataclass(frozen=True)
@@ -19,6 +23,26 @@ class Signal:
     topic: str
     path: str
     description: str = ""
+
+
+def expand_signals(texts: list[str], topics: Mapping[str, ChannelInfo]) -> list[str]:
+    """Signals whose topic part is a glob (``/fw/leg*/control.f_target``), one per topic."""
+    out: list[str] = []
+    for text in texts:
+        if not any(c in text for c in "*?["):
+            out.append(text)
+            continue
+        found: list[str] = []
+        for k in [i for i, c in enumerate(text) if c == "."]:
+            pat = compile_pattern(text[:k])
+            found = [f"{t}{text[k:]}" for t in topics if pat.search(t)]
+            if found:
+                break
+        if not found:
+            raise LogFileError(f"signal '{text}': no topic matches (topics: "
+                               f"{', '.join(sorted(topics)) or 'none'})")
+        out += found
+    return out
 
 
 def resolve_signal(text: str, topics: Mapping[str, ChannelInfo], source: str = "") -> Signal:
