@@ -41,7 +41,7 @@ def test_patterns_select_globs_and_regexes(inc, exc, want):
 
 
 def test_a_pattern_matching_nothing_is_an_error():
-    with pytest.raises(UsageError, match="no topic matches '/fw/legX'"):
+    with pytest.raises(UsageError, match="no topic '/fw/legX'"):
         select(TOPICS, ["/fw/legX"])
     with pytest.raises(UsageError, match="bad regular expression"):
         select(TOPICS, ["re:("])

@@ -60,7 +60,7 @@ def select(
         for text, pat in pats:
             if not any(matches(pat, t) for t in names):
                 known = ", ".join(sorted(names)) or "none"
-                raise UsageError(f"{prefix}no topic matches '{text}' (topics: {known})")
+                raise UsageError(f"{prefix}no topic '{text}' (topics: {known})")
         chosen = [t for t in names if any(matches(p, t) for _, p in pats)]
     ex = [compile_pattern(p) for p in exclude]
     return [t for t in chosen if not any(matches(p, t) for p in ex)]
