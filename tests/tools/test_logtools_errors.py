@@ -80,8 +80,8 @@ def test_unknown_topic_and_signal_are_one_line_each(files, capsys):
     assert "no field 'body_posee'" in err and "body_pose[6]" in err and "distance_m" in err
     assert main(["log", "plot", str(good), "/plant/truth.body_pose.6"]) == 2
     assert "no field 'body_pose.6'" in capsys.readouterr().err
-    assert main(["log", "cat", str(good), "--format", "csv"]) == 2
-    assert "exactly one --topics" in capsys.readouterr().err
+    assert main(["log", "cat", str(good), "--format", "csv", "--topics", "/fw/*", "/x*"]) == 2
+    assert "no topic '/x*'" in capsys.readouterr().err
 
 
 def test_a_corrupted_chunk_is_reported_not_raised(files, tmp_path, capsys):
