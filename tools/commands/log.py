@@ -14,7 +14,7 @@ NAME = "log"
 HELP = "inspect MCAP logs: info, cat, plot, candump, report, compare, doctor, recover, ..."
 SUBVERBS = (
     "info", "cat", "plot", "candump", "report", "compare", "doctor", "recover",
-    "attachments", "metadata", "layout", "filter", "merge",
+    "attachments", "metadata", "layout", "filter", "merge", "decode",
 )
 
 
