@@ -31,6 +31,7 @@ import json
 import re
 import struct
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +81,17 @@ CAN_FRAME_SCHEMA = object_schema(
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
+
+
+@dataclass(frozen=True)
+class ChannelMeta:
+    """What a consumer of the written bytes needs to know of a channel."""
+
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
 
 
 class RecorderError(WheellegError, ValueError):
@@ -221,6 +233,8 @@ class Recorder:
         self._by_topic: dict[str, int] = {}
         self._schema_of: dict[str, tuple[dict, tuple[str, ...]]] = {}
         self._observers: dict[str, list[Any]] = {}
+        self._taps: list[Any] = []
+        self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
     def channel(
@@ -245,8 +259,10 @@ class Recorder:
                 f"topic {topic}: nondeterministic field '{unknown[0]}' is not in its schema"
             )
         full = {"$schema": DIALECT, **schema}
-        sid = w.register_schema(schema_name(topic), "jsonschema", json.dumps(full).encode())
+        data = json.dumps(full).encode()
+        sid = w.register_schema(schema_name(topic), "jsonschema", data)
         cid = w.register_channel(topic, "json", sid, {NONDETERMINISTIC_KEY: ",".join(fields)})
+        self.channel_meta.append(ChannelMeta(topic, "json", schema_name(topic), "jsonschema", data))
         if cid != len(self._topic_of):
             raise RecorderError(f"topic {topic}: unexpected channel id {cid}")  # library changed
         self._topic_of.append(topic)
@@ -267,11 +283,19 @@ class Recorder:
             raise RecorderError(f"topic {topic!r} is already registered or lacks '/'")
         sid = w.register_schema(schema_name, schema_encoding, bytes(schema_data))
         cid = w.register_channel(topic, message_encoding, sid, {})
+        self.channel_meta.append(
+            ChannelMeta(topic, message_encoding, schema_name, schema_encoding, bytes(schema_data))
+        )
         self._topic_of.append(topic)
         self._last.append(-1)
         self._seq.append(0)
         self._by_topic[topic] = cid
         return cid
+
+    def add_tap(self, callback: Any) -> None:
+        """Call `callback(channel_id, log_time_ns, data)` with every message written (encoded
+        bytes, log time with the epoch); `channel_meta[channel_id]` describes the channel."""
+        self._taps.append(callback)
 
     def observe(self, topic: str, callback: Any) -> None:
         """Call `callback(t_ns, msg)` on every message published on `topic` (before it is kept
@@ -355,6 +379,9 @@ class Recorder:
         self._seq[cid] = seq + 1
         self.messages += 1
         self._writer.append(cid, t_ns + self.sim_epoch_ns, data, seq)  # type: ignore[union-attr]
+        if self._taps:
+            for tap in self._taps:
+                tap(cid, t_ns + self.sim_epoch_ns, data)
 
     def _cadence_flush(self, t_ns: int) -> None:
         w = self._open_writer()

@@ -32,6 +32,7 @@ from plant.devices import PlantGateway
 from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from plant.params import load_robot
 from tools.errors import UsageError
+from tools.foxglove.live import open_live
 from tools.foxglove.record import attach_scene, scene_shape
 from tools.harness import Lockstep, VirtualNetwork
 from tools.logtools.plot import plot_log
@@ -60,6 +61,7 @@ class RunRequest:
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
     plot: bool = False  # write a PNG of the scenario's key signals next to the log
     start_time_ns: int = field(default_factory=default_start_ns)  # log_time of sim time 0
+    live_port: int | None = None  # serve the channels live on this port (0: any free one)
 
 
 @dataclass
@@ -172,6 +174,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         log_path, metadata=meta, attachments=attachments, sim_epoch_ns=req.start_time_ns
     )
     attach_scene(recorder, scene_shape(setup, plant_params, plant.n_legs))
+    live = open_live(recorder, req.live_port)
     try:
         tel = _Tee(recorder, capture)
         clock = SimClock(0)
@@ -209,6 +212,8 @@ def run_scenario(req: RunRequest) -> RunResult:
             profile=profile,
             on_tick=on_tick,
         )
+        if live is not None:
+            live.wait_for_client()
         bar = _progress(n_ticks, req.progress, req.scenario)
         timing = lock.run(n_ticks, progress=bar.update if bar else None)
         if bar:
@@ -220,6 +225,8 @@ def run_scenario(req: RunRequest) -> RunResult:
         recorder.channel(SUMMARY_TOPIC, summary_schema(summary), nondeterministic_fields=("run",))
         recorder.publish(SUMMARY_TOPIC, lock.t_ns, summary)
     finally:
+        if live is not None:
+            live.close()
         recorder.close()
         net.shutdown()
     png = None

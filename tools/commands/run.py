@@ -79,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         plot=not args.no_plot,
         extra_scenario_options=robot_overrides(args),
         start_time_ns=log_opts.start_time_ns,
+        live_port=log_opts.live_port if log_opts.live else None,
     )
     res = run_scenario(req)
     print_summary(scen, res)

@@ -18,6 +18,8 @@ class ViewConfig:
     plate_radius_m: float
     wheel_width_m: float
     live_rate_hz: float
+    wait_for_client_s: float
+    linger_s: float
 
 
 def load_view_config(path: Path = CONFIG_PATH) -> ViewConfig:
@@ -30,6 +32,8 @@ def load_view_config(path: Path = CONFIG_PATH) -> ViewConfig:
         plate_radius_m=1e-3 * s.float("plate_radius_mm", "mm", positive=True),
         wheel_width_m=1e-3 * s.float("wheel_width_mm", "mm", positive=True),
         live_rate_hz=live.float("rate_hz", "Hz", positive=True),
+        wait_for_client_s=live.float("wait_for_client_s", "s", nonneg=True),
+        linger_s=live.float("linger_s", "s", nonneg=True),
     )
     for t in (s, live, doc):
         t.done()
