@@ -33,7 +33,7 @@ async def _client(port_box: dict, got: dict, channels: dict, done: threading.Eve
         while True:
             try:
                 raw = await asyncio.wait_for(ws.recv(), 0.5)
-            except (TimeoutError, asyncio.TimeoutError):
+            except TimeoutError:
                 if done.is_set():
                     return
                 continue
