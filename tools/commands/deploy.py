@@ -32,6 +32,8 @@ import can
 from hal.config import Table
 from hal.errors import BusError, ConfigError
 from tools.errors import UsageError
+from tools.foxglove.live import open_live
+from tools.logtools.options import add_log_arguments, log_options
 from tools.logtools.report import summary_message, summary_schema
 from tools.output import print_json
 
@@ -262,6 +264,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--safe-cycles", type=int, default=5, metavar="N",
                    help="cycles of confirmed BRAKE commands before exiting (default 5)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    add_log_arguments(p, start_time=False)  # deploy logs are stamped with wall-clock time
     return p
 
 
@@ -313,12 +316,16 @@ def run(args: argparse.Namespace) -> int:
     raw = open_buses(specs, hal_cfg.bitrate_bps)
     tpdo, rpdo = leg_bus_ids(protocol)
     recorder = None
+    live = None
+    log_opts = log_options(args)
     buses: dict[str, RtBus] = {}
     clock = MonotonicClock()
     epoch_offset = time.time_ns() - clock.now_ns()
     try:
         if not args.dry_run:
             recorder = _recorder(out, args, setup, profile, specs, doc, epoch_offset, protocol)
+            # fed from the recorder, which the real-time runner writes in the cycle's slack
+            live = open_live(recorder, log_opts.live_port if log_opts.live else None)
         log = DeferredLog(recorder, epoch_offset)
         buses = {
             n: RtBus(n, b, clock, tpdo if n.startswith("leg") else (),
@@ -360,6 +367,8 @@ def run(args: argparse.Namespace) -> int:
         recorder.declare("/run/summary", summary_schema(logged), ("*",))
         recorder.publish("/run/summary", clock.now_ns() + epoch_offset, logged)
     finally:
+        if live is not None:
+            live.close()
         if recorder is not None:
             recorder.close()
         for b in (*buses.values(), *raw.values()):
