@@ -13,6 +13,7 @@ CONFIG_PATH = Path(__file__).with_name("foxglove.toml")
 @dataclass(frozen=True)
 class ViewConfig:
     scene_rate_hz: float
+    force_colours: int
     strut_width_px: float
     body_height_m: float
     plate_radius_m: float
@@ -27,6 +28,7 @@ def load_view_config(path: Path = CONFIG_PATH) -> ViewConfig:
     s, live = doc.table("scene"), doc.table("live")
     cfg = ViewConfig(
         scene_rate_hz=s.float("rate_hz", "Hz", positive=True),
+        force_colours=s.int("force_colours", "-", min=3),
         strut_width_px=s.float("strut_width_px", "px", positive=True),
         body_height_m=1e-3 * s.float("body_height_mm", "mm", positive=True),
         plate_radius_m=1e-3 * s.float("plate_radius_mm", "mm", positive=True),

@@ -8,7 +8,7 @@ MCAP writer does):
 - ``/tf/estimate``: ``body`` -> ``est/leg<i>`` -> ``est/leg<i>/plate`` -> ``est/leg<i>/wheel``,
   the firmware's own plate estimate (it has no body pose: hung from the true body);
 - ``/scene/robot``: body box, the 24 struts coloured by transmitted force (blue pulls, red pushes,
-  full colour at the actuator force limit), plates and wheels;
+  full colour at the actuator force limit, ``[scene] force_colours`` steps), plates and wheels;
 - ``/scene/terrain``: the terrain profile under each wheel track, once;
 - ``/log``: every firmware mode transition (error level for FAULT, warning for SAFE).
 
@@ -123,6 +123,26 @@ class RobotScene:
         n = len(shape.leg_offsets)
         self._est: list[Sequence[float] | None] = [None] * n
         self._wheel = (0.0, 0.0, -shape.axle_offset_m, 0.0, 0.0, 0.0)
+        # what does not change from frame to frame, built once (the SDK's objects are immutable)
+        n_bins = self.cfg.force_colours - 1
+        self._palette = [force_colour((2.0 * i / n_bins - 1.0) * shape.force_limit_n,
+                                      shape.force_limit_n) for i in range(n_bins + 1)]
+        grey = fm.Color(r=0.6, g=0.6, b=0.65, a=0.6)
+        origin = _pose((0, 0, 0))
+        d, w = 2 * self.cfg.plate_radius_m, 2 * shape.wheel_radius_m
+        axle = quaternion(math.pi / 2, 0.0, 0.0)  # cylinder axis (z) along the axle (y)
+        self._k = {
+            "origin": origin,
+            "a": [fm.Point3(x=v[0], y=v[1], z=v[2]) for v in shape.a.tolist()],
+            "body": [fm.CubePrimitive(pose=origin, size=fm.Vector3(
+                x=shape.body_size_m[0], y=shape.body_size_m[1], z=self.cfg.body_height_m),
+                color=grey)],
+            "plate": [fm.CylinderPrimitive(pose=origin, size=fm.Vector3(x=d, y=d, z=0.01),
+                                           bottom_scale=1, top_scale=1, color=grey)],
+            "wheel": [fm.CylinderPrimitive(
+                pose=_pose((0, 0, 0), axle), size=fm.Vector3(x=w, y=w, z=self.cfg.wheel_width_m),
+                bottom_scale=1, top_scale=1, color=fm.Color(r=0.1, g=0.1, b=0.1, a=1))],
+        }
 
     # -- messages -----------------------------------------------------------------------------
     def truth_transforms(self, t_ns: int, truth: dict) -> fm.FrameTransforms:
@@ -146,47 +166,34 @@ class RobotScene:
         return fm.FrameTransforms(transforms=out) if out else None
 
     def robot(self, t_ns: int, truth: dict) -> fm.SceneUpdate:
-        sh, cfg, ts = self.shape, self.cfg, _stamp(t_ns)
-        grey = fm.Color(r=0.6, g=0.6, b=0.65, a=0.6)
-        ents = [fm.SceneEntity(
-            timestamp=ts, frame_id="body", id="body", frame_locked=True,
-            cubes=[fm.CubePrimitive(
-                pose=_pose((0, 0, 0)),
-                size=fm.Vector3(x=sh.body_size_m[0], y=sh.body_size_m[1], z=cfg.body_height_m),
-                color=grey)],
-        )]
-        axle = quaternion(math.pi / 2, 0.0, 0.0)  # cylinder axis (z) along the axle (y)
+        sh, k, ts = self.shape, self._k, _stamp(t_ns)
+        ents = [fm.SceneEntity(timestamp=ts, frame_id="body", id="body", frame_locked=True,
+                               cubes=k["body"])]
         for i, leg in enumerate(truth["legs"]):
             p = leg["plate_pose"]
-            joints = np.asarray(p[:3]) + sh.b @ rotation(p[3], p[4], p[5]).T  # B joints in A
+            joints = (np.asarray(p[:3]) + sh.b @ rotation(p[3], p[4], p[5]).T).tolist()
             points, colours = [], []
             for j in range(6):
-                c = force_colour(leg["strut_forces"][j], sh.force_limit_n)
-                for v in (sh.a[j], joints[j]):
-                    points.append(fm.Point3(x=v[0], y=v[1], z=v[2]))
-                    colours.append(c)
+                c = self._palette[self._bin(leg["strut_forces"][j])]
+                points += [k["a"][j], fm.Point3(x=joints[j][0], y=joints[j][1], z=joints[j][2])]
+                colours += [c, c]
             ents.append(fm.SceneEntity(
                 timestamp=ts, frame_id=f"leg{i}", id=f"leg{i}/struts", frame_locked=True,
                 lines=[fm.LinePrimitive(
-                    type=fm.LinePrimitiveLineType.LineList, pose=_pose((0, 0, 0)),
-                    thickness=cfg.strut_width_px, scale_invariant=True, points=points,
+                    type=fm.LinePrimitiveLineType.LineList, pose=k["origin"],
+                    thickness=self.cfg.strut_width_px, scale_invariant=True, points=points,
                     colors=colours)],
             ))
-            d = 2 * cfg.plate_radius_m
-            ents.append(fm.SceneEntity(
-                timestamp=ts, frame_id=f"leg{i}/plate", id=f"leg{i}/plate", frame_locked=True,
-                cylinders=[fm.CylinderPrimitive(
-                    pose=_pose((0, 0, 0)), size=fm.Vector3(x=d, y=d, z=0.01),
-                    bottom_scale=1, top_scale=1, color=grey)],
-            ))
-            w = 2 * sh.wheel_radius_m
-            ents.append(fm.SceneEntity(
-                timestamp=ts, frame_id=f"leg{i}/wheel", id=f"leg{i}/wheel", frame_locked=True,
-                cylinders=[fm.CylinderPrimitive(
-                    pose=_pose((0, 0, 0), axle), size=fm.Vector3(x=w, y=w, z=cfg.wheel_width_m),
-                    bottom_scale=1, top_scale=1, color=fm.Color(r=0.1, g=0.1, b=0.1, a=1))],
-            ))
+            ents.append(fm.SceneEntity(timestamp=ts, frame_id=f"leg{i}/plate", id=f"leg{i}/plate",
+                                       frame_locked=True, cylinders=k["plate"]))
+            ents.append(fm.SceneEntity(timestamp=ts, frame_id=f"leg{i}/wheel", id=f"leg{i}/wheel",
+                                       frame_locked=True, cylinders=k["wheel"]))
         return fm.SceneUpdate(entities=ents)
+
+    def _bin(self, f: float) -> int:
+        n = len(self._palette) - 1
+        t = max(-1.0, min(1.0, f / self.shape.force_limit_n))
+        return round((t + 1.0) * 0.5 * n)
 
     def terrain(self, t_ns: int) -> fm.SceneUpdate | None:
         if self.shape.terrain is None:
