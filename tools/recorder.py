@@ -27,6 +27,7 @@ keeps both paths byte-identical. Figures: ``wheelleg bench log``.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import struct
@@ -125,6 +126,18 @@ def schema_name(topic: str) -> str:
 # --- the writer ------------------------------------------------------------------------------
 
 
+class _FastMessageIndex(MessageIndex):
+    """`MessageIndex` whose `write` packs all entries in one call (the library packs each field
+    of each entry separately: ~1 µs per message at every chunk close); same bytes."""
+
+    def write(self, stream: Any) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        n = len(self.records)
+        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
 class _FastWriter(Writer):
     """`mcap.writer.Writer` with a cheaper message append (see the module docstring)."""
 
@@ -159,7 +172,7 @@ class _FastWriter(Writer):
             cb.message_end_time = log_time
         index = cb.message_indices.get(channel_id)
         if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = cb.message_indices[channel_id] = _FastMessageIndex(channel_id, [])
         rw = cb.record_writer
         index.records.append((log_time, rw.count))
         cb.num_messages += 1
