@@ -66,7 +66,13 @@ def run(quick: bool = False) -> dict[str, dict[str, float]]:
         with Recorder(Path(d) / "bench.mcap", metadata={"scenario": "bench"}) as rec:
             for topic, (schema, nondet) in schemas().items():
                 rec.declare(topic, schema, nondet)
-            res = measure(_cycle_runner(rec, pool), repeat=repeat, warmup=100)
+            one = _cycle_runner(rec, pool)
+            res = measure(one, repeat=repeat, warmup=100)
+            # the mean, chunk closes (compression, indexes) included: what a run really pays
+            t0 = time.perf_counter_ns()
+            for _ in range(repeat):
+                one()
+            res["mean_us"] = (time.perf_counter_ns() - t0) / repeat / 1e3
         base = out["cycle, sink only (no recorder)"]["median_us"]
         res["recorder_only_us"] = res["median_us"] - base
         res["messages_per_cycle"] = msgs_per_cycle
