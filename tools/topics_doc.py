@@ -22,7 +22,8 @@ Schema (draft 2020-12) that Foxglove, Lichtblick and PlotJuggler read without RO
 sim time in integer ns (wall-clock time in a `wheelleg deploy` log, see docs/deploy.md). Units are
 in each field's description; poses, twists and signs follow docs/conventions.md. Leg i = 0..3 =
 LF, LH, RF, RH; n = number of legs. Fields marked *nondet.* depend on wall time (channel metadata
-`wheelleg.nondeterministic`); `wheelleg log compare` ignores them.
+`wheelleg.nondeterministic`); `wheelleg log compare` ignores them. The 3D view's topics use
+Foxglove's well-known protobuf schemas (see docs/logs.md) and are not listed field by field.
 """
 
 # topic: (rate, producer)
@@ -40,6 +41,11 @@ TOPICS: dict[str, tuple[str, str]] = {
     TRUTH_TOPIC: ("each control cycle (simulation only)", "lockstep harness, plant ground truth"),
     "/run/summary": ("once, at the end", "the runner: the metrics the run printed"),
     JITTER_TOPIC: ("every N cycles (deploy only)", "real-time runner (tools/realtime.py)"),
+    "/tf/truth": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.FrameTransforms`, truth"),
+    "/tf/estimate": ("`[scene] rate_hz`", "3D view: `foxglove.FrameTransforms`, firmware estimate"),
+    "/scene/robot": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.SceneUpdate`"),
+    "/scene/terrain": ("once (whole robot)", "3D view: `foxglove.SceneUpdate`"),
+    "/log": ("each mode transition", "`foxglove.Log` (tools/foxglove/scene.py)"),
 }
 
 
