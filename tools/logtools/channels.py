@@ -30,6 +30,13 @@ class ChannelSpec:
 
 def firmware_channels(n_legs: int, use_imu: bool) -> dict[str, ChannelSpec]:
     """Every `/fw/*` topic the firmware declares, as it declares them at boot."""
+    try:
+        from firmware.topics import channel_schemas  # the firmware's one function for all
+    except ImportError:  # firmware without it: the app's, the executive's, the mode machine's
+        pass
+    else:
+        return {t: ChannelSpec(s, tuple(nd)) for t, (s, nd) in
+                channel_schemas(n_legs, use_imu).items()}
     out = {
         "/fw/mode": ChannelSpec(mode_schema()),
         "/fw/executive": ChannelSpec(executive_schema(), tuple(EXECUTIVE_NONDETERMINISTIC)),
