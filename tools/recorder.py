@@ -80,6 +80,8 @@ CAN_FRAME_SCHEMA = object_schema(
 )
 
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
+_FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
+_DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
 
@@ -247,6 +249,7 @@ class Recorder:
         self._schema_of: dict[str, tuple[dict, tuple[str, ...]]] = {}
         self._observers: dict[str, list[Any]] = {}
         self._taps: list[Any] = []
+        self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
         self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
@@ -353,20 +356,19 @@ class Recorder:
 
     def frame(self, bus: str, t_ns: int, can_id: int, data: bytes, direction: str) -> None:
         """One CAN frame on topic ``/can/<bus>``; `direction` "tx" = sent by the firmware."""
-        cid = self._by_topic.get("/can/" + bus)
-        if cid is None:
+        head = self._frame_head.get(bus)
+        if head is None:
             if not isinstance(bus, str) or not _BUS_NAME.match(bus):
                 raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
-            cid = self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
-        if direction != "tx" and direction != "rx":
+            cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
+            head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
+        d = _DIRECTIONS.get(direction)
+        if d is None:
             raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
         if not 0 <= can_id <= 0x1FFFFFFF:
             raise RecorderError(f"CAN id {can_id:#x} out of range")
-        payload = (
-            f'{{"bus":"{bus}","id":{can_id},"dlc":{len(data)},"data":"{data.hex()}",'
-            f'"dir":"{direction}","t_ns":{t_ns}}}'
-        )
-        self._append(cid, t_ns, payload.encode())
+        self._append(head[0], t_ns, _FRAME % (head[1], can_id, len(data), data.hex().encode(), d,
+                                              t_ns))
 
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the
