@@ -18,7 +18,7 @@ from typing import Any
 
 from tools.logtools.cat import flatten
 from tools.logtools.reader import ChannelInfo, LogReader, decode_message, open_log
-from tools.logtools.report import SUMMARY_TOPIC, compute_report
+from tools.logtools.report import SUMMARY_TOPIC, compute_report, metrics_of_summary
 from tools.output import print_json, to_jsonable
 
 HELP = "compare two logs: metrics side by side and the first differing message"
@@ -114,7 +114,7 @@ def metrics_of(path: str | Path) -> tuple[str, dict[str, Any]]:
             last: dict[str, Any] = {}
             for _, _, msg in log.decoded([SUMMARY_TOPIC]):
                 last = msg
-            return "recorded", last
+            return "recorded", metrics_of_summary(last)
     return "recomputed", to_jsonable(compute_report(path)["metrics"])
 
 
