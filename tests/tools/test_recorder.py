@@ -181,3 +181,27 @@ def test_declare_publish_is_the_firmware_telemetry_protocol(tmp_path):
         (msg,) = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages()]
     assert msg == {"tick": 1, "exec": {"a": 3}}
 
+
+
+def test_taps_observers_and_binary_channels(tmp_path):
+    import foxglove.messages as fm
+
+    from tools.logtools.reader import open_log
+
+    path = tmp_path / "tap.mcap"
+    seen, taps = [], []
+    with Recorder(path, metadata=META, sim_epoch_ns=1_000) as rec:
+        rec.declare("/a", object_schema({"x": number("m")}))
+        rec.observe("/a", lambda t, m: seen.append((t, dict(m))))
+        rec.add_tap(lambda cid, t, data: taps.append((rec.channel_meta[cid].topic, t)))
+        sc = fm.Log.get_schema()
+        cid = rec.binary_channel("/log", sc.name, sc.encoding, sc.data, "protobuf")
+        rec.publish("/a", 5, {"x": 1.5})
+        rec.write_encoded(cid, 7, fm.Log(message="hello", name="t").encode())
+    assert seen == [(5, {"x": 1.5})]
+    assert taps == [("/a", 1_005), ("/log", 1_007)]
+    with open_log(path) as log:
+        got = {ch.topic: (t, m) for ch, t, m in log.decoded(None)}
+        assert log.sim_epoch_ns() == 1_000
+    assert got["/a"] == (1_005, {"x": 1.5})
+    assert got["/log"][1]["message"] == "hello" and got["/log"][0] == 1_007
