@@ -61,7 +61,7 @@ def test_scene_has_body_24_struts_4_wheels_and_terrain(bumps):
     struts = [e for e in ents if e["id"].endswith("/struts")]
     assert sum(len(e["lines"][0]["points"]) for e in struts) == 2 * 24
     assert len(terrain) == 1 and len(terrain[0]["entities"][0]["lines"]) == 2
-    assert [m["message"].split(":")[0] for m in modes] == [
+    assert [m["message"].split(":")[0] for m in modes if m["message"].startswith("mode")] == [
         f"mode {m['previous'] or '-'} -> {m['mode']}" for m in fw_modes
     ]
 

@@ -55,11 +55,29 @@ def attach_scene(recorder: Any, shape: RobotShape) -> RobotScene:
     def on_mode(t_ns: int, msg: dict) -> None:
         recorder.write_encoded(cid[LOG], t_ns, scene.mode_log(t_ns + epoch, msg).encode())
 
+    state: dict[tuple[int, str], bool] = {}
+
+    def flag(t_ns: int, leg: int, name: str, on: bool, text_on: str, text_off: str) -> None:
+        """A warning when a leg's flag changes (not every cycle it stays so)."""
+        if state.get((leg, name), False) != on:
+            state[leg, name] = on
+            text = f"leg {leg}: {text_on if on else text_off}"
+            recorder.write_encoded(cid[LOG], t_ns, scene.warning_log(t_ns + epoch, text).encode())
+
+    def on_estimate(t_ns: int, msg: dict, i: int) -> None:
+        scene.set_estimate(i, msg["pose"])
+        flag(t_ns, i, "invalid", not msg["valid"], f"estimate invalid ({msg['fk_status']})",
+             "estimate valid again")
+
+    def on_control(t_ns: int, msg: dict, i: int) -> None:
+        flag(t_ns, i, "fallback", bool(msg["fallback"]), "fallback command in use",
+             "controller command again")
+
     recorder.observe(TRUTH_TOPIC, on_truth)
     recorder.observe("/fw/mode", on_mode)
     for i in range(len(shape.leg_offsets)):
-        recorder.observe(f"/fw/leg{i}/estimate",
-                         lambda t, m, i=i: scene.set_estimate(i, m["pose"]))
+        recorder.observe(f"/fw/leg{i}/estimate", lambda t, m, i=i: on_estimate(t, m, i))
+        recorder.observe(f"/fw/leg{i}/control", lambda t, m, i=i: on_control(t, m, i))
     return scene
 
 

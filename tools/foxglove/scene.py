@@ -10,7 +10,8 @@ MCAP writer does):
 - ``/scene/robot``: body box, the 24 struts coloured by transmitted force (blue pulls, red pushes,
   full colour at the actuator force limit, ``[scene] force_colours`` steps), plates and wheels;
 - ``/scene/terrain``: the terrain profile under each wheel track, once;
-- ``/log``: every firmware mode transition (error level for FAULT, warning for SAFE).
+- ``/log``: every firmware mode transition (error level for FAULT, warning for SAFE), and a
+  warning whenever a leg's estimate turns invalid or its controller falls back (and back).
 
 Poses are (x, y, z, roll, pitch, yaw) with ZYX angles (paper Eq. 1). The view is decimated to
 ``[scene] rate_hz`` of sim time (tools/foxglove/foxglove.toml); the JSON channels keep every cycle.
@@ -218,6 +219,11 @@ class RobotScene:
         text = f"mode {msg.get('previous') or '-'} -> {mode}: {msg.get('reason', '')}"
         return fm.Log(timestamp=_stamp(t_ns), level=_LEVELS.get(mode, fm.LogLevel.Info),
                       message=text, name="firmware")
+
+    @staticmethod
+    def warning_log(t_ns: int, text: str) -> fm.Log:
+        return fm.Log(timestamp=_stamp(t_ns), level=fm.LogLevel.Warning, message=text,
+                      name="firmware")
 
     # -- inputs -------------------------------------------------------------------------------
     def set_estimate(self, leg: int, pose: Sequence[float]) -> None:
