@@ -81,3 +81,30 @@ def test_quaternion_matches_the_rotation_matrix():
             [2 * (x * z - yy * w), 2 * (yy * z + x * w), 1 - 2 * (x * x + yy * yy)],
         ])
         np.testing.assert_allclose(m, rotation(r, p, y), atol=1e-12)
+
+
+def test_invalid_estimate_and_fallback_are_warnings_once_per_change(tmp_path):
+    from plant.params import load_robot
+    from tools.foxglove.record import attach_scene
+    from tools.foxglove.scene import RobotShape
+    from tools.recorder import Recorder
+
+    path = tmp_path / "w.mcap"
+    with Recorder(path, metadata={}) as rec:
+        attach_scene(rec, RobotShape.from_plant(load_robot(), 1))
+        rec.declare("/fw/leg0/estimate", {"type": "object", "properties": {}})
+        rec.declare("/fw/leg0/control", {"type": "object", "properties": {}})
+        pose = [0.0] * 6
+        for k, (valid, fallback) in enumerate([(True, False), (False, False), (False, True),
+                                               (False, True), (True, False)]):
+            rec.publish("/fw/leg0/estimate", k, {"pose": pose, "valid": valid,
+                                                 "fk_status": "singular"})
+            rec.publish("/fw/leg0/control", k, {"fallback": fallback})
+    with open_log(path) as log:
+        logs = [(m["level"], m["message"]) for _, _, m in log.decoded(["/log"])]
+    assert logs == [
+        ("WARNING", "leg 0: estimate invalid (singular)"),
+        ("WARNING", "leg 0: fallback command in use"),
+        ("WARNING", "leg 0: estimate valid again"),
+        ("WARNING", "leg 0: controller command again"),
+    ]
