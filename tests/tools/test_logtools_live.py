@@ -101,3 +101,13 @@ def test_live_client_receives_every_channel(tmp_path, monkeypatch):
     assert got["/tf/truth"][-1][1]["transforms"][0]["child_frame_id"] == "body"
     # decimated: far fewer CAN frames than the log holds, yet several per channel
     assert 3 <= len(got["/can/leg0"]) < 100
+
+
+def test_bad_live_port_is_one_line(tmp_path, capsys):
+    from tools.cli import main
+
+    out = tmp_path / "x.mcap"
+    assert main(["run", "leg-bezier", "--duration", "0.01", "--out", str(out), "--live",
+                 "--live-port", "70000"]) == 2
+    assert "--live-port 70000" in capsys.readouterr().err
+    assert not out.exists()
