@@ -170,11 +170,13 @@ def run_scenario(req: RunRequest) -> RunResult:
         ("wheelleg.dbc", protocol.dbc_text.encode(), "text/x-dbc"),
     ]
     capture = _Capture(set(scen.topics))
+    live = open_live(req.live_port)
     recorder = Recorder(
         log_path, metadata=meta, attachments=attachments, sim_epoch_ns=req.start_time_ns
     )
     attach_scene(recorder, scene_shape(setup, plant_params, plant.n_legs))
-    live = open_live(recorder, req.live_port)
+    if live is not None:
+        live.attach(recorder)
     try:
         tel = _Tee(recorder, capture)
         clock = SimClock(0)

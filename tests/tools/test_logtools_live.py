@@ -111,3 +111,19 @@ def test_bad_live_port_is_one_line(tmp_path, capsys):
                  "--live-port", "70000"]) == 2
     assert "--live-port 70000" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_busy_live_port_is_one_line_and_no_log(tmp_path, capsys):
+    import socket
+
+    from tools.cli import main
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        out = tmp_path / "x.mcap"
+        assert main(["run", "leg-bezier", "--duration", "0.01", "--out", str(out), "--live",
+                     "--live-port", str(port)]) == 2
+    assert f"--live-port {port}: cannot serve" in capsys.readouterr().err
+    assert not out.exists()

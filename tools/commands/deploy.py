@@ -323,9 +323,10 @@ def run(args: argparse.Namespace) -> int:
     epoch_offset = time.time_ns() - clock.now_ns()
     try:
         if not args.dry_run:
+            live = open_live(log_opts.live_port if log_opts.live else None)
             recorder = _recorder(out, args, setup, profile, specs, doc, epoch_offset, protocol)
-            # fed from the recorder, which the real-time runner writes in the cycle's slack
-            live = open_live(recorder, log_opts.live_port if log_opts.live else None)
+            if live is not None:  # fed from the recorder, written in the runner's slack
+                live.attach(recorder)
         log = DeferredLog(recorder, epoch_offset)
         buses = {
             n: RtBus(n, b, clock, tpdo if n.startswith("leg") else (),

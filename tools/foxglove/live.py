@@ -1,8 +1,9 @@
 """The live view: the log's channels, decimated, on a Foxglove WebSocket server (127.0.0.1).
 
-`open_live(recorder, port)` starts the foxglove SDK's server and taps the recorder: every channel
-the recorder writes is advertised with the same schema and encoding, and each channel's messages
-are forwarded at most ``[live] rate_hz`` per second of log time (tools/foxglove/foxglove.toml).
+`open_live(port)` starts the foxglove SDK's server; `attach(recorder)` taps the recorder: every
+channel the recorder writes is advertised with the same schema and encoding, and each channel's
+messages are forwarded at most ``[live] rate_hz`` per second of log time
+(tools/foxglove/foxglove.toml).
 The tap hands bytes to the SDK, whose server thread does the network I/O: in `wheelleg deploy`
 the recorder writes in the cycle's slack, so the live view is outside the real-time path too.
 
@@ -107,6 +108,22 @@ class LiveView:
               f"ws://127.0.0.1:{self.port}", file=sys.stderr)
         return self._subscribed.wait(self.cfg.wait_for_client_s)
 
+    def attach(self, recorder: Any) -> None:
+        """Serve what `recorder` writes: its channels now, later ones when they appear."""
+        known: set[int] = set()
+
+        def tap(cid: int, log_time: int, data: bytes) -> None:
+            if cid not in known:
+                known.add(cid)
+                self.declare(cid, recorder.channel_meta[cid])
+            self.tap(cid, log_time, data)
+
+        for cid, meta in enumerate(recorder.channel_meta):
+            if meta is not None:
+                known.add(cid)
+                self.declare(cid, meta)
+        recorder.add_tap(tap)
+
     def close(self) -> None:
         """Serve late subscribers their channels' last messages for a while, then stop."""
         end = time.monotonic() + (self.cfg.linger_s if self._subscribed.is_set() else 0.0)
@@ -117,23 +134,7 @@ class LiveView:
         self.server.stop()
 
 
-def open_live(recorder: Any, port: int | None) -> LiveView | None:
-    """Start the live view on `port` (None: no live view) fed by `recorder`; channels already
-    registered are advertised now, later ones when they appear."""
-    if port is None:
-        return None
-    live = LiveView(port)
-    known: set[int] = set()
-
-    def tap(cid: int, log_time: int, data: bytes) -> None:
-        if cid not in known:
-            known.add(cid)
-            live.declare(cid, recorder.channel_meta[cid])
-        live.tap(cid, log_time, data)
-
-    for cid, meta in enumerate(recorder.channel_meta):
-        if meta is not None:
-            known.add(cid)
-            live.declare(cid, meta)
-    recorder.add_tap(tap)
-    return live
+def open_live(port: int | None) -> LiveView | None:
+    """Start the live view's server on `port` (None: no live view). Before the log file is
+    created, so a busy port leaves nothing behind; then `attach` it to the recorder."""
+    return None if port is None else LiveView(port)
