@@ -59,7 +59,7 @@ OVERSIZE_ELSEWHERE = {
     "tools/logtools/doctor.py:diagnose", "tools/logtools/recover.py:recover",  # function lines
     "tools/logtools/synthetic.py:messages",
 }
-SHARED_NAME_ELSEWHERE = {"topics.py"}  # tools/logtools/topics.py beside firmware/topics.py
+SHARED_NAME_ELSEWHERE: set[str] = set()
 
 
 def _tools_files() -> list[pathlib.Path]:

@@ -20,6 +20,8 @@ from firmware.app import Firmware
 from firmware.clock import MonotonicClock
 from tools.assembly import RunPlan
 from tools.bus_config import BusSpec, open_buses
+from tools.foxglove.live import open_live
+from tools.logtools.report import summary_message, summary_schema
 from tools.realtime_bus import RtBus, expected_tpdo_ids
 from tools.realtime_log import DeferredLog
 from tools.realtime_runner import RealtimeRunner, RtOptions, RtOutcome
@@ -42,6 +44,7 @@ class DeployOptions:
     safe_cycles: int = 5
     priority: int | None = 50  # SCHED_FIFO; None: normal scheduling
     cpu: int | None = None  # None: the highest permitted
+    live_port: int | None = None  # serve the channels to Foxglove on 127.0.0.1 (0: any port)
 
 
 def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
@@ -51,12 +54,15 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
     for name, s in specs.items():
         say(f"deploy: {name}: {s.describe()}")
     raw = open_buses(specs, plan.hal.bitrate_bps)
-    recorder, buses = None, {}
+    recorder, live, buses = None, None, {}
     clock = MonotonicClock()
     epoch_offset = time.time_ns() - clock.now_ns()
     try:
         if not opts.dry_run:
+            live = open_live(opts.live_port)
             recorder = _recorder(plan, specs, opts.out, epoch_offset)
+            if live is not None:  # fed from the recorder, written in the runner's slack
+                live.attach(recorder)
         log = DeferredLog(recorder, epoch_offset)
         buses = {n: RtBus(n, b, clock, log=log.frame) for n, b in raw.items()}
         fw = Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
@@ -72,11 +78,12 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
         outcome, notes = _run(plan, fw, buses, clock, log, opts, say)
         log.drain()
         summary = _summary(outcome, notes, opts.out)
-        from tools.logtools.topics import RUN_SUMMARY
-
-        recorder.declare(SUMMARY_TOPIC, RUN_SUMMARY, ("*",))
-        recorder.publish(SUMMARY_TOPIC, clock.now_ns() + epoch_offset, summary)
+        logged = summary_message(summary)
+        recorder.declare(SUMMARY_TOPIC, summary_schema(logged), ("*",))
+        recorder.publish(SUMMARY_TOPIC, clock.now_ns() + epoch_offset, logged)
     finally:
+        if live is not None:
+            live.close()
         if recorder is not None:
             recorder.close()
         for b in (*buses.values(), *raw.values()):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,14 +25,16 @@ from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
 from tools.faults import FaultInjector, parse_faults
+from tools.foxglove.live import open_live
+from tools.foxglove.record import attach_scene, scene_shape
 from tools.harness import BusNetwork, Lockstep
 from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
 from tools.logtools.plot import plot_log
-from tools.logtools.report import SUMMARY_TOPIC
-from tools.logtools.schema import anything, object_schema
+from tools.logtools.report import SUMMARY_TOPIC, summary_message, summary_schema
+from tools.logtools.timebase import default_start_ns
 from tools.output import to_jsonable
 from tools.recorder import Recorder, run_metadata
-from tools.truth import TRUTH_TOPIC, truth_schema
+from tools.truth import TRUTH_TOPIC, truth_message, truth_schema
 
 PROGRESS_MIN_TICKS = 2000
 """Runs shorter than this many ticks print no progress bar (they end before one would help)."""
@@ -51,7 +53,9 @@ class RunRequest:
     progress: bool = False
     extra_scenario_options: Sequence[str] = ()  # scenario.KEY=VALUE from dedicated flags
     plot: bool = False  # write a PNG of the scenario's key signals next to the log
-    faults: Sequence[str] = ()  # fault specs (tools/faults/fault_spec.py), after the scenario's own
+    faults: Sequence[str] = ()  # fault specs (tools/faults/fault_spec.py), after the scenario's
+    start_time_ns: int = field(default_factory=default_start_ns)  # log_time of sim time 0
+    live_port: int | None = None  # serve the channels live on this port (0: any free one)
 
 
 @dataclass
@@ -64,13 +68,6 @@ class RunResult:
 
 def default_log_path(scenario: str, seed: int) -> Path:
     return Path("logs") / f"{scenario}-seed{seed}.mcap"
-
-
-SUMMARY_SCHEMA = object_schema(
-    {"run": anything("timing figures of the run (wall clock: nondeterministic)")},
-    title="run summary: the scenario's metrics (top level) and the run's figures",
-    closed=False,
-)
 
 
 def run_scenario(req: RunRequest) -> RunResult:
@@ -94,7 +91,12 @@ def run_scenario(req: RunRequest) -> RunResult:
     meta = run_metadata(req.scenario, req.seed, list(req.overrides), "sim",
                         extra={**plan.metadata(), "faults": json.dumps(fault_specs)})
     capture = Capture(set(plan.scenario.topics))
-    recorder = Recorder(log_path, metadata=meta, attachments=plan.attachments())
+    live = open_live(req.live_port)
+    recorder = Recorder(log_path, metadata=meta, attachments=plan.attachments(),
+                        sim_epoch_ns=req.start_time_ns)
+    attach_scene(recorder, scene_shape(plan.setup, plan.robot(), plant.n_legs))
+    if live is not None:
+        live.attach(recorder)
     try:
         tel = Tee(recorder, capture)
         clock = SimClock(0)
@@ -107,6 +109,8 @@ def run_scenario(req: RunRequest) -> RunResult:
             timeline.tap = frames.tap(bus_name)
         lock = Lockstep(plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
                         profile=plan.profile, on_tick=_on_tick(plan, plant, frames, tel))
+        if live is not None:
+            live.wait_for_client()
         bar = _progress(plan.n_ticks, req.progress, req.scenario)
         timing = lock.run(plan.n_ticks, progress=bar.update if bar else None)
         if bar:
@@ -114,9 +118,12 @@ def run_scenario(req: RunRequest) -> RunResult:
         metrics = to_jsonable(plan.scenario.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
         # the run's own figures depend on wall time: `compare` must not see them as a difference
-        recorder.channel(SUMMARY_TOPIC, SUMMARY_SCHEMA, nondeterministic_fields=("run",))
-        recorder.publish(SUMMARY_TOPIC, lock.t_ns, {**metrics, "run": figures})
+        summary = summary_message({**metrics, "run": figures})
+        recorder.channel(SUMMARY_TOPIC, summary_schema(summary), nondeterministic_fields=("run",))
+        recorder.publish(SUMMARY_TOPIC, lock.t_ns, summary)
     finally:
+        if live is not None:
+            live.close()
         recorder.close()
         net.shutdown()
     png = None
@@ -153,7 +160,7 @@ def _on_tick(plan: RunPlan, plant, frames: FrameLog, tel: Tee):
         if drive_at_ns[0] is not None and t_ns >= drive_at_ns[0]:
             plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's
             drive_at_ns[0] = None
-        tel.publish(TRUTH_TOPIC, t_ns, plant.ground_truth().to_dict())
+        tel.publish(TRUTH_TOPIC, t_ns, truth_message(plant.ground_truth()))
 
     return on_tick
 

@@ -12,8 +12,10 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
   object flushed then, so a killed run loses at most the chunk in progress (one flush period);
 - the summary (schemas, channels, statistics, chunk/attachment/metadata indexes) on `close()`.
 
-``log_time == publish_time ==`` sim time in ns; ``sequence`` counts each channel's messages from 0.
-log_time must not decrease within a channel (the recorder refuses it: the tools rely on it).
+``log_time == publish_time ==`` sim time + ``sim_epoch_ns`` (the run's start on the calendar,
+recorded in the run metadata as ``sim_epoch_ns``; see `tools.logtools.timebase`); callers pass sim
+time. ``sequence`` counts each channel's messages from 0. log_time must not decrease within a
+channel (the recorder refuses it: the tools rely on it).
 
 Cost: the mcap Writer spends ≈4 µs of Python per message, which at ≈70 messages per whole-robot
 cycle would eat most of the cycle budget (DESIGN.md), so `_FastWriter` appends message records
@@ -25,13 +27,16 @@ keeps both paths byte-identical. Figures: ``wheelleg bench log``.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import struct
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
@@ -45,7 +50,7 @@ from tools.logtools.schema import (
     object_schema,
     string,
 )
-from tools.output import to_jsonable
+from tools.logtools.timebase import EPOCH_KEY
 
 __all__ = [
     "CAN_FRAME_SCHEMA",
@@ -75,8 +80,21 @@ CAN_FRAME_SCHEMA = object_schema(
 )
 
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
+_FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
+_DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
+
+
+@dataclass(frozen=True)
+class ChannelMeta:
+    """What a consumer of the written bytes needs to know of a channel."""
+
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
 
 
 class RecorderError(WheellegError, ValueError):
@@ -87,25 +105,19 @@ class RecorderError(WheellegError, ValueError):
 
 
 def _default(o: Any) -> Any:
-    if hasattr(o, "tolist"):  # numpy arrays and scalars: one C call, no per-element loop
+    if hasattr(o, "tolist"):  # numpy values orjson does not take natively (e.g. 0-d, bool_)
         return o.tolist()
     if isinstance(o, bytes | bytearray | memoryview):
         return bytes(o).hex()
     raise TypeError(f"cannot log a value of type {type(o).__name__}")
 
 
-_encode = json.JSONEncoder(separators=(",", ":"), check_circular=False, default=_default).encode
+_OPTS = orjson.OPT_SERIALIZE_NUMPY
 
 
 def encode_message(msg: Mapping[str, Any]) -> bytes:
-    """Compact JSON of `msg`; numpy values converted in C; NaN/inf become ``null``.
-
-    The common case (no NaN) costs one C-level encode; a message with NaN is encoded twice.
-    """
-    s = _encode(msg)
-    if "NaN" in s or "Infinity" in s:
-        s = _encode(to_jsonable(msg))
-    return s.encode()
+    """Compact JSON of `msg` (orjson, numpy arrays in C); NaN/inf become ``null``."""
+    return orjson.dumps(msg, default=_default, option=_OPTS)
 
 
 def schema_name(topic: str) -> str:
@@ -114,6 +126,18 @@ def schema_name(topic: str) -> str:
 
 
 # --- the writer ------------------------------------------------------------------------------
+
+
+class _FastMessageIndex(MessageIndex):
+    """`MessageIndex` whose `write` packs all entries in one call (the library packs each field
+    of each entry separately: ~1 µs per message at every chunk close); same bytes."""
+
+    def write(self, stream: Any) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        n = len(self.records)
+        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
 
 
 class _FastWriter(Writer):
@@ -150,7 +174,7 @@ class _FastWriter(Writer):
             cb.message_end_time = log_time
         index = cb.message_indices.get(channel_id)
         if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = cb.message_indices[channel_id] = _FastMessageIndex(channel_id, [])
         rw = cb.record_writer
         index.records.append((log_time, rw.count))
         cb.num_messages += 1
@@ -182,6 +206,7 @@ class Recorder:
         attachments: Sequence[tuple[str, bytes, str]] = (),
         flush_period_ns: int = 1_000_000_000,
         chunk_size: int = 1 << 20,
+        sim_epoch_ns: int = 0,
     ) -> None:
         bad = [k for k, v in metadata.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
@@ -196,6 +221,11 @@ class Recorder:
                 raise RecorderError(f"attachment {item!r:.60}: expected (name, bytes, media_type)")
         if not isinstance(flush_period_ns, int) or flush_period_ns <= 0:
             raise RecorderError(f"flush_period_ns must be a positive int (got {flush_period_ns!r})")
+        if not isinstance(sim_epoch_ns, int) or sim_epoch_ns < 0:
+            raise RecorderError(f"sim_epoch_ns must be an int >= 0 (got {sim_epoch_ns!r})")
+        if sim_epoch_ns:
+            metadata = {**metadata, EPOCH_KEY: str(sim_epoch_ns)}
+        self.sim_epoch_ns = sim_epoch_ns
         self.path = Path(path)
         try:
             self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
@@ -217,6 +247,10 @@ class Recorder:
         self._seq: list[int] = [0]
         self._by_topic: dict[str, int] = {}
         self._schema_of: dict[str, tuple[dict, tuple[str, ...]]] = {}
+        self._observers: dict[str, list[Any]] = {}
+        self._taps: list[Any] = []
+        self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
+        self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
     def channel(
@@ -241,8 +275,10 @@ class Recorder:
                 f"topic {topic}: nondeterministic field '{unknown[0]}' is not in its schema"
             )
         full = {"$schema": DIALECT, **schema}
-        sid = w.register_schema(schema_name(topic), "jsonschema", json.dumps(full).encode())
+        data = json.dumps(full).encode()
+        sid = w.register_schema(schema_name(topic), "jsonschema", data)
         cid = w.register_channel(topic, "json", sid, {NONDETERMINISTIC_KEY: ",".join(fields)})
+        self.channel_meta.append(ChannelMeta(topic, "json", schema_name(topic), "jsonschema", data))
         if cid != len(self._topic_of):
             raise RecorderError(f"topic {topic}: unexpected channel id {cid}")  # library changed
         self._topic_of.append(topic)
@@ -251,6 +287,36 @@ class Recorder:
         self._by_topic[topic] = cid
         self._schema_of[topic] = (dict(schema), fields)
         return cid
+
+    def binary_channel(
+        self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
+        message_encoding: str,
+    ) -> int:
+        """Register a channel of another encoding (e.g. protobuf with the schema as Foxglove's SDK
+        gives it for its well-known types); messages go in through `write_encoded`."""
+        w = self._open_writer()
+        if not isinstance(topic, str) or not topic.startswith("/") or topic in self._by_topic:
+            raise RecorderError(f"topic {topic!r} is already registered or lacks '/'")
+        sid = w.register_schema(schema_name, schema_encoding, bytes(schema_data))
+        cid = w.register_channel(topic, message_encoding, sid, {})
+        self.channel_meta.append(
+            ChannelMeta(topic, message_encoding, schema_name, schema_encoding, bytes(schema_data))
+        )
+        self._topic_of.append(topic)
+        self._last.append(-1)
+        self._seq.append(0)
+        self._by_topic[topic] = cid
+        return cid
+
+    def add_tap(self, callback: Any) -> None:
+        """Call `callback(channel_id, log_time_ns, data)` with every message written (encoded
+        bytes, log time with the epoch); `channel_meta[channel_id]` describes the channel."""
+        self._taps.append(callback)
+
+    def observe(self, topic: str, callback: Any) -> None:
+        """Call `callback(t_ns, msg)` on every message published on `topic` (before it is kept
+        by nobody: the callback must not keep `msg`). Used by the derived views (3D scene)."""
+        self._observers.setdefault(topic, []).append(callback)
 
     def declare(
         self, topic: str, schema: Mapping[str, Any], nondeterministic_fields: Sequence[str] = ()
@@ -283,23 +349,26 @@ class Recorder:
         if cid is None:
             raise RecorderError(f"topic {topic!r} published before it was declared")
         self.write(cid, t_ns, msg)
+        obs = self._observers.get(topic)
+        if obs is not None:
+            for cb in obs:
+                cb(t_ns, msg)
 
     def frame(self, bus: str, t_ns: int, can_id: int, data: bytes, direction: str) -> None:
         """One CAN frame on topic ``/can/<bus>``; `direction` "tx" = sent by the firmware."""
-        cid = self._by_topic.get("/can/" + bus)
-        if cid is None:
+        head = self._frame_head.get(bus)
+        if head is None:
             if not isinstance(bus, str) or not _BUS_NAME.match(bus):
                 raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
-            cid = self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
-        if direction != "tx" and direction != "rx":
+            cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
+            head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
+        d = _DIRECTIONS.get(direction)
+        if d is None:
             raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
         if not 0 <= can_id <= 0x1FFFFFFF:
             raise RecorderError(f"CAN id {can_id:#x} out of range")
-        payload = (
-            f'{{"bus":"{bus}","id":{can_id},"dlc":{len(data)},"data":"{data.hex()}",'
-            f'"dir":"{direction}","t_ns":{t_ns}}}'
-        )
-        self._append(cid, t_ns, payload.encode())
+        self._append(head[0], t_ns, _FRAME % (head[1], can_id, len(data), data.hex().encode(), d,
+                                              t_ns))
 
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the
@@ -324,7 +393,10 @@ class Recorder:
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         self.messages += 1
-        self._writer.append(cid, t_ns, data, seq)  # type: ignore[union-attr]
+        self._writer.append(cid, t_ns + self.sim_epoch_ns, data, seq)  # type: ignore[union-attr]
+        if self._taps:
+            for tap in self._taps:
+                tap(cid, t_ns + self.sim_epoch_ns, data)
 
     def _cadence_flush(self, t_ns: int) -> None:
         w = self._open_writer()

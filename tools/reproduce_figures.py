@@ -42,7 +42,7 @@ def _step_fig(logs, keys, labels, title, out) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for k, lab in have:
         s, t = _truth(logs[k])
-        ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 0] * 1e3, label=lab)
+        ax.plot(t, s.field(TRUTH, "legs.*.plate_pose")[:, 0, 0] * 1e3, label=lab)
     s, t = _truth(logs[have[0][0]])
     ax.plot(
         s.t_s("/fw/leg0/control"),
@@ -102,7 +102,7 @@ def _fig6(logs, out_dir: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for k in sorted(sines):
         s, t = _truth(logs[k])
-        ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 4], label=f"P={k[6:]}")
+        ax.plot(t, s.field(TRUTH, "legs.*.plate_pose")[:, 0, 4], label=f"P={k[6:]}")
     _reference(ax, s)
     _finish(ax, xlabel="time [s]", ylabel="pitch [rad]",
             title="Fig. 6: 2 Hz sine response for different G/s gains P")
@@ -117,7 +117,7 @@ def _fig7(logs, out_dir: Path) -> Path | None:
         if k not in logs:
             continue
         s, t = _truth(logs[k])
-        p = s.field(TRUTH, "plate_poses")[:, 0, :]
+        p = s.field(TRUTH, "legs.*.plate_pose")[:, 0, :]
         ref = s.field("/fw/leg0/control", "ref")
         a1.plot(p[:, 0] * 1e3, (p[:, 2] - NEUTRAL_Z) * 1e3, label=lab)
         n = min(len(ref), len(p))
@@ -141,7 +141,7 @@ def _fig8(logs, out_dir: Path) -> Path | None:
             k = f"att_{ctrl}_{f}"
             if k in logs:
                 s, t = _truth(logs[k])
-                ax.plot(t, s.field(TRUTH, "plate_poses")[:, 0, 4], label=ctrl.upper())
+                ax.plot(t, s.field(TRUTH, "legs.*.plate_pose")[:, 0, 4], label=ctrl.upper())
         if s is not None:
             _reference(ax, s)
         ax.set(ylabel="pitch [rad]", title=f"Fig. 8: {f} Hz")
@@ -168,7 +168,7 @@ def _fig12(logs, out_dir: Path) -> Path | None:
         return None
     s = load_series(logs["bumps_adaptive"], [TRUTH])
     t = s.t_s(TRUTH)
-    z = s.field(TRUTH, "plate_poses")[:, :, 2]
+    z = s.field(TRUTH, "legs.*.plate_pose")[:, :, 2]
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for i, name in ((0, "LF"), (1, "LH")):
         ax.plot(t, (z[0, i] - z[:, i]) * 100, label=name)

@@ -9,14 +9,9 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
-from firmware.executive import executive_schema
-from firmware.modes import mode_schema
-from firmware.topics import NONDETERMINISTIC, schemas
-from tools.lockstep_runner import SUMMARY_SCHEMA
-from tools.realtime_log import JITTER_TOPIC, jitter_schema
-from tools.recorder import CAN_FRAME_SCHEMA
-from tools.truth import TRUTH_TOPIC, truth_schema
+from tools.logtools.channels import deploy_channels, sim_channels
+from tools.realtime_log import JITTER_TOPIC
+from tools.truth import TRUTH_TOPIC
 
 HEADER = """\
 # Log topics
@@ -27,7 +22,8 @@ Schema (draft 2020-12) that Foxglove, Lichtblick and PlotJuggler read without RO
 sim time in integer ns (wall-clock time in a `wheelleg deploy` log, see docs/deploy.md). Units are
 in each field's description; poses, twists and signs follow docs/conventions.md. Leg i = 0..3 =
 LF, LH, RF, RH; n = number of legs. Fields marked *nondet.* depend on wall time (channel metadata
-`wheelleg.nondeterministic`); `wheelleg log compare` ignores them.
+`wheelleg.nondeterministic`); `wheelleg log compare` ignores them. The 3D view's topics use
+Foxglove's well-known protobuf schemas (see docs/logs.md) and are not listed field by field.
 """
 
 # topic: (rate, producer)
@@ -45,25 +41,25 @@ TOPICS: dict[str, tuple[str, str]] = {
     TRUTH_TOPIC: ("each control cycle (simulation only)", "lockstep harness, plant ground truth"),
     "/run/summary": ("once, at the end", "the runner: the metrics the run printed"),
     JITTER_TOPIC: ("every N cycles (deploy only)", "real-time runner (tools/realtime_runner.py)"),
+    "/tf/truth": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.FrameTransforms`, truth"),
+    "/tf/estimate": ("`[scene] rate_hz`", "3D view: `foxglove.FrameTransforms`, firmware estimate"),
+    "/scene/robot": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.SceneUpdate`"),
+    "/scene/terrain": ("once (whole robot)", "3D view: `foxglove.SceneUpdate`"),
+    "/log": ("each mode transition", "`foxglove.Log` (tools/foxglove/scene.py)"),
 }
 
 
 def _schemas() -> dict[str, tuple[dict, tuple[str, ...]]]:
-    fw = schemas(1, True)
+    def generic(topic: str) -> str:
+        for old, new in (("/leg0/", "/leg<i>/"), ("/can/leg0", "/can/<bus>")):
+            topic = topic.replace(old, new)
+        return topic
 
-    def leg(topic: str) -> str:
-        return topic.replace("/leg0/", "/leg<i>/")
-
-    out: dict[str, tuple[dict, tuple[str, ...]]] = {
-        "/can/<bus>": (CAN_FRAME_SCHEMA, ()),
-        "/fw/mode": (mode_schema(), ()),
-        "/fw/executive": (executive_schema(), EXECUTIVE_NONDETERMINISTIC),
-    }
-    for topic, schema in fw.items():
-        out[leg(topic)] = (schema, NONDETERMINISTIC.get(topic.split("/")[-1], ()))
-    out[TRUTH_TOPIC] = (truth_schema(1), ())
-    out["/run/summary"] = (SUMMARY_SCHEMA, ("run",))
-    out[JITTER_TOPIC] = (jitter_schema(), ("*",))
+    out: dict[str, tuple[dict, tuple[str, ...]]] = {}
+    for topic, c in {**sim_channels(1, True), **deploy_channels()}.items():
+        if topic != "/can/body":
+            out.setdefault(generic(topic), (c.schema, c.nondeterministic))
+    out["/run/summary"] = ({"type": "object"}, ("run",))
     return out
 
 
@@ -97,16 +93,26 @@ def render() -> str:
             lines += [schema["description"], ""]
         props = schema.get("properties", {})
         if not props:
-            lines.append("Free-form object (the scenario's metric names).")
+            lines.append("The scenario's metrics, each declared in the channel's schema when the "
+                         "run ends; `run` holds the run's own timing figures.")
             continue
         lines += ["| field | type | description |", "|---|---|---|"]
         for name, s in props.items():
             mark = " *nondet.*" if name in nondet or "*" in nondet else ""
-            desc = _description(s) if isinstance(s, dict) else ""
-            lines.append(
-                f"| `{name}` | {_type(s) if isinstance(s, dict) else 'any'} | {desc}{mark} |"
-            )
+            lines += _rows(name, s, mark)
     return "\n".join(lines) + "\n"
+
+
+def _rows(name: str, s: dict[str, Any], mark: str) -> list[str]:
+    """The field's row, then one row per field of the objects it holds (``legs[].plate_pose``)."""
+    out = [f"| `{name}` | {_type(s)} | {_description(s)}{mark} |"]
+    inner, path = s, name
+    if s.get("type") == "array" and isinstance(s.get("items"), dict):
+        inner, path = s["items"], name + "[]"
+    if inner.get("type") == "object":
+        for sub, ss in (inner.get("properties") or {}).items():
+            out += _rows(f"{path}.{sub}", ss, mark)
+    return out
 
 
 if __name__ == "__main__":

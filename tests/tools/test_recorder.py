@@ -93,10 +93,12 @@ def test_numpy_values_and_nan_encode_as_plain_json():
     assert json.loads(encode_message({"x": 0.1 + 0.2}))["x"] == 0.1 + 0.2  # exact round trip
 
 
-def test_nan_message_still_validates_against_number_schema(tmp_path):
+def test_nan_is_written_as_null_which_the_schema_reports(tmp_path):
     schema = object_schema({"p": vector(3, "m"), "q": number("N")})
     body = json.loads(encode_message({"p": np.array([np.nan, 1, 2]), "q": math.nan}))
-    jsonschema.Draft202012Validator(schema).validate(body)
+    assert body == {"p": [None, 1.0, 2.0], "q": None}
+    errors = list(jsonschema.Draft202012Validator(schema).iter_errors(body))
+    assert len(errors) == 2  # a NaN in a log is a finding: the message check shows it
 
 
 def test_fast_path_writes_the_same_bytes_as_the_library(tmp_path):
@@ -147,7 +149,7 @@ def test_refuses_what_a_log_cannot_hold(tmp_path):
         rec.frame("leg0", 5, 0x10, b"", "both")
     with pytest.raises(RecorderError, match="bus name"):
         rec.frame("leg 0", 5, 0x10, b"", "tx")
-    with pytest.raises(RecorderError, match="cannot log a value of type object"):
+    with pytest.raises(RecorderError, match="not JSON serializable: object"):
         rec.write(cid, 300, {"x": object(), "s": ""})
     rec.close()
     with pytest.raises(RecorderError, match="closed"):
@@ -179,3 +181,27 @@ def test_declare_publish_is_the_firmware_telemetry_protocol(tmp_path):
         (msg,) = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages()]
     assert msg == {"tick": 1, "exec": {"a": 3}}
 
+
+
+def test_taps_observers_and_binary_channels(tmp_path):
+    import foxglove.messages as fm
+
+    from tools.logtools.reader import open_log
+
+    path = tmp_path / "tap.mcap"
+    seen, taps = [], []
+    with Recorder(path, metadata=META, sim_epoch_ns=1_000) as rec:
+        rec.declare("/a", object_schema({"x": number("m")}))
+        rec.observe("/a", lambda t, m: seen.append((t, dict(m))))
+        rec.add_tap(lambda cid, t, data: taps.append((rec.channel_meta[cid].topic, t)))
+        sc = fm.Log.get_schema()
+        cid = rec.binary_channel("/log", sc.name, sc.encoding, sc.data, "protobuf")
+        rec.publish("/a", 5, {"x": 1.5})
+        rec.write_encoded(cid, 7, fm.Log(message="hello", name="t").encode())
+    assert seen == [(5, {"x": 1.5})]
+    assert taps == [("/a", 1_005), ("/log", 1_007)]
+    with open_log(path) as log:
+        got = {ch.topic: (t, m) for ch, t, m in log.decoded(None)}
+        assert log.sim_epoch_ns() == 1_000
+    assert got["/a"] == (1_005, {"x": 1.5})
+    assert got["/log"][1]["message"] == "hello" and got["/log"][0] == 1_007

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tools.runner import run_scenario
+from tools.lockstep_runner import run_scenario
 from tools.sweep.engine import Engine
 from tools.sweep.plan import Point, plan
 from tools.sweep.spec import load_spec

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from tools.commands._options import add_duration_option, add_scheduling_options, add_set_option
 from tools.errors import UsageError
+from tools.logtools.options import add_log_arguments, log_options
 from tools.output import print_json
 
 NAME = "deploy"
@@ -44,6 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--safe-cycles", type=int, default=5, metavar="N",
                    help="cycles of confirmed safe state before exiting (default 5)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    add_log_arguments(p, start_time=False)  # deploy logs are stamped with wall-clock time
     return p
 
 
@@ -66,8 +68,10 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("logs") / f"deploy-{plan.name}.mcap"
     if not args.dry_run:
         check_writable(out)
+    log_opts = log_options(args)
     opts = DeployOptions(out=out, dry_run=args.dry_run, safe_cycles=args.safe_cycles,
-                         priority=None if args.no_rt else args.priority, cpu=args.cpu)
+                         priority=None if args.no_rt else args.priority, cpu=args.cpu,
+                         live_port=log_opts.live_port if log_opts.live else None)
     outcome, summary = deploy(plan, specs, opts, _say)
     if outcome is not None:
         _report(outcome, summary)

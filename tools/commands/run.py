@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tools.commands._options import add_duration_option, add_seed_option, add_set_option
 from tools.lockstep_runner import RunRequest, run_scenario
+from tools.logtools.options import add_log_arguments, log_options
 from tools.output import print_json
 from tools.scenarios import DEFAULT_SCENARIO, get_scenario
 
@@ -38,6 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG of key signals")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     add_robot_options(p)
+    add_log_arguments(p)
     return p
 
 
@@ -67,6 +69,7 @@ def robot_overrides(args: argparse.Namespace) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     scen = get_scenario(args.scenario)
+    log_opts = log_options(args)
     req = RunRequest(
         scenario=scen.name,
         controller=args.controller,
@@ -78,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         plot=not args.no_plot,
         extra_scenario_options=robot_overrides(args),
         faults=args.faults,
+        start_time_ns=log_opts.start_time_ns,
+        live_port=log_opts.live_port if log_opts.live else None,
     )
     res = run_scenario(req)
     print_summary(scen, res)

@@ -128,7 +128,7 @@ class FaultInjector:
         """The sim time source (the firmware's clock) and the sink of `/faults` (optional)."""
         self._now = now_ns
         self._tel = telemetry
-        if telemetry is not None:
+        if telemetry is not None and self.states:  # a fault-free log has no /faults channel
             telemetry.declare(FAULTS_TOPIC, FAULT_SCHEMA)
 
     def now(self) -> int:

@@ -128,7 +128,7 @@ def _run(row: Row, out: Path, faults: Sequence[str], seed: int):
                      out=out, overrides=row.overrides, faults=tuple(faults))
     res = run_scenario(req)
     s = load_series(res.log_path, [TRUTH_TOPIC])
-    return res, s.field(TRUTH_TOPIC, "plate_poses"), res.log_path
+    return res, s.field(TRUTH_TOPIC, "legs.*.plate_pose"), res.log_path
 
 
 def judge(row: Row, log: Path, final_mode: str, nominal_plates: np.ndarray) -> Result:
@@ -208,7 +208,7 @@ def _deviations(s: LogSeries, nominal_plates: np.ndarray, onset_ns: int,
     """(max plate deviation from the fault-free run, mm; max body |roll|, |pitch|, deg, NaN on
     the rig) after onset."""
     after = s.t_ns(TRUTH_TOPIC) >= onset_ns
-    plates = s.field(TRUTH_TOPIC, "plate_poses")
+    plates = s.field(TRUTH_TOPIC, "legs.*.plate_pose")
     n = min(len(plates), len(nominal_plates))
     p = plates[:n].reshape(n, -1, 6)[:, :, :3]
     q = nominal_plates[:n].reshape(n, -1, 6)[:, :, :3]

@@ -29,7 +29,9 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Header, Schema, Statistics
 from mcap.summary import Summary
 
-from tools.errors import LogFileError
+from tools.errors import LogFileError, UsageError
+from tools.logtools.timebase import EPOCH_KEY
+from tools.logtools.topicsel import select
 from tools.recorder import NONDETERMINISTIC_KEY
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
@@ -79,6 +81,7 @@ class ChannelInfo:
     schema_name: str
     schema: dict[str, Any]
     nondeterministic: frozenset[str] = field(default_factory=frozenset)
+    schema_data: bytes = b""  # the raw schema of a non-JSON channel (protobuf descriptor set)
 
     @property
     def wholly_nondeterministic(self) -> bool:
@@ -100,7 +103,25 @@ def channel_info(channel: Channel, schema: Schema | None) -> ChannelInfo:
         schema_name=schema.name if schema is not None else "",
         schema=parsed,
         nondeterministic=frozenset(f for f in text.split(",") if f),
+        schema_data=schema.data if schema is not None and not parsed else b"",
     )
+
+
+def decode_message(ch: ChannelInfo, data: bytes) -> dict[str, Any]:
+    """A message as a dict: JSON as is, protobuf (Foxglove's schemas) through its descriptor.
+
+    Raises ValueError on a message that does not decode.
+    """
+    if ch.encoding == "protobuf":
+        from google.protobuf.message import DecodeError
+
+        from tools.logtools.protobuf import decoder
+
+        try:
+            return decoder(ch.schema_name, ch.schema_data)(data)
+        except DecodeError as e:
+            raise ValueError(str(e)) from e
+    return json.loads(data)
 
 
 # --- chunks ----------------------------------------------------------------------------------
@@ -310,6 +331,13 @@ class LogReader:
     def run_metadata(self) -> dict[str, str]:
         return self.metadata().get("run", {})
 
+    def sim_epoch_ns(self) -> int:
+        """log_time of sim time 0 (the run's start on the calendar; 0 in older logs)."""
+        text = self.run_metadata().get(EPOCH_KEY, "0")
+        if not text.isdigit():
+            raise LogFileError(f"{self.path}: run metadata {EPOCH_KEY}={text!r} is not ns")
+        return int(text)
+
     def attachments(self) -> list[Any]:
         """The Attachment records (name, media_type, data, log_time, create_time)."""
         try:
@@ -319,17 +347,16 @@ class LogReader:
 
     # -- messages ---------------------------------------------------------------------------
     def resolve_topics(self, topics: Iterable[str] | None) -> set[int] | None:
-        """Channel ids of `topics` (None = all); an unknown topic is an error naming the known."""
+        """Channel ids of `topics`: names, globs or ``re:`` patterns (`tools.logtools.topicsel`);
+        None = all; a pattern matching nothing is an error naming the known topics."""
         if topics is None:
             return None
         by_topic = self.topics()
-        ids = set()
-        for t in topics:
-            if t not in by_topic:
-                known = ", ".join(sorted(by_topic)) or "none"
-                raise LogFileError(f"{self.path}: no topic '{t}' (topics: {known})")
-            ids.add(by_topic[t].id)
-        return ids
+        try:
+            chosen = select(by_topic, list(topics))
+        except UsageError as e:
+            raise LogFileError(f"{self.path}: {e}") from None
+        return {by_topic[t].id for t in chosen}
 
     def messages(
         self,
@@ -386,7 +413,7 @@ class LogReader:
         """(channel, log_time, message dict) in file order."""
         for ch, t, _, data in self.messages(topics, start_ns, end_ns):
             try:
-                yield ch, t, json.loads(data)
+                yield ch, t, decode_message(ch, data)
             except ValueError as e:
                 raise LogFileError(f"{self.path}: {ch.topic} at {t} ns is not JSON: {e}") from e
 

@@ -19,12 +19,45 @@ from tools.errors import LogFileError
 from tools.logtools.cat import flatten
 from tools.logtools.plot import plot_series
 from tools.logtools.reader import LogReader, open_log
+from tools.logtools.schema import array, object_schema, schema_of, string
 from tools.logtools.series import load_series
 from tools.logtools.signals import resolve_signal
 from tools.output import print_json, to_jsonable
 
 HELP = "recompute the scenario's metrics from the log, plot its key signals"
 SUMMARY_TOPIC = "/run/summary"
+
+
+def summary_message(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The `/run/summary` message of a run's metrics: a metric that is not defined for the run
+    (``None``) is left out and named in ``undefined`` (dotted path), so every field has one type.
+    """
+    undefined: list[str] = []
+
+    def keep(d: dict[str, Any], prefix: str) -> dict[str, Any]:
+        out = {}
+        for k, v in d.items():
+            if v is None:
+                undefined.append(prefix + str(k))
+            else:
+                out[str(k)] = keep(v, f"{prefix}{k}.") if isinstance(v, dict) else v
+        return out
+
+    msg = keep(to_jsonable(metrics), "")
+    msg["undefined"] = undefined
+    return msg
+
+
+def summary_schema(summary: dict[str, Any]) -> dict[str, Any]:
+    """The JSON Schema of one `summary_message`, every metric declared (viewers need that).
+
+    The metric names are the scenario's, known once the run has ended, so the schema is derived
+    from the message itself (`schema_of`); the recorder registers the channel then.
+    """
+    fields = {str(k): schema_of(v) for k, v in summary.items()}
+    if "undefined" in fields:
+        fields["undefined"] = array(string(), None, "metrics not defined for this run")
+    return object_schema(fields, title="run summary: the metrics the run printed")
 
 
 def generic_metrics(log: LogReader) -> dict[str, Any]:
@@ -59,7 +92,19 @@ def _recorded_summary(log: LogReader) -> dict[str, Any] | None:
     last = None
     for _, _, msg in log.decoded([SUMMARY_TOPIC]):
         last = msg
-    return last
+    return None if last is None else metrics_of_summary(last)
+
+
+def metrics_of_summary(msg: dict[str, Any]) -> dict[str, Any]:
+    """The metrics a `summary_message` was made from (undefined ones back as ``None``)."""
+    out = {k: v for k, v in msg.items() if k != "undefined"}
+    for path in msg.get("undefined", []):
+        *parents, leaf = path.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = None
+    return out
 
 
 def _disagreements(recomputed: dict[str, Any], recorded: dict[str, Any]) -> list[str]:
