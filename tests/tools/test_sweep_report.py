@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tools.cli import main
-from tools.sweep.report import write_report
+from tools.sweep.sweep_report import write_report
 from tools.sweep.table import read_table, write_table
 
 META = {

@@ -14,8 +14,8 @@ from tools.commands.run import robot_overrides
 from tools.errors import UsageError
 from tools.sweep.criteria import parse_criterion, pass_fraction
 from tools.sweep.plan import plan
-from tools.sweep.spec import load_spec
 from tools.sweep.summary import summarize
+from tools.sweep.sweep_spec import load_spec
 
 BASE = """
 scenario = "speed-bumps"

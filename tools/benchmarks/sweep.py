@@ -18,7 +18,7 @@ from pathlib import Path
 from tools.runner import run_scenario
 from tools.sweep.engine import Engine
 from tools.sweep.plan import Point, plan
-from tools.sweep.spec import load_spec
+from tools.sweep.sweep_spec import load_spec
 from tools.sweep.worker import run_point
 
 NAME = "sweep"

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
-from dataclasses import asdict
 from pathlib import Path
 
 from tools.errors import UsageError
@@ -60,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if args.results is not None:
         raise UsageError(f"unexpected argument '{args.results}' (a sweep takes one SPEC.toml)")
     from tools.sweep.execute import run_sweep
-    from tools.sweep.summary import format_summary, summarize
+    from tools.sweep.summary import format_summary
 
     res = run_sweep(
         args.target,
@@ -80,25 +78,15 @@ def run(args: argparse.Namespace) -> int:
     )
     for r in failed[:10]:
         print(f"  failed point {r['point']}: {r['error']}")
-    sums = summarize(res.rows, res.metrics, res.criteria)
+    sums = res.summary()
     for line in format_summary(sums):
         print(line)
     if res.criteria:
-        from tools.sweep.criteria import pass_fraction
-
-        frac = pass_fraction(res.rows, res.criteria)
-        print(f"pass ({' and '.join(map(str, res.criteria))}): {frac:.1%} of {n} points")
+        crit = " and ".join(map(str, res.criteria))
+        print(f"pass ({crit}): {res.pass_fraction():.1%} of {n} points")
     print(f"table: {res.table}" + (f" (+ {res.table.with_suffix('.csv')})" if args.csv else ""))
     if args.json:
-        print_json(
-            {
-                "table": str(res.table),
-                "points": n,
-                "ran": res.ran,
-                "failed": len(failed),
-                "summary": [asdict(s) for s in sums],
-            }
-        )
+        print_json(res.as_json(sums))
     return 1 if failed else 0
 
 
@@ -107,7 +95,7 @@ def _report(args: argparse.Namespace) -> int:
         raise UsageError("sweep report: give the results table (RESULTS.parquet)")
     if not 0.0 <= args.min_pass <= 1.0:
         raise UsageError(f"--min-pass must be within 0..1 (got {args.min_pass})")
-    from tools.sweep.report import write_report
+    from tools.sweep.sweep_report import write_report
 
     rep = write_report(
         Path(args.results), args.output_dir, criteria=args.criteria, metrics=args.metrics
@@ -115,23 +103,12 @@ def _report(args: argparse.Namespace) -> int:
     print(f"report: {rep.page}")
     for png in rep.pngs:
         print(f"plot: {png}")
-    ok = True
+    ok = rep.ok(args.min_pass)
     if rep.criteria:
-        ok = rep.pass_fraction >= args.min_pass
         print(
             f"pass ({' and '.join(rep.criteria)}): {rep.passed} of {rep.n} points "
-            f"= {rep.pass_fraction:.1%} (needed {args.min_pass:.1%}): {'PASS' if ok else 'FAIL'}",
-            file=sys.stdout,
+            f"= {rep.pass_fraction:.1%} (needed {args.min_pass:.1%}): {'PASS' if ok else 'FAIL'}"
         )
     if args.json:
-        print_json(
-            {
-                "page": str(rep.page),
-                "pngs": [str(p) for p in rep.pngs],
-                "criteria": rep.criteria,
-                "pass_fraction": rep.pass_fraction,
-                "passed": rep.passed,
-                "points": rep.n,
-            }
-        )
+        print_json(rep.as_json())
     return 0 if ok else 1

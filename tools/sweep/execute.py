@@ -12,17 +12,18 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from tools.errors import UsageError
 from tools.lockstep_runner import RunRequest, RunResult, run_scenario
-from tools.sweep.criteria import Criterion, parse_criterion
+from tools.sweep.criteria import Criterion, parse_criterion, pass_fraction
 from tools.sweep.engine import Engine
 from tools.sweep.plan import Point, plan
 from tools.sweep.settings import settings
-from tools.sweep.spec import SweepSpec, load_spec
+from tools.sweep.summary import MetricSummary, summarize
+from tools.sweep.sweep_spec import SweepSpec, load_spec
 from tools.sweep.table import read_table, write_table
 from tools.sweep.worker import FIGURES_PREFIX, base_row, error_line, run_point
 
@@ -44,6 +45,24 @@ class SweepOutcome:
     @property
     def metrics(self) -> list[str]:
         return list(self.meta["metrics"])
+
+    def summary(self) -> list[MetricSummary]:
+        """Per metric: median, p5/p95 and the worst finished point with its command."""
+        return summarize(self.rows, self.metrics, self.criteria)
+
+    def pass_fraction(self) -> float:
+        """Fraction of the table's points meeting every criterion (nan for an empty table)."""
+        return pass_fraction(self.rows, self.criteria)
+
+    def as_json(self, summary: list[MetricSummary]) -> dict[str, Any]:
+        """The outcome as one JSON object (`--json`)."""
+        return {
+            "table": str(self.table),
+            "points": len(self.rows),
+            "ran": self.ran,
+            "failed": len(self.failed),
+            "summary": [asdict(s) for s in summary],
+        }
 
 
 def default_table(spec: SweepSpec) -> Path:

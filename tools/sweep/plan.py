@@ -32,7 +32,7 @@ from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from tools.assembly import SECTIONS, plan_run, route_overrides
 from tools.lockstep_runner import RunRequest
 from tools.scenarios import get_scenario
-from tools.sweep.spec import Axis, SweepSpec
+from tools.sweep.sweep_spec import Axis, SweepSpec
 
 SEED_DOMAIN = 0x5EED  # separates the run-seed stream from the axes' draw streams
 

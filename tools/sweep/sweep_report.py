@@ -38,6 +38,21 @@ class SweepReport:
     passed: int = 0
     pass_fraction: float = float("nan")
 
+    def ok(self, min_pass: float) -> bool:
+        """True without criteria, else when the pass fraction reaches `min_pass`."""
+        return not self.criteria or self.pass_fraction >= min_pass
+
+    def as_json(self) -> dict[str, Any]:
+        """The report as one JSON object (`--json`)."""
+        return {
+            "page": str(self.page),
+            "pngs": [str(p) for p in self.pngs],
+            "criteria": self.criteria,
+            "pass_fraction": self.pass_fraction,
+            "passed": self.passed,
+            "points": self.n,
+        }
+
 
 def write_report(
     results: Path,
