@@ -250,6 +250,12 @@ class Table:
         self._record(name, list(out), unit)
         return out
 
+    def value(self, name: str, *, default: Any = None) -> Any:
+        """A value of any TOML type, checked by the caller (e.g. a list of mixed scalars)."""
+        value = self._get(name, _REQUIRED if default is None else default)
+        self._record(name, value, "-")
+        return value
+
     def done(self) -> None:
         """Refuse any key of this table that no getter read."""
         unknown = sorted(set(self._data) - self._seen)

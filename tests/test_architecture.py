@@ -149,11 +149,15 @@ def _toml_loaders():
     from tools.reproduce import REPRODUCE_TOML, jobs, rows
     from tools.scenarios import SCENARIOS
     from tools.scenarios.base import SCENARIOS_TOML
+    from tools.sweep.settings import SWEEP_TOML, settings
+    from tools.sweep.sweep_spec import load_spec
 
     out = [(DEFAULT_HAL_TOML, None, load_hal_config), (ROBOT, None, load_robot),
            (FW, None, load_params), (REPRODUCE_TOML, None, lambda: (jobs(False), rows()))]
     out += [(PROFILES_PATH, n, lambda n=n: load_profile(n)) for n in profile_names()]
     out += [(SCENARIOS_TOML, n, lambda n=n: plan_run(n)) for n in SCENARIOS]
+    out.append((SWEEP_TOML, None, settings.__wrapped__))  # past the per-process cache
+    out += [(p, None, lambda p=p: load_spec(p)) for p in sorted((ROOT / "sweeps").glob("*.toml"))]
     return out
 
 

@@ -111,8 +111,8 @@ def load_spec(path: str | Path) -> SweepSpec:
         seeds = tuple(int(v) for v in listed)
     fixed = t.strs("set", default=[])
     criteria = t.strs("pass", default=[])
-    grid = tuple(_grid_axis(src, n, v) for n, v in _section(t, doc, "grid").items())
-    random = tuple(_random_axis(src, n, v) for n, v in _section(t, doc, "random").items())
+    grid = tuple(_grid_axis(src, st, n, v) for st, n, v in _section(t, doc, "grid"))
+    random = tuple(_random_axis(src, st, n, v) for st, n, v in _section(t, doc, "random"))
     if random:
         samples = t.int("samples", min=1)
     elif t.has("samples"):
@@ -135,11 +135,12 @@ def route_key(name: str) -> str:
     return f"scenario.{name}"
 
 
-def _section(t: Table, doc: dict[str, Any], section: str) -> dict[str, Any]:
+def _section(t: Table, doc: dict[str, Any], section: str) -> list[tuple[Table, str, Any]]:
+    """(the section's Table, axis name, raw entry) per axis: the entry's type picks its form."""
     if not t.has(section):
-        return {}
-    t.table(section)  # a table, and read
-    return doc[section]
+        return []
+    st = t.table(section)
+    return [(st, n, doc[section][n]) for n in st.names()]
 
 
 def _check_axes(src: str, axes: list[Axis], fixed: tuple[str, ...], terrains: bool) -> None:
@@ -173,18 +174,18 @@ def _keys(name: str, at: Table) -> tuple[str, ...]:
     return tuple(route_key(k) for k in keys)
 
 
-def _grid_axis(src: str, name: str, raw: Any) -> Axis:
-    dotted = f"grid.{name}"
+def _grid_axis(src: str, gt: Table, name: str, raw: Any) -> Axis:
+    dotted = gt.key(name)
     if isinstance(raw, dict):
-        at = Table({k: v for k, v in raw.items() if k != "values"}, src, dotted)
-        if "values" not in raw:
+        at = gt.table(name)
+        if not at.has("values"):
             raise at.error("values", "is missing")
-        values = raw["values"]
+        values = at.value("values")
         apply = at.str("apply", default="value", choices=APPLY)
         keys = _keys(name, at)
         at.done()
     else:
-        values, apply, keys = raw, "value", (route_key(name),)
+        values, apply, keys = gt.value(name), "value", (route_key(name),)
     if not isinstance(values, list) or not values:
         raise ConfigError(f"{src}: '{dotted}' must be a non-empty list of values")
     if any(isinstance(v, dict) for v in values):
@@ -201,11 +202,11 @@ def _grid_axis(src: str, name: str, raw: Any) -> Axis:
     return Axis(name, keys, apply, values=tuple(values))
 
 
-def _random_axis(src: str, name: str, raw: Any) -> Axis:
-    dotted = f"random.{name}"
+def _random_axis(src: str, rt: Table, name: str, raw: Any) -> Axis:
+    dotted = rt.key(name)
     if not isinstance(raw, dict):
         raise ConfigError(f"{src}: '{dotted}' must be a table {{ dist = ..., ... }}")
-    at = Table(raw, src, dotted)
+    at = rt.table(name)
     dist = at.str("dist", choices=DISTS)
     if dist == "normal":
         params = (at.float("mean", "-"), at.float("std", "-", positive=True))
