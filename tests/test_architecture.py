@@ -145,6 +145,8 @@ def _toml_loaders():
     from plant.params import DEFAULT_PATH as ROBOT
     from plant.params import load_robot
     from tools.assembly import plan_run
+    from tools.foxglove.view_config import CONFIG_PATH as VIEW_TOML
+    from tools.foxglove.view_config import load_view_config
     from tools.profiles import PROFILES_PATH, load_profile, profile_names
     from tools.reproduce import REPRODUCE_TOML, jobs, rows
     from tools.scenarios import SCENARIOS
@@ -158,6 +160,7 @@ def _toml_loaders():
     out += [(SCENARIOS_TOML, n, lambda n=n: plan_run(n)) for n in SCENARIOS]
     out.append((SWEEP_TOML, None, settings.__wrapped__))  # past the per-process cache
     out += [(p, None, lambda p=p: load_spec(p)) for p in sorted((ROOT / "sweeps").glob("*.toml"))]
+    out.append((VIEW_TOML, None, load_view_config))
     return out
 
 

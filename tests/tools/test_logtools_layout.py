@@ -8,7 +8,7 @@ import re
 import pytest
 
 from tools.cli import main
-from tools.foxglove.layout import LAYOUT_PATH, render
+from tools.foxglove.main_layout import LAYOUT_PATH, render
 from tools.lockstep_runner import RunRequest, run_scenario
 from tools.logtools.reader import open_log
 from tools.logtools.signals import resolve_signal
@@ -21,7 +21,7 @@ def bumps(tmp_path_factory):
 
 
 def test_shipped_layout_is_the_generated_one():
-    assert LAYOUT_PATH.read_text() == render(), "python -m tools.foxglove.layout > layout.json"
+    assert LAYOUT_PATH.read_text() == render(), "python -m tools.foxglove.main_layout > layout.json"
 
 
 def _paths(doc) -> list[str]:

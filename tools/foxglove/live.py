@@ -26,7 +26,7 @@ from typing import Any
 import foxglove
 
 from tools.errors import UsageError
-from tools.foxglove.config import ViewConfig, load_view_config
+from tools.foxglove.view_config import ViewConfig, load_view_config
 
 
 class LiveView:

@@ -27,7 +27,7 @@ from typing import Any
 import foxglove.messages as fm
 import numpy as np
 
-from tools.foxglove.config import ViewConfig, load_view_config
+from tools.foxglove.view_config import ViewConfig, load_view_config
 
 TF_TRUTH = "/tf/truth"
 TF_ESTIMATE = "/tf/estimate"

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from tools.errors import UsageError
-from tools.foxglove.layout import LAYOUT_PATH
+from tools.foxglove.main_layout import LAYOUT_PATH
 
 HELP = "print or write the Foxglove layout of the main job"
 

@@ -2,8 +2,8 @@
 
 3D view following the body; body pitch and roll in degrees; the four wheels' support forces
 with their targets; the 24 strut forces; the firmware's mode as state transitions; the log.
-`python -m tools.foxglove.layout > tools/foxglove/layout.json` rewrites the shipped file; a test
-keeps both equal and checks every message path against the channels' schemas.
+`python -m tools.foxglove.main_layout > tools/foxglove/layout.json` rewrites the shipped file; a
+test keeps both equal and checks every message path against the channels' schemas.
 """
 
 from __future__ import annotations
