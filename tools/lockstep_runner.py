@@ -25,7 +25,7 @@ from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
 from tools.faults import FaultInjector, parse_faults
-from tools.firmware_port import executive_figures, runtime_interface
+from tools.firmware_port import executive_figures, is_terminal, runtime_interface
 from tools.harness import Lockstep, VirtualNetwork
 from tools.lockstep_capture import Capture, FrameLog, Tee, firmware_ids
 from tools.logtools.plot import plot_log
@@ -61,6 +61,7 @@ class RunResult:
     log_path: Path
     png: Path | None = None
     final_mode: str = ""  # the firmware's mode at the end (e.g. "ACTIVE", "SAFE")
+    final_reason: str = ""  # why it left ACTIVE: the first FAULT/SAFE transition's reason, or ""
 
 
 def default_log_path(scenario: str, seed: int) -> Path:
@@ -101,6 +102,8 @@ def run_scenario(req: RunRequest) -> RunResult:
         clock = SimClock(0)
         fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock,
                                         tel, plan.firmware_config(), timelines))
+        transitions: list[Any] = []
+        fw.on_transition(transitions.append)
         injector.bind(clock.now_ns, tel)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         frames = FrameLog(recorder, firmware_ids(plan.protocol))
@@ -123,7 +126,14 @@ def run_scenario(req: RunRequest) -> RunResult:
     png = None
     if req.plot and plan.scenario.key_signals:
         png = plot_log(log_path, list(plan.scenario.key_signals), log_path.with_suffix(".png"))[0]
-    return RunResult({**metrics, **figures}, log_path, png, final_mode=figures["final_mode"])
+    return RunResult({**metrics, **figures}, log_path, png, final_mode=figures["final_mode"],
+                     final_reason=terminal_reason(transitions))
+
+
+def terminal_reason(transitions: Sequence[Any]) -> str:
+    """The reason of the first transition into FAULT or SAFE (the cause; the later SAFE after a
+    FAULT only confirms it), "" if the run never got there."""
+    return next((t.reason for t in transitions if is_terminal(t.mode)), "")
 
 
 def make_plant(plan: RunPlan, seed: int):

@@ -186,3 +186,30 @@ def test_a_real_run_killed_with_sigkill_is_recovered(tmp_path, capsys):
     s = load_series(fixed, ["/plant/truth", "/fw/leg0/control"])
     t = s.t_ns("/plant/truth")
     assert t.size > 300 and (abs(s.t_ns("/fw/leg0/control")[-1] - t[-1]) <= 1_000_000_000)
+
+
+def test_a_run_that_ends_in_safe_exits_1_with_mode_and_reason(tmp_path, capsys):
+    # a cylinder that stops talking mid-run: the firmware's node timeout -> FAULT -> BRAKE -> SAFE
+    log = tmp_path / "silent.mcap"
+    rc = main([*RUN, "--duration", "0.8", "--out", str(log), "--json",
+               "--fault", "silent:leg0.3@0.5s"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    m = json.loads(cap.out.strip().splitlines()[-1])
+    assert m["final_mode"] == "SAFE"
+    assert log.exists()  # the log and metrics are written all the same
+    last = cap.err.strip().splitlines()[-1]
+    # the reason is the cause (the FAULT transition's), not the confirming SAFE's
+    assert last == "wheelleg run: firmware ended in SAFE: node timeout: leg0 node 3", last
+
+
+def test_terminal_reason_is_the_first_fault_or_safe_transition():
+    from firmware.modes import Mode
+    from tools.firmware_port import Transition
+    from tools.lockstep_runner import terminal_reason
+
+    seq = [Transition(1, Mode.STANDBY, Mode.ACTIVE, "enable"),
+           Transition(2, Mode.ACTIVE, Mode.FAULT, "tilt"),
+           Transition(3, Mode.FAULT, Mode.SAFE, "safe state confirmed")]
+    assert terminal_reason(seq) == "tilt"
+    assert terminal_reason(seq[:1]) == ""

@@ -1,11 +1,19 @@
-"""`wheelleg run [SCENARIO] ...`: run a scenario on the virtual CAN plant, log it, show metrics."""
+"""`wheelleg run [SCENARIO] ...`: run a scenario on the virtual CAN plant, log it, show metrics.
+
+Exit status: 0 when the firmware is still running at the end, 1 when the run ended in FAULT or
+SAFE (its final mode and reason on stderr; the log and metrics are written all the same), 2 on
+bad input.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
+from firmware.modes import Mode
 from tools.commands._options import add_duration_option, add_seed_option, add_set_option
+from tools.firmware_port import is_terminal
 from tools.lockstep_runner import RunRequest, run_scenario
 from tools.output import print_json
 from tools.scenarios import DEFAULT_SCENARIO, get_scenario
@@ -90,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
                 **res.metrics,
             }
         )
+    if is_terminal(Mode(res.final_mode)):
+        why = f": {res.final_reason}" if res.final_reason else ""
+        print(f"wheelleg run: firmware ended in {res.final_mode}{why}", file=sys.stderr)
+        return 1
     return 0
 
 
