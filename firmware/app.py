@@ -55,8 +55,9 @@ from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
 
 @dataclass(frozen=True)
 class LegMission:
-    """What one leg does: inner controller ("mpc"|"pi"), outer loop ("adaptive"|"constant"|"off"),
-    and its pose reference in the leg base frame A."""
+    """What one leg does: inner controller ("mpc"|"pi"), outer loop ("adaptive"|"constant"|"off"
+    |"rigid": braked struts while ACTIVE, the drives holding their length), and its pose
+    reference in the leg base frame A."""
 
     controller: str
     outer: str
@@ -107,7 +108,8 @@ class Firmware:
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
         self.body_rx = BodyBusRx(protocol, hal, config.period_ns) if config.use_imu else None
         self.attitude = AttitudeFilter(params.attitude) if config.use_imu else None
-        holding = tuple(i for i, m in enumerate(config.missions) if m.outer == "off")
+        holding = tuple(i for i, m in enumerate(config.missions) if m.outer in ("off", "rigid"))
+        self._braked = tuple(m.outer == "rigid" for m in config.missions)
         self.attitude_feedback = (
             AttitudeFeedback(params.attitude, n, holding) if config.use_imu else None)
         geom, plate = params.geometry, params.plate
@@ -118,7 +120,7 @@ class Firmware:
                 plate,
                 params.controllers,
                 kind=m.controller,
-                outer=m.outer,
+                outer="off" if m.outer == "rigid" else m.outer,  # computed, never sent
                 reference=m.reference,
                 period_s=self._dt,
                 delay_s=config.actuation_delay_ns * 1e-9,
@@ -265,8 +267,10 @@ class Firmware:
     def _task_tx(self, tick: int, now: int) -> None:
         mode = MODE_FORCE if self.modes.mode is Mode.ACTIVE else MODE_BRAKE
         for i, name in enumerate(self.leg_names):
-            forces = self.commands[i] if mode == MODE_FORCE else self._zero6
-            self.actuators[i].write(self.buses[name], forces, mode, now, self._timelines.get(name))
+            leg_mode = MODE_BRAKE if self._braked[i] else mode
+            forces = self.commands[i] if leg_mode == MODE_FORCE else self._zero6
+            self.actuators[i].write(self.buses[name], forces, leg_mode, now,
+                                    self._timelines.get(name))
 
     _zero6 = np.zeros(6)
 

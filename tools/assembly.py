@@ -191,6 +191,7 @@ def plan_run(
         # what ground the true robot can roll over (tools/scenarios/speed_bumps.py)
         "max_slope": robot.contact.friction_coeff,
         "max_height_m": robot.strut.max_length_m - robot.strut.min_length_m,
+        "wheel_radius_m": robot.wheel.radius_m,  # how far ahead a wheel meets a terrain feature
     }
     setup = scen.build(scen.options(scen_over), ctx)
     if setup.profile != profile.name:

@@ -52,7 +52,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def add_robot_options(p: argparse.ArgumentParser) -> None:
     """The whole-robot options (speed-bumps); each maps onto a scenario.KEY override."""
     g = p.add_argument_group("whole-robot scenarios (speed-bumps)")
-    g.add_argument("--impedance", choices=("adaptive", "constant", "off"), default=None)
+    g.add_argument(
+        "--impedance", choices=("adaptive", "constant", "off", "rigid"), default=None,
+        help="force-tracking outer loop; off: every leg holds its pose (MPC), rigid: every "
+             "leg's struts braked",
+    )
     g.add_argument("--legs", choices=("left", "all"), default=None)
     g.add_argument(
         "--terrain", default=None, metavar="FILE", help="terrain CSV (x_m,z_left_m,z_right_m)"

@@ -88,3 +88,65 @@ def tracking_error(ref: np.ndarray, actual: np.ndarray) -> dict[str, float]:
 def interp_rows(t_src: np.ndarray, rows: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     """Linear interpolation of each column of `rows` (n, k) from `t_src` onto `t_dst`."""
     return np.column_stack([np.interp(t_dst, t_src, rows[:, j]) for j in range(rows.shape[1])])
+
+
+def force_error(actual: np.ndarray, reference: np.ndarray | float) -> dict[str, float]:
+    """RMS and max |actual - reference| (N) and both as % of the reference's median magnitude
+    (a leg with no target passes its own mean: the figures are then its variation about it).
+    Empty input, or a zero reference for the %, gives no key (absent, never NaN)."""
+    err = np.asarray(actual, float) - reference
+    if err.size == 0:
+        return {}
+    rms, mx = float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err)))
+    out = {"rms_n": rms, "max_n": mx}
+    ref = float(np.median(np.abs(np.broadcast_to(reference, err.shape))))
+    if ref > 0.0:
+        out |= {"rms_pct": 100.0 * rms / ref, "max_pct": 100.0 * mx / ref}
+    return out
+
+
+def sample_durations(t: np.ndarray) -> np.ndarray:
+    """Each sample's share of time (s): the step to the next sample, the last one repeating the
+    one before (so a uniformly sampled run of n samples at dt spans n·dt)."""
+    if t.size < 2:
+        return np.zeros_like(t, dtype=float)
+    dt = np.diff(t)
+    return np.append(dt, dt[-1])
+
+
+def time_where(t: np.ndarray, mask: np.ndarray) -> float:
+    """Total time (s) the boolean `mask` (per sample of `t`, s) is true."""
+    return float(np.sum(sample_durations(t)[np.asarray(mask, bool)]))
+
+
+def worst_window(
+    t: np.ndarray, x: np.ndarray, window_s: float, valid: np.ndarray | None = None
+) -> dict[str, float]:
+    """The `window_s` window of `x` (uniformly sampled at `t`, s) with the largest standard
+    deviation, among windows whose every sample is `valid`: its std (x's unit), start (s) and
+    dominant frequency (Hz: the largest peak of the Hann-windowed, zero-padded spectrum of the
+    window's samples about their mean). No window fits: {} (absent, never NaN)."""
+    if t.size < 2:
+        return {}
+    dt = float(np.median(np.diff(t)))
+    n = round(window_s / dt)
+    ok = np.ones(t.size, bool) if valid is None else np.asarray(valid, bool)
+    if n < 2 or t.size < n:
+        return {}
+    # rolling sums: std of every window of n samples, O(len) with cumulative sums
+    c1 = np.concatenate([[0.0], np.cumsum(x)])
+    c2 = np.concatenate([[0.0], np.cumsum(x * x)])
+    cbad = np.concatenate([[0], np.cumsum(~ok)])
+    s1, s2 = c1[n:] - c1[:-n], c2[n:] - c2[:-n]
+    var = np.maximum(s2 / n - (s1 / n) ** 2, 0.0)
+    usable = (cbad[n:] - cbad[:-n]) == 0
+    if not usable.any():
+        return {}
+    var[~usable] = -1.0
+    i = int(np.argmax(var))
+    w = x[i:i + n] - np.mean(x[i:i + n])
+    spec = np.abs(np.fft.rfft(w * np.hanning(n), 8 * n))
+    freqs = np.fft.rfftfreq(8 * n, dt)
+    spec[0] = 0.0
+    return {"std": float(np.sqrt(var[i])), "from_s": float(t[i]),
+            "freq_hz": float(freqs[int(np.argmax(spec))])}
