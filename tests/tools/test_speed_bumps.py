@@ -215,3 +215,156 @@ def test_unknown_choices_are_usage_errors(capsys, opt):
     # choices are checked by the verb's parser, an unknown flag by the top-level one
     assert err[-1].startswith(("wheelleg run: error: ", "wheelleg: error: ")), err[-1]
     assert opt[-1] in err[-1]
+
+
+# -- metrics on series where the answer is known ----------------------------------------------
+
+PERIOD = 0.003
+
+
+def _synthetic_series(ctx_extra: dict | None = None):
+    """10 s of a robot rolling at 0.5 m/s from 1 s over a depression under the right wheels at
+    x = 3.0..3.5 m, with a 38 Hz roll burst on level ground (2..3 s) and a bigger one while RF is
+    in the depression (6..7 s, not on level ground), RF lifted off 6.0..6.5 and 6.8..7.0 s, LF
+    tracking 600 N with a 30 N sine error, RF holding 500 +- 40 N, RF strut 0 at the force limit
+    4.0..4.6 s, RF's plate 4 cm down while its wheel is in the depression."""
+    from tools.logtools.series import LogSeries
+
+    t = np.arange(0, round(10.0 / PERIOD)) * PERIOD
+    dist = 0.5 * np.maximum(t - 1.0, 0.0)
+    base = np.array([0.5, -0.5, 0.5, -0.5])
+    items = []
+    for k, tk in enumerate(t):
+        wx = base + dist[k]
+        roll_rate = 0.0
+        if 2.0 <= tk < 3.0:
+            roll_rate = 0.3 * np.sin(2 * np.pi * 38.0 * tk)
+        elif 6.0 <= tk < 7.0:
+            roll_rate = 1.0 * np.sin(2 * np.pi * 20.0 * tk)
+        pitch_rate = 0.05 * np.sin(2 * np.pi * 5.0 * tk)
+        normal = [600.0] * 4
+        if 6.0 <= tk < 6.5 or 6.8 <= tk < 7.0:
+            normal[2] = 0.0
+        support = [600.0 + 30.0 * np.sin(2 * np.pi * 2.0 * tk), 600.0,
+                   500.0 + (40.0 if np.sin(2 * np.pi * tk) >= 0 else -40.0), 600.0]
+        z = [-0.9, -0.9, -0.94 if 3.0 <= wx[2] <= 3.5 else -0.9, -0.9]
+        truth = {
+            "body_pose": [0.0] * 6,
+            "body_twist": [0.0, 0.0, 0.0, roll_rate, pitch_rate, 0.0],
+            "body_accel_z": 0.0,
+            "plate_poses": [[0.0, 0.0, zi, 0.0, 0.0, 0.0] for zi in z],
+            "contact_normal_n": normal,
+            "support_n": support,
+            "wheel_x_m": list(wx),
+            "distance_m": float(dist[k]),
+        }
+        tn = round(tk * 1e9)
+        items.append(("/plant/truth", tn, truth))
+        for i in range(4):
+            cmd = [100.0] * 6
+            if i == 2 and 4.0 <= tk < 4.6:
+                cmd[0] = -700.0
+            items.append((f"/fw/leg{i}/control", tn, {"command": cmd, "f_target": 600.0}))
+    ctx = {
+        "bumps": {"left": [], "right": []},
+        "dips": {"left": [], "right": [[3.0, 3.5]]},
+        "uneven": {"left": [], "right": [[2.87, 3.63]]},
+        "tracking_legs": [0], "braked_legs": [],
+        "enable_at_s": 0.3, "drive_start_s": 1.0, "force_limit_n": 700.0,
+        "liftoff_below_n": 20.0, "saturation_within_n": 1.0, "oscillation_window_s": 1.0,
+        **(ctx_extra or {}),
+    }
+    return LogSeries.from_messages(items), {"scenario_context": json.dumps(ctx)}
+
+
+@pytest.fixture(scope="module")
+def synthetic_metrics():
+    from tools.scenarios.speed_bumps import SPEED_BUMPS
+
+    return SPEED_BUMPS.metrics(*_synthetic_series())
+
+
+def test_force_error_of_a_tracking_leg_is_against_its_target(synthetic_metrics):
+    m = synthetic_metrics
+    assert m["LF_force_target_n"] == pytest.approx(600.0)
+    assert m["LF_force_rms_n"] == pytest.approx(30.0 / np.sqrt(2), rel=1e-3)
+    assert m["LF_force_max_n"] == pytest.approx(30.0, rel=1e-3)
+    assert m["LF_force_rms_pct"] == pytest.approx(100 * 30.0 / np.sqrt(2) / 600.0, rel=1e-3)
+    assert "LF_force_mean_n" not in m
+
+
+def test_force_error_of_a_pose_holding_leg_is_about_its_own_mean(synthetic_metrics):
+    m = synthetic_metrics
+    assert m["RF_force_mean_n"] == pytest.approx(500.0, abs=0.5)
+    assert m["RF_force_rms_n"] == pytest.approx(40.0, abs=0.5)
+    assert m["RF_force_max_pct"] == pytest.approx(8.0, abs=0.1)
+    assert m["LH_force_rms_n"] == pytest.approx(0.0, abs=1e-9)  # a steady leg: no variation
+    assert "RF_force_target_n" not in m
+
+
+def test_oscillation_is_the_worst_level_ground_window_and_its_frequency(synthetic_metrics):
+    m = synthetic_metrics
+    # the 1.0 rad/s burst at 6..7 s is while RF is in the depression: not level ground
+    assert m["roll_rate_worst_std_radps"] == pytest.approx(0.3 / np.sqrt(2), rel=0.01)
+    assert m["roll_rate_worst_freq_hz"] == pytest.approx(38.0, abs=0.5)
+    assert m["roll_rate_worst_from_s"] == pytest.approx(2.0, abs=0.01)
+    assert m["pitch_rate_worst_std_radps"] == pytest.approx(0.05 / np.sqrt(2), rel=0.01)
+    assert m["pitch_rate_worst_freq_hz"] == pytest.approx(5.0, abs=0.5)
+
+
+def test_liftoff_time_per_wheel(synthetic_metrics):
+    m = synthetic_metrics
+    assert m["RF_liftoff_s"] == pytest.approx(0.7, abs=2 * PERIOD)
+    assert m["RF_liftoff_longest_s"] == pytest.approx(0.5, abs=2 * PERIOD)
+    for leg in ("LF", "LH", "RH"):
+        assert m[f"{leg}_liftoff_s"] == 0.0
+
+
+def test_saturation_time_per_leg(synthetic_metrics):
+    m = synthetic_metrics
+    assert m["RF_saturated_s"] == pytest.approx(0.6, abs=2 * PERIOD)
+    assert m["LF_saturated_s"] == 0.0
+
+
+def test_braked_legs_have_no_saturation_time():
+    from tools.scenarios.speed_bumps import SPEED_BUMPS
+
+    m = SPEED_BUMPS.metrics(*_synthetic_series({"braked_legs": [0, 1, 2, 3]}))
+    assert not any(k.endswith("_saturated_s") for k in m)
+
+
+def test_depressions_are_features_with_elongation_and_time(synthetic_metrics):
+    m = synthetic_metrics
+    assert m["RF_elongation_dip1_cm"] == pytest.approx(4.0, abs=1e-6)  # + = plate down
+    assert m["RH_elongation_dip1_cm"] == pytest.approx(0.0, abs=1e-6)
+    assert m["right_dip1_from_s"] == pytest.approx(6.0, abs=PERIOD)
+    assert m["right_dip1_time_s"] == pytest.approx(3.0, abs=2 * PERIOD)
+    assert not any("bump" in k for k in m)
+
+
+def test_no_metric_is_nan_and_what_does_not_apply_is_absent(synthetic_metrics):
+    m = synthetic_metrics
+    assert all(np.isfinite(v) for v in m.values() if isinstance(v, float)), m
+    assert not any(k.startswith("imu_") for k in m)  # the series has no /fw/imu
+
+
+def test_features_of_the_terrain_fixtures():
+    from plant.terrain import load_terrain
+    from tools.scenarios.speed_bumps import check_terrain, features, uneven
+
+    for name, sign, depth in (("pothole", -1, 0.05), ("kerb", +1, 0.06)):
+        for sides, where in (("right", (1,)), ("both", (0, 1))):
+            g = load_terrain(str(DATA / f"{name}_{sides}.csv"))
+            check_terrain(g, 0.8, 0.4)  # within the tyres' friction slope and a stroke
+            assert float(np.abs(g.z_m).max()) == pytest.approx(depth)
+            for side in (0, 1):
+                found = features(g, side, sign)
+                assert len(found) == (1 if side in where else 0), (name, sides, side, found)
+                assert features(g, side, -sign) == []
+                # two slopes each: the pothole's edges (its bottom is level), the kerb's edge
+                # and its far end (the profile's step back to z = 0 at 30 m)
+                assert len(uneven(g, side, 0.127)) == (2 if side in where else 0)
+    kerb = load_terrain(str(DATA / "kerb_right.csv"))
+    # a kerb stays up: the feature runs from its edge to the end of the profile
+    (x0, x1), = features(kerb, 1, +1)
+    assert x0 < 1.6 and x1 == pytest.approx(30.0)
