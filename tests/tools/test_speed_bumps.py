@@ -368,3 +368,42 @@ def test_features_of_the_terrain_fixtures():
     # a kerb stays up: the feature runs from its edge to the end of the profile
     (x0, x1), = features(kerb, 1, +1)
     assert x0 < 1.6 and x1 == pytest.approx(30.0)
+
+
+@pytest.mark.slow
+def test_a_short_real_run_has_every_leg_metric_and_no_nan(tmp_path, capsys):
+    m = _run(tmp_path, capsys, "short", terrain=DATA / "pothole_right.csv", duration=1.5)
+    assert m["final_mode"] == "ACTIVE"
+    for leg in ("LF", "LH", "RF", "RH"):
+        for key in ("force_rms_n", "force_max_n", "force_rms_pct", "force_max_pct",
+                    "liftoff_s", "liftoff_longest_s", "saturated_s"):
+            assert f"{leg}_{key}" in m, (leg, key)
+    # --legs left: LF, LH track their targets, RF, RH hold pose and report about their mean
+    assert {"LF_force_target_n", "LH_force_target_n", "RF_force_mean_n",
+            "RH_force_mean_n"} <= set(m)
+    assert "RF_force_target_n" not in m
+    for name in ("roll", "pitch"):
+        assert 0.0 <= m[f"{name}_rate_worst_std_radps"] < 0.5
+        assert m[f"{name}_rate_worst_freq_hz"] > 0.0
+    assert m["LF_liftoff_s"] == 0.0  # standing and rolling on flat ground: every wheel down
+    assert not any("dip" in k for k in m)  # the pothole is still ahead at 1.5 s
+    assert all(np.isfinite(v) for v in m.values() if isinstance(v, float)), m
+    assert main(["log", "report", m["log"], "--no-plot", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rep["disagreements"] == []
+
+
+@pytest.mark.slow
+def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
+    m = _run(tmp_path, capsys, "rigid", "--impedance", "rigid", duration=1.5)
+    assert m["final_mode"] == "ACTIVE"
+    s = load_series(m["log"], ["/plant/truth", "/fw/mode"])
+    assert [x["mode"] for x in s.messages("/fw/mode")][-1] == "ACTIVE"
+    t = s.t_s("/plant/truth")
+    active = t > 0.35  # enable at 0.3 s, the first commands on the bus within a cycle
+    # every drive in BRAKE while ACTIVE (off would put them in FORCE), the lengths held
+    assert (s.field("/plant/truth", "drive_modes")[active] == 0).all()
+    lengths = s.field("/plant/truth", "strut_lengths")[active]
+    assert np.abs(lengths - lengths[0]).max() < 1e-3
+    assert not any(k.endswith("_saturated_s") for k in m)  # braked: no command to saturate
+    assert all(f"{leg}_force_mean_n" in m for leg in ("LF", "LH", "RF", "RH"))
