@@ -213,3 +213,24 @@ def test_terminal_reason_is_the_first_fault_or_safe_transition():
            Transition(3, Mode.FAULT, Mode.SAFE, "safe state confirmed")]
     assert terminal_reason(seq) == "tilt"
     assert terminal_reason(seq[:1]) == ""
+
+
+def test_saturated_time_counts_samples_at_either_limit():
+    import numpy as np
+
+    from tools.scenarios.signal_metrics import saturated_time
+
+    t = np.arange(1000) * 0.001
+    cmd = np.zeros((1000, 6))
+    cmd[100:200, 2] = 699.5   # within 1 N of +700
+    cmd[300:350, 5] = -700.0  # at -700
+    cmd[500:600, 0] = 690.0   # close, but not saturated
+    assert saturated_time(t, cmd, 700.0, 1.0) == pytest.approx(0.150)
+
+
+def test_a_raw_step_saturates_the_struts(tmp_path, capsys):
+    # the unshaped 0.15 m step asks more than +-700 N gives: the struts sit at the limit
+    assert main(["run", "leg-step", "--duration", "0.3", "--no-plot", "--json",
+                 "--set", "scenario.shaped=false", "--out", str(tmp_path / "s.mcap")]) == 0
+    m = _json_tail(capsys)
+    assert 0.01 < m["saturated_s"] < 0.3, m["saturated_s"]

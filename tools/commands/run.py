@@ -1,9 +1,7 @@
 """`wheelleg run [SCENARIO] ...`: run a scenario on the virtual CAN plant, log it, show metrics.
 
-Exit status: 0 when the firmware is still running at the end, 1 when the run ended in FAULT or
-SAFE (its final mode and reason on stderr; the log and metrics are written all the same), 2 on
-bad input.
-"""
+Exit 1 when the run ended in FAULT or SAFE (final mode and reason on stderr; log and metrics
+written all the same), 2 on bad input."""
 
 from __future__ import annotations
 
@@ -52,11 +50,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def add_robot_options(p: argparse.ArgumentParser) -> None:
     """The whole-robot options (speed-bumps); each maps onto a scenario.KEY override."""
     g = p.add_argument_group("whole-robot scenarios (speed-bumps)")
-    g.add_argument(
-        "--impedance", choices=("adaptive", "constant", "off", "rigid"), default=None,
-        help="force-tracking outer loop; off: every leg holds its pose (MPC), rigid: every "
-             "leg's struts braked",
-    )
+    g.add_argument("--impedance", choices=("adaptive", "constant", "off", "rigid"), default=None,
+                   help="off: every leg holds its pose; rigid: every leg's struts braked")
     g.add_argument("--legs", choices=("left", "all"), default=None)
     g.add_argument(
         "--terrain", default=None, metavar="FILE", help="terrain CSV (x_m,z_left_m,z_right_m)"

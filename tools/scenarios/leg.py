@@ -18,7 +18,12 @@ from hal.config import Table
 from tools.geometry_report import accel_limits, min_step_time
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
-from tools.scenarios.signal_metrics import sine_metrics, step_metrics, tracking_error
+from tools.scenarios.signal_metrics import (
+    saturated_time,
+    sine_metrics,
+    step_metrics,
+    tracking_error,
+)
 
 TRUTH = "/plant/truth"
 CONTROL = "/fw/leg0/control"
@@ -40,9 +45,30 @@ def _common(t: Table) -> tuple[str, float, float, tuple[str, ...]]:
 
 def _setup(t: Table, ctx: dict[str, Any], reference, context: dict | None = None) -> Setup:
     profile, duration, enable, over = _common(t)
+    within = t.float("saturation_within_n", "N", nonneg=True)
     t.done()
     mission = LegMission(controller=ctx["controller"], outer="off", reference=reference)
-    return Setup("rig", profile, duration, enable, (mission,), over, context=context or {})
+    sat = {"force_limit_n": ctx["force_limit_n"], "saturation_within_n": within,
+           "enable_at_s": enable}
+    return Setup("rig", profile, duration, enable, (mission,), over,
+                 context={**(context or {}), **sat})
+
+
+def _with_saturation(metrics):
+    """A leg metric function plus `saturated_s`: the time (s, from enable) any strut's |command|
+    is within `saturation_within_n` of the firmware's force limit."""
+
+    def with_saturation(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
+        out = metrics(series, meta)
+        ctx = json.loads(meta.get("scenario_context", "{}"))
+        if "force_limit_n" in ctx and series.has(CONTROL) and series.count(CONTROL):
+            tc = series.t_s(CONTROL)
+            on = tc >= ctx["enable_at_s"]
+            out["saturated_s"] = saturated_time(tc[on], series.field(CONTROL, "command")[on],
+                                                ctx["force_limit_n"], ctx["saturation_within_n"])
+        return out
+
+    return with_saturation
 
 
 def _truth_pose(series: LogSeries) -> tuple[np.ndarray, np.ndarray]:
@@ -175,18 +201,18 @@ def _qp_metrics(series: LogSeries) -> dict[str, Any]:
 
 
 LEG_SCENARIOS = (
-    Scenario("leg-step", _build_step, _metrics_step, TOPICS,
+    Scenario("leg-step", _build_step, _with_saturation(_metrics_step), TOPICS,
              (f"{TRUTH}.plate_poses.0.0", f"{CONTROL}.ref.0", f"{CONTROL}.command.0"),
              ("rise_time_s", "overshoot_pct", "steady_state_error_pct")),
-    Scenario("leg-sine", _build_sine, _metrics_sine, TOPICS,
+    Scenario("leg-sine", _build_sine, _with_saturation(_metrics_sine), TOPICS,
              (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
              ("amplitude_error", "delay_s")),
-    Scenario("leg-attitude", _build_sine, _metrics_sine, TOPICS,
+    Scenario("leg-attitude", _build_sine, _with_saturation(_metrics_sine), TOPICS,
              (f"{TRUTH}.plate_poses.0.4", f"{CONTROL}.ref.4"),
              ("amplitude_error", "delay_s")),
-    Scenario("hold", _build_hold, _metrics_hold, TOPICS,
+    Scenario("hold", _build_hold, _with_saturation(_metrics_hold), TOPICS,
              (f"{TRUTH}.plate_poses.0.0", f"{TRUTH}.plate_poses.0.2"), ("max_deviation_mm",)),
-    Scenario("leg-bezier", _build_bezier, _metrics_bezier, TOPICS,
+    Scenario("leg-bezier", _build_bezier, _with_saturation(_metrics_bezier), TOPICS,
              (f"{TRUTH}.plate_poses.0.0", f"{TRUTH}.plate_poses.0.2", f"{CONTROL}.ref.0",
               f"{CONTROL}.ref.2"),
              ("max_error_mm", "rms_error_mm")),

@@ -150,3 +150,10 @@ def worst_window(
     spec[0] = 0.0
     return {"std": float(np.sqrt(var[i])), "from_s": float(t[i]),
             "freq_hz": float(freqs[int(np.argmax(spec))])}
+
+
+def saturated_time(t: np.ndarray, command: np.ndarray, limit_n: float, within_n: float) -> float:
+    """Time (s) any column of `command` (n, k) strut forces, N, sampled at `t`, s, has |value|
+    within `within_n` of the force limit `limit_n` (the solver's bound is met to its tolerance,
+    not exactly)."""
+    return time_where(t, (np.abs(command) >= limit_n - within_n).any(axis=1))

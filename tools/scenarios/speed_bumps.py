@@ -32,7 +32,13 @@ from plant.errors import TerrainError
 from plant.terrain import load_terrain
 from tools.logtools.series import LogSeries
 from tools.scenarios.base import Scenario, Setup
-from tools.scenarios.signal_metrics import force_error, sample_durations, time_where, worst_window
+from tools.scenarios.signal_metrics import (
+    force_error,
+    sample_durations,
+    saturated_time,
+    time_where,
+    worst_window,
+)
 
 TRUTH = "/plant/truth"
 IMU = "/fw/imu"
@@ -262,9 +268,8 @@ def _saturation(series: LogSeries, ctx: dict) -> dict:
             continue
         tc = series.t_s(ctl)
         on = tc >= ctx.get("enable_at_s", 0.0)
-        cmd = np.abs(series.field(ctl, "command")[on])
-        sat = (cmd >= limit - ctx.get("saturation_within_n", 0.0)).any(axis=1)
-        out[f"{leg}_saturated_s"] = time_where(tc[on], sat)
+        out[f"{leg}_saturated_s"] = saturated_time(
+            tc[on], series.field(ctl, "command")[on], limit, ctx.get("saturation_within_n", 0.0))
     return out
 
 
