@@ -19,7 +19,9 @@ from hal.codec import load_protocol
 from tools.cli import main
 from tools.logtools.series import load_series
 
-RUN = ["run", "leg-attitude", "--duration", "0.6", "--no-plot"]
+# 0.6 s with the fit from 0.05 s: one whole 2 Hz period after settling (a shorter one has no fit,
+# and then no amplitude_error at all)
+RUN = ["run", "leg-attitude", "--duration", "0.6", "--no-plot", "--set", "scenario.settle_s=0.05"]
 
 
 def _json_tail(capsys) -> dict:
@@ -234,3 +236,23 @@ def test_a_raw_step_saturates_the_struts(tmp_path, capsys):
                  "--set", "scenario.shaped=false", "--out", str(tmp_path / "s.mcap")]) == 0
     m = _json_tail(capsys)
     assert 0.01 < m["saturated_s"] < 0.3, m["saturated_s"]
+
+
+def test_signal_metrics_leave_out_what_a_response_does_not_show():
+    import math
+
+    import numpy as np
+
+    from tools.scenarios.signal_metrics import sine_metrics, step_metrics, tracking_error
+
+    t = np.arange(0.0, 1.0, 0.001)
+    short = step_metrics(t, 0.5 * (t >= 0.1), 0.1, 1.0)  # stalls at half the step
+    assert "rise_time_s" not in short
+    assert short["steady_state_error_pct"] == pytest.approx(-50.0)
+    full = step_metrics(t, 1.0 * (t >= 0.1), 0.1, 1.0)
+    assert full["rise_time_s"] == pytest.approx(0.0)
+    assert step_metrics(t, t, 2.0, 1.0) == {}  # no sample after the step
+    assert sine_metrics(t, t, t, 0.5, 0.0) == {}  # not one whole period of 2 s
+    assert tracking_error(np.zeros((0, 3)), np.zeros((0, 3))) == {}
+    for out in (short, full):
+        assert all(math.isfinite(v) for v in out.values())

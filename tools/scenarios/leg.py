@@ -116,10 +116,12 @@ def _metrics_step(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
     out = step_metrics(t, y, o["step_at_s"], o["amplitude_m"])
     ctx = json.loads(meta.get("scenario_context", "{}"))
     t_min = ctx.get("min_rise_time_10_90_s")
-    out["min_step_time_s"] = ctx.get("min_step_time_s")
+    if ctx.get("min_step_time_s") is not None:
+        out["min_step_time_s"] = ctx["min_step_time_s"]
     if t_min:
         out["min_rise_time_10_90_s"] = t_min
-        out["rise_time_ratio"] = out["rise_time_s"] / t_min
+        if "rise_time_s" in out:
+            out["rise_time_ratio"] = out["rise_time_s"] / t_min
     out.update(_qp_metrics(series))
     return out
 
@@ -165,12 +167,8 @@ def _metrics_bezier(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
     ref = BezierSwing(o["chord_m"], o["arch_m"], _ns(o["swing_s"]), t0_ns=_ns(o["start_at_s"]))
     ref_p = np.array([ref.sample(round(s * 1e9))[:3] for s in t])
     keep = t >= o["start_at_s"]
-    out = tracking_error(ref_p[keep], pose[keep, :3])
-    out = {
-        "max_error_mm": out["max_error_m"] * 1e3,
-        "rms_error_mm": out["rms_error_m"] * 1e3,
-        "max_axis_error_mm": out["max_axis_error_m"] * 1e3,
-    }
+    err = tracking_error(ref_p[keep], pose[keep, :3])
+    out = {f"{k[:-2]}_mm": v * 1e3 for k, v in err.items()}  # *_error_m -> *_error_mm
     out.update(_qp_metrics(series))
     return out
 
@@ -184,7 +182,7 @@ def _metrics_hold(series: LogSeries, meta: dict[str, str]) -> dict[str, Any]:
     t, pose = _truth_pose(series)
     keep = t >= _opts(meta).get("enable_at_s", 0.0)
     err = np.linalg.norm(pose[keep, :3] - np.asarray(NEUTRAL_POSE[:3]), axis=1)
-    out = {"max_deviation_mm": float(err.max()) * 1e3 if err.size else float("nan")}
+    out = {"max_deviation_mm": float(err.max()) * 1e3} if err.size else {}
     out.update(_qp_metrics(series))
     return out
 

@@ -16,23 +16,22 @@ def step_metrics(t: np.ndarray, y: np.ndarray, t0: float, amplitude: float) -> d
 
     `y` is the response measured from its value before the step; the steady state is the mean of the
     last 10 % of the samples (at least 20). The steady-state error is signed like the paper's
-    Table 2 (negative = short of the target).
+    Table 2 (negative = short of the target). What the response does not show is absent: no rise
+    time if it never reached 90 %, nothing without samples after the step.
     """
     after = t >= t0
     ts, ys = t[after], y[after] / amplitude
-    rise = float("nan")
+    if not ys.size:
+        return {}
+    out: dict[str, float] = {}
     i10 = np.flatnonzero(ys >= 0.1)
     i90 = np.flatnonzero(ys >= 0.9)
     if i10.size and i90.size:
-        rise = float(ts[i90[0]] - ts[i10[0]])
+        out["rise_time_s"] = float(ts[i90[0]] - ts[i10[0]])
     n_tail = max(20, ys.size // 10)
-    steady = float(np.mean(ys[-n_tail:])) if ys.size else float("nan")
-    overshoot = max(0.0, float(np.max(ys)) - 1.0) * 100.0 if ys.size else float("nan")
-    return {
-        "rise_time_s": rise,
-        "overshoot_pct": overshoot,
-        "steady_state_error_pct": (steady - 1.0) * 100.0,
-    }
+    out["overshoot_pct"] = max(0.0, float(np.max(ys)) - 1.0) * 100.0
+    out["steady_state_error_pct"] = (float(np.mean(ys[-n_tail:])) - 1.0) * 100.0
+    return out
 
 
 def sine_fit(t: np.ndarray, y: np.ndarray, freq_hz: float) -> tuple[float, float, float]:
@@ -58,7 +57,7 @@ def sine_metrics(
     t_k = t[keep]
     n_periods = math.floor((t_k[-1] - t_k[0]) / period) if t_k.size > 1 else 0
     if n_periods < 1:
-        return {"amplitude_error": float("nan"), "delay_s": float("nan")}
+        return {}  # not one whole period after settling: nothing to fit
     window = t_k <= t_k[0] + n_periods * period
     tw = t_k[window]
     a_y, ph_y, _ = sine_fit(tw, y[keep][window], freq_hz)
@@ -73,15 +72,16 @@ def sine_metrics(
 
 def tracking_error(ref: np.ndarray, actual: np.ndarray) -> dict[str, float]:
     """Max and RMS of the Euclidean error between two (n, k) trajectories, plus the signed
-    per-axis error of largest magnitude (as the paper's "-0.3 mm")."""
+    per-axis error of largest magnitude (as the paper's "-0.3 mm"); {} for empty ones."""
     err = actual - ref
+    if not err.size:
+        return {}
     norm = np.linalg.norm(err, axis=1)
     flat = err.reshape(-1)
-    i = int(np.argmax(np.abs(flat))) if flat.size else 0
     return {
-        "max_error_m": float(norm.max()) if norm.size else float("nan"),
-        "rms_error_m": float(np.sqrt(np.mean(norm**2))) if norm.size else float("nan"),
-        "max_axis_error_m": float(flat[i]) if flat.size else float("nan"),
+        "max_error_m": float(norm.max()),
+        "rms_error_m": float(np.sqrt(np.mean(norm**2))),
+        "max_axis_error_m": float(flat[int(np.argmax(np.abs(flat)))]),
     }
 
 
