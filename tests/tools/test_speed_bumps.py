@@ -407,3 +407,28 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
     assert np.abs(lengths - lengths[0]).max() < 1e-3
     assert not any(k.endswith("_saturated_s") for k in m)  # braked: no command to saturate
     assert all(f"{leg}_force_mean_n" in m for leg in ("LF", "LH", "RF", "RH"))
+
+
+ROLLS_OVER = pytest.mark.xfail(strict=True, reason="adaptive, left legs tracking: rolls over in "
+                               "the pothole (docs/scenarios.md, terrain cases)")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain", ["pothole_right", "pothole_both", "kerb_right", "kerb_both"])
+@pytest.mark.parametrize("mode", ["adaptive", "constant", "off", "rigid"])
+def test_terrain_cases_are_crossed_upright(tmp_path, capsys, request, terrain, mode):
+    if mode == "adaptive" and terrain.startswith("pothole"):
+        request.applymarker(ROLLS_OVER)
+    # seed 1, 8 s: the hind wheels are past each feature by ~6.3 s (docs/scenarios.md's table)
+    argv = ["run", "speed-bumps", "--duration", "8", "--out", str(tmp_path / "t.mcap"),
+            "--no-plot", "--json", "--terrain", str(DATA / f"{terrain}.csv"), "--impedance", mode]
+    rc = main(argv)
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and m["final_mode"] == "ACTIVE", m["final_mode"]
+    for k in ("roll_min_deg", "roll_max_deg", "pitch_min_deg", "pitch_max_deg"):
+        assert abs(m[k]) < 30.0, (k, m[k])
+    if terrain.startswith("pothole"):
+        assert "right_dip1_time_s" in m  # the hind wheel left the pothole
+    else:
+        s = load_series(m["log"], ["/plant/truth"])
+        assert s.field("/plant/truth", "wheel_x_m")[-1, [1, 3]].min() > 1.65  # on the kerb
