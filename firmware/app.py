@@ -66,8 +66,9 @@ from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
 
 @dataclass(frozen=True)
 class LegMission:
-    """What one leg does: inner controller ("mpc"|"pi"), outer loop ("adaptive"|"constant"|"off"),
-    and its pose reference in the leg base frame A."""
+    """What one leg does: inner controller ("mpc"|"pi"), outer loop ("adaptive"|"constant"|"off"
+    |"rigid": braked struts while ACTIVE, the drives holding their length), and its pose
+    reference in the leg base frame A."""
 
     controller: str
     outer: str
@@ -119,7 +120,8 @@ class Firmware:
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
         self.body_rx = BodyBusRx(protocol, hal, config.period_ns) if config.use_imu else None
         self.attitude = AttitudeFilter(params.attitude) if config.use_imu else None
-        holding = tuple(i for i, m in enumerate(config.missions) if m.outer == "off")
+        holding = tuple(i for i, m in enumerate(config.missions) if m.outer in ("off", "rigid"))
+        self._braked = tuple(m.outer == "rigid" for m in config.missions)
         self.attitude_feedback = (
             AttitudeFeedback(params.attitude, n, holding) if config.use_imu else None)
         geom, plate = params.geometry, params.plate
@@ -135,7 +137,7 @@ class Firmware:
                 plate,
                 params.controllers,
                 kind=m.controller,
-                outer=m.outer,
+                outer="off" if m.outer == "rigid" else m.outer,  # computed, never sent
                 reference=m.reference,
                 period_s=self._dt,
                 delay_s=config.actuation_delay_ns * 1e-9,
@@ -338,10 +340,12 @@ class Firmware:
         force = self.modes.mode is Mode.ACTIVE and self._stop_reason is None
         mode = MODE_FORCE if force else MODE_BRAKE
         for i, name in enumerate(self.leg_names):
-            forces = self.commands[i] if force else self._zero6
+            leg_mode = MODE_BRAKE if self._braked[i] else mode
+            forces = self.commands[i] if leg_mode == MODE_FORCE else self._zero6
             self._brake_sent[i] = False
-            self.actuators[i].write(self.buses[name], forces, mode, now, self._timelines.get(name))
-            self._brake_sent[i] = not force
+            self.actuators[i].write(self.buses[name], forces, leg_mode, now,
+                                    self._timelines.get(name))
+            self._brake_sent[i] = leg_mode == MODE_BRAKE
 
     _zero6 = np.zeros(6)
 

@@ -21,6 +21,7 @@ import numpy as np
 from firmware.app import Firmware
 from firmware.clock import SimClock
 from firmware.executive import ExecutiveStats
+from firmware.modes import Transition
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
@@ -64,6 +65,7 @@ class RunResult:
     log_path: Path
     png: Path | None = None
     final_mode: str = ""  # the firmware's mode at the end (e.g. "ACTIVE", "SAFE")
+    final_reason: str = ""  # why it left ACTIVE: the first FAULT/SAFE transition's reason, or ""
 
 
 def default_log_path(scenario: str, seed: int) -> Path:
@@ -102,6 +104,8 @@ def run_scenario(req: RunRequest) -> RunResult:
         clock = SimClock(0)
         fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, tel,
                       plan.firmware_config(), timelines)
+        transitions: list[Transition] = []
+        fw.on_transition(transitions.append)
         injector.bind(clock.now_ns, tel)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         frames = FrameLog(recorder, firmware_ids(plan.protocol))
@@ -117,10 +121,7 @@ def run_scenario(req: RunRequest) -> RunResult:
             bar.close()
         metrics = to_jsonable(plan.scenario.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
-        # the run's own figures depend on wall time: `compare` must not see them as a difference
-        summary = summary_message({**metrics, "run": figures})
-        recorder.channel(SUMMARY_TOPIC, summary_schema(summary), nondeterministic_fields=("run",))
-        recorder.publish(SUMMARY_TOPIC, lock.t_ns, summary)
+        _publish_summary(recorder, lock.t_ns, metrics, figures)
     finally:
         if live is not None:
             live.close()
@@ -129,7 +130,22 @@ def run_scenario(req: RunRequest) -> RunResult:
     png = None
     if req.plot and plan.scenario.key_signals:
         png = plot_log(log_path, list(plan.scenario.key_signals), log_path.with_suffix(".png"))[0]
-    return RunResult({**metrics, **figures}, log_path, png, final_mode=figures["final_mode"])
+    return RunResult({**metrics, **figures}, log_path, png, final_mode=figures["final_mode"],
+                     final_reason=terminal_reason(transitions))
+
+
+def _publish_summary(recorder: Recorder, t_ns: int, metrics: dict, figures: dict) -> None:
+    """`/run/summary`: the metrics, and the run's figures under `run` (wall time: `compare` must
+    not see them as a difference)."""
+    summary = summary_message({**metrics, "run": figures})
+    recorder.channel(SUMMARY_TOPIC, summary_schema(summary), nondeterministic_fields=("run",))
+    recorder.publish(SUMMARY_TOPIC, t_ns, summary)
+
+
+def terminal_reason(transitions: Sequence[Transition]) -> str:
+    """The reason of the first transition into FAULT or SAFE (the cause; the later SAFE after a
+    FAULT only confirms it), "" if the run never got there."""
+    return next((t.reason for t in transitions if t.mode.is_terminal), "")
 
 
 def make_plant(plan: RunPlan, seed: int):

@@ -19,7 +19,9 @@ from hal.codec import load_protocol
 from tools.cli import main
 from tools.logtools.series import load_series
 
-RUN = ["run", "leg-attitude", "--duration", "0.6", "--no-plot"]
+# 0.6 s with the fit from 0.05 s: one whole 2 Hz period after settling (a shorter one has no fit,
+# and then no amplitude_error at all)
+RUN = ["run", "leg-attitude", "--duration", "0.6", "--no-plot", "--set", "scenario.settle_s=0.05"]
 
 
 def _json_tail(capsys) -> dict:
@@ -188,3 +190,70 @@ def test_a_real_run_killed_with_sigkill_is_recovered(tmp_path, capsys):
     s = load_series(fixed, ["/plant/truth", "/fw/leg0/control"])
     t = s.t_ns("/plant/truth")
     assert t.size > 300 and (abs(s.t_ns("/fw/leg0/control")[-1] - t[-1]) <= 1_000_000_000)
+
+
+def test_a_run_that_ends_in_safe_exits_1_with_mode_and_reason(tmp_path, capsys):
+    # a cylinder that stops talking mid-run: the firmware's node timeout -> FAULT -> BRAKE -> SAFE
+    log = tmp_path / "silent.mcap"
+    rc = main([*RUN, "--duration", "0.8", "--out", str(log), "--json",
+               "--fault", "silent:leg0.3@0.5s"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    m = json.loads(cap.out.strip().splitlines()[-1])
+    assert m["final_mode"] == "SAFE"
+    assert log.exists()  # the log and metrics are written all the same
+    last = cap.err.strip().splitlines()[-1]
+    # the reason is the cause (the FAULT transition's), not the confirming SAFE's
+    assert last == "wheelleg run: firmware ended in SAFE: node timeout: leg0 node 3", last
+
+
+def test_terminal_reason_is_the_first_fault_or_safe_transition():
+    from firmware.modes import Mode, Transition
+    from tools.lockstep_runner import terminal_reason
+
+    seq = [Transition(1, Mode.STANDBY, Mode.ACTIVE, "enable"),
+           Transition(2, Mode.ACTIVE, Mode.FAULT, "tilt"),
+           Transition(3, Mode.FAULT, Mode.SAFE, "safe state confirmed")]
+    assert terminal_reason(seq) == "tilt"
+    assert terminal_reason(seq[:1]) == ""
+
+
+def test_saturated_time_counts_samples_at_either_limit():
+    import numpy as np
+
+    from tools.scenarios.signal_metrics import saturated_time
+
+    t = np.arange(1000) * 0.001
+    cmd = np.zeros((1000, 6))
+    cmd[100:200, 2] = 699.5   # within 1 N of +700
+    cmd[300:350, 5] = -700.0  # at -700
+    cmd[500:600, 0] = 690.0   # close, but not saturated
+    assert saturated_time(t, cmd, 700.0, 1.0) == pytest.approx(0.150)
+
+
+def test_a_raw_step_saturates_the_struts(tmp_path, capsys):
+    # the unshaped 0.15 m step asks more than +-700 N gives: the struts sit at the limit
+    assert main(["run", "leg-step", "--duration", "0.3", "--no-plot", "--json",
+                 "--set", "scenario.shaped=false", "--out", str(tmp_path / "s.mcap")]) == 0
+    m = _json_tail(capsys)
+    assert 0.01 < m["saturated_s"] < 0.3, m["saturated_s"]
+
+
+def test_signal_metrics_leave_out_what_a_response_does_not_show():
+    import math
+
+    import numpy as np
+
+    from tools.scenarios.signal_metrics import sine_metrics, step_metrics, tracking_error
+
+    t = np.arange(0.0, 1.0, 0.001)
+    short = step_metrics(t, 0.5 * (t >= 0.1), 0.1, 1.0)  # stalls at half the step
+    assert "rise_time_s" not in short
+    assert short["steady_state_error_pct"] == pytest.approx(-50.0)
+    full = step_metrics(t, 1.0 * (t >= 0.1), 0.1, 1.0)
+    assert full["rise_time_s"] == pytest.approx(0.0)
+    assert step_metrics(t, t, 2.0, 1.0) == {}  # no sample after the step
+    assert sine_metrics(t, t, t, 0.5, 0.0) == {}  # not one whole period of 2 s
+    assert tracking_error(np.zeros((0, 3)), np.zeros((0, 3))) == {}
+    for out in (short, full):
+        assert all(math.isfinite(v) for v in out.values())

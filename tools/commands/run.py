@@ -1,10 +1,15 @@
-"""`wheelleg run [SCENARIO] ...`: run a scenario on the virtual CAN plant, log it, show metrics."""
+"""`wheelleg run [SCENARIO] ...`: run a scenario on the virtual CAN plant, log it, show metrics.
+
+Exit 1 when the run ended in FAULT or SAFE (final mode and reason on stderr; log and metrics
+written all the same), 2 on bad input."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
+from firmware.modes import Mode
 from tools.commands._options import add_duration_option, add_seed_option, add_set_option
 from tools.lockstep_runner import RunRequest, run_scenario
 from tools.logtools.options import add_log_arguments, log_options
@@ -46,7 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def add_robot_options(p: argparse.ArgumentParser) -> None:
     """The whole-robot options (speed-bumps); each maps onto a scenario.KEY override."""
     g = p.add_argument_group("whole-robot scenarios (speed-bumps)")
-    g.add_argument("--impedance", choices=("adaptive", "constant", "off"), default=None)
+    g.add_argument("--impedance", choices=("adaptive", "constant", "off", "rigid"), default=None,
+                   help="off: every leg holds its pose; rigid: every leg's struts braked")
     g.add_argument("--legs", choices=("left", "all"), default=None)
     g.add_argument(
         "--terrain", default=None, metavar="FILE", help="terrain CSV (x_m,z_left_m,z_right_m)"
@@ -87,14 +93,12 @@ def run(args: argparse.Namespace) -> int:
     res = run_scenario(req)
     print_summary(scen, res)
     if args.json:
-        print_json(
-            {
-                "scenario": scen.name,
-                "log": str(res.log_path),
-                "png": str(res.png) if res.png else None,
-                **res.metrics,
-            }
-        )
+        print_json({"scenario": scen.name, "log": str(res.log_path),
+                    "png": str(res.png) if res.png else None, **res.metrics})
+    if Mode(res.final_mode).is_terminal:
+        why = f": {res.final_reason}" if res.final_reason else ""
+        print(f"wheelleg run: firmware ended in {res.final_mode}{why}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -104,10 +108,7 @@ def print_summary(scen, res) -> None:
     keys = [k for k in scen.headline if k in m] + [k for k in m if k not in scen.headline]
     for k in keys:
         v = m[k]
-        if isinstance(v, float):
-            print(f"  {k:32s} {v:.6g}")
-        else:
-            print(f"  {k:32s} {v}")
+        print(f"  {k:32s} {v:.6g}" if isinstance(v, float) else f"  {k:32s} {v}")
     print(f"log: {res.log_path}")
     if res.png is not None:
         print(f"plot: {res.png}")
