@@ -34,14 +34,15 @@ then send what is due up to `now_ns`. The plant interface used (and nothing else
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
+from functools import partial
 from typing import Any
 
 import can
 
 from hal.bus import timestamp_ns
 from hal.codec import NodeInfo, Protocol
-from hal.e2e import next_counter
+from hal.e2e import COUNTER_MODULO, next_counter
 from hal.errors import BusError
 from hal.hal_config import HalConfig
 from hal.health import BusHealth, NodeHealth, RxStream
@@ -69,12 +70,17 @@ class _Heartbeats:
             return
         # a late call sends one heartbeat per node, at its due time, and skips the periods missed
         due = self.due_ns
-        while self.due_ns <= now_ns:
-            self.due_ns += self.period_ns
+        self.due_ns += ((now_ns - due) // self.period_ns + 1) * self.period_ns
         msgs = [_message(c) for c in self._codecs]
         for m, c in zip(msgs, self._codecs, strict=True):
             m.data = c.encode((NMT_OPERATIONAL,))
         timeline.stamp_and_send(bus, msgs, due)
+
+
+def _drain(bus: can.BusABC) -> Iterable[can.Message]:
+    """Every frame pending on `bus` now: the lockstep bus's `drain()`, else `recv(0)` in a loop."""
+    drain = getattr(bus, "drain", None)
+    return drain() if drain is not None else iter(partial(bus.recv, 0), None)
 
 
 class _LegDevices:
@@ -88,6 +94,7 @@ class _LegDevices:
         self.bus_health = BusHealth(name)
         self._tpdo = [protocol.node_message(n, "TPDO") for n in self.nodes]
         self._tpdo_msgs = [_message(c) for c in self._tpdo]
+        self._tpdo_encode = [c.encode for c in self._tpdo]
         self._tpdo_counter = [0] * len(self.nodes)
         self._sync_id = protocol.sync.frame_id
         # commands: RxStream does the drive's checks; a command is never "late" for a drive
@@ -102,6 +109,7 @@ class _LegDevices:
                 max_counter_delta=config.max_counter_delta,
             )
             self._rpdo[c.frame_id] = (n.strut, s)
+        self._rpdo_by_node = [s for _, s in self._rpdo.values()]  # in node order, as self.nodes
         self._known = {c.frame_id for c in protocol.bus_messages("leg")}
         self.syncs_since_cmd = [0] * len(self.nodes)
         self.command_timeout_cycles = config.command_timeout_cycles
@@ -140,23 +148,23 @@ class _LegDevices:
 
     def _answer_sync(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, t_sync: int) -> None:
         lengths, velocities, forces = plant.sample_struts(self.leg)
-        for i, c in enumerate(self._tpdo):
-            self._tpdo_msgs[i].data = c.encode(
-                (float(lengths[i]), float(velocities[i]), float(forces[i])), self._tpdo_counter[i]
-            )
-            self._tpdo_counter[i] = next_counter(self._tpdo_counter[i])
-        timeline.stamp_and_send(bus, self._tpdo_msgs, t_sync)
-        for i in range(len(self.nodes)):
-            self.syncs_since_cmd[i] += 1
-            if (
-                self.syncs_since_cmd[i] >= self.command_timeout_cycles
-                and not self.braked_on_timeout[i]
-            ):
-                self.braked_on_timeout[i] = True
+        counters, msgs = self._tpdo_counter, self._tpdo_msgs
+        for i, (enc, x, v, f) in enumerate(
+            zip(self._tpdo_encode, lengths.tolist(), velocities.tolist(), forces.tolist(),
+                strict=True)
+        ):
+            k = counters[i]
+            msgs[i].data = enc((x, v, f), k)
+            counters[i] = (k + 1) % COUNTER_MODULO  # hal.e2e.next_counter, inlined
+        timeline.stamp_and_send(bus, msgs, t_sync)
+        since, braked = self.syncs_since_cmd, self.braked_on_timeout
+        limit = self.command_timeout_cycles
+        for i in range(len(since)):
+            since[i] += 1
+            if since[i] >= limit and not braked[i]:
+                braked[i] = True
                 self.health[self.nodes[i].node_id].timeouts += 1
-                self._rpdo[self.protocol.node_message(self.nodes[i], "RPDO").frame_id][
-                    1
-                ].check.reset()
+                self._rpdo_by_node[i].check.reset()
                 plant.command_strut(self.leg, i, 0.0, 0, t_sync)
 
 
@@ -237,14 +245,14 @@ class PlantGateway:
             name = f"leg{i}"
             bus, tl = self.buses[name], self.timelines[name]
             answered_sync = False
-            while (msg := bus.recv(timeout=0)) is not None:
+            for msg in _drain(bus):
                 answered_sync |= dev.on_frame(self.plant, bus, tl, msg)
             if not answered_sync:
                 # see the module doc: heartbeats wait for the cycle's commands, which outrank them
                 dev.heartbeats.send_due(bus, tl, now_ns)
         if self.imu is not None:
             bus, tl = self.buses["body"], self.timelines["body"]
-            while (msg := bus.recv(timeout=0)) is not None:
+            for msg in _drain(bus):
                 self.imu.on_frame(msg)
             self.imu.send_due(self.plant, bus, tl, now_ns)
             self.imu.heartbeats.send_due(bus, tl, now_ns)
