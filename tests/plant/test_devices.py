@@ -55,14 +55,14 @@ class FakePlant:
 class Rig:
     """Firmware-side drivers, plant gateway and a listening endpoint on every bus of one run."""
 
-    def __init__(self, run_id, plant, cfg=CFG):
+    def __init__(self, run_id, plant, cfg=CFG, interface="virtual"):
         names = [f"leg{i}" for i in range(plant.n_legs)] + (
             ["body"] if plant.sample_imu() is not None else []
         )
         ch = {n: sim_channel(run_id, n) for n in names}
-        self.fw = {n: open_bus(n, "virtual", ch[n]) for n in names}
-        self.dev = {n: open_bus(n, "virtual", ch[n]) for n in names}
-        self.tap = {n: open_bus(n, "virtual", ch[n]) for n in names}
+        self.fw = {n: open_bus(n, interface, ch[n]) for n in names}
+        self.dev = {n: open_bus(n, interface, ch[n]) for n in names}
+        self.tap = {n: open_bus(n, interface, ch[n]) for n in names}
         self.tl = {n: BusTimeline(cfg.bitrate_bps) for n in names}
         self.plant = plant
         self.gw = PlantGateway(plant, self.dev, PROTO, cfg, self.tl)
@@ -102,9 +102,10 @@ class Rig:
                 b.shutdown()
 
 
-@pytest.fixture
+@pytest.fixture(params=["virtual", "lockstep"])
 def rig(request):
-    r = Rig(f"dev-{request.node.name}", FakePlant())
+    # lockstep: the gateway drains a bus in one call; virtual: it polls recv(0) frame by frame
+    r = Rig(f"dev-{request.node.name}", FakePlant(), interface=request.param)
     yield r
     r.close()
 
