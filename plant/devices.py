@@ -116,35 +116,39 @@ class _LegDevices:
         self.braked_on_timeout = [False] * len(self.nodes)
         self.heartbeats = _Heartbeats(protocol, self.nodes, config.heartbeat_period_ns)
 
-    def on_frame(
-        self, plant: Any, bus: can.BusABC, timeline: BusTimeline, msg: can.Message
+    def on_frames(
+        self, plant: Any, bus: can.BusABC, timeline: BusTimeline, frames: Iterable[can.Message]
     ) -> bool:
-        """Act on one received frame; True if it was a SYNC (answered)."""
-        fid = msg.arbitration_id
-        if msg.is_error_frame:
-            self.bus_health.error_frames += 1
-            return False
-        if msg.is_remote_frame or msg.is_extended_id or fid not in self._known:
-            self.bus_health.unknown_id += 1
-            return False
-        if fid == self._sync_id:
-            self._answer_sync(plant, bus, timeline, timestamp_ns(msg))
-            return True
-        entry = self._rpdo.get(fid)
-        if entry is None:
-            self.bus_health.not_for_us += 1
-            return False
-        strut, stream = entry
-        t = timestamp_ns(msg)
-        if not stream.accept(msg, t):
-            return False
-        mode, force = stream.values
-        if stream.bad:
-            return False  # out-of-range mode or force: counted, ignored
-        self.syncs_since_cmd[strut] = 0
-        self.braked_on_timeout[strut] = False
-        plant.command_strut(self.leg, strut, float(force), int(mode), t)
-        return False
+        """Act on the frames received, in order; True if one was a SYNC (answered)."""
+        answered = False
+        bh, known, sync_id, rpdo = self.bus_health, self._known, self._sync_id, self._rpdo
+        since, braked, leg = self.syncs_since_cmd, self.braked_on_timeout, self.leg
+        command = plant.command_strut
+        for msg in frames:
+            fid = msg.arbitration_id
+            if msg.is_error_frame:
+                bh.error_frames += 1
+                continue
+            if msg.is_remote_frame or msg.is_extended_id or fid not in known:
+                bh.unknown_id += 1
+                continue
+            entry = rpdo.get(fid)
+            if entry is None:
+                if fid == sync_id:
+                    self._answer_sync(plant, bus, timeline, timestamp_ns(msg))
+                    answered = True
+                else:
+                    bh.not_for_us += 1
+                continue
+            strut, stream = entry
+            t = timestamp_ns(msg)
+            if not stream.accept(msg, t) or stream.bad:
+                continue  # a bad frame or an out-of-range mode or force: counted, ignored
+            mode, force = stream.values
+            since[strut] = 0
+            braked[strut] = False
+            command(leg, strut, float(force), int(mode), t)
+        return answered
 
     def _answer_sync(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, t_sync: int) -> None:
         lengths, velocities, forces = plant.sample_struts(self.leg)
@@ -238,16 +242,15 @@ class PlantGateway:
         self.timelines = {n: tl.get(n) or BusTimeline(config.bitrate_bps) for n in names}
         self.legs = [_LegDevices(i, protocol, config, f"leg{i}") for i in range(plant.n_legs)]
         self.imu = _ImuDevice(protocol, config, plant.imu_period_ns) if self.has_imu else None
+        self._leg_ends = [
+            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"]) for i, d in enumerate(self.legs)
+        ]
 
     def service(self, now_ns: int) -> None:
         """Drain every bus and act on its frames, then send the heartbeats and IMU frames due."""
-        for i, dev in enumerate(self.legs):
-            name = f"leg{i}"
-            bus, tl = self.buses[name], self.timelines[name]
-            answered_sync = False
-            for msg in _drain(bus):
-                answered_sync |= dev.on_frame(self.plant, bus, tl, msg)
-            if not answered_sync:
+        plant = self.plant
+        for dev, bus, tl in self._leg_ends:
+            if not dev.on_frames(plant, bus, tl, _drain(bus)):
                 # see the module doc: heartbeats wait for the cycle's commands, which outrank them
                 dev.heartbeats.send_due(bus, tl, now_ns)
         if self.imu is not None:
