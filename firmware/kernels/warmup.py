@@ -6,9 +6,18 @@ milliseconds). `warm_up` makes those first calls with arrays of the very types t
 uses (float64 C-contiguous and writable; piqp's F-ordered matrices; int64 pivots), so the
 first control cycle runs at its normal speed and no task overruns its budget at start-up.
 Kernels only called from inside other kernels need no warm-up of their own.
+
+The first call also loads numba's lowering registries, and with them numba imports SciPy's BLAS
+(`scipy.linalg`, a few hundred ms) for `np.dot` and friends whenever SciPy is installed. No
+kernel uses BLAS or LAPACK (kernels/linalg.py), so the warm-up loads the registries as numba does
+without SciPy: a kernel calling a BLAS routine would fail to compile, which the kernel tests see.
 """
 
 from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -18,6 +27,21 @@ from firmware.kernels import linalg as kl
 from firmware.kernels import model as km
 
 _done = False
+_SCIPY_BLAS = "scipy.linalg.cython_blas"  # what numba.np.linalg.ensure_blas imports
+
+
+@contextmanager
+def _registries_without_scipy() -> Iterator[None]:
+    """numba's registries load (at the first dispatch) as if SciPy were absent: no BLAS import."""
+    if _SCIPY_BLAS in sys.modules:  # already imported by someone: nothing to save
+        yield
+        return
+    sys.modules[_SCIPY_BLAS] = None  # an import of it raises ImportError (the import protocol)
+    try:
+        yield
+    finally:
+        if sys.modules.get(_SCIPY_BLAS, 0) is None:
+            del sys.modules[_SCIPY_BLAS]
 
 
 def warm_up() -> None:
@@ -25,6 +49,12 @@ def warm_up() -> None:
     global _done
     if _done:
         return
+    with _registries_without_scipy():
+        _call_every_kernel()
+    _done = True
+
+
+def _call_every_kernel() -> None:
     z6, e6, I3 = np.zeros(6), np.eye(6), np.eye(3)
     base = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 5, 6)]).T.copy()
     plate = 0.7 * base
@@ -54,4 +84,3 @@ def warm_up() -> None:
     km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
     kc.finish_into(np.zeros(7), np.zeros((7, 7), order="F"), np.zeros(7), 1.0, z6, -np.ones(6),
                    np.ones(6), np.zeros((1, 6)))
-    _done = True
