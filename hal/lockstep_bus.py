@@ -9,7 +9,6 @@ needs speed and a realistic controller state, never in what a receiver reads:
 - delivery is a `collections.deque` append of a shallow copy (the payload is shared when it is
   immutable `bytes`, copied when it is a `bytearray`) instead of a `deepcopy` into a
   `queue.Queue` per receiver; `recv(timeout=0)` is a `popleft`;
-- `send_batch(msgs)` sends a burst in one call (what `send` of each would do, in order);
 - the time stamp the sender set is always kept (`virtual`'s `preserve_timestamps=True`): in
   lockstep a frame's `timestamp` is sim time (`hal.timeline.BusTimeline` sets it);
 - each endpoint has a controller state (`state`, python-can's `BusState`) that can be set, as a
@@ -30,7 +29,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Hashable, Sequence
+from collections.abc import Hashable
 from typing import Any
 
 import can
@@ -112,46 +111,6 @@ class LockstepBus(can.BusABC):
                 with peer._cv:
                     peer._cv.notify_all()
         self.sent += 1
-
-    def send_batch(self, msgs: Sequence[Message]) -> bool:
-        """`send` of each frame of `msgs`, in order, in one call (a lockstep sender's burst).
-
-        False, and nothing sent, when this endpoint cannot transmit (shut down or bus-off): the
-        caller then sends frame by frame to learn what each frame's fate is.
-        """
-        if self._is_shutdown or self._state is _BUS_OFF:
-            return False
-        if not msgs:
-            return True
-        ch = self.channel_id
-        for peer in self._targets:
-            if peer._state is _BUS_OFF:
-                peer.dropped += len(msgs)
-                continue
-            rx = peer is not self
-            append = peer._queue.append
-            for msg in msgs:
-                data = msg.data
-                c = _new(Message)
-                c.timestamp = msg.timestamp
-                c.arbitration_id = msg.arbitration_id
-                c.is_extended_id = msg.is_extended_id
-                c.is_remote_frame = msg.is_remote_frame
-                c.is_error_frame = msg.is_error_frame
-                c.channel = ch
-                c.dlc = msg.dlc
-                c.data = data if type(data) is bytes else bytearray(data)  # as in `send`
-                c.is_fd = msg.is_fd
-                c.is_rx = rx
-                c.bitrate_switch = msg.bitrate_switch
-                c.error_state_indicator = msg.error_state_indicator
-                append(c)
-            if peer._waiters:
-                with peer._cv:
-                    peer._cv.notify_all()
-        self._last_timestamp = msgs[-1].timestamp
-        self.sent += len(msgs)
-        return True
 
     def recv(self, timeout: float | None = None) -> Message | None:
         """The next frame, or None; `timeout=0` (the lockstep case) never waits."""

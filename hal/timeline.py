@@ -88,11 +88,6 @@ class BusTimeline:
             ids = [m.arbitration_id for m in messages]
             order = range(n) if ids == sorted(ids) else sorted(range(n), key=ids.__getitem__)
         dur_of, ifs, bits_of, tap = self._dur, self._ifs, self._bits, self.tap
-        send_batch = getattr(bus, "send_batch", None)  # the lockstep bus: one call per burst
-        if send_batch is not None:
-            stamped = self._stamp_batch(send_batch, messages, order, earliest_ns)
-            if stamped is not None:
-                return stamped
         stamps = [0] * n
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
         bits_total = 0
@@ -122,42 +117,5 @@ class BusTimeline:
         self.frames += n
         self.bits += bits_total
         if n:  # a batch the bus refused entirely leaves the wire as it was
-            self.busy_until_ns = t
-        return stamps
-
-    def _stamp_batch(
-        self, send_batch: Callable[[list[can.Message]], bool], messages: Sequence[can.Message],
-        order: Sequence[int], earliest_ns: int,
-    ) -> list[int] | None:
-        """`stamp_and_send` of standard frames through `send_batch` in one call; None (nothing
-        counted or sent: the caller goes frame by frame) when a frame is extended or the bus
-        refuses the burst."""
-        dur_of, bits_of, ifs = self._dur, self._bits, self._ifs
-        t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
-        ordered = [messages[i] for i in order]
-        ends = []
-        bits_total = 0
-        for msg in ordered:
-            if msg.is_extended_id:
-                return None
-            dlc = msg.dlc
-            end = t + dur_of[dlc] - ifs
-            ends.append(end)
-            t = end + ifs
-            bits_total += bits_of[dlc]
-        for msg, end in zip(ordered, ends, strict=True):
-            msg.timestamp = end / 1e9
-        if not send_batch(ordered):
-            return None
-        stamps = [0] * len(messages)
-        for i, end in zip(order, ends, strict=True):
-            stamps[i] = end
-        tap = self.tap
-        if tap is not None:
-            for msg, end in zip(ordered, ends, strict=True):
-                tap(msg, end)
-        self.frames += len(ordered)
-        self.bits += bits_total
-        if ordered:
             self.busy_until_ns = t
         return stamps
