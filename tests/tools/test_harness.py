@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import can
 import pytest
-from tools.lockstep_runner import RunRequest, run_scenario
 
 from hal.bus import SIM_INTERFACES
 from hal.timeline import INTERFRAME_BITS, frame_bits
 from tools.harness import FIRMWARE_END, PLANT_END, BusNetwork
+from tools.lockstep_runner import RunRequest, run_scenario
 from tools.logtools.compare import first_difference
 
 
