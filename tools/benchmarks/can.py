@@ -3,12 +3,14 @@
 The cycle case runs the real drivers and plant devices over the in-process buses: per leg
 1 SYNC + 6 TPDO + 6 RPDO (sent, received, checked, decoded) x 4 legs, plus the IMU's 2 frames,
 through the bus timelines; once per backend of `hal.bus.SIM_INTERFACES` (the first is the one
-the 100 µs budget is for; `virtual` is python-can's, for comparison).
+the 100 µs budget is for; `virtual` is python-can's, for comparison). `plant_devices_median_us`
+is the plant devices' share of a cycle (the rest is the firmware's drivers and the buses).
 """
 
 from __future__ import annotations
 
 import itertools
+import time
 
 import cantools
 import numpy as np
@@ -96,12 +98,16 @@ def _cycle_case(repeat: int, interface: str) -> dict:
     body = BodyBusRx(proto, cfg, PERIOD_NS)
     forces = np.full(6, 10.0)
     ticks = itertools.count()
+    plant_side_ns: list[int] = []  # the plant devices' share of each cycle (gateway services)
+    clock = time.perf_counter_ns
 
     def cycle() -> None:
         t = next(ticks) * PERIOD_NS
         for i in range(4):
             sync.send(fw[names[i]], t, tl[names[i]])
+        t0 = clock()
         gw.service(t)
+        dt = clock() - t0
         t_rx = t + 1_000_000
         for i in range(4):
             legs[i].poll(fw[names[i]], t_rx)
@@ -110,12 +116,15 @@ def _cycle_case(repeat: int, interface: str) -> dict:
             acts[i].write(fw[names[i]], forces, 1, t_rx, tl[names[i]])
         body.poll(fw["body"], t_rx)
         body.imu.read(t_rx)
+        t0 = clock()
         gw.service(t_rx + 500_000)
+        plant_side_ns.append(dt + clock() - t0)
 
     try:
         fig = measure(cycle, repeat=repeat, warmup=20)
         bad = sum(h.rejected for rx in legs for h in rx.health.values())
         fig["frames"] = 4 * 13 + 2
+        fig["plant_devices_median_us"] = float(np.median(plant_side_ns[-repeat:])) / 1e3
         fig["rejected"] = bad
         return {f"one cycle, {interface}: 4 legs x (SYNC+6 TPDO+6 RPDO) + IMU": fig}
     finally:
