@@ -101,7 +101,7 @@ def frequency_response(
     if n_per < 2:
         return L, np.full(len(lines), np.nan)
     per = -U / E
-    rel = np.abs(per - L).std(axis=0, ddof=1) / math.sqrt(n_per) / np.abs(L)
+    rel = np.sqrt((np.abs(per - L) ** 2).sum(axis=0) / (n_per - 1) / n_per) / np.abs(L)
     return L, rel
 
 
