@@ -99,7 +99,7 @@ def test_rpdo_frames_carry_u_plus_d_and_a_valid_crc():
                           timestamp=(k * period + 1_500_000) / 1e9, is_extended_id=False)
         out = exc.on_tx("leg0", msg)
         assert codec.crc_ok(out.data) and codec.counter(out.data) == 9
-        (_mode, f), bad = codec.decode_payload(out.data)
+        (_mode, f), _bad = codec.decode_payload(out.data)
         d = exc.e[0, k, 3] - 100.0
         assert exc.u[0, k, 3] == 100.0
         assert f == pytest.approx(exc.e[0, k, 3], abs=0.05)

@@ -39,7 +39,8 @@ from tools.lockstep_runner import make_plant
 class NullTelemetry:
     """The firmware's telemetry sink when nothing is logged."""
 
-    def declare(self, topic: str, schema: dict, nondeterministic_fields: Sequence[str] = ()) -> None:
+    def declare(self, topic: str, schema: dict,
+                nondeterministic_fields: Sequence[str] = ()) -> None:
         pass
 
     def publish(self, topic: str, t_ns: int, msg: dict) -> None:

@@ -85,6 +85,23 @@ def design_multisine(
 
 
 # -- estimator ---------------------------------------------------------------------------------
+def unexcited_peak(
+    u: np.ndarray, n_period: int, excited: Sequence[int], skip_periods: int = 1,
+) -> tuple[int, float]:
+    """The DFT bin of the largest period-averaged line of u that no channel excites, and its
+    magnitude over the median excited line: > 1 means a self-sustained oscillation (or a
+    disturbance) dominates u, and L from this run is not the small-signal loop."""
+    n_per = len(u) // n_period - skip_periods
+    s = skip_periods * n_period
+    U = np.abs(np.fft.rfft(np.reshape(u[s:s + n_per * n_period], (n_per, n_period)),
+                           axis=1)).mean(axis=0)
+    mask = np.ones(len(U), dtype=bool)
+    mask[0] = False
+    mask[list(excited)] = False
+    j = int(np.flatnonzero(mask)[np.argmax(U[mask])])
+    return j, float(U[j] / np.median(U[list(excited)]))
+
+
 def frequency_response(
     u: np.ndarray, e: np.ndarray, n_period: int, lines: Sequence[int], skip_periods: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +170,9 @@ def margins(f_hz: np.ndarray, L: np.ndarray) -> Margins:
             out.phase_margins_deg.append(_wrap_deg(math.degrees(p) + 180.0))
         # phase crossings of -180 deg + n 360 deg between the two lines
         lo, hi = sorted((ph[i], ph[i + 1]))
-        for n in range(math.ceil((lo + np.pi) / (2 * np.pi)), math.floor((hi + np.pi) / (2 * np.pi)) + 1):
+        turns = range(math.ceil((lo + np.pi) / (2 * np.pi)),
+                      math.floor((hi + np.pi) / (2 * np.pi)) + 1)
+        for n in turns:
             target = -np.pi + 2 * np.pi * n
             if ph[i + 1] == ph[i]:
                 continue

@@ -17,7 +17,13 @@ import numpy as np
 
 from hal.config import Table, apply_overrides, load_toml
 from tools.analysis.excite import Channel, excite_run
-from tools.analysis.loop_margin import DIRECTIONS, design_multisine, frequency_response, margins
+from tools.analysis.loop_margin import (
+    DIRECTIONS,
+    design_multisine,
+    frequency_response,
+    margins,
+    unexcited_peak,
+)
 from tools.assembly import plan_run
 
 CONFIG_PATH = Path(__file__).with_name("margin.toml")
@@ -37,6 +43,7 @@ class MarginConfig:
     directions: tuple[str, ...]
     rms_force_n: float
     rms_moment_nm: float
+    max_rel_std: float
     seed: int
 
 
@@ -56,6 +63,7 @@ def load_config(overrides: Sequence[str] = (), path: Path = CONFIG_PATH) -> Marg
         directions=t.strs("directions"),
         rms_force_n=t.float("rms_force_n", "N", positive=True, max=500.0),
         rms_moment_nm=t.float("rms_moment_nm", "N m", positive=True, max=200.0),
+        max_rel_std=t.float("max_rel_std", "", positive=True),
         seed=t.int("seed", "", min=0),
     )
     bad = [d for d in c.directions if d not in DIRECTIONS]
@@ -81,17 +89,24 @@ def measure_margins(scenario: str, overrides: Sequence[str], cfg: MarginConfig,
     rec = excite_run(plan, seed, channels, sig, cfg.start_s, cfg.periods)
     exc = rec.excitation
     loops = []
+    all_lines = [b for ln in sig.lines for b in ln]
     for c, ch in enumerate(channels):
         u, e = exc.wrench(ch.leg, ch.direction, exc.start_tick)
         if not (np.isfinite(u).all() and np.isfinite(e).all()):
             raise RuntimeError(f"{ch.name}: command frames missing in the excited window")
         f = sig.freqs_hz(c)
         L, rel = frequency_response(u, e, sig.n_period, sig.lines[c])
-        m = margins(f, L)
+        ok = ~(rel > cfg.max_rel_std)  # lines the periods agree on (nan: one period only)
+        m = margins(f[ok], L[ok])
+        peak_bin, peak_ratio = unexcited_peak(u, sig.n_period, all_lines)
         loops.append({
             "leg": LEG_NAMES[ch.leg] if ch.leg < len(LEG_NAMES) else str(ch.leg),
             "direction": DIRECTIONS[ch.direction],
             **m.as_dict(),
+            "lines_used": int(ok.sum()),
+            "unexcited_peak_hz": peak_bin * sig.df_hz,
+            "unexcited_peak_ratio": peak_ratio,
+            "small_signal": peak_ratio < 1.0,
             "freq_hz": [float(x) for x in f],
             "mag_db": [float(20 * np.log10(abs(x))) for x in L],
             "phase_deg": [float(np.degrees(np.angle(x))) for x in L],
@@ -109,7 +124,7 @@ def measure_margins(scenario: str, overrides: Sequence[str], cfg: MarginConfig,
 def table_lines(result: dict[str, Any]) -> list[str]:
     """One line per loop: crossover, phase margin, gain margin, modulus margin."""
     out = [f"{'loop':10s} {'f_c Hz':>8s} {'PM deg':>8s} {'f_180 Hz':>9s} {'GM dB':>7s} "
-           f"{'min|1+L|':>9s} {'at Hz':>6s}"]
+           f"{'min|1+L|':>9s} {'at Hz':>6s}  note"]
     for lp in result["loops"]:
         fc = lp["gain_crossovers_hz"]
         f180 = lp["phase_crossovers_hz"]
@@ -120,7 +135,10 @@ def table_lines(result: dict[str, Any]) -> list[str]:
             f"{lp['leg'] + '.' + lp['direction']:10s} "
             f"{_num(fc[i_pm] if i_pm is not None else None, 8, 1)} {_num(pm, 8, 1)} "
             f"{_num(f180[i_gm] if i_gm is not None else None, 9, 1)} {_num(gm, 7, 1)} "
-            f"{lp['modulus_margin']:9.3f} {lp['modulus_margin_hz']:6.1f}")
+            f"{lp['modulus_margin']:9.3f} {lp['modulus_margin_hz']:6.1f}  "
+            + ("" if lp["small_signal"] else
+               f"NOT small-signal: a line at {lp['unexcited_peak_hz']:.1f} Hz nobody excites is "
+               f"{lp['unexcited_peak_ratio']:.1f}x the excited ones (self-sustained cycle?)"))
     lat = ", ".join(f"{v:.3f}" for v in result["plate_lateral_std_mps"])
     out.append(f"plate lateral velocity std (m/s): {lat}; final mode {result['final_mode']}")
     return out
