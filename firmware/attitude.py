@@ -7,6 +7,12 @@ the body's own acceleration is small against g), blended with time constant `tau
     phi   <- a (phi + phi_dot dt) + (1 - a) atan2(a_y, a_z)
     theta <- a (theta + theta_dot dt) + (1 - a) atan2(-a_x, sqrt(a_y² + a_z²)),   a = tau/(tau+dt)
 
+The accelerometer's share (1 - a) is cut for a reading that disagrees with the gyro's angle by
+much more than `accel_gate_rad`: it is weighted by 1 / (1 + (Δ/gate)²), Δ the angle difference.
+Why: the body's own horizontal acceleration a reads as a tilt of a/g (the drive ramp's 1 m/s² =
+5.8° of pitch; the roll sway ~0.8 m/s² = 4.7°), which through the 4 s filter showed as ~0.7° of
+pitch that the body never had; a true tilt is followed by the gyro and never differs by that much.
+
 Yaw is not observable from the accelerometer and is not estimated; its rate (the gyro's z, bias
 removed) is fed back.
 
@@ -52,6 +58,7 @@ class AttitudeParams:
     """`[attitude]` in firmware/params.toml."""
 
     tau_s: float
+    accel_gate_rad: float = math.inf
     roll_stiffness_n_per_rad: float = 0.0
     roll_damping_n_s_per_rad: float = 0.0
     pitch_stiffness_n_per_rad: float = 0.0
@@ -72,6 +79,7 @@ class AttitudeParams:
 
         p = cls(
             tau_s=t.float("tau_s", "s", positive=True),
+            accel_gate_rad=t.float("accel_gate_rad", "rad", positive=True),
             roll_stiffness_n_per_rad=gain("roll_stiffness_n_per_rad", "N/rad"),
             roll_damping_n_s_per_rad=gain("roll_damping_n_s_per_rad", "N s/rad"),
             pitch_stiffness_n_per_rad=gain("pitch_stiffness_n_per_rad", "N/rad"),
@@ -207,6 +215,7 @@ class AttitudeFilter:
 
     def __init__(self, p: AttitudeParams) -> None:
         self._tau = p.tau_s
+        self._gate = p.accel_gate_rad
         self.roll = 0.0
         self.pitch = 0.0
         self.roll_rate = 0.0
@@ -256,7 +265,14 @@ class AttitudeFilter:
             roll_dot = pitch_dot = 0.0
         self.roll_rate, self.pitch_rate = roll_dot, pitch_dot
         self.yaw_rate = r  # body-frame z rate; = the yaw rate for a near-level body
-        a = self._tau / (self._tau + dt_s)
-        self.roll = a * (self.roll + roll_dot * dt_s) + (1.0 - a) * roll_acc
-        self.pitch = a * (self.pitch + pitch_dot * dt_s) + (1.0 - a) * pitch_acc
+        k = dt_s / (self._tau + dt_s)  # the accelerometer's share, 1 - a
+        roll_g = self.roll + roll_dot * dt_s
+        pitch_g = self.pitch + pitch_dot * dt_s
+        self.roll = roll_g + k * _gated(roll_acc - roll_g, self._gate)
+        self.pitch = pitch_g + k * _gated(pitch_acc - pitch_g, self._gate)
         return self.roll, self.pitch
+
+
+def _gated(delta: float, gate: float) -> float:
+    """An accelerometer innovation (rad) weighted by 1 / (1 + (delta/gate)²) (module doc)."""
+    return delta / (1.0 + (delta / gate) ** 2)
