@@ -121,6 +121,7 @@ class ExciteRecord:
     plate_lateral_std_mps: list[float]
     body_rate_std_radps: list[float]  # roll, pitch, yaw rate std over the excited window
     final_mode: str
+    lateral_peak_hz: float  # dominant frequency of the plates' lateral velocity (all legs)
 
 
 def excite_run(plan: RunPlan, seed: int, channels: Sequence[Channel], signal: Multisine,
@@ -168,5 +169,7 @@ def excite_run(plan: RunPlan, seed: int, channels: Sequence[Channel], signal: Mu
         net.shutdown()
     lat_a, rate_a = np.asarray(lat), np.asarray(rates)
     # the world-frame body rates, roll/pitch/yaw about W's axes (the body stays near level)
+    spec = np.abs(np.fft.rfft(lat_a - lat_a.mean(axis=0), axis=0)).sum(axis=1)
+    peak_hz = float(np.argmax(spec[1:]) + 1) / (len(lat_a) * period_ns * 1e-9)
     return ExciteRecord(exc, [float(s) for s in lat_a.std(axis=0)],
-                        [float(s) for s in rate_a.std(axis=0)], fw.mode.value)
+                        [float(s) for s in rate_a.std(axis=0)], fw.mode.value, peak_hz)

@@ -117,6 +117,7 @@ def measure_margins(scenario: str, overrides: Sequence[str], cfg: MarginConfig,
         "final_mode": rec.final_mode,
         "plate_lateral_std_mps": rec.plate_lateral_std_mps,
         "body_rate_std_radps": rec.body_rate_std_radps,
+        "plate_lateral_peak_hz": rec.lateral_peak_hz,
         "loops": loops,
     }
 
@@ -140,7 +141,8 @@ def table_lines(result: dict[str, Any]) -> list[str]:
                f"NOT small-signal: a line at {lp['unexcited_peak_hz']:.1f} Hz nobody excites is "
                f"{lp['unexcited_peak_ratio']:.1f}x the excited ones (self-sustained cycle?)"))
     lat = ", ".join(f"{v:.3f}" for v in result["plate_lateral_std_mps"])
-    out.append(f"plate lateral velocity std (m/s): {lat}; final mode {result['final_mode']}")
+    out.append(f"plate lateral velocity std (m/s): {lat} (dominant "
+               f"{result['plate_lateral_peak_hz']:.1f} Hz); final mode {result['final_mode']}")
     return out
 
 
