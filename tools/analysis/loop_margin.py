@@ -88,15 +88,16 @@ def design_multisine(
 def unexcited_peak(
     u: np.ndarray, n_period: int, excited: Sequence[int], skip_periods: int = 1,
 ) -> tuple[int, float]:
-    """The DFT bin of the largest period-averaged line of u that no channel excites, and its
-    magnitude over the median excited line: > 1 means a self-sustained oscillation (or a
-    disturbance) dominates u, and L from this run is not the small-signal loop."""
+    """The DFT bin of the largest period-averaged line of u in the excited band that no channel
+    excites, and its magnitude over the median excited line: > 1 means a self-sustained
+    oscillation (or a disturbance) dominates u, and L from this run is not the small-signal
+    loop."""
     n_per = len(u) // n_period - skip_periods
     s = skip_periods * n_period
     U = np.abs(np.fft.rfft(np.reshape(u[s:s + n_per * n_period], (n_per, n_period)),
                            axis=1)).mean(axis=0)
-    mask = np.ones(len(U), dtype=bool)
-    mask[0] = False
+    mask = np.zeros(len(U), dtype=bool)
+    mask[min(excited):max(excited) + 1] = True  # within the band: slow body motion is no cycle
     mask[list(excited)] = False
     j = int(np.flatnonzero(mask)[np.argmax(U[mask])])
     return j, float(U[j] / np.median(U[list(excited)]))
