@@ -90,6 +90,11 @@ def test_margins_of_integrator_with_dead_time():
     assert m.modulus_margin < 1.0
 
 
+def test_no_usable_line_gives_no_margins():
+    m = margins(np.array([]), np.array([], dtype=complex))
+    assert m.phase_margin_deg is None and m.gain_margin_db is None and math.isnan(m.modulus_margin)
+
+
 def test_multisine_channels_on_disjoint_lines():
     sig = design_multisine(4, 400, FS, 5.0, 120.0, [1.0] * 4, 20, seed=1)
     all_lines = [b for ln in sig.lines for b in ln]

@@ -161,6 +161,8 @@ def margins(f_hz: np.ndarray, L: np.ndarray) -> Margins:
     mag = np.log(np.abs(L))
     ph = np.unwrap(np.angle(L))
     out = Margins()
+    if len(f) == 0:  # no line the periods agree on: nothing to say
+        return out
     for i in range(len(f) - 1):
         m0, m1 = mag[i], mag[i + 1]
         if (m0 >= 0) != (m1 >= 0):
