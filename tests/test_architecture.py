@@ -144,6 +144,8 @@ def _toml_loaders():
     from hal.hal_config import DEFAULT_HAL_TOML, load_hal_config
     from plant.params import DEFAULT_PATH as ROBOT
     from plant.params import load_robot
+    from tools.analysis.margin_report import CONFIG_PATH as MARGIN
+    from tools.analysis.margin_report import load_config as load_margin
     from tools.assembly import plan_run
     from tools.profiles import PROFILES_PATH, load_profile, profile_names
     from tools.reproduce import REPRODUCE_TOML, jobs, rows
@@ -151,7 +153,8 @@ def _toml_loaders():
     from tools.scenarios.base import SCENARIOS_TOML
 
     out = [(DEFAULT_HAL_TOML, None, load_hal_config), (ROBOT, None, load_robot),
-           (FW, None, load_params), (REPRODUCE_TOML, None, lambda: (jobs(False), rows()))]
+           (FW, None, load_params), (REPRODUCE_TOML, None, lambda: (jobs(False), rows())),
+           (MARGIN, None, load_margin)]
     out += [(PROFILES_PATH, n, lambda n=n: load_profile(n)) for n in profile_names()]
     out += [(SCENARIOS_TOML, n, lambda n=n: plan_run(n)) for n in SCENARIOS]
     return out
