@@ -25,6 +25,7 @@ from tools.analysis.loop_margin import (
     unexcited_peak,
 )
 from tools.assembly import plan_run
+from tools.errors import UsageError
 
 CONFIG_PATH = Path(__file__).with_name("margin.toml")
 LEG_NAMES = ("LF", "LH", "RF", "RH")
@@ -82,6 +83,10 @@ def measure_margins(scenario: str, overrides: Sequence[str], cfg: MarginConfig,
     period_s = plan0.profile.period_s
     duration = cfg.start_s + cfg.periods * cfg.period_ticks * period_s + period_s
     plan = plan_run(scenario, controller, overrides, duration, list(cfg.scenario_overrides))
+    n_legs = len(plan.setup.missions)
+    if max(cfg.legs) >= n_legs:
+        raise UsageError(f"scenario '{scenario}' has {n_legs} leg(s): legs {list(cfg.legs)} "
+                         f"(set --ident legs=[...])")
     channels = [Channel(leg, DIRECTIONS.index(d)) for leg in cfg.legs for d in cfg.directions]
     rms = [cfg.rms_force_n if ch.direction < 3 else cfg.rms_moment_nm for ch in channels]
     sig = design_multisine(len(channels), cfg.period_ticks, 1.0 / period_s, cfg.f_lo_hz,
