@@ -67,13 +67,15 @@ def design_multisine(
     n_channels: int, n_period: int, fs_hz: float, f_lo_hz: float, f_hi_hz: float,
     rms: Sequence[float], per_decade: int, seed: int,
 ) -> Multisine:
-    """Lines log-spaced at ~`per_decade` per decade between f_lo and f_hi (whole bins, distinct),
+    """Lines log-spaced at ~`per_decade` per decade between f_lo and f_hi (odd bins, distinct),
     dealt round-robin to the channels; each channel's amplitude gives it the rms asked."""
     if not 0 < f_lo_hz < f_hi_hz < fs_hz / 2:
         raise ValueError(f"need 0 < f_lo < f_hi < fs/2 (got {f_lo_hz}, {f_hi_hz}, fs {fs_hz})")
     df = fs_hz / n_period
     n_want = max(n_channels, round(per_decade * n_channels * math.log10(f_hi_hz / f_lo_hz)))
-    grid = np.unique(np.round(np.geomspace(f_lo_hz, f_hi_hz, n_want) / df).astype(int))
+    # odd bins only: the even ones stay free, where a cycle or a nonlinearity shows
+    raw = np.geomspace(f_lo_hz, f_hi_hz, n_want) / df
+    grid = np.unique(2 * np.round((raw - 1) / 2).astype(int) + 1)
     grid = grid[grid >= 1]
     if len(grid) < n_channels:
         raise ValueError("period too short for that many channels in the band")
@@ -99,6 +101,8 @@ def unexcited_peak(
     mask = np.zeros(len(U), dtype=bool)
     mask[min(excited):max(excited) + 1] = True  # within the band: slow body motion is no cycle
     mask[list(excited)] = False
+    if not mask.any():
+        return 0, 0.0
     j = int(np.flatnonzero(mask)[np.argmax(U[mask])])
     return j, float(U[j] / np.median(U[list(excited)]))
 
