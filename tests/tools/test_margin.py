@@ -67,12 +67,12 @@ def test_estimator_sees_a_different_loop():
 def test_a_self_sustained_line_is_flagged_and_a_clean_run_is_not():
     sig = design_multisine(1, 400, FS, 5.0, 120.0, [10.0], 40, seed=3)
     dist = np.array([sig.value(0, k) for k in range(1600)])
-    u, _e = _closed_loop(2 * np.pi * 20.0, 2, dist, np.zeros(len(dist)))
-    _b, ratio = unexcited_peak(u, 400, sig.lines[0])
+    u, e = _closed_loop(2 * np.pi * 20.0, 2, dist, np.zeros(len(dist)))
+    _b, ratio = unexcited_peak(u, e, 400, sig.lines[0], sig.lines[0])
     assert ratio < 0.1
     free = sorted(set(range(10, 140)) - set(sig.lines[0]))[20]  # a bin nobody excites
     cyc = 30.0 * np.cos(2 * np.pi * free * np.arange(1600) / 400)
-    b, ratio = unexcited_peak(u + cyc, 400, sig.lines[0])
+    b, ratio = unexcited_peak(u + cyc, e + cyc, 400, sig.lines[0], sig.lines[0])
     assert b == free and ratio > 1.0
 
 

@@ -88,23 +88,29 @@ def design_multisine(
 
 # -- estimator ---------------------------------------------------------------------------------
 def unexcited_peak(
-    u: np.ndarray, n_period: int, excited: Sequence[int], skip_periods: int = 1,
+    u: np.ndarray, e: np.ndarray, n_period: int, excited: Sequence[int], own: Sequence[int],
+    skip_periods: int = 1, from_bin: int = 0,
 ) -> tuple[int, float]:
     """The DFT bin of the largest period-averaged line of u in the excited band that no channel
-    excites, and its magnitude over the median excited line: > 1 means a self-sustained
-    oscillation (or a disturbance) dominates u, and L from this run is not the small-signal
-    loop."""
+    excites, and its magnitude over the median line of e at the channel's `own` lines: > 1
+    means u carries a line nobody excites that is larger than the drives' excited input (a
+    self-sustained oscillation), and L from this run is not the small-signal loop. Bins below
+    `from_bin` are not searched (the body's slow sway is a disturbance there, not a cycle)."""
     n_per = len(u) // n_period - skip_periods
     s = skip_periods * n_period
-    U = np.abs(np.fft.rfft(np.reshape(u[s:s + n_per * n_period], (n_per, n_period)),
-                           axis=1)).mean(axis=0)
+
+    def spec(x: np.ndarray) -> np.ndarray:
+        return np.abs(np.fft.rfft(np.reshape(x[s:s + n_per * n_period], (n_per, n_period)),
+                                  axis=1)).mean(axis=0)
+
+    U, E = spec(u), spec(e)
     mask = np.zeros(len(U), dtype=bool)
-    mask[min(excited):max(excited) + 1] = True  # within the band: slow body motion is no cycle
+    mask[max(min(excited), from_bin):max(excited) + 1] = True
     mask[list(excited)] = False
     if not mask.any():
         return 0, 0.0
     j = int(np.flatnonzero(mask)[np.argmax(U[mask])])
-    return j, float(U[j] / np.median(U[list(excited)]))
+    return j, float(U[j] / np.median(E[list(own)]))
 
 
 def frequency_response(

@@ -45,6 +45,7 @@ class MarginConfig:
     rms_force_n: float
     rms_moment_nm: float
     max_rel_std: float
+    cycle_search_from_hz: float
     seed: int
 
 
@@ -65,6 +66,7 @@ def load_config(overrides: Sequence[str] = (), path: Path = CONFIG_PATH) -> Marg
         rms_force_n=t.float("rms_force_n", "N", positive=True, max=500.0),
         rms_moment_nm=t.float("rms_moment_nm", "N m", positive=True, max=200.0),
         max_rel_std=t.float("max_rel_std", "", positive=True),
+        cycle_search_from_hz=t.float("cycle_search_from_hz", "Hz", nonneg=True),
         seed=t.int("seed", "", min=0),
     )
     bad = [d for d in c.directions if d not in DIRECTIONS]
@@ -103,7 +105,8 @@ def measure_margins(scenario: str, overrides: Sequence[str], cfg: MarginConfig,
         L, rel = frequency_response(u, e, sig.n_period, sig.lines[c])
         ok = ~(rel > cfg.max_rel_std)  # lines the periods agree on (nan: one period only)
         m = margins(f[ok], L[ok])
-        peak_bin, peak_ratio = unexcited_peak(u, sig.n_period, all_lines)
+        peak_bin, peak_ratio = unexcited_peak(u, e, sig.n_period, all_lines, sig.lines[c],
+                                              from_bin=round(cfg.cycle_search_from_hz / sig.df_hz))
         loops.append({
             "leg": LEG_NAMES[ch.leg] if ch.leg < len(LEG_NAMES) else str(ch.leg),
             "direction": DIRECTIONS[ch.direction],
@@ -144,7 +147,7 @@ def table_lines(result: dict[str, Any]) -> list[str]:
             f"{lp['modulus_margin']:9.3f} {lp['modulus_margin_hz']:6.1f}  "
             + ("" if lp["small_signal"] else
                f"NOT small-signal: a line at {lp['unexcited_peak_hz']:.1f} Hz nobody excites is "
-               f"{lp['unexcited_peak_ratio']:.1f}x the excited ones (self-sustained cycle?)"))
+               f"{lp['unexcited_peak_ratio']:.1f}x the excitation (self-sustained cycle?)"))
     lat = ", ".join(f"{v:.3f}" for v in result["plate_lateral_std_mps"])
     out.append(f"plate lateral velocity std (m/s): {lat} (dominant "
                f"{result['plate_lateral_peak_hz']:.1f} Hz); final mode {result['final_mode']}")
