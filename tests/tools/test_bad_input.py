@@ -101,6 +101,11 @@ CORPUS = [
     ("log candump {d}/corrupt.mcap", "corrupt.mcap: "),
     ("log plot {d}/good.mcap /nosuch.topic", "no such topic"),
     ("log compare {d}/good.mcap {d}/corrupt.mcap", "corrupt.mcap: "),
+    ("margin --ident bogus=1", "unknown key 'bogus'"),
+    ("margin --ident periods=1", "'periods' must be >= 2"),
+    ("margin --ident directions=[\"q\"]", "'directions' unknown"),
+    ("margin hold", "unknown key 'terrain'"),
+    ("margin --seed -1", "--seed must be"),
 ]
 
 
