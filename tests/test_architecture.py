@@ -144,6 +144,8 @@ def _toml_loaders():
     from hal.hal_config import DEFAULT_HAL_TOML, load_hal_config
     from plant.params import DEFAULT_PATH as ROBOT
     from plant.params import load_robot
+    from tools.analysis.margin_report import CONFIG_PATH as MARGIN
+    from tools.analysis.margin_report import load_config as load_margin
     from tools.assembly import plan_run
     from tools.foxglove.view_config import CONFIG_PATH as VIEW_TOML
     from tools.foxglove.view_config import load_view_config
@@ -155,7 +157,8 @@ def _toml_loaders():
     from tools.sweep.sweep_spec import load_spec
 
     out = [(DEFAULT_HAL_TOML, None, load_hal_config), (ROBOT, None, load_robot),
-           (FW, None, load_params), (REPRODUCE_TOML, None, lambda: (jobs(False), rows()))]
+           (FW, None, load_params), (REPRODUCE_TOML, None, lambda: (jobs(False), rows())),
+           (MARGIN, None, load_margin)]
     out += [(PROFILES_PATH, n, lambda n=n: load_profile(n)) for n in profile_names()]
     out += [(SCENARIOS_TOML, n, lambda n=n: plan_run(n)) for n in SCENARIOS]
     out.append((SWEEP_TOML, None, settings.__wrapped__))  # past the per-process cache
