@@ -25,14 +25,12 @@ from firmware.clock import SimClock
 from firmware.kinematics import jacobian
 from firmware.modes import Mode
 from hal.codec import Protocol
-from hal.timeline import BusTimeline
 from plant.devices import PlantGateway
 from tools.analysis.loop_margin import DIRECTIONS, MODE_FORCE, Multisine
 from tools.assembly import RunPlan
 from tools.errors import UsageError
 from tools.faults.inject import FaultyBus
-from tools.firmware_port import runtime_interface
-from tools.harness import Lockstep, VirtualNetwork
+from tools.harness import PLANT_END, BusNetwork, Lockstep
 from tools.lockstep_runner import make_plant
 
 
@@ -134,11 +132,13 @@ def excite_run(plan: RunPlan, seed: int, channels: Sequence[Channel], signal: Mu
     names = plan.buses
     exc = LoopExcitation(plan.protocol, plant.n_legs, n_ticks, period_ns, channels, signal,
                          start_tick)
-    net = VirtualNetwork.open(names, plan.hal.bitrate_bps)
-    timelines = {b: BusTimeline(plan.hal.bitrate_bps) for b in names}
-    for name in names:
-        if name.startswith("leg"):
-            net.plant[name] = FaultyBus(net.plant[name], exc, name, "plant")
+
+    def wrap(name: str, end: str, bus, _timeline):
+        return FaultyBus(bus, exc, name, "plant") if end == PLANT_END and name.startswith("leg") \
+            else bus
+
+    net = BusNetwork.open(names, plan.hal.bitrate_bps, plan.hal.interface, bus_wrapper=wrap)
+    timelines = net.timelines
     gateway = PlantGateway(plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
     lat, rates = [], []
     setup = plan.setup
@@ -155,8 +155,8 @@ def excite_run(plan: RunPlan, seed: int, channels: Sequence[Channel], signal: Mu
 
     try:
         clock = SimClock(0)
-        fw = runtime_interface(Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock,
-                                        NullTelemetry(), plan.firmware_config(), timelines))
+        fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, NullTelemetry(),
+                      plan.firmware_config(), timelines)
         lock = Lockstep(plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
                         profile=plan.profile, on_tick=on_tick)
         lock.run(start_tick)
