@@ -55,6 +55,7 @@ from firmware.modes import TOPIC as MODE_TOPIC
 from firmware.modes import Mode, ModeMachine, Transition
 from firmware.params import FirmwareParams
 from firmware.references import Reference
+from firmware.supervisor import DEGRADE, FAULT, RobotChecks, SensorChecks
 from firmware.telemetry import Telemetry
 from firmware.topics import Channel, CyclePublisher, HalCounters, channel_schemas
 from hal.codec import Protocol
@@ -152,6 +153,17 @@ class Firmware:
         self._fallback_run = np.zeros(n, dtype=int)
         self._brake_sent = np.zeros(n, dtype=bool)
         self._stop_reason: str | None = None
+        sv = params.supervision
+        tpdo = protocol.node_message(protocol.cylinders[0], "TPDO").spec
+        self.sensor_checks = SensorChecks(
+            sv, n, self._dt, tpdo.signal("strut_length").scale,
+            tpdo.signal("strut_force").scale, params.controllers.control.actuator_lag_s)
+        self.robot_checks = (RobotChecks(sv, n, self._dt, params.controllers.mpc.u_max_n)
+                             if config.use_imu else None)
+        self._valid6 = np.zeros(6, dtype=bool)
+        self._support = np.zeros(n)
+        self._degraded = ""  # why the struts were braked from ACTIVE (latched: no re-enable)
+        self._used_invalid = 0
         self.modes = ModeMachine(clock, telemetry)
         for topic, (schema, nondet) in channel_schemas(n, config.use_imu).items():
             if topic not in (MODE_TOPIC, EXECUTIVE_TOPIC):  # they declare their own
@@ -178,9 +190,8 @@ class Firmware:
             schedule, config.period_ns, clock, telemetry, on_fault=self.modes.fault
         )
         self._publisher = CyclePublisher(telemetry, self._channels(params))
-        self._health = tuple(
-            h for rx in (*self.rx, *((self.body_rx,) if self.body_rx is not None else ()))
-            for h in rx.health.values())
+        self._receivers = (*self.rx, *((self.body_rx,) if self.body_rx is not None else ()))
+        self._health = tuple(h for rx in self._receivers for h in rx.health.values())
 
     def _channels(self, params: FirmwareParams) -> list[Channel]:
         """What the telemetry task publishes; each component fills its own message."""
@@ -242,6 +253,12 @@ class Firmware:
         """Per-task count/mean/p99/max/overruns and the cycle's figures (a snapshot)."""
         return self.executive.snapshot()
 
+    @property
+    def invalid_readings_used(self) -> int:
+        """Control steps run on a reading that was invalid or flagged by a rule, plus readings
+        the HAL handed out as valid that its own re-check finds invalid: must stay 0."""
+        return self._used_invalid + sum(rx.served_invalid for rx in self._receivers)
+
     def skip_ticks(self, n: int) -> None:
         """The runtime skipped `n` deadlines (its overrun policy): the tick grid moves on."""
         self.executive.skip(n)
@@ -262,7 +279,7 @@ class Firmware:
         if imu.valid:
             # STANDBY: braked struts, drives off, so the gyro reads its bias
             self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
-                                 at_rest=self.modes.mode is Mode.STANDBY)
+                                 at_rest=self.modes.mode is Mode.STANDBY and not self._degraded)
         if self.modes.mode is Mode.ACTIVE:
             # the legs' plate Z of the last cycle (heave hold; one period late is nothing
             # against its ~1 Hz)
@@ -270,11 +287,19 @@ class Firmware:
             fb.update(self.attitude, self._dt, *(self._plate_z() if fb.heave_free else ()))
 
     def _task_estimate(self, tick: int, now: int) -> None:
+        checks = self.sensor_checks
         for i, rx in enumerate(self.rx):
             enc = rx.encoder.read(now)
             frc = rx.force_sensor.read(now)
-            ok = bool(enc.valid.all() and frc.valid.all())
+            np.logical_and(enc.valid, frc.valid, out=self._valid6)
+            self._sensors_ok[i] = self._valid6.all()
+            checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, self._valid6,
+                        self.commands[i])
+        checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
+        for i, rx in enumerate(self.rx):
+            ok = bool(self._sensors_ok[i] and not checks.leg_suspect[i])
             self._sensors_ok[i] = ok
+            enc, frc = rx.encoder.reading, rx.force_sensor.reading
             est = self.estimators[i].update(
                 enc.lengths_m, enc.velocities_mps, frc.forces_n, ok, self._dt
             )
@@ -285,27 +310,38 @@ class Firmware:
         sp = self.p.supervisor
         if self._stop_reason is not None and not m.mode.is_terminal:
             return  # the operator stop is the write phase's (`_task_safe_stop`)
+        rule = self.sensor_checks.fault
         if m.mode is Mode.BOOT:
             m.request(Mode.WAIT_SENSORS, "boot complete")
         elif m.mode is Mode.WAIT_SENSORS:
             missing = self._missing_sensors()
-            if not missing and all(e.est.valid for e in self.estimators):
+            if rule:
+                m.fault(rule)
+            elif not missing and all(e.est.valid for e in self.estimators) and self._healthy():
                 m.request(Mode.STANDBY, "all sensors valid")
             elif m.time_in_mode_ns() > sp.wait_sensors_timeout_ns:
-                m.fault("sensors not heard: " + (", ".join(missing) or "forward kinematics"))
+                m.fault("sensors not heard: " + (", ".join(missing) or self._hal_fault()
+                                                 or "forward kinematics"))
         elif m.mode is Mode.STANDBY:
-            if self.cfg.enable_at_ns is not None and now >= self.cfg.enable_at_ns:
+            # braked struts with a node lost, a drive stopped or in EMCY: never ACTIVE
+            hal = self._hal_fault()
+            if hal or rule:
+                m.fault(hal or rule)
+            elif (self.cfg.enable_at_ns is not None and now >= self.cfg.enable_at_ns
+                  and not self._degraded):
                 self._activate()
                 m.request(Mode.ACTIVE, "mission enabled")
         elif m.mode is Mode.ACTIVE:
-            timed_out = self._timed_out_nodes()
-            if timed_out:
-                m.fault("node timeout: " + ", ".join(timed_out))
+            hal = self._hal_fault()
+            if hal or rule:
+                m.fault(hal or rule)
             elif self._fk_fail.max() >= sp.fk_fault_cycles:
                 m.fault(f"forward kinematics failed {sp.fk_fault_cycles} cycles on leg "
                         f"{int(np.argmax(self._fk_fail >= sp.fk_fault_cycles))}")
             elif self._fallback_run.max() >= sp.fallback_fault_cycles:
                 m.fault(f"MPC fallback {sp.fallback_fault_cycles} cycles in a row")
+            elif self.robot_checks is not None:
+                self._robot_rules()
         elif m.mode is Mode.FAULT:
             m.request(Mode.SAFE, "safe state commanded")
 
@@ -313,12 +349,16 @@ class Firmware:
         ctrl = self.controllers[i]
         est = self.estimators[i]
         inputs = self._inputs[i]
+        checks, rx = self.sensor_checks, self.rx[i]
 
         def run(tick: int, now: int) -> None:
             if self.modes.mode is not Mode.ACTIVE or self._stop_reason is not None:
                 return
             if not (self._sensors_ok[i] and est.est.valid):
                 return  # repeat the previous command this cycle
+            if (checks.leg_suspect[i] or not rx.encoder.reading.valid.all()
+                    or not rx.force_sensor.reading.valid.all()):
+                self._used_invalid += 1  # an independent re-check: must never count
             fb = self.attitude_feedback
             if fb is not None:
                 if ctrl.impedance is not None:
@@ -366,6 +406,9 @@ class Firmware:
     def _activate(self) -> None:
         for ctrl, est in zip(self.controllers, self.estimators, strict=True):
             ctrl.activate(est.est, f_target=est.est.support_force)
+        self.sensor_checks.activate()
+        if self.robot_checks is not None:
+            self.robot_checks.reset()
         if self.attitude_feedback is not None:
             self.attitude_feedback.reset(self.attitude, self._plate_z()[0])
         self._fallback_run[:] = 0
@@ -385,6 +428,35 @@ class Firmware:
         if self.body_rx is not None and not self.body_rx.imu.reading.valid:
             out.append("body IMU")
         return out
+
+    def _robot_rules(self) -> None:
+        """Whole-robot rules (firmware/supervisor.py `RobotChecks`): FAULT, or degrade to
+        braked struts (ACTIVE -> STANDBY, latched) with the reason on /fw/mode."""
+        rc = self.robot_checks
+        for i, e in enumerate(self.estimators):
+            self._support[i] = e.est.support_force
+        g = self.body_rx.imu.reading.gyro_radps
+        verdict = rc.update(self.attitude.roll, self.attitude.pitch, float(g[0]), float(g[1]),
+                            self._support, self.commands)
+        if verdict == FAULT:
+            self.modes.fault(rc.reason)
+        elif verdict == DEGRADE:
+            self._degraded = rc.reason
+            self.sensor_checks.stop_forcing()
+            self.modes.request(Mode.STANDBY, rc.reason)
+
+    def _healthy(self) -> bool:
+        return all(rx.healthy for rx in self._receivers)
+
+    def _hal_fault(self) -> str:
+        """"" when every bus and node is healthy (hal/rx.py), else the FAULT reason: the timed-out
+        nodes, else every problem the HAL reports (bus-off, NMT state, EMCY, heartbeat lost)."""
+        if self._healthy():
+            return ""  # the every-cycle case: no string built
+        timed_out = self._timed_out_nodes()
+        if timed_out:
+            return "node timeout: " + ", ".join(timed_out)
+        return "; ".join(f for rx in self._receivers for f in rx.faults())
 
     def _timed_out_nodes(self) -> list[str]:
         if not any(h.timed_out for h in self._health):

@@ -21,6 +21,7 @@ from firmware.impedance import impedance_from_table
 from firmware.leg_controller import ControllerParams, ControlParams
 from firmware.mpc import MpcParams
 from firmware.pi import PiParams
+from firmware.supervisor import SupervisionParams
 from hal.config import ParamRecord, Table, apply_overrides, load_toml
 
 DEFAULT_PATH = Path(__file__).with_name("params.toml")
@@ -42,6 +43,7 @@ class FirmwareParams:
     attitude: AttitudeParams
     executive: BudgetParams
     supervisor: SupervisorParams
+    supervision: SupervisionParams
     records: tuple[ParamRecord, ...]
     source: str
     doc: dict[str, Any]
@@ -79,6 +81,7 @@ def load_params(
     attitude = AttitudeParams.from_table(root.table("attitude"))
     executive = BudgetParams.from_table(root.table("executive"))
     supervisor = SupervisorParams.from_table(root.table("supervisor"))
+    supervision = SupervisionParams.from_table(root.table("supervision"))
     root.done()
     return FirmwareParams(
         geometry=geometry,
@@ -88,6 +91,7 @@ def load_params(
         attitude=attitude,
         executive=executive,
         supervisor=supervisor,
+        supervision=supervision,
         records=tuple(root.records),
         source=source,
         doc=doc,

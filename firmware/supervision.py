@@ -102,12 +102,17 @@ class LengthRateConsistency:
         self.residual = np.zeros(n)  # |ΔL - ½(v_k + v_{k-1}) T| of the last update, m
         self._l = np.zeros(n)
         self._v = np.zeros(n)
+        self._was_valid = np.zeros(n, dtype=bool)
+        self._both = np.zeros(n, dtype=bool)
         self._primed = False
 
     def reset(self) -> None:
         self._primed = False
 
-    def update(self, lengths_m: np.ndarray, rates_mps: np.ndarray) -> np.ndarray:
+    def update(self, lengths_m: np.ndarray, rates_mps: np.ndarray,
+               valid: np.ndarray | None = None) -> np.ndarray:
+        """`valid`: channels whose reading is fresh this cycle (default all); a channel is judged
+        only when it was valid this cycle and the last (a stale value is no step)."""
         if self._primed:
             r = self.residual
             np.add(rates_mps, self._v, out=r)
@@ -117,11 +122,16 @@ class LengthRateConsistency:
             np.abs(r, out=r)
             np.less_equal(r, self.tol, out=self.bad)
             np.logical_not(self.bad, out=self.bad)
+            if valid is not None:
+                np.logical_and(valid, self._was_valid, out=self._both)
+                np.logical_and(self.bad, self._both, out=self.bad)
         else:
             self.bad[:] = False
             self._primed = True
         self._l[:] = lengths_m
         self._v[:] = rates_mps
+        if valid is not None:
+            self._was_valid[:] = valid
         return self.bad
 
 
@@ -137,6 +147,7 @@ class StuckSignal:
         self.cycles = np.array(int(cycles), dtype=np.int64)
         self._one = np.array(1, dtype=np.int64)
         self.run = np.zeros(n, dtype=np.int64)  # consecutive frozen-while-armed cycles
+        self._next = np.zeros(n, dtype=np.int64)
         self.max_run = np.zeros(n, dtype=np.int64)  # the longest so far (false-alarm margin)
         self.bad = np.zeros(n, dtype=bool)
         self._prev = np.zeros(n)
@@ -149,7 +160,10 @@ class StuckSignal:
         self._primed = False
         self.run[:] = 0
 
-    def update(self, x: np.ndarray, expected_rate: np.ndarray) -> np.ndarray:
+    def update(self, x: np.ndarray, expected_rate: np.ndarray,
+               valid: np.ndarray | None = None) -> np.ndarray:
+        """`valid`: channels whose reading is fresh this cycle (default all); an invalid one
+        keeps its run and its last value (a lost frame neither counts nor clears)."""
         if self._primed:
             np.subtract(x, self._prev, out=self._d)
             np.abs(self._d, out=self._d)
@@ -157,12 +171,19 @@ class StuckSignal:
             np.abs(expected_rate, out=self._d)
             np.greater_equal(self._d, self.arm_rate, out=self._arm)
             np.logical_and(self._hit, self._arm, out=self._hit)
-            np.add(self.run, self._one, out=self.run)
+            np.add(self.run, self._one, out=self._next)
             # a move, or a rate too low to demand one, resets the run
-            np.multiply(self.run, self._hit, out=self.run)
+            np.multiply(self._next, self._hit, out=self._next)
+            if valid is None:
+                np.copyto(self.run, self._next)
+            else:
+                np.copyto(self.run, self._next, where=valid)
             np.maximum(self.max_run, self.run, out=self.max_run)
         self._primed = True
-        self._prev[:] = x
+        if valid is None:
+            np.copyto(self._prev, x)
+        else:
+            np.copyto(self._prev, x, where=valid)
         np.greater_equal(self.run, self.cycles, out=self.bad)
         return self.bad
 
@@ -208,8 +229,10 @@ class ForceTracking:
         self.bad[:] = False
         self._left = self.settle_cycles
 
-    def update(self, forces_n: np.ndarray, command_n: np.ndarray) -> np.ndarray:
-        """`forces_n`: this cycle's load cells; `command_n`: the command sent last cycle."""
+    def update(self, forces_n: np.ndarray, command_n: np.ndarray,
+               valid: np.ndarray | None = None) -> np.ndarray:
+        """`forces_n`: this cycle's load cells; `command_n`: the command sent last cycle;
+        `valid`: channels whose reading is fresh (default all; a stale one is not judged)."""
         rows = self._rows
         self._i = (self._i + 1) % len(rows)
         np.copyto(rows[self._i], command_n)
@@ -223,6 +246,8 @@ class ForceTracking:
         np.multiply(self._lim, self.tol_rel, out=self._lim)
         np.add(self._lim, self.tol_n, out=self._lim)
         np.greater(self.residual, self._lim, out=self._hit)
+        if valid is not None:
+            np.logical_and(self._hit, valid, out=self._hit)
         if self._left > 0:
             self._left -= 1
             self._hit.fill(False)

@@ -56,11 +56,18 @@ class FakeLeg:
         self.forces = np.zeros(6)
         self.skip: set[int] = set()  # struts whose next TPDO is lost (one cycle)
         self.bad_crc: set[int] = set()
+        self.heartbeat = [PROTOCOL.node_message(n, "HB") for n in PROTOCOL.cylinders]
+        hb = self.heartbeat[0]
+        self.nmt_state = hb.spec.signal(hb.payload_names[0]).choice("operational")  # all nodes'
+        self.dither_n = 0.05  # a live load cell's noise: one DBC quantum, alternating
+        self._k = 0
 
     def answer(self, t_sync_ns: int) -> None:
+        self._k += 1
+        dither = self.dither_n * (self._k % 2)
         for i, c in enumerate(self.codecs):
             data = bytearray(c.encode((float(self.lengths[i]), float(self.velocities[i]),
-                                       float(self.forces[i])), self.counters[i]))
+                                       float(self.forces[i]) + dither), self.counters[i]))
             self.counters[i] = (self.counters[i] + 1) % 15
             if i in self.skip:
                 continue
@@ -71,6 +78,11 @@ class FakeLeg:
                                            timestamp=(t_sync_ns + 200_000 + 10_000 * i) / 1e9))
         self.skip.clear()
         self.bad_crc.clear()
+        for i, c in enumerate(self.heartbeat):  # every cycle: well inside the consumer timeout
+            self.bus.rx.append(can.Message(arbitration_id=c.frame_id,
+                                           data=bytes(c.encode((self.nmt_state,))),
+                                           is_extended_id=False,
+                                           timestamp=(t_sync_ns + 300_000 + 10_000 * i) / 1e9))
 
 
 class Harness:
@@ -89,8 +101,9 @@ class Harness:
             period_ns=PERIOD_NS, actuation_delay_ns=SENSOR_WINDOW_NS + COMPUTE_NS,
             missions=(LegMission(controller, outer, Hold(self.pose)),), use_imu=False,
             enable_at_ns=enable_at_ns)
-        self.fw = Firmware(self.params, PROTOCOL, load_hal_config(None, list(hal_overrides)), {"leg0": self.bus},
-                           self.clock, NullTelemetry(), cfg)
+        hal = load_hal_config(None, list(hal_overrides))
+        self.fw = Firmware(self.params, PROTOCOL, hal, {"leg0": self.bus}, self.clock,
+                           NullTelemetry(), cfg)
         self.set_pose(self.pose)
         self.leg.forces[:] = self.hanging_forces()
         self.k = 0

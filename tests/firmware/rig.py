@@ -33,7 +33,8 @@ class Rig:
     else the single-leg rig (MPC holding the neutral pose)."""
 
     def __init__(self, robot: bool = True, telemetry: Telemetry | None = None,
-                 enable_at_ns: int = 30_000_000, seed: int = 1, perf=None) -> None:
+                 enable_at_ns: int = 30_000_000, seed: int = 1, perf=None,
+                 overrides: tuple[str, ...] = ()) -> None:
         rp = load_robot()
         self.plant = make_robot(rp, load_terrain("flat"), seed) if robot else make_rig(rp, seed)
         n = self.plant.n_legs
@@ -52,8 +53,8 @@ class Rig:
         missions = tuple(LegMission("mpc", o, Hold()) for o in outer[:n])
         cfg = FirmwareConfig(PERIOD_NS, WINDOW_NS + LATENCY_NS, missions, has_imu, enable_at_ns)
         self.clock = SimClock(0, perf=perf)
-        self.fw = Firmware(load_params(), protocol, hal, self.fw_buses, self.clock,
-                           telemetry or NullTelemetry(), cfg, timelines)
+        self.fw = Firmware(load_params(None, list(overrides)), protocol, hal, self.fw_buses,
+                           self.clock, telemetry or NullTelemetry(), cfg, timelines)
         self.tick = 0
 
     def step(self) -> None:

@@ -12,10 +12,17 @@ from firmware.telemetry import MemoryTelemetry
 from firmware.topics import channel_schemas
 from tests.firmware.rig import Rig
 
+# The rules of firmware/supervisor.py run every cycle but cannot fire: this rig's robot holds
+# Hold() on flat ground with struts at their limits within 0.1 s of activation (a limit cycle
+# the force-tracking and consistency rules catch), which is not what these tests are about.
+QUIET_RULES = ("supervision.force_tol_n=1e6", "supervision.consistency_tol_m=1.0",
+               "supervision.saturation_s=100.0", "supervision.oscillation_limit_radps=1e3",
+               "supervision.tilt_limit_deg=90", "supervision.support_min_n=0")
+
 
 @pytest.fixture
 def robot():
-    rig = Rig(robot=True)
+    rig = Rig(robot=True, overrides=QUIET_RULES)
     yield rig
     rig.close()
 

@@ -20,6 +20,10 @@ from tests.firmware.app_harness import Harness
 BRAKE, FORCE = 0, 1
 UNREACHABLE = [0.35, 1.9, 0.35, 1.9, 0.35, 1.9]  # m: no plate pose has these strut lengths
 NO_LENGTH_RATE = "plausibility.strut_length=1e9"  # m/s
+# the fake leg moves its lengths without a matching velocity signal (and the reverse): the
+# plausibility rules (firmware/supervisor.py) are lifted where a test is about something else
+NO_CONSISTENCY = "supervision.consistency_tol_m=1.0"
+NO_STUCK = "supervision.stuck_arm_quanta=1e9"
 
 
 @pytest.fixture(autouse=True)
@@ -42,7 +46,7 @@ def _close():
 def test_fk_failure_faults_after_fk_fault_cycles(n):
     # the jump to unreachable lengths would also be refused by the HAL's rate plausibility
     # (hal.toml [plausibility]); lifted here so the FK rule alone is what is tested
-    h = Harness([f"supervisor.fk_fault_cycles={n}"], hal_overrides=[NO_LENGTH_RATE])
+    h = Harness([f"supervisor.fk_fault_cycles={n}", NO_CONSISTENCY], hal_overrides=[NO_LENGTH_RATE])
     h.run_until_active()
     h.tick()
     h.leg.lengths[:] = UNREACHABLE
@@ -57,7 +61,7 @@ def test_fk_failure_faults_after_fk_fault_cycles(n):
 
 
 def test_fk_recovering_before_the_limit_does_not_fault():
-    h = Harness(["supervisor.fk_fault_cycles=3"], hal_overrides=[NO_LENGTH_RATE])
+    h = Harness(["supervisor.fk_fault_cycles=3", NO_CONSISTENCY], hal_overrides=[NO_LENGTH_RATE])
     h.run_until_active()
     good = h.leg.lengths.copy()
     for _ in range(4):  # two failures, one good solve, two failures: never 3 in a row
@@ -127,7 +131,7 @@ def test_a_stale_sensor_cycle_repeats_the_last_command(fault):
 def _z_force(dz: float = 0.0, v: float = 0.0, overrides=(), first: bool = False) -> float:
     """(J_p u)_z of the first command after the measured plate moved by dz (m) at Z rate v
     (`first`: of the activation cycle's command, before any command of the law fed back)."""
-    h = Harness(list(overrides), outer="constant")
+    h = Harness([*overrides, NO_STUCK, NO_CONSISTENCY], outer="constant")
     J = jacobian(h.params.geometry, h.pose, rotation_matrix(*h.pose[3:]))
     nu = np.zeros(6)
     nu[2] = v
@@ -167,7 +171,7 @@ def test_z_force_law_damping():
 def test_a_pose_holding_leg_has_no_z_force_law():
     # outer "off": the MPC tracks Z itself; the stiffness parameter must not matter
     def fz(k):
-        h = Harness([f"control.z_stiffness_n_per_m={k}"])
+        h = Harness([f"control.z_stiffness_n_per_m={k}", NO_CONSISTENCY])
         h.run_until_active()
         p = h.pose.copy()
         p[2] += 0.002

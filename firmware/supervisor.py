@@ -1,0 +1,282 @@
+"""The supervisor's rules on the readings and on the whole robot (pure; firmware/app.py acts).
+
+Two rule sets, each built once with preallocated state and `update()`d once per control cycle
+(nothing allocates on a cycle without a finding; a reason string is built only when a rule fires):
+
+`SensorChecks` (every leg, every mode once readings flow; SI units, T = control period):
+- stuck encoder: `StuckSignal` on the strut lengths, armed by the drive's own velocity signal
+  (|v| T >= `stuck_arm_quanta` DBC quanta) for `stuck_cycles` cycles -> FAULT;
+- length/velocity consistency: `LengthRateConsistency` (paper Eq. 10 gives both from one twist)
+  beyond `consistency_tol_m`: the cycle's reading is not used; `consistency_cycles` in a row ->
+  FAULT;
+- frozen load cell: a force reading that repeats to within half a DBC quantum for
+  `loadcell_frozen_cycles` cycles (a live cell's noise, ~40 quanta, never does) -> FAULT;
+- force tracking: `ForceTracking` of each load cell against the command sent (through
+  `control.actuator_lag_s` and `force_delay_cycles`), tolerance `force_tol_n` +
+  `force_tol_rel`·|f̂| for `force_cycles` cycles, only while FORCE is commanded and not for
+  `force_settle_s` after activation -> FAULT (a jammed strut, a drive braking on its own or
+  ignoring commands, a biased load cell).
+A strut flagged by any of them this cycle makes its leg's reading unusable (the controller repeats
+its command), so no suspect reading reaches a controller.
+
+`RobotChecks` (the robot with an IMU, in ACTIVE):
+- tilt: |roll| or |pitch| of the IMU attitude beyond `tilt_limit_deg` -> FAULT;
+- support loss: a leg's support force (estimator, Z of the external wrench, N) below
+  `support_min_n` for `support_loss_s` -> FAULT;
+- sustained saturation: a leg with a strut command at `saturation_fraction` of the MPC's force
+  limit for `saturation_s` -> DEGRADE (braked struts);
+- oscillation: the RMS of the body roll and pitch rates through a band-pass
+  (`oscillation_band_hz`, second-order, then a mean square over `oscillation_window_s`) beyond
+  `oscillation_limit_radps` -> DEGRADE (braked struts: a passive robot cannot limit-cycle).
+DEGRADE is ACTIVE -> STANDBY, latched (no re-enable without an operator); FAULT is FAULT -> BRAKE
+-> SAFE. Both command BRAKE on every strut. `max_*` attributes keep the largest value of each
+monitored quantity since the last `reset()`: the false-alarm margin (docs/faults.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware.supervision import Debounce, ForceTracking, LengthRateConsistency, StuckSignal
+from hal.config import Table
+
+NONE, DEGRADE, FAULT = 0, 1, 2
+"""`RobotChecks.update` results: nothing, degrade to braked struts (STANDBY), FAULT."""
+
+
+@dataclass(frozen=True)
+class SupervisionParams:
+    """`[supervision]`: the thresholds of the rules in the module docstring (SI, from the TOML's
+    labelled units)."""
+
+    stuck_arm_quanta: float
+    stuck_cycles: int
+    consistency_tol_m: float
+    consistency_cycles: int
+    loadcell_frozen_cycles: int
+    force_tol_n: float
+    force_tol_rel: float
+    force_cycles: int
+    force_settle_s: float
+    force_delay_cycles: int
+    tilt_limit_rad: float
+    support_min_n: float
+    support_loss_s: float
+    saturation_fraction: float
+    saturation_s: float
+    oscillation_band_hz: tuple[float, float]
+    oscillation_limit_radps: float
+    oscillation_window_s: float
+
+    @classmethod
+    def from_table(cls, t: Table) -> SupervisionParams:
+        band = t.floats("oscillation_band_hz", "Hz", length=2, positive=True)
+        if not band[0] < band[1]:
+            raise t.error("oscillation_band_hz", "must be [low, high] with low < high")
+        p = cls(
+            stuck_arm_quanta=t.float("stuck_arm_quanta", "quanta", min=1.0),
+            stuck_cycles=t.int("stuck_cycles", "cycles", min=1),
+            consistency_tol_m=t.float("consistency_tol_m", "m", positive=True),
+            consistency_cycles=t.int("consistency_cycles", "cycles", min=1),
+            loadcell_frozen_cycles=t.int("loadcell_frozen_cycles", "cycles", min=2),
+            force_tol_n=t.float("force_tol_n", "N", positive=True),
+            force_tol_rel=t.float("force_tol_rel", "-", nonneg=True, max=1.0),
+            force_cycles=t.int("force_cycles", "cycles", min=1),
+            force_settle_s=t.float("force_settle_s", "s", nonneg=True),
+            force_delay_cycles=t.int("force_delay_cycles", "cycles", min=0),
+            tilt_limit_rad=math.radians(
+                t.float("tilt_limit_deg", "deg", positive=True, max=90.0)),
+            support_min_n=t.float("support_min_n", "N", nonneg=True),
+            support_loss_s=t.float("support_loss_s", "s", positive=True),
+            saturation_fraction=t.float("saturation_fraction", "-", positive=True, max=1.0),
+            saturation_s=t.float("saturation_s", "s", positive=True),
+            oscillation_band_hz=(float(band[0]), float(band[1])),
+            oscillation_limit_radps=t.float("oscillation_limit_radps", "rad/s", positive=True),
+            oscillation_window_s=t.float("oscillation_window_s", "s", positive=True),
+        )
+        t.done()
+        return p
+
+
+class SensorChecks:
+    """The plausibility rules of every leg's readings, vectorised over legs × struts."""
+
+    def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, length_quantum_m: float,
+                 force_quantum_n: float, lag_s: float) -> None:
+        n = 6 * n_legs
+        self.n_legs = n_legs
+        self.lengths = np.zeros(n)
+        self.velocities = np.zeros(n)
+        self.forces = np.zeros(n)
+        self.valid = np.zeros(n, dtype=bool)
+        self.commands = np.zeros(n)  # the force commands sent last cycle, N
+        self.stuck = StuckSignal(n, length_quantum_m, period_s, p.stuck_arm_quanta, p.stuck_cycles)
+        self.consistency = LengthRateConsistency(n, period_s, p.consistency_tol_m)
+        self.inconsistent = Debounce(n, p.consistency_cycles)
+        self.frozen_cell = StuckSignal(n, force_quantum_n, period_s, 1.0, p.loadcell_frozen_cycles)
+        self._always = np.full(n, np.inf)  # a live load cell always moves (its noise)
+        self.tracking = ForceTracking(n, period_s, lag_s, p.force_delay_cycles, p.force_tol_n,
+                                      p.force_tol_rel, p.force_cycles,
+                                      round(p.force_settle_s / period_s))
+        self.suspect = np.zeros(n, dtype=bool)  # strut readings not to be used this cycle
+        self.leg_suspect = np.zeros(n_legs, dtype=bool)
+        self._views = [slice(6 * i, 6 * i + 6) for i in range(n_legs)]
+        self._forcing = False
+        self.fault = ""  # the first rule that fired ("" = none)
+
+    def load(self, i: int, lengths: np.ndarray, velocities: np.ndarray, forces: np.ndarray,
+             valid: np.ndarray, command: np.ndarray) -> None:
+        """Leg i's readings of this cycle (valid: encoder and load cell both fresh, per strut)
+        and the command sent to it last cycle."""
+        v = self._views[i]
+        self.lengths[v] = lengths
+        self.velocities[v] = velocities
+        self.forces[v] = forces
+        self.valid[v] = valid
+        self.commands[v] = command
+
+    def activate(self) -> None:
+        """FORCE commands start now: force tracking from the measured forces (bumpless)."""
+        self.tracking.reset(self.forces)
+        self._forcing = True
+
+    def stop_forcing(self) -> None:
+        self._forcing = False
+
+    def update(self) -> bool:
+        """Run every rule on the loaded readings; True when one fired (`fault` names it)."""
+        valid = self.valid
+        s = self.stuck.update(self.lengths, self.velocities, valid)
+        c = self.consistency.update(self.lengths, self.velocities, valid)
+        d = self.inconsistent.update(c)
+        z = self.frozen_cell.update(self.forces, self._always, valid)
+        np.logical_or(s, c, out=self.suspect)
+        np.logical_or(self.suspect, z, out=self.suspect)
+        fired = bool(s.any() or d.any() or z.any())
+        f = None
+        if self._forcing:
+            f = self.tracking.update(self.forces, self.commands, valid)
+            np.logical_or(self.suspect, f, out=self.suspect)
+            fired = fired or bool(f.any())
+        for i, v in enumerate(self._views):
+            self.leg_suspect[i] = self.suspect[v].any()
+        if fired and not self.fault:
+            self.fault = _reason(((s, "encoder stuck"), (d, "length and velocity disagree"),
+                                  (z, "load cell frozen"),
+                                  (f, "force does not follow its command (jammed strut, "
+                                      "braking or ignoring drive, or biased load cell)")))
+        return fired
+
+
+def _reason(rules) -> str:
+    """'legL strut S: what' of the first rule whose mask has a strut set."""
+    for mask, what in rules:
+        if mask is not None and mask.any():
+            k = int(np.argmax(mask))
+            return f"leg{k // 6} strut {k % 6 + 1}: {what}"
+    return ""
+
+
+class RobotChecks:
+    """Whole-robot rules on the IMU attitude and rates, the legs' support and their commands."""
+
+    def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, u_max_n: float) -> None:
+        self.p = p
+        self.n_legs = n_legs
+        self._T = period_s
+        self._support_cycles = max(1, math.ceil(p.support_loss_s / period_s))
+        self._sat_cycles = max(1, math.ceil(p.saturation_s / period_s))
+        self._sat_n = p.saturation_fraction * u_max_n
+        self.unloaded = [0] * n_legs  # consecutive cycles below support_min_n
+        self.saturated = [0] * n_legs  # consecutive cycles with a strut at the limit
+        lo, hi = p.oscillation_band_hz
+        self._bp = _bandpass_coefficients(lo, hi, period_s)
+        self._alpha = -math.expm1(-period_s / p.oscillation_window_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """At activation: counters, filters and margins start over."""
+        self.unloaded = [0] * self.n_legs
+        self.saturated = [0] * self.n_legs
+        self._z = [[0.0, 0.0], [0.0, 0.0]]  # biquad states, roll and pitch rate
+        self.mean_square = 0.0
+        self.max_tilt_rad = 0.0
+        self.min_support_n = math.inf
+        self.max_unloaded_s = 0.0
+        self.max_saturated_s = 0.0
+        self.max_oscillation_radps = 0.0
+        self.reason = ""
+
+    @property
+    def oscillation_radps(self) -> float:
+        """RMS of the band-passed body roll and pitch rates, rad/s."""
+        return math.sqrt(self.mean_square)
+
+    def update(self, roll: float, pitch: float, gyro_x: float, gyro_y: float,
+               support_n: np.ndarray, commands: np.ndarray) -> int:
+        """One ACTIVE cycle; returns NONE, DEGRADE or FAULT (`reason` says why)."""
+        p = self.p
+        tilt = max(abs(roll), abs(pitch))
+        self.max_tilt_rad = max(self.max_tilt_rad, tilt)
+        if tilt > p.tilt_limit_rad:
+            self.reason = (f"tilt {math.degrees(tilt):.1f} deg beyond "
+                           f"{math.degrees(p.tilt_limit_rad):.1f} deg")
+            return FAULT
+        T = self._T
+        for i in range(self.n_legs):
+            f = float(support_n[i])
+            self.min_support_n = min(self.min_support_n, f)
+            self.unloaded[i] = self.unloaded[i] + 1 if f < p.support_min_n else 0
+            self.max_unloaded_s = max(self.max_unloaded_s, self.unloaded[i] * T)
+            if self.unloaded[i] >= self._support_cycles:
+                self.reason = (f"support lost: leg{i} below {p.support_min_n:.0f} N for "
+                               f"{p.support_loss_s:.2f} s")
+                return FAULT
+        for i in range(self.n_legs):
+            sat = float(np.abs(commands[i]).max()) >= self._sat_n
+            self.saturated[i] = self.saturated[i] + 1 if sat else 0
+            self.max_saturated_s = max(self.max_saturated_s, self.saturated[i] * T)
+            if self.saturated[i] >= self._sat_cycles:
+                self.reason = (f"struts saturated: leg{i} at {self._sat_n:.0f} N for "
+                               f"{p.saturation_s:.2f} s; struts braked")
+                return DEGRADE
+        ms = 0.0
+        for j, x in enumerate((gyro_x, gyro_y)):
+            y = _biquad(self._bp, self._z[j], x)
+            ms += y * y
+        self.mean_square += self._alpha * (ms - self.mean_square)
+        osc = math.sqrt(self.mean_square)
+        self.max_oscillation_radps = max(self.max_oscillation_radps, osc)
+        if osc > p.oscillation_limit_radps:
+            lo, hi = p.oscillation_band_hz
+            self.reason = (f"oscillation: body rate {osc:.3f} rad/s RMS in {lo:g}-{hi:g} Hz "
+                           f"beyond {p.oscillation_limit_radps:g}; struts braked")
+            return DEGRADE
+        return NONE
+
+
+def _bandpass_coefficients(lo_hz: float, hi_hz: float, period_s: float
+                           ) -> tuple[float, float, float, float, float]:
+    """Second-order band-pass (bilinear, 0 dB at the centre sqrt(lo·hi)): b0, b1, b2, a1, a2."""
+    f0 = math.sqrt(lo_hz * hi_hz)
+    nyquist = 0.5 / period_s
+    if not hi_hz < nyquist:
+        raise ValueError(f"oscillation band {lo_hz}-{hi_hz} Hz reaches the Nyquist frequency "
+                         f"{nyquist:.0f} Hz of the control period")
+    w0 = 2.0 * math.pi * f0 * period_s
+    q = f0 / (hi_hz - lo_hz)
+    alpha = math.sin(w0) / (2.0 * q)
+    a0 = 1.0 + alpha
+    return (alpha / a0, 0.0, -alpha / a0, -2.0 * math.cos(w0) / a0, (1.0 - alpha) / a0)
+
+
+def _biquad(c: tuple[float, float, float, float, float], z: list[float], x: float) -> float:
+    """One sample through a transposed direct-form-II biquad with state z (updated)."""
+    b0, b1, b2, a1, a2 = c
+    y = b0 * x + z[0]
+    z[0] = b1 * x - a1 * y + z[1]
+    z[1] = b2 * x - a2 * y
+    return y
