@@ -377,6 +377,8 @@ class Firmware:
     def _task_tx(self, tick: int, now: int) -> None:
         force = self.modes.mode is Mode.ACTIVE and self._stop_reason is None
         mode = MODE_FORCE if force else MODE_BRAKE
+        if not force:
+            self.sensor_checks.stop_forcing()  # a braked strut is not judged against a command
         for i, name in enumerate(self.leg_names):
             forces = self.commands[i] if force else self._zero6
             self._brake_sent[i] = False

@@ -107,6 +107,8 @@ class Harness:
         self.set_pose(self.pose)
         self.leg.forces[:] = self.hanging_forces()
         self.k = 0
+        self.follow = False  # True: the drives apply the last FORCE command (a healthy drive)
+        self.bias = np.zeros(6)  # ... and the load cells read this much more, N
         self.rpdo = {PROTOCOL.node_message(n, "RPDO").frame_id: PROTOCOL.node_message(n, "RPDO")
                      for n in PROTOCOL.cylinders}
 
@@ -143,6 +145,8 @@ class Harness:
         for i, m in enumerate(sorted(cmds, key=lambda m: m.arbitration_id)):
             mode, f = self.rpdo[m.arbitration_id].decode_payload(m.data)[0]
             modes[i], forces[i] = int(mode), f
+        if self.follow and (modes == 1).all():
+            self.leg.forces[:] = forces + self.bias
         return modes, forces
 
     def run_until_active(self, limit: int = 20) -> tuple[np.ndarray, np.ndarray]:

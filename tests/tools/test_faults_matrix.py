@@ -1,7 +1,7 @@
 """The fault matrix as a CI test: one row per fault kind; an undetected fault is a red row.
 
-Rows today's firmware does not meet are xfail(strict=True) with the reason: each turns the suite
-red the day the firmware starts meeting it, so the list below has to shrink with it.
+Rows the firmware does not meet would be xfail(strict=True) with the reason in NOT_YET: each
+turns the suite red the day the firmware starts meeting it. Today every row is met.
 """
 
 from __future__ import annotations
@@ -10,18 +10,7 @@ import pytest
 
 from tools.faults.matrix import ROWS, run_row
 
-NOT_YET = {
-    "stuck encoder": "no stuck-sensor detector in firmware/app.py yet (firmware/supervision.py)",
-    "force out of range": "an out-of-range reading counts as fresh: the node never times out",
-    "length jump 20 mm": "no rate plausibility check: the jump reaches the controller",
-    "node silent in STANDBY": "STANDBY -> ACTIVE does not check node health",
-    "drive ignores commands": "no force-tracking check in firmware/app.py yet (supervision.py)",
-    "drive EMCY": "EMCY frames are counted, not acted on",
-    "drive brakes itself": "no force-tracking check in firmware/app.py yet (supervision.py)",
-    "strut jammed": "no force-tracking check in firmware/app.py yet (supervision.py)",
-    "load cell +200 N": "no force-tracking check in firmware/app.py yet (supervision.py)",
-    "load cell dead": "no load-cell consistency check",
-}
+NOT_YET: dict[str, str] = {}  # every row is met today (docs/faults.md: which rule catches it)
 
 
 @pytest.fixture(scope="module")
