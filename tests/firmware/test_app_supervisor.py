@@ -94,11 +94,13 @@ def test_a_node_lost_in_standby_faults_and_never_gets_force():
 def test_standby_needs_every_node_operational():
     h = Harness(["supervisor.wait_sensors_timeout_s=0.03"], enable_at_ns=0)
     h.leg.nmt_state = NMT_STOPPED  # PDOs valid, heartbeats say stopped
-    reasons = _reasons(h)
+    seen: list = []
+    h.fw.on_transition(seen.append)
     for _ in range(15):
         modes, _f = h.tick()
-        assert (modes == BRAKE).all() and h.fw.mode is not Mode.ACTIVE
-    assert Mode.STANDBY not in {h.fw.mode} and "NMT" in reasons[-2]
+        assert (modes == BRAKE).all()
+    assert [t.mode for t in seen] == [Mode.WAIT_SENSORS, Mode.FAULT, Mode.SAFE]
+    assert "NMT" in seen[1].reason
 
 
 # -- plausibility of the readings ---------------------------------------------------------------

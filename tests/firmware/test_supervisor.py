@@ -154,7 +154,8 @@ def test_oscillation_on_the_robot_brakes_the_struts_and_stays_braked():
     rig, seen = _robot(oscillation_limit_radps="1e-6")
     try:
         rig.run(40)
-        assert [(t.previous, t.mode) for t in seen][-1] == (Mode.ACTIVE, Mode.STANDBY)
+        modes = [t.mode for t in seen]
+        assert modes == [Mode.WAIT_SENSORS, Mode.STANDBY, Mode.ACTIVE, Mode.STANDBY]
         assert seen[-1].reason.startswith("oscillation")
         assert rig.fw.mode is Mode.STANDBY  # latched: the enable time is past, no re-enable
     finally:
