@@ -123,6 +123,7 @@ class SensorChecks:
                                       round(p.force_settle_s / period_s))
         self.suspect = np.zeros(n, dtype=bool)  # strut readings not to be used this cycle
         self.leg_suspect = np.zeros(n_legs, dtype=bool)
+        self._by_leg = self.suspect.reshape(n_legs, 6)  # a view: one reduction for every leg
         self._views = [slice(6 * i, 6 * i + 6) for i in range(n_legs)]
         self._forcing = False
         self.fault = ""  # the first rule that fired ("" = none)
@@ -161,8 +162,7 @@ class SensorChecks:
             f = self.tracking.update(self.forces, self.commands, valid)
             np.logical_or(self.suspect, f, out=self.suspect)
             fired = fired or bool(f.any())
-        for i, v in enumerate(self._views):
-            self.leg_suspect[i] = self.suspect[v].any()
+        self._by_leg.any(axis=1, out=self.leg_suspect)
         if fired and not self.fault:
             self.fault = _reason(((s, "encoder stuck"), (d, "length and velocity disagree"),
                                   (z, "load cell frozen"),
