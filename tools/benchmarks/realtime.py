@@ -26,12 +26,17 @@ from typing import Any
 
 import numpy as np
 
+from hal.codec import load_protocol
+from hal.tx import MODE_FORCE
+
 NAME = "realtime"
 HELP = "real-time runner at 3 ms: jitter, overruns per 10k cycles, firmware compute (1 and 4 legs)"
 
 
 class StaticPlant:
-    """A plant that never moves: every leg's plate at the neutral pose, struts carrying `force_n`.
+    """A plant that never moves: every leg's plate at the neutral pose, struts carrying `force_n`
+    until a FORCE command sets their force (a drive that does what it is told), load cells with a
+    one-quantum dither (a live cell's noise: the firmware faults a frozen one).
 
     Just enough of the plant interface (docs/plant.md) for `PlantGateway`'s cylinder devices to
     answer SYNC: fake nodes for benchmarks and runner tests.
@@ -42,17 +47,28 @@ class StaticPlant:
         self.t_ns = 0
         self.substep_ns = 250_000
         self.imu_period_ns = 0
-        self._sample = (np.asarray(lengths_m, float), np.zeros(6), np.full(6, force_n))
+        self._lengths = np.asarray(lengths_m, float)
+        self._velocities = np.zeros(6)
+        self._forces = np.full((n_legs, 6), force_n)
+        self._read = np.zeros((n_legs, 6))
+        self._dither = 0.0
+        protocol = load_protocol()
+        tpdo = protocol.node_message(protocol.cylinders[0], "TPDO").spec
+        self._quantum_n = tpdo.signal("strut_force").scale  # the dither: one DBC quantum
         self.modes = np.full((n_legs, 6), -1)
 
     def sample_struts(self, leg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self._sample
+        self._dither = self._quantum_n - self._dither
+        np.add(self._forces[leg], self._dither, out=self._read[leg])
+        return self._lengths, self._velocities, self._read[leg]
 
     def sample_imu(self) -> None:
         return None
 
     def command_strut(self, leg: int, strut: int, force_n: float, mode: int, t_ns: int) -> None:
         self.modes[leg, strut] = mode
+        if mode == MODE_FORCE:
+            self._forces[leg, strut] = force_n
 
     def advance_to(self, t_ns: int) -> None:
         self.t_ns = t_ns
