@@ -19,21 +19,28 @@ The static schedule (all tasks every tick, in table order within a phase):
 | write   | `safe_stop` | operator stop: once BRAKE went out on every leg, enter SAFE         |
 | write   | `telemetry` | estimates, commands, MPC status, IMU attitude, HAL counters         |
 
-Mode logic (`supervise`): BOOT → WAIT_SENSORS at the first tick; WAIT_SENSORS → STANDBY once
-every expected sensor is valid and every leg's FK converges (→ FAULT naming what is missing after
-`modes.wait_sensors_timeout_s`); STANDBY → ACTIVE at the mission's enable time (controllers start
-bumplessly from the measured strut forces; force-tracking legs take their current support force as
-target, as the paper did); in ACTIVE a timed-out node, `supervisor.fk_fault_cycles` failed FK
-solves in a row or `supervisor.fallback_fault_cycles` MPC fallbacks in a row → FAULT. FAULT and SAFE
-command BRAKE (the drives hold their length: the documented safe state); FAULT → SAFE once the
-brake commands have been sent. A cycle whose sensors are invalid (but not yet timed out) repeats the
-previous command rather than control on stale data.
+Mode logic (`supervise`; every rule, threshold and reason: docs/faults.md "The supervisor"):
+BOOT → WAIT_SENSORS at the first tick; WAIT_SENSORS → STANDBY once every expected sensor is valid,
+every leg's FK converges and every bus and node is healthy (hal/rx.py: heard, NMT operational,
+heartbeat alive, no EMCY, not bus-off; → FAULT naming what is missing after
+`modes.wait_sensors_timeout_s`); in STANDBY a HAL fault → FAULT (a node lost there never gets a
+FORCE command); STANDBY → ACTIVE at the mission's enable time (controllers start bumplessly from
+the measured strut forces; force-tracking legs take their current support force as target, as the
+paper did); in ACTIVE a HAL fault, a plausibility rule (firmware/supervisor.py `SensorChecks`:
+stuck encoder, length/velocity disagreement, frozen load cell, force not following its command),
+`supervisor.fk_fault_cycles` failed FK solves in a row, `supervisor.fallback_fault_cycles` MPC
+fallbacks in a row, or a whole-robot FAULT rule (`RobotChecks`: tilt, support loss) → FAULT; a
+whole-robot degrade rule (sustained saturation, oscillation) → STANDBY with braked struts,
+latched. FAULT and SAFE command BRAKE (the drives hold their length: the documented safe state);
+FAULT → SAFE once the brake commands have been sent. A cycle whose sensors are invalid (not yet
+timed out) or flagged by a plausibility rule repeats the previous command rather than control on
+them; `invalid_readings_used` counts any control step that did (must stay 0).
 
 The runtime interface (what a lockstep harness or a real-time runner may use; nothing else):
 `run_phase`, `end_tick`, `mode`, `on_transition`, `request_safe_stop`, `safe_state_reached`,
-`expected_nodes`, `executive_stats` and `skip_ticks`. An operator stop (`request_safe_stop`)
-makes the next write phase command BRAKE on every leg (`hal_tx`), after which `safe_stop`
-enters SAFE in the same phase.
+`expected_nodes`, `executive_stats` and `skip_ticks` (and, for tests, `invalid_readings_used`).
+An operator stop (`request_safe_stop`) makes the next write phase command BRAKE on every leg
+(`hal_tx`), after which `safe_stop` enters SAFE in the same phase.
 """
 
 from __future__ import annotations
