@@ -165,8 +165,9 @@ class Firmware:
         self.sensor_checks = SensorChecks(
             sv, n, self._dt, tpdo.signal("strut_length").scale,
             tpdo.signal("strut_force").scale, params.controllers.control.actuator_lag_s)
-        self.robot_checks = (RobotChecks(sv, n, self._dt, params.controllers.mpc.u_max_n)
-                             if config.use_imu else None)
+        tracking = tuple(i for i, m in enumerate(config.missions) if m.outer != "off")
+        self.robot_checks = (RobotChecks(sv, n, self._dt, params.controllers.mpc.u_max_n,
+                                         support_legs=tracking) if config.use_imu else None)
         self._valid6 = np.zeros(6, dtype=bool)
         self._support = np.zeros(n)
         self._degraded = ""  # why the struts were braked from ACTIVE (latched: no re-enable)

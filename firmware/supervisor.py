@@ -21,8 +21,9 @@ its command), so no suspect reading reaches a controller.
 
 `RobotChecks` (the robot with an IMU, in ACTIVE):
 - tilt: |roll| or |pitch| of the IMU attitude beyond `tilt_limit_deg` -> FAULT;
-- support loss: a leg's support force (estimator, Z of the external wrench, N) below
-  `support_min_n` for `support_loss_s` -> FAULT;
+- support loss: a force-tracking leg's support force (estimator, Z of the external wrench, N)
+  below `support_min_n` for `support_loss_s` -> FAULT (a pose-holding leg's wheel may lift: the
+  rigid robot's three-point stance over a bump; the tilt rule guards it);
 - sustained saturation: a leg with a strut command at `saturation_fraction` of the MPC's force
   limit for `saturation_s` -> DEGRADE (braked struts);
 - oscillation: the RMS of the body roll and pitch rates through a band-pass
@@ -183,9 +184,13 @@ def _reason(rules) -> str:
 class RobotChecks:
     """Whole-robot rules on the IMU attitude and rates, the legs' support and their commands."""
 
-    def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, u_max_n: float) -> None:
+    def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, u_max_n: float,
+                 support_legs: tuple[int, ...] | None = None) -> None:
+        """`support_legs`: the legs whose support is watched (default all): the force-tracking
+        ones; a pose-holding leg's wheel lifting is the rigid robot's three-point stance."""
         self.p = p
         self.n_legs = n_legs
+        self.support_legs = tuple(range(n_legs)) if support_legs is None else support_legs
         self._T = period_s
         self._support_cycles = max(1, math.ceil(p.support_loss_s / period_s))
         self._sat_cycles = max(1, math.ceil(p.saturation_s / period_s))
@@ -226,7 +231,7 @@ class RobotChecks:
                            f"{math.degrees(p.tilt_limit_rad):.1f} deg")
             return FAULT
         T = self._T
-        for i in range(self.n_legs):
+        for i in self.support_legs:
             f = float(support_n[i])
             self.min_support_n = min(self.min_support_n, f)
             self.unloaded[i] = self.unloaded[i] + 1 if f < p.support_min_n else 0

@@ -50,6 +50,16 @@ def test_a_wheel_unloaded_longer_than_support_loss_s_faults(loss_s):
     assert rc.reason.startswith("support lost: leg2")
 
 
+def test_a_pose_holding_leg_may_lift_its_wheel():
+    rc = RobotChecks(_params(support_min_n=20.0, support_loss_s=0.03), 4, T, U_MAX,
+                     support_legs=(0, 1))
+    low = SUPPORT.copy()
+    low[2:] = -50.0  # both right wheels in the air (pose-holding legs)
+    assert all(rc.update(0.0, 0.0, 0.0, 0.0, low, CALM) == NONE for _ in range(100))
+    low[1] = 0.0
+    assert max(rc.update(0.0, 0.0, 0.0, 0.0, low, CALM) for _ in range(10)) == FAULT
+
+
 def test_a_wheel_that_touches_down_again_starts_its_count_over():
     rc = _checks(support_min_n=20.0, support_loss_s=0.03)  # 10 cycles
     low = SUPPORT.copy()
