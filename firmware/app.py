@@ -19,21 +19,28 @@ The static schedule (all tasks every tick, in table order within a phase):
 | write   | `safe_stop` | operator stop: once BRAKE went out on every leg, enter SAFE         |
 | write   | `telemetry` | estimates, commands, MPC status, IMU attitude, HAL counters         |
 
-Mode logic (`supervise`): BOOT → WAIT_SENSORS at the first tick; WAIT_SENSORS → STANDBY once
-every expected sensor is valid and every leg's FK converges (→ FAULT naming what is missing after
-`modes.wait_sensors_timeout_s`); STANDBY → ACTIVE at the mission's enable time (controllers start
-bumplessly from the measured strut forces; force-tracking legs take their current support force as
-target, as the paper did); in ACTIVE a timed-out node, `supervisor.fk_fault_cycles` failed FK
-solves in a row or `supervisor.fallback_fault_cycles` MPC fallbacks in a row → FAULT. FAULT and SAFE
-command BRAKE (the drives hold their length: the documented safe state); FAULT → SAFE once the
-brake commands have been sent. A cycle whose sensors are invalid (but not yet timed out) repeats the
-previous command rather than control on stale data.
+Mode logic (`supervise`; every rule, threshold and reason: docs/faults.md "The supervisor"):
+BOOT → WAIT_SENSORS at the first tick; WAIT_SENSORS → STANDBY once every expected sensor is valid,
+every leg's FK converges and every bus and node is healthy (hal/rx.py: heard, NMT operational,
+heartbeat alive, no EMCY, not bus-off; → FAULT naming what is missing after
+`modes.wait_sensors_timeout_s`); in STANDBY a HAL fault → FAULT (a node lost there never gets a
+FORCE command); STANDBY → ACTIVE at the mission's enable time (controllers start bumplessly from
+the measured strut forces; force-tracking legs take their current support force as target, as the
+paper did); in ACTIVE a HAL fault, a plausibility rule (firmware/supervisor.py `SensorChecks`:
+stuck encoder, length/velocity disagreement, frozen load cell, force not following its command),
+`supervisor.fk_fault_cycles` failed FK solves in a row, `supervisor.fallback_fault_cycles` MPC
+fallbacks in a row, or a whole-robot FAULT rule (`RobotChecks`: tilt, support loss) → FAULT; a
+whole-robot degrade rule (sustained saturation, oscillation) → STANDBY with braked struts,
+latched. FAULT and SAFE command BRAKE (the drives hold their length: the documented safe state);
+FAULT → SAFE once the brake commands have been sent. A cycle whose sensors are invalid (not yet
+timed out) or flagged by a plausibility rule repeats the previous command rather than control on
+them; `invalid_readings_used` counts any control step that did (must stay 0).
 
 The runtime interface (what a lockstep harness or a real-time runner may use; nothing else):
 `run_phase`, `end_tick`, `mode`, `on_transition`, `request_safe_stop`, `safe_state_reached`,
-`expected_nodes`, `executive_stats` and `skip_ticks`. An operator stop (`request_safe_stop`)
-makes the next write phase command BRAKE on every leg (`hal_tx`), after which `safe_stop`
-enters SAFE in the same phase.
+`expected_nodes`, `executive_stats` and `skip_ticks` (and, for tests, `invalid_readings_used`).
+An operator stop (`request_safe_stop`) makes the next write phase command BRAKE on every leg
+(`hal_tx`), after which `safe_stop` enters SAFE in the same phase.
 """
 
 from __future__ import annotations
@@ -55,6 +62,7 @@ from firmware.modes import TOPIC as MODE_TOPIC
 from firmware.modes import Mode, ModeMachine, Transition
 from firmware.params import FirmwareParams
 from firmware.references import Reference
+from firmware.supervisor import DEGRADE, FAULT, RobotChecks, SensorChecks
 from firmware.telemetry import Telemetry
 from firmware.topics import Channel, CyclePublisher, HalCounters, channel_schemas
 from hal.codec import Protocol
@@ -154,6 +162,18 @@ class Firmware:
         self._fallback_run = np.zeros(n, dtype=int)
         self._brake_sent = np.zeros(n, dtype=bool)
         self._stop_reason: str | None = None
+        sv = params.supervision
+        tpdo = protocol.node_message(protocol.cylinders[0], "TPDO").spec
+        self.sensor_checks = SensorChecks(
+            sv, n, self._dt, tpdo.signal("strut_length").scale,
+            tpdo.signal("strut_force").scale, params.controllers.control.actuator_lag_s)
+        tracking = tuple(i for i, m in enumerate(config.missions) if m.outer != "off")
+        self.robot_checks = (RobotChecks(sv, n, self._dt, params.controllers.mpc.u_max_n,
+                                         support_legs=tracking) if config.use_imu else None)
+        self._valid6 = np.zeros(6, dtype=bool)
+        self._support = np.zeros(n)
+        self._degraded = ""  # why the struts were braked from ACTIVE (latched: no re-enable)
+        self._used_invalid = 0
         self.modes = ModeMachine(clock, telemetry)
         for topic, (schema, nondet) in channel_schemas(n, config.use_imu).items():
             if topic not in (MODE_TOPIC, EXECUTIVE_TOPIC):  # they declare their own
@@ -180,9 +200,8 @@ class Firmware:
             schedule, config.period_ns, clock, telemetry, on_fault=self.modes.fault
         )
         self._publisher = CyclePublisher(telemetry, self._channels(params))
-        self._health = tuple(
-            h for rx in (*self.rx, *((self.body_rx,) if self.body_rx is not None else ()))
-            for h in rx.health.values())
+        self._receivers = (*self.rx, *((self.body_rx,) if self.body_rx is not None else ()))
+        self._health = tuple(h for rx in self._receivers for h in rx.health.values())
 
     def _channels(self, params: FirmwareParams) -> list[Channel]:
         """What the telemetry task publishes; each component fills its own message."""
@@ -244,6 +263,12 @@ class Firmware:
         """Per-task count/mean/p99/max/overruns and the cycle's figures (a snapshot)."""
         return self.executive.snapshot()
 
+    @property
+    def invalid_readings_used(self) -> int:
+        """Control steps run on a reading that was invalid or flagged by a rule, plus readings
+        the HAL handed out as valid that its own re-check finds invalid: must stay 0."""
+        return self._used_invalid + sum(rx.served_invalid for rx in self._receivers)
+
     def skip_ticks(self, n: int) -> None:
         """The runtime skipped `n` deadlines (its overrun policy): the tick grid moves on."""
         self.executive.skip(n)
@@ -264,7 +289,7 @@ class Firmware:
         if imu.valid:
             # STANDBY: braked struts, drives off, so the gyro reads its bias
             self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
-                                 at_rest=self.modes.mode is Mode.STANDBY)
+                                 at_rest=self.modes.mode is Mode.STANDBY and not self._degraded)
         if self.modes.mode is Mode.ACTIVE:
             # the legs' plate Z of the last cycle (heave hold; one period late is nothing
             # against its ~1 Hz)
@@ -272,11 +297,19 @@ class Firmware:
             fb.update(self.attitude, self._dt, *(self._plate_z() if fb.heave_free else ()))
 
     def _task_estimate(self, tick: int, now: int) -> None:
+        checks = self.sensor_checks
         for i, rx in enumerate(self.rx):
             enc = rx.encoder.read(now)
             frc = rx.force_sensor.read(now)
-            ok = bool(enc.valid.all() and frc.valid.all())
+            np.logical_and(enc.valid, frc.valid, out=self._valid6)
+            self._sensors_ok[i] = self._valid6.all()
+            checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, self._valid6,
+                        self.commands[i])
+        checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
+        for i, rx in enumerate(self.rx):
+            ok = bool(self._sensors_ok[i] and not checks.leg_suspect[i])
             self._sensors_ok[i] = ok
+            enc, frc = rx.encoder.reading, rx.force_sensor.reading
             est = self.estimators[i].update(
                 enc.lengths_m, enc.velocities_mps, frc.forces_n, ok, self._dt
             )
@@ -287,27 +320,38 @@ class Firmware:
         sp = self.p.supervisor
         if self._stop_reason is not None and not m.mode.is_terminal:
             return  # the operator stop is the write phase's (`_task_safe_stop`)
+        rule = self.sensor_checks.fault
         if m.mode is Mode.BOOT:
             m.request(Mode.WAIT_SENSORS, "boot complete")
         elif m.mode is Mode.WAIT_SENSORS:
             missing = self._missing_sensors()
-            if not missing and all(e.est.valid for e in self.estimators):
+            if rule:
+                m.fault(rule)
+            elif not missing and all(e.est.valid for e in self.estimators) and self._healthy():
                 m.request(Mode.STANDBY, "all sensors valid")
             elif m.time_in_mode_ns() > sp.wait_sensors_timeout_ns:
-                m.fault("sensors not heard: " + (", ".join(missing) or "forward kinematics"))
+                m.fault("sensors not heard: " + (", ".join(missing) or self._hal_fault()
+                                                 or "forward kinematics"))
         elif m.mode is Mode.STANDBY:
-            if self.cfg.enable_at_ns is not None and now >= self.cfg.enable_at_ns:
+            # braked struts with a node lost, a drive stopped or in EMCY: never ACTIVE
+            hal = self._hal_fault()
+            if hal or rule:
+                m.fault(hal or rule)
+            elif (self.cfg.enable_at_ns is not None and now >= self.cfg.enable_at_ns
+                  and not self._degraded):
                 self._activate()
                 m.request(Mode.ACTIVE, "mission enabled")
         elif m.mode is Mode.ACTIVE:
-            timed_out = self._timed_out_nodes()
-            if timed_out:
-                m.fault("node timeout: " + ", ".join(timed_out))
+            hal = self._hal_fault()
+            if hal or rule:
+                m.fault(hal or rule)
             elif self._fk_fail.max() >= sp.fk_fault_cycles:
                 m.fault(f"forward kinematics failed {sp.fk_fault_cycles} cycles on leg "
                         f"{int(np.argmax(self._fk_fail >= sp.fk_fault_cycles))}")
             elif self._fallback_run.max() >= sp.fallback_fault_cycles:
                 m.fault(f"MPC fallback {sp.fallback_fault_cycles} cycles in a row")
+            elif self.robot_checks is not None:
+                self._robot_rules()
         elif m.mode is Mode.FAULT:
             m.request(Mode.SAFE, "safe state commanded")
 
@@ -315,12 +359,16 @@ class Firmware:
         ctrl = self.controllers[i]
         est = self.estimators[i]
         inputs = self._inputs[i]
+        checks, rx = self.sensor_checks, self.rx[i]
 
         def run(tick: int, now: int) -> None:
             if self.modes.mode is not Mode.ACTIVE or self._stop_reason is not None:
                 return
             if not (self._sensors_ok[i] and est.est.valid):
                 return  # repeat the previous command this cycle
+            if (checks.leg_suspect[i] or not rx.encoder.reading.valid.all()
+                    or not rx.force_sensor.reading.valid.all()):
+                self._used_invalid += 1  # an independent re-check: must never count
             fb = self.attitude_feedback
             if fb is not None:
                 if ctrl.impedance is not None:
@@ -339,6 +387,8 @@ class Firmware:
     def _task_tx(self, tick: int, now: int) -> None:
         force = self.modes.mode is Mode.ACTIVE and self._stop_reason is None
         mode = MODE_FORCE if force else MODE_BRAKE
+        if not force:
+            self.sensor_checks.stop_forcing()  # a braked strut is not judged against a command
         for i, name in enumerate(self.leg_names):
             leg_mode = MODE_BRAKE if self._braked[i] else mode
             forces = self.commands[i] if leg_mode == MODE_FORCE else self._zero6
@@ -370,6 +420,9 @@ class Firmware:
     def _activate(self) -> None:
         for ctrl, est in zip(self.controllers, self.estimators, strict=True):
             ctrl.activate(est.est, f_target=est.est.support_force)
+        self.sensor_checks.activate()
+        if self.robot_checks is not None:
+            self.robot_checks.reset()
         if self.attitude_feedback is not None:
             self.attitude_feedback.reset(self.attitude, self._plate_z()[0])
         self._fallback_run[:] = 0
@@ -389,6 +442,35 @@ class Firmware:
         if self.body_rx is not None and not self.body_rx.imu.reading.valid:
             out.append("body IMU")
         return out
+
+    def _robot_rules(self) -> None:
+        """Whole-robot rules (firmware/supervisor.py `RobotChecks`): FAULT, or degrade to
+        braked struts (ACTIVE -> STANDBY, latched) with the reason on /fw/mode."""
+        rc = self.robot_checks
+        for i, e in enumerate(self.estimators):
+            self._support[i] = e.est.support_force
+        g = self.body_rx.imu.reading.gyro_radps
+        verdict = rc.update(self.attitude.roll, self.attitude.pitch, float(g[0]), float(g[1]),
+                            self._support, self.commands)
+        if verdict == FAULT:
+            self.modes.fault(rc.reason)
+        elif verdict == DEGRADE:
+            self._degraded = rc.reason
+            self.sensor_checks.stop_forcing()
+            self.modes.request(Mode.STANDBY, rc.reason)
+
+    def _healthy(self) -> bool:
+        return all(rx.healthy for rx in self._receivers)
+
+    def _hal_fault(self) -> str:
+        """"" when every bus and node is healthy (hal/rx.py), else the FAULT reason: the timed-out
+        nodes, else every problem the HAL reports (bus-off, NMT state, EMCY, heartbeat lost)."""
+        if self._healthy():
+            return ""  # the every-cycle case: no string built
+        timed_out = self._timed_out_nodes()
+        if timed_out:
+            return "node timeout: " + ", ".join(timed_out)
+        return "; ".join(f for rx in self._receivers for f in rx.faults())
 
     def _timed_out_nodes(self) -> list[str]:
         if not any(h.timed_out for h in self._health):

@@ -56,11 +56,18 @@ class FakeLeg:
         self.forces = np.zeros(6)
         self.skip: set[int] = set()  # struts whose next TPDO is lost (one cycle)
         self.bad_crc: set[int] = set()
+        self.heartbeat = [PROTOCOL.node_message(n, "HB") for n in PROTOCOL.cylinders]
+        hb = self.heartbeat[0]
+        self.nmt_state = hb.spec.signal(hb.payload_names[0]).choice("operational")  # all nodes'
+        self.dither_n = 0.05  # a live load cell's noise: one DBC quantum, alternating
+        self._k = 0
 
     def answer(self, t_sync_ns: int) -> None:
+        self._k += 1
+        dither = self.dither_n * (self._k % 2)
         for i, c in enumerate(self.codecs):
             data = bytearray(c.encode((float(self.lengths[i]), float(self.velocities[i]),
-                                       float(self.forces[i])), self.counters[i]))
+                                       float(self.forces[i]) + dither), self.counters[i]))
             self.counters[i] = (self.counters[i] + 1) % 15
             if i in self.skip:
                 continue
@@ -71,6 +78,11 @@ class FakeLeg:
                                            timestamp=(t_sync_ns + 200_000 + 10_000 * i) / 1e9))
         self.skip.clear()
         self.bad_crc.clear()
+        for i, c in enumerate(self.heartbeat):  # every cycle: well inside the consumer timeout
+            self.bus.rx.append(can.Message(arbitration_id=c.frame_id,
+                                           data=bytes(c.encode((self.nmt_state,))),
+                                           is_extended_id=False,
+                                           timestamp=(t_sync_ns + 300_000 + 10_000 * i) / 1e9))
 
 
 class Harness:
@@ -90,11 +102,13 @@ class Harness:
             missions=(LegMission(controller, outer, Hold(self.pose)),), use_imu=False,
             enable_at_ns=enable_at_ns)
         hal = load_hal_config(None, list(hal_overrides))
-        self.fw = Firmware(self.params, PROTOCOL, hal, {"leg0": self.bus},
-                           self.clock, NullTelemetry(), cfg)
+        self.fw = Firmware(self.params, PROTOCOL, hal, {"leg0": self.bus}, self.clock,
+                           NullTelemetry(), cfg)
         self.set_pose(self.pose)
         self.leg.forces[:] = self.hanging_forces()
         self.k = 0
+        self.follow = False  # True: the drives apply the last FORCE command (a healthy drive)
+        self.bias = np.zeros(6)  # ... and the load cells read this much more, N
         self.rpdo = {PROTOCOL.node_message(n, "RPDO").frame_id: PROTOCOL.node_message(n, "RPDO")
                      for n in PROTOCOL.cylinders}
 
@@ -131,6 +145,8 @@ class Harness:
         for i, m in enumerate(sorted(cmds, key=lambda m: m.arbitration_id)):
             mode, f = self.rpdo[m.arbitration_id].decode_payload(m.data)[0]
             modes[i], forces[i] = int(mode), f
+        if self.follow and (modes == 1).all():
+            self.leg.forces[:] = forces + self.bias
         return modes, forces
 
     def run_until_active(self, limit: int = 20) -> tuple[np.ndarray, np.ndarray]:
