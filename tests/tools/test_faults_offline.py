@@ -8,7 +8,7 @@ import pytest
 from tools.faults.offline import DetectorConfig, detector_run
 from tools.lockstep_runner import RunRequest, run_scenario
 
-CFG = DetectorConfig()
+CFG = DetectorConfig.from_firmware()
 SCENARIOS = {"leg-step": 0.3, "leg-sine": 1.0, "leg-attitude": 1.0, "leg-bezier": 1.5,
              "speed-bumps": 1.5}
 

@@ -11,7 +11,7 @@ firmware would give them, before the firmware calls them.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,16 +33,25 @@ class DetectorConfig:
     consistency tolerance `tol_m` on |ΔL - ½(v_k + v_{k-1}) T|; force tracking: |f - f̂| beyond
     `force_tol_n` + `force_tol_rel`·|f̂| for `force_cycles` cycles, not judged for `force_settle_s`
     after activation, f̂ through the firmware's own `control.actuator_lag_s` and one cycle of
-    transport (measured: the closer fit of 0 and 1)."""
+    transport. The firmware's own `[supervision]` values by default (`from_firmware`)."""
 
-    arm_quanta: float = 2.0
-    cycles: int = 3
-    tol_m: float = 2.0e-4
-    force_tol_n: float = 25.0
-    force_tol_rel: float = 0.1
-    force_cycles: int = 5
-    force_settle_s: float = 0.1
-    force_delay_cycles: int = 1
+    arm_quanta: float
+    cycles: int
+    tol_m: float
+    force_tol_n: float
+    force_tol_rel: float
+    force_cycles: int
+    force_settle_s: float
+    force_delay_cycles: int
+
+    @classmethod
+    def from_firmware(cls, overrides: Sequence[str] = ()) -> DetectorConfig:
+        """The thresholds firmware/params.toml `[supervision]` gives the firmware itself."""
+        s = load_params(None, list(overrides)).supervision
+        return cls(arm_quanta=s.stuck_arm_quanta, cycles=s.stuck_cycles,
+                   tol_m=s.consistency_tol_m, force_tol_n=s.force_tol_n,
+                   force_tol_rel=s.force_tol_rel, force_cycles=s.force_cycles,
+                   force_settle_s=s.force_settle_s, force_delay_cycles=s.force_delay_cycles)
 
 
 @dataclass
@@ -89,9 +98,10 @@ def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[ca
             b.shutdown()
 
 
-def detector_run(log: str | Path, cfg: DetectorConfig = DetectorConfig(),
+def detector_run(log: str | Path, cfg: DetectorConfig | None = None,
                  onset_ns: int = 0) -> DetectorRun:
     """Run the detectors on every leg bus of `log`; first detections counted from `onset_ns`."""
+    cfg = cfg if cfg is not None else DetectorConfig.from_firmware()
     protocol = load_protocol()
     meta, _polls, txs = _frames(Path(log))
     T_ns = load_profile(meta.get("profile", "hardware")).period_ns
