@@ -28,7 +28,7 @@ def test_no_false_alarm_with_margin(scenario, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("spec, within", [
-    ("stuck:leg0.3.strut_length@0.5s", 10),
+    ("stuck:leg0.3.strut_length@0.5s", 40),  # armed only while the strut moves 2 quanta per cycle
     ("rate:leg0.3.strut_length@0.5s,step=0.02", 1),
 ])
 def test_a_frozen_or_jumping_length_is_detected(spec, within, tmp_path):
@@ -40,13 +40,14 @@ def test_a_frozen_or_jumping_length_is_detected(spec, within, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("spec, within", [
-    ("strut_jam:leg0.3@0.5s", 80),
-    ("drive_brake:leg0.3@0.5s", 80),
-    ("drive_ignore:leg0.3@0.5s", 40),
-    ("loadcell_bias:leg0.3@0.5s,bias_n=200", 8),
+@pytest.mark.parametrize("spec, lag", [  # cycles until the force error builds, beyond the count
+    ("strut_jam:leg0.3@0.5s", 75),
+    ("drive_brake:leg0.3@0.5s", 75),
+    ("drive_ignore:leg0.3@0.5s", 35),
+    ("loadcell_bias:leg0.3@0.5s,bias_n=200", 3),
 ])
-def test_a_drive_not_following_its_command_is_detected(spec, within, tmp_path):
+def test_a_drive_not_following_its_command_is_detected(spec, lag, tmp_path):
+    within = CFG.force_cycles + lag
     log = run_scenario(RunRequest(scenario="leg-bezier", duration_s=0.8, out=tmp_path / "f.mcap",
                                   faults=(spec,))).log_path
     r = detector_run(log, CFG, onset_ns=500_000_000)
