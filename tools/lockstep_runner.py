@@ -21,7 +21,7 @@ import numpy as np
 from firmware.app import Firmware
 from firmware.clock import SimClock
 from firmware.executive import ExecutiveStats
-from firmware.modes import Transition
+from firmware.modes import Mode, Transition
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
@@ -65,7 +65,7 @@ class RunResult:
     log_path: Path
     png: Path | None = None
     final_mode: str = ""  # the firmware's mode at the end (e.g. "ACTIVE", "SAFE")
-    final_reason: str = ""  # why it left ACTIVE: the first FAULT/SAFE transition's reason, or ""
+    final_reason: str = ""  # why the mission stopped (`terminal_reason`), "" if it did not
 
 
 def default_log_path(scenario: str, seed: int) -> Path:
@@ -143,9 +143,11 @@ def _publish_summary(recorder: Recorder, t_ns: int, metrics: dict, figures: dict
 
 
 def terminal_reason(transitions: Sequence[Transition]) -> str:
-    """The reason of the first transition into FAULT or SAFE (the cause; the later SAFE after a
-    FAULT only confirms it), "" if the run never got there."""
-    return next((t.reason for t in transitions if t.mode.is_terminal), "")
+    """Why the mission stopped: the reason of the first transition out of ACTIVE (into FAULT, or
+    a degrade to braked struts in STANDBY; the later SAFE after a FAULT only confirms it), or of
+    the first FAULT/SAFE before ACTIVE; "" if the run never stopped."""
+    return next((t.reason for t in transitions
+                 if t.mode.is_terminal or t.previous is Mode.ACTIVE), "")
 
 
 def make_plant(plan: RunPlan, seed: int):

@@ -216,6 +216,8 @@ def test_terminal_reason_is_the_first_fault_or_safe_transition():
            Transition(3, Mode.FAULT, Mode.SAFE, "safe state confirmed")]
     assert terminal_reason(seq) == "tilt"
     assert terminal_reason(seq[:1]) == ""
+    degraded = [seq[0], Transition(2, Mode.ACTIVE, Mode.STANDBY, "oscillation; struts braked")]
+    assert terminal_reason(degraded) == "oscillation; struts braked"
 
 
 def test_saturated_time_counts_samples_at_either_limit():

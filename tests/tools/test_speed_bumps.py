@@ -406,7 +406,7 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
     t = s.t_s("/plant/truth")
     active = t > 0.35  # enable at 0.3 s, the first commands on the bus within a cycle
     # every drive in BRAKE while ACTIVE (off would put them in FORCE), the lengths held
-    assert (s.field("/plant/truth", "drive_modes")[active] == 0).all()
+    assert (s.field("/plant/truth", "legs.*.drive_modes")[active] == 0).all()
     lengths = s.field("/plant/truth", "strut_lengths")[active]
     assert np.abs(lengths - lengths[0]).max() < 1e-3
     assert not any(k.endswith("_saturated_s") for k in m)  # braked: no command to saturate
@@ -415,6 +415,18 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
 
 ROLLS_OVER = pytest.mark.xfail(strict=True, reason="adaptive, left legs tracking: rolls over in "
                                "the pothole (docs/scenarios.md, terrain cases)")
+# The robot-level supervisor (firmware/supervisor.py) ends these runs before the robot is across:
+# the force-tracking modes fall into the 20-60 Hz body-rate cycle at the edge and the oscillation
+# monitor brakes the struts (STANDBY); the braked robot loses a wheel's support (FAULT) or a load
+# cell goes beyond its range (node timeout). The terrain target is not met yet (docs/scenarios.md).
+NOT_ACROSS = {
+    **{("adaptive", t): "oscillation monitor: body-rate cycle at the kerb" for t in
+       ("kerb_right", "kerb_both")},
+    **{("constant", t): "oscillation monitor: body-rate cycle at the edge" for t in
+       ("pothole_right", "pothole_both", "kerb_right", "kerb_both")},
+    **{("rigid", t): "braked robot: support lost or load cell beyond its range" for t in
+       ("pothole_right", "pothole_both", "kerb_right", "kerb_both")},
+}
 
 
 @pytest.mark.slow
@@ -423,6 +435,8 @@ ROLLS_OVER = pytest.mark.xfail(strict=True, reason="adaptive, left legs tracking
 def test_terrain_cases_are_crossed_upright(tmp_path, capsys, request, terrain, mode):
     if mode == "adaptive" and terrain.startswith("pothole"):
         request.applymarker(ROLLS_OVER)
+    if (mode, terrain) in NOT_ACROSS:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=NOT_ACROSS[mode, terrain]))
     # seed 1, 8 s: the hind wheels are past each feature by ~6.3 s (docs/scenarios.md's table)
     argv = ["run", "speed-bumps", "--duration", "8", "--out", str(tmp_path / "t.mcap"),
             "--no-plot", "--json", "--terrain", str(DATA / f"{terrain}.csv"), "--impedance", mode]

@@ -95,10 +95,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"scenario": scen.name, "log": str(res.log_path),
                     "png": str(res.png) if res.png else None, **res.metrics})
-    if Mode(res.final_mode).is_terminal:
+    if Mode(res.final_mode).is_terminal or res.final_reason:
         why = f": {res.final_reason}" if res.final_reason else ""
         print(f"wheelleg run: firmware ended in {res.final_mode}{why}", file=sys.stderr)
-        return 1
+        return 1  # a mission that faulted or was degraded to braked struts did not complete
     return 0
 
 
