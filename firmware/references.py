@@ -70,8 +70,17 @@ def _base(base_pose: Sequence[float]) -> np.ndarray:
     return b
 
 
+def _rel_s(t_ns: int, dt_ns: int, n: int, t0_ns: int) -> np.ndarray:
+    """(t_ns + k·dt_ns - t0_ns) · 1e-9 for k = 0 … n-1, s: the same int → float rounding as
+    `sample`'s `(t - t0) * 1e-9`, as long as the times fit in int64."""
+    return (int(t_ns) - t0_ns + int(dt_ns) * np.arange(n, dtype=np.int64)) * 1e-9
+
+
 class _Base:
-    """`preview` from `sample`; subclasses implement `_offset(dt_s) -> (6,)` for t ≥ t0."""
+    """`sample` and `preview` from the offsets: subclasses implement `_offset(dt_s) -> (6,)` for
+    one time and may implement `_offsets(dt_s (n,)) -> (n, 6)`, the same arithmetic element by
+    element (bit for bit: the tests compare it with `sample` for every k), so a preview costs a
+    few array operations instead of n Python calls."""
 
     base: np.ndarray
     t0_ns: int
@@ -80,13 +89,17 @@ class _Base:
         return self.base + self._offset((int(t_ns) - self.t0_ns) * 1e-9)
 
     def preview(self, t_ns: int, dt_ns: int, n: int) -> np.ndarray:
-        out = np.empty((n, 6))
-        for k in range(n):
-            out[k] = self.sample(int(t_ns) + k * int(dt_ns))
-        return out
+        return self.base + self._offsets(_rel_s(t_ns, dt_ns, n, self.t0_ns))
 
     def _offset(self, s: float) -> np.ndarray:
         raise NotImplementedError
+
+    def _offsets(self, s: np.ndarray) -> np.ndarray:
+        """Offsets (n, 6) at the relative times `s` (n,) s; default: `_offset` per time."""
+        out = np.empty((len(s), 6))
+        for k, sk in enumerate(s.tolist()):
+            out[k] = self._offset(sk)
+        return out
 
 
 class Hold(_Base):
@@ -122,6 +135,9 @@ class Step(_Base):
 
     def _offset(self, s: float) -> np.ndarray:
         return self._d if s >= 0.0 else self._zero
+
+    def _offsets(self, s: np.ndarray) -> np.ndarray:
+        return np.where((s >= 0.0)[:, None], self._d, self._zero)
 
 
 def time_optimal_profile(distance: float, v_max: float, a_max: float, t: float) -> float:
@@ -184,6 +200,12 @@ class ShapedStep(_Base):
         d[self._i] = time_optimal_profile(self.amplitude, self.vel_max, self.accel_max, s)
         return d
 
+    def _offsets(self, s: np.ndarray) -> np.ndarray:
+        d = np.zeros((len(s), 6))
+        a, v, acc = self.amplitude, self.vel_max, self.accel_max
+        d[:, self._i] = [time_optimal_profile(a, v, acc, sk) for sk in s.tolist()]
+        return d
+
 
 class Sine(_Base):
     """amplitude·sin(2π·frequency_hz·(t - t0) + phase_rad) on `axis` for t ≥ t0, 0 before."""
@@ -205,6 +227,13 @@ class Sine(_Base):
         d = np.zeros(6)
         if s >= 0.0:
             d[self._i] = self.amplitude * math.sin(self._w * s + self._phase)
+        return d
+
+    def _offsets(self, s: np.ndarray) -> np.ndarray:
+        # math.sin per time, as `_offset`: numpy's vectorised sin need not round like libm's
+        d = np.zeros((len(s), 6))
+        a, w, ph, sin = self.amplitude, self._w, self._phase, math.sin
+        d[:, self._i] = [a * sin(w * sk + ph) if sk >= 0.0 else 0.0 for sk in s.tolist()]
         return d
 
 
@@ -251,6 +280,16 @@ class BezierSwing(_Base):
         d[2] = z
         return d
 
+    def _offsets(self, s_time: np.ndarray) -> np.ndarray:
+        # `_offset` as array arithmetic, operation for operation (so rounding for rounding)
+        tau = np.minimum(np.maximum(s_time / self.duration_s, 0.0), 1.0)
+        s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+        u = 1.0 - s
+        d = np.zeros((len(s), 6))
+        d[:, 0] = self._x0 + self.chord_m * (3.0 * u * s * s + s * s * s)
+        d[:, 2] = self._h * 3.0 * u * s
+        return d
+
 
 class PreMove:
     """`start_pose` until t0, a quintic rest-to-rest move to `inner.sample(t1_ns)` over
@@ -276,7 +315,20 @@ class PreMove:
         return self.start + _quintic((t - self.t0_ns) * 1e-9 / self._span_s) * self._delta
 
     def preview(self, t_ns: int, dt_ns: int, n: int) -> np.ndarray:
+        t_ns, dt_ns = int(t_ns), int(dt_ns)
+        if dt_ns <= 0:  # times not increasing: no prefix/suffix split
+            out = np.empty((n, 6))
+            for k in range(n):
+                out[k] = self.sample(t_ns + k * dt_ns)
+            return out
+        # the times before t1 are a prefix (the move), the rest is the inner reference
+        k1 = min(n, max(0, -(-(self.t1_ns - t_ns) // dt_ns)))
         out = np.empty((n, 6))
-        for k in range(n):
-            out[k] = self.sample(int(t_ns) + k * int(dt_ns))
+        if k1:
+            tau = np.minimum(np.maximum(_rel_s(t_ns, dt_ns, k1, self.t0_ns) / self._span_s, 0.0),
+                             1.0)
+            q = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))  # _quintic
+            out[:k1] = self.start + q[:, None] * self._delta
+        if k1 < n:
+            out[k1:] = self.inner.preview(t_ns + k1 * dt_ns, dt_ns, n - k1)
         return out

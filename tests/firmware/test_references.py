@@ -11,6 +11,7 @@ from firmware.references import (
     NEUTRAL_POSE,
     BezierSwing,
     Hold,
+    PreMove,
     ShapedStep,
     Sine,
     Step,
@@ -112,3 +113,31 @@ def test_premove_joins_neutral_to_the_swing_start_smoothly():
     np.testing.assert_allclose(ref.preview(400 * MS, MS, 3)[2], ref.sample(402 * MS))
     with pytest.raises(ValueError):
         PreMove(swing, 5 * MS, 5 * MS)
+
+
+@pytest.mark.parametrize(
+    "ref",
+    [
+        Step("z", 0.05, t0_ns=7 * MS),
+        ShapedStep("x", 0.15, 3.0, 0.5, t0_ns=5 * MS),
+        Sine("pitch", 0.05, 2.0, 0.3, t0_ns=4 * MS),
+        BezierSwing(t0_ns=10 * MS),
+        PreMove(BezierSwing(t0_ns=500 * MS), 100 * MS, 500 * MS),
+        PreMove(Sine("x", 0.01, 3.0), 2 * MS, 40 * MS),
+    ],
+    ids=lambda r: type(r).__name__,
+)
+def test_vectorised_preview_is_sample_bit_for_bit(ref):
+    """preview (array arithmetic) == sample at every k, exactly, across every segment edge."""
+    rng = np.random.default_rng(7)
+    cases = [(t0, dt, n) for t0, dt, n in ((-3 * MS, MS, 40), (499 * MS, 1, 3), (0, 3 * MS, 1))]
+    cases += [
+        (int(rng.integers(-50 * MS, 4000 * MS)), int(rng.integers(1, 20 * MS)),
+         int(rng.integers(1, 40)))
+        for _ in range(200)
+    ]
+    for t, dt, n in cases:
+        got = ref.preview(t, dt, n)
+        want = np.array([ref.sample(t + k * dt) for k in range(n)])
+        assert got.shape == (n, 6)
+        assert got.tobytes() == want.tobytes(), (t, dt, n)
