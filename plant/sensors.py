@@ -36,6 +36,7 @@ class StrutSensors:
         self.bias_n = rng.uniform(-p.load_cell_bias_n, p.load_cell_bias_n, size=lengths0.shape)
         self._ring = np.repeat(lengths0[None].astype(float), self.window + 1, axis=0)
         self._i = 0
+        self._now_old = np.empty((2, lengths0.shape[-1]))  # a leg's lengths now and `window` ago
 
     def push(self, lengths_m: np.ndarray) -> None:
         """Record the true lengths at the end of a substep (the ring keeps `window` + 1)."""
@@ -48,10 +49,14 @@ class StrutSensors:
         """(lengths m, velocities m/s, forces N), each (6,), for `leg` given its true lengths and
         forces now.
         """
-        q_now = np.round(lengths_m / self.res) * self.res
-        # The slot about to be overwritten holds the length `window` substeps ago.
-        q_old = np.round(self._ring[self._i, leg] / self.res) * self.res
-        vel = (q_now - q_old) / self.window_s
+        # both quantised in one pass (np.rint is what np.round does for 0 decimals); the slot
+        # about to be overwritten holds the length `window` substeps ago
+        both = self._now_old
+        both[0] = lengths_m
+        both[1] = self._ring[self._i, leg]
+        q = np.rint(both / self.res) * self.res
+        q_now = q[0]
+        vel = (q_now - q[1]) / self.window_s
         f = forces_n + self.bias_n[leg] + self.noise_n * self.rng.standard_normal(6)
         return q_now, vel, f
 

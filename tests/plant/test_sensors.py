@@ -27,6 +27,33 @@ def test_encoder_quantises_and_differences_over_the_window(params):
     np.testing.assert_allclose(vel, 0.1, atol=2 * p.encoder_resolution_m / 1e-3)
 
 
+def test_encoder_is_the_round_formula_bit_for_bit_and_returns_fresh_arrays(params):
+    """lengths = round(L / res) * res (ties to even), vel = (q_now - q_then) / window; what one
+    call returns is not overwritten by the next (the sensor reuses a scratch row)."""
+    p = params.sensors
+    res = p.encoder_resolution_m
+    rng = np.random.default_rng(3)
+    start = 1.0 + rng.uniform(-0.01, 0.01, (2, 6))
+    sensors = StrutSensors(p, 250_000, np.random.default_rng(0), start)
+    hist = [start.copy()]
+    for _ in range(7):
+        hist.append(hist[-1] + rng.uniform(-1e-5, 1e-5, (2, 6)))
+        sensors.push(hist[-1])
+    now = hist[-1].copy()
+    now[1, :3] = (np.arange(3) + 0.5 + 812_000) * res  # exact ties: to even, as np.round
+    then = hist[-1 - sensors.window]
+    first = sensors.sample(0, now[0], np.zeros(6))
+    kept = [a.copy() for a in first]
+    got = sensors.sample(1, now[1], np.zeros(6))
+    for leg, (lengths, vel) in enumerate(((first[0], first[1]), got[:2])):
+        q_now = np.round(now[leg] / res) * res
+        q_then = np.round(then[leg] / res) * res
+        assert lengths.tobytes() == q_now.tobytes()
+        assert vel.tobytes() == ((q_now - q_then) / sensors.window_s).tobytes()
+    for a, b in zip(first, kept, strict=True):
+        assert a.tobytes() == b.tobytes()
+
+
 def test_load_cells_have_bounded_bias_and_the_stated_noise(params):
     p = params.sensors
     sensors = StrutSensors(p, 250_000, np.random.default_rng(1), np.ones((4, 6)))
