@@ -13,6 +13,7 @@ sample_imu, set_drive_speed, ground_truth, support_forces (docs/plant.md).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -84,7 +85,7 @@ class _Plant:
             raise CommandError(
                 f"command_strut: mode {mode} is neither MODE_BRAKE (0) nor MODE_FORCE (1)"
             )
-        if not np.isfinite(force_n):
+        if not math.isfinite(force_n):
             raise CommandError(f"command_strut: force {force_n} is not finite")
         self.mech.act.command(leg, strut, force_n, mode, t_apply_ns)
 
