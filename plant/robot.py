@@ -50,6 +50,7 @@ class _Plant:
         self._imu_rng = np.random.default_rng(ss_imu)
         self._x0 = float(mech.pb[0])
         self._dt = params.substep_ns * 1e-9
+        self._rot = np.empty((1 + mech.n_legs, 3, 3))  # ground_truth's rotations, reused
 
     @property
     def actuators(self) -> ActuatorBank:
@@ -103,15 +104,17 @@ class _Plant:
 
     def ground_truth(self) -> GroundTruth:
         m = self.mech
-        rb_t = m.Rb.T
-        r_ab = np.einsum("ij,njk->nik", rb_t, m.Rp)
+        rot = self._rot  # body in W, then each plate in its A: one euler_zyx call for all
+        rot[0] = m.Rb
+        rot[1:] = np.einsum("ij,njk->nik", m.Rb.T, m.Rp)
+        angles = geometry.euler_zyx(rot)
         p_ab = (m.pp - (m.pb + self._leg_offsets_world())) @ m.Rb  # rows: R_b^T (p_p - origin of A)
         return GroundTruth(
             t_ns=int(self.t_ns),
-            body_pose=np.concatenate([m.pb, geometry.euler_zyx(m.Rb)]),
+            body_pose=np.concatenate([m.pb, angles[0]]),
             body_twist=np.concatenate([m.vb, m.wb]),
             body_accel_z=float(m.ab[2]),
-            plate_poses=np.concatenate([p_ab, geometry.euler_zyx(r_ab)], axis=1),
+            plate_poses=np.concatenate([p_ab, angles[1:]], axis=1),
             plate_twists=np.concatenate([m.vp, m.wp], axis=1),
             strut_lengths=m.lengths.copy(),
             strut_forces=m.f_strut.copy(),

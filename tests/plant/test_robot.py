@@ -11,7 +11,7 @@ import pytest
 
 from plant.actuator import MODE_BRAKE, MODE_FORCE
 from plant.errors import CommandError, PlantError
-from plant.geometry import rot_zyx
+from plant.geometry import euler_zyx, rot_zyx
 from plant.params import load_robot
 from plant.robot import make_rig, make_robot
 from plant.terrain import load_terrain
@@ -170,6 +170,28 @@ def test_ground_truth_is_json_able_and_has_the_contract_shapes(params):
     assert rig.n_legs == 1 and rig.sample_imu() is None
     assert np.array(rig.ground_truth().to_dict()["plate_poses"]).shape == (1, 6)
     rig.set_drive_speed(1.0)  # a no-op on the rig
+
+
+def test_ground_truth_angles_are_each_rotations_own_euler_zyx(params):
+    """Body and plate angles come from one stacked euler_zyx call: bit for bit the angles of
+    each rotation on its own (R_b, and R_b^T R_p of every plate), and a snapshot keeps them."""
+    robot = make_robot(params, load_terrain("flat"), seed=0)
+    robot.set_drive_speed(0.5)
+    for t in (3_000_000, 60_000_000, 150_000_000):
+        robot.advance_to(t)
+        m = robot.mech
+        gt = robot.ground_truth()
+        kept = gt.plate_poses.copy()
+        assert gt.body_pose[3:].tobytes() == euler_zyx(m.Rb).tobytes()
+        for i in range(4):
+            want = euler_zyx(np.einsum("ij,jk->ik", m.Rb.T, m.Rp[i]))
+            assert gt.plate_poses[i, 3:].tobytes() == want.tobytes()
+        robot.ground_truth()
+        assert gt.plate_poses.tobytes() == kept.tobytes()
+    rig = make_rig(params, seed=0)
+    rig.advance_to(3_000_000)
+    want = euler_zyx(np.einsum("ij,jk->ik", rig.mech.Rb.T, rig.mech.Rp[0]))
+    assert rig.ground_truth().plate_poses[0, 3:].tobytes() == want.tobytes()
 
 
 def test_listener_sees_every_substep(params):
