@@ -70,8 +70,13 @@ class Imu:
         bw = 0.5 * p.imu_rate_hz
         self.gyro_sigma = p.gyro_noise_density * np.sqrt(bw)
         self.accel_sigma = p.accel_noise_density * np.sqrt(bw)
-        self.gyro_bias = rng.uniform(-p.gyro_bias_radps, p.gyro_bias_radps, size=3)
-        self.accel_bias = rng.uniform(-p.accel_bias_mps2, p.accel_bias_mps2, size=3)
+        gyro_bias = rng.uniform(-p.gyro_bias_radps, p.gyro_bias_radps, size=3)
+        accel_bias = rng.uniform(-p.accel_bias_mps2, p.accel_bias_mps2, size=3)
+        # both sensors as one (6,) vector: the same element-wise arithmetic in fewer calls; the
+        # per-sensor biases are views of it
+        self._bias6 = np.concatenate([gyro_bias, accel_bias])
+        self.gyro_bias, self.accel_bias = self._bias6[:3], self._bias6[3:]
+        self._sigma6 = np.repeat([self.gyro_sigma, self.accel_sigma], 3)
 
     def sample(
         self, omega_body: np.ndarray, specific_force_body: np.ndarray
@@ -80,6 +85,7 @@ class Imu:
         frame).
         """
         n = self.rng.standard_normal(6)
-        gyro = omega_body + self.gyro_bias + self.gyro_sigma * n[:3]
-        accel = specific_force_body + self.accel_bias + self.accel_sigma * n[3:]
-        return gyro, accel
+        out = np.concatenate((omega_body, specific_force_body))
+        out += self._bias6
+        out += self._sigma6 * n  # gyro: n[:3], accel: n[3:]
+        return out[:3], out[3:]

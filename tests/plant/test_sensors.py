@@ -54,6 +54,21 @@ def test_encoder_is_the_round_formula_bit_for_bit_and_returns_fresh_arrays(param
         assert a.tobytes() == b.tobytes()
 
 
+def test_imu_sample_is_rate_plus_bias_plus_sigma_noise_bit_for_bit(params):
+    """gyro = omega + b_g + sigma_g n[:3], accel = f + b_a + sigma_a n[3:], exactly, with n the
+    generator's next six normals (the two sensors are computed as one vector)."""
+    imu = Imu(params.sensors, np.random.default_rng(5))
+    twin = np.random.default_rng(5)
+    twin.uniform(size=6)  # the biases' draws
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        omega, force = rng.normal(size=3), rng.normal(0.0, 10.0, 3)
+        gyro, accel = imu.sample(omega, force)
+        n = twin.standard_normal(6)
+        assert gyro.tobytes() == (omega + imu.gyro_bias + imu.gyro_sigma * n[:3]).tobytes()
+        assert accel.tobytes() == (force + imu.accel_bias + imu.accel_sigma * n[3:]).tobytes()
+
+
 def test_load_cells_have_bounded_bias_and_the_stated_noise(params):
     p = params.sensors
     sensors = StrutSensors(p, 250_000, np.random.default_rng(1), np.ones((4, 6)))
