@@ -62,6 +62,8 @@ class _Heartbeats:
 
     def __init__(self, protocol: Protocol, nodes: tuple[NodeInfo, ...], period_ns: int) -> None:
         self._codecs = [protocol.node_message(n, "HB") for n in nodes]
+        self._msgs = [_message(c) for c in self._codecs]  # reused: the bus copies what it keeps
+        self._payload = [c.encode((NMT_OPERATIONAL,)) for c in self._codecs]
         self.period_ns = period_ns
         self.due_ns = 0
 
@@ -71,9 +73,9 @@ class _Heartbeats:
         # a late call sends one heartbeat per node, at its due time, and skips the periods missed
         due = self.due_ns
         self.due_ns += ((now_ns - due) // self.period_ns + 1) * self.period_ns
-        msgs = [_message(c) for c in self._codecs]
-        for m, c in zip(msgs, self._codecs, strict=True):
-            m.data = c.encode((NMT_OPERATIONAL,))
+        msgs = self._msgs
+        for m, data in zip(msgs, self._payload, strict=True):
+            m.data = data  # immutable bytes, always the same (no counter in a heartbeat)
         timeline.stamp_and_send(bus, msgs, due)
 
 
