@@ -27,11 +27,67 @@ import heapq
 import math
 
 import numpy as np
+from numba import njit
 
 from plant.params import ActuatorParams, StrutParams
 
 MODE_BRAKE = 0
 MODE_FORCE = 1
+
+
+def apply_commands_reference(
+    mode: np.ndarray, hold_m: np.ndarray, target_n: np.ndarray, force_cmd_n: np.ndarray,
+    last_cmd_ns: np.ndarray, lengths_m: np.ndarray, legs: np.ndarray, struts: np.ndarray,
+    forces_n: np.ndarray, modes: np.ndarray, t_ns: int, limit_n: float,
+) -> tuple[bool, int]:
+    """Apply due commands k = 0.. in order at t_ns (in place); (any strut driven, the oldest
+    driven strut's command time ns). The plain form of `apply_commands`."""
+    for leg, strut, force, m in zip(legs.tolist(), struts.tolist(), forces_n.tolist(),
+                                    modes.tolist(), strict=True):
+        if m == MODE_BRAKE:
+            if mode[leg, strut] != MODE_BRAKE:
+                hold_m[leg, strut] = lengths_m[leg, strut]
+            mode[leg, strut] = MODE_BRAKE
+            target_n[leg, strut] = 0.0
+        else:
+            mode[leg, strut] = MODE_FORCE
+            force_cmd_n[leg, strut] = target_n[leg, strut] = min(max(force, -limit_n), limit_n)
+        last_cmd_ns[leg, strut] = t_ns
+    driven = mode == MODE_FORCE
+    if driven.any():
+        return True, int(last_cmd_ns[driven].min())
+    return False, 0
+
+
+@njit(cache=True)
+def apply_commands(mode, hold_m, target_n, force_cmd_n, last_cmd_ns, lengths_m, legs, struts,
+                   forces_n, modes, t_ns, limit_n):
+    """`apply_commands_reference`, compiled (no fastmath: the same IEEE results)."""
+    for k in range(legs.shape[0]):
+        i, j = legs[k], struts[k]
+        if modes[k] == MODE_BRAKE:
+            if mode[i, j] != MODE_BRAKE:
+                hold_m[i, j] = lengths_m[i, j]
+            mode[i, j] = MODE_BRAKE
+            target_n[i, j] = 0.0
+        else:
+            mode[i, j] = MODE_FORCE
+            x = forces_n[k]
+            if -limit_n > x:  # max(x, -limit), as Python's max picks (NaN stays NaN)
+                x = -limit_n
+            if limit_n < x:  # then min(x, limit)
+                x = limit_n
+            force_cmd_n[i, j] = x
+            target_n[i, j] = x
+        last_cmd_ns[i, j] = t_ns
+    found = False
+    oldest = np.int64(0)
+    for i in range(mode.shape[0]):
+        for j in range(mode.shape[1]):
+            if mode[i, j] == MODE_FORCE and (not found or last_cmd_ns[i, j] < oldest):
+                oldest = last_cmd_ns[i, j]
+                found = True
+    return found, oldest
 
 
 class ActuatorBank:
@@ -56,6 +112,7 @@ class ActuatorBank:
         self._alpha, self._alpha_dt = 1.0, -1.0
         self._queue: list[tuple[int, int, int, int, float, int]] = []
         self._seq = 0
+        self.compiled = True  # apply commands with the compiled kernel (False: the reference)
 
     def command(self, leg: int, strut: int, force_n: float, mode: int, t_apply_ns: int) -> None:
         """Queue one drive command (validated by the caller)."""
@@ -69,22 +126,23 @@ class ActuatorBank:
         the lag.
         """
         q = self._queue
-        changed = False
-        while q and q[0][0] <= t_ns:
-            _, _, leg, strut, force, mode = heapq.heappop(q)
-            changed = True
-            if mode == MODE_BRAKE:
-                if self.mode[leg, strut] != MODE_BRAKE:
-                    self.hold_m[leg, strut] = lengths_m[leg, strut]
-                self.mode[leg, strut] = MODE_BRAKE
-                self._target[leg, strut] = 0.0
-            else:
-                self.mode[leg, strut] = MODE_FORCE
-                lim = self.p.force_limit_n
-                self.force_cmd_n[leg, strut] = self._target[leg, strut] = min(max(force, -lim), lim)
-            self.last_cmd_ns[leg, strut] = t_ns
-        if changed:
-            self._update_deadline()
+        if q and q[0][0] <= t_ns:
+            legs, struts, forces, modes = [], [], [], []
+            pop = heapq.heappop
+            while q and q[0][0] <= t_ns:
+                _, _, leg, strut, force, mode = pop(q)
+                legs.append(leg)
+                struts.append(strut)
+                forces.append(force)
+                modes.append(mode)
+            apply = apply_commands if self.compiled else apply_commands_reference
+            driven, oldest = apply(
+                self.mode, self.hold_m, self._target, self.force_cmd_n, self.last_cmd_ns,
+                lengths_m, np.array(legs, np.int64), np.array(struts, np.int64),
+                np.array(forces, np.float64), np.array(modes, np.int64), t_ns,
+                float(self.p.force_limit_n),
+            )
+            self._deadline_ns = int(oldest) + self.p.command_timeout_ns if driven else 2**62
         # The timeout test runs only once the oldest driven strut's command can have expired.
         if t_ns > self._deadline_ns:
             stale = (self.mode == MODE_FORCE) & (

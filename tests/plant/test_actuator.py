@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from plant.actuator import MODE_BRAKE, MODE_FORCE, ActuatorBank
+from plant.actuator import (
+    MODE_BRAKE,
+    MODE_FORCE,
+    ActuatorBank,
+    apply_commands,
+    apply_commands_reference,
+)
 
 DT_NS = 250_000
 DT = DT_NS * 1e-9
@@ -115,3 +121,58 @@ def test_end_stops_push_back_in_both_modes(params):
     assert f[0, 0] == pytest.approx(-params.actuator.pretension_n + s.endstop_stiffness * 0.001)
     assert f[0, 1] == pytest.approx(-params.actuator.pretension_n - s.endstop_stiffness * 0.002)
     assert c[0, 0] == pytest.approx(params.actuator.brake_damping + s.endstop_damping)
+
+
+def _state(shape, rng):
+    mode = rng.integers(0, 2, shape).astype(np.int8)
+    return [mode, rng.normal(1.0, 0.1, shape), rng.normal(0, 100, shape),
+            rng.normal(0, 100, shape), rng.integers(0, 10**9, shape).astype(np.int64)]
+
+
+def test_compiled_command_kernel_matches_the_reference_bit_for_bit():
+    """Random due-command batches on (4, 6) drives: repeated struts (the last wins), brake on a
+    driven strut (hold taken) and on a braked one (hold kept), saturation, +/-inf, NaN, -0.0,
+    the empty batch; every array and the (driven, oldest) result equal, byte for byte."""
+    rng = np.random.default_rng(11)
+    specials = [math.nan, math.inf, -math.inf, -0.0, 0.0, 700.0, -700.0, 1e9]
+    for trial in range(300):
+        a, b = _state((4, 6), rng), None
+        b = [x.copy() for x in a]
+        n = int(rng.integers(0, 30)) if trial else 0
+        legs = rng.integers(0, 4, n).astype(np.int64)
+        struts = rng.integers(0, 6, n).astype(np.int64)
+        forces = rng.normal(0, 800, n)
+        pick = rng.random(n) < 0.2
+        forces[pick] = rng.choice(specials, int(pick.sum()))
+        modes = rng.integers(0, 2, n).astype(np.int64)
+        if trial == 1:
+            modes[:] = MODE_BRAKE  # nothing driven afterwards, unless it was before
+            a[0][:] = b[0][:] = MODE_BRAKE
+        lengths = rng.normal(1.0, 0.05, (4, 6))
+        t = int(rng.integers(0, 10**12))
+        ra = apply_commands(*a, lengths, legs, struts, forces, modes, t, 700.0)
+        rb = apply_commands_reference(*b, lengths, legs, struts, forces, modes, t, 700.0)
+        assert (bool(ra[0]), int(ra[1]) if ra[0] else 0) == rb
+        for x, y in zip(a, b, strict=True):
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
+
+
+def test_bank_update_is_the_same_compiled_or_on_the_reference(params):
+    banks = [ActuatorBank(2, params.actuator, params.strut, np.full((2, 6), 1.0)) for _ in "ab"]
+    banks[1].compiled = False
+    rng = np.random.default_rng(2)
+    lengths = np.full((2, 6), 1.0)
+    for k in range(400):
+        t = k * DT_NS
+        for _ in range(int(rng.integers(0, 8))):
+            cmd = (int(rng.integers(0, 2)), int(rng.integers(0, 6)), float(rng.normal(0, 900)),
+                   int(rng.random() < 0.8), t + int(rng.integers(0, 3 * DT_NS)))
+            for bank in banks:
+                bank.command(*cmd)
+        lengths = lengths + rng.normal(0, 1e-4, lengths.shape)
+        for bank in banks:
+            bank.update(t, DT, lengths)
+        x, y = banks
+        for name in ("mode", "hold_m", "force_cmd_n", "motor_force_n", "last_cmd_ns"):
+            assert getattr(x, name).tobytes() == getattr(y, name).tobytes(), (k, name)
+        assert x._deadline_ns == y._deadline_ns
