@@ -73,6 +73,11 @@ FK_COND_MAX = 1e8
 """Forward kinematics reports SINGULAR above this condition number of dL/dq (-)."""
 
 
+def _floats(x) -> list[float]:
+    """Python floats of a vector (`tolist` for a float64 array: the same floats, one call)."""
+    return x.tolist() if type(x) is np.ndarray and x.dtype == np.float64 else list(map(float, x))
+
+
 class LegEstimator:
     """Pose, twist and external wrench of one leg from its encoder and load-cell readings.
 
@@ -111,8 +116,8 @@ class LegEstimator:
         e = self.est
         msg["pose"] = e.pose.tolist()
         msg["twist"] = e.twist.tolist()
-        msg["strut_lengths"] = list(map(float, e.lengths))
-        msg["strut_forces"] = list(map(float, e.strut_forces))
+        msg["strut_lengths"] = _floats(e.lengths)
+        msg["strut_forces"] = _floats(e.strut_forces)
         msg["wrench_ext"] = e.wrench_ext.tolist()
         msg["support_force"] = e.support_force
         msg["fk_iterations"] = e.fk_iterations

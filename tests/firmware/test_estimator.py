@@ -74,3 +74,20 @@ def test_invalid_sensors_are_never_an_estimate():
     assert not e.valid and e.fk_status == "sensors_invalid"
     e = est.update(L, np.zeros(6), np.zeros(6), True, DT)
     assert e.valid
+
+
+@pytest.mark.parametrize("kind", ["array", "list", "float32"])
+def test_fill_msg_gives_plain_floats_of_the_estimate(kind):
+    """The message holds Python floats (JSON-able) equal to the estimate's values, whatever the
+    reading's container."""
+    est = LegEstimator(GEOM, PLATE, EstimatorParams(wrench_cutoff_hz=40.0, fk_max_iter=30))
+    lengths, _ = inverse_kinematics(GEOM, GEOM.neutral_pose())
+    forces = np.linspace(-50.0, 50.0, 6)
+    conv = {"array": np.asarray, "list": lambda a: np.asarray(a).tolist(),
+            "float32": lambda a: np.asarray(a, dtype=np.float32)}[kind]
+    est.update(conv(lengths), np.zeros(6), conv(forces), True, 3e-3)
+    msg: dict = {}
+    est.fill_msg(msg)
+    for key, want in (("strut_lengths", conv(lengths)), ("strut_forces", conv(forces))):
+        assert all(type(v) is float for v in msg[key])
+        assert msg[key] == [float(v) for v in want]
