@@ -90,6 +90,16 @@ def apply_commands(mode, hold_m, target_n, force_cmd_n, last_cmd_ns, lengths_m, 
     return found, oldest
 
 
+@njit(cache=True)
+def lag_into(motor_force_n, target_n, alpha):
+    """`motor += alpha * (target - motor)` element by element, in place (the current loop's
+    exact first-order step); the same IEEE operations as the numpy expression."""
+    m = motor_force_n.reshape(-1)
+    t = target_n.reshape(-1)
+    for k in range(m.shape[0]):
+        m[k] += alpha * (t[k] - m[k])
+
+
 class ActuatorBank:
     """Drive state for `n_legs` x 6 struts. Arrays are (n_legs, 6)."""
 
@@ -156,7 +166,10 @@ class ActuatorBank:
             tau = self.p.current_loop_tau_s
             self._alpha = 1.0 if tau == 0.0 else -math.expm1(-dt_s / tau)
             self._alpha_dt = dt_s
-        self.motor_force_n += self._alpha * (self._target - self.motor_force_n)
+        if self.compiled:
+            lag_into(self.motor_force_n, self._target, self._alpha)
+        else:
+            self.motor_force_n += self._alpha * (self._target - self.motor_force_n)
 
     def _update_deadline(self) -> None:
         driven = self.mode == MODE_FORCE

@@ -13,6 +13,7 @@ from plant.actuator import (
     ActuatorBank,
     apply_commands,
     apply_commands_reference,
+    lag_into,
 )
 
 DT_NS = 250_000
@@ -176,3 +177,16 @@ def test_bank_update_is_the_same_compiled_or_on_the_reference(params):
         for name in ("mode", "hold_m", "force_cmd_n", "motor_force_n", "last_cmd_ns"):
             assert getattr(x, name).tobytes() == getattr(y, name).tobytes(), (k, name)
         assert x._deadline_ns == y._deadline_ns
+
+
+def test_compiled_lag_step_is_the_numpy_expression_bit_for_bit():
+    """motor += alpha (target - motor): compiled in place == numpy, including values where a
+    fused multiply-add would round differently."""
+    rng = np.random.default_rng(4)
+    for alpha in (0.0, 1.0, 0.0951625819640404, float(-np.expm1(-250e-6 / 1.3e-3))):
+        for _ in range(50):
+            motor = rng.normal(0, 1, (4, 6)) * 10.0 ** rng.integers(-8, 4, (4, 6))
+            target = motor + rng.normal(0, 1, (4, 6)) * 10.0 ** rng.integers(-12, 3, (4, 6))
+            want = motor + alpha * (target - motor)
+            lag_into(motor, target, alpha)
+            assert motor.tobytes() == want.tobytes()
