@@ -39,6 +39,7 @@ from functools import partial
 from typing import Any
 
 import can
+import numpy as np
 
 from hal.bus import timestamp_ns
 from hal.codec import NodeInfo, Protocol
@@ -210,7 +211,8 @@ class _ImuDevice:
         self.due_ns = due + self.period_ns
         gyro, accel = plant.sample_imu()
         for k, (c, v) in enumerate(((self._gyro, gyro), (self._accel, accel))):
-            self._msgs[k].data = c.encode((float(v[0]), float(v[1]), float(v[2])), self._counter[k])
+            x, y, z = v.tolist() if isinstance(v, np.ndarray) else map(float, v)
+            self._msgs[k].data = c.encode((x, y, z), self._counter[k])
             self._counter[k] = next_counter(self._counter[k])
         timeline.stamp_and_send(bus, self._msgs, due)
 

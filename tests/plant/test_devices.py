@@ -234,6 +234,33 @@ def test_two_identical_runs_exchange_identical_frames():
     assert runs[0] == runs[1]
 
 
+class _ListImuPlant(FakePlant):
+    """The same plant, handing out its IMU sample as plain lists."""
+
+    def sample_imu(self):
+        return [v.tolist() for v in super().sample_imu()]
+
+
+def test_imu_frames_carry_the_sample_whatever_its_container():
+    """IMU frames are the codec's encoding of the sample's floats: array and list samples give
+    the same frames, and a gyro frame decodes to the sample within the DBC resolution."""
+    runs = []
+    for r, plant in (("imu-arr", FakePlant()), ("imu-list", _ListImuPlant())):
+        rig = Rig(r, plant)
+        try:
+            for k in range(6):
+                rig.cycle(k)
+            runs.append([f for f in rig.tapped() if f[0] == "body"])
+        finally:
+            rig.close()
+    assert runs[0] == runs[1] and len(runs[0]) > 6
+    gyro = PROTO.node_message(PROTO.imu, "GYRO")
+    first = next(f for f in runs[0] if f[1] == gyro.frame_id)
+    values, bad = gyro.decode_payload(first[2])
+    assert bad == 0
+    np.testing.assert_allclose(values[:2], [0.01, 0.02], atol=gyro.payload_specs[0].scale)
+
+
 def test_single_leg_rig_has_no_body_bus_and_a_missing_bus_is_an_error():
     rig = Rig("dev-rig", FakePlant(n_legs=1, imu=False))
     try:
