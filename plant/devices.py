@@ -39,6 +39,7 @@ from functools import partial
 from typing import Any
 
 import can
+import numpy as np
 
 from hal.bus import timestamp_ns
 from hal.codec import NodeInfo, Protocol
@@ -62,6 +63,8 @@ class _Heartbeats:
 
     def __init__(self, protocol: Protocol, nodes: tuple[NodeInfo, ...], period_ns: int) -> None:
         self._codecs = [protocol.node_message(n, "HB") for n in nodes]
+        self._msgs = [_message(c) for c in self._codecs]  # reused: the bus copies what it keeps
+        self._payload = [c.encode((NMT_OPERATIONAL,)) for c in self._codecs]
         self.period_ns = period_ns
         self.due_ns = 0
 
@@ -71,9 +74,9 @@ class _Heartbeats:
         # a late call sends one heartbeat per node, at its due time, and skips the periods missed
         due = self.due_ns
         self.due_ns += ((now_ns - due) // self.period_ns + 1) * self.period_ns
-        msgs = [_message(c) for c in self._codecs]
-        for m, c in zip(msgs, self._codecs, strict=True):
-            m.data = c.encode((NMT_OPERATIONAL,))
+        msgs = self._msgs
+        for m, data in zip(msgs, self._payload, strict=True):
+            m.data = data  # immutable bytes, always the same (no counter in a heartbeat)
         timeline.stamp_and_send(bus, msgs, due)
 
 
@@ -208,7 +211,8 @@ class _ImuDevice:
         self.due_ns = due + self.period_ns
         gyro, accel = plant.sample_imu()
         for k, (c, v) in enumerate(((self._gyro, gyro), (self._accel, accel))):
-            self._msgs[k].data = c.encode((float(v[0]), float(v[1]), float(v[2])), self._counter[k])
+            x, y, z = v.tolist() if isinstance(v, np.ndarray) else map(float, v)
+            self._msgs[k].data = c.encode((x, y, z), self._counter[k])
             self._counter[k] = next_counter(self._counter[k])
         timeline.stamp_and_send(bus, self._msgs, due)
 

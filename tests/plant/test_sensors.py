@@ -27,6 +27,48 @@ def test_encoder_quantises_and_differences_over_the_window(params):
     np.testing.assert_allclose(vel, 0.1, atol=2 * p.encoder_resolution_m / 1e-3)
 
 
+def test_encoder_is_the_round_formula_bit_for_bit_and_returns_fresh_arrays(params):
+    """lengths = round(L / res) * res (ties to even), vel = (q_now - q_then) / window; what one
+    call returns is not overwritten by the next (the sensor reuses a scratch row)."""
+    p = params.sensors
+    res = p.encoder_resolution_m
+    rng = np.random.default_rng(3)
+    start = 1.0 + rng.uniform(-0.01, 0.01, (2, 6))
+    sensors = StrutSensors(p, 250_000, np.random.default_rng(0), start)
+    hist = [start.copy()]
+    for _ in range(7):
+        hist.append(hist[-1] + rng.uniform(-1e-5, 1e-5, (2, 6)))
+        sensors.push(hist[-1])
+    now = hist[-1].copy()
+    now[1, :3] = (np.arange(3) + 0.5 + 812_000) * res  # exact ties: to even, as np.round
+    then = hist[-1 - sensors.window]
+    first = sensors.sample(0, now[0], np.zeros(6))
+    kept = [a.copy() for a in first]
+    got = sensors.sample(1, now[1], np.zeros(6))
+    for leg, (lengths, vel) in enumerate(((first[0], first[1]), got[:2])):
+        q_now = np.round(now[leg] / res) * res
+        q_then = np.round(then[leg] / res) * res
+        assert lengths.tobytes() == q_now.tobytes()
+        assert vel.tobytes() == ((q_now - q_then) / sensors.window_s).tobytes()
+    for a, b in zip(first, kept, strict=True):
+        assert a.tobytes() == b.tobytes()
+
+
+def test_imu_sample_is_rate_plus_bias_plus_sigma_noise_bit_for_bit(params):
+    """gyro = omega + b_g + sigma_g n[:3], accel = f + b_a + sigma_a n[3:], exactly, with n the
+    generator's next six normals (the two sensors are computed as one vector)."""
+    imu = Imu(params.sensors, np.random.default_rng(5))
+    twin = np.random.default_rng(5)
+    twin.uniform(size=6)  # the biases' draws
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        omega, force = rng.normal(size=3), rng.normal(0.0, 10.0, 3)
+        gyro, accel = imu.sample(omega, force)
+        n = twin.standard_normal(6)
+        assert gyro.tobytes() == (omega + imu.gyro_bias + imu.gyro_sigma * n[:3]).tobytes()
+        assert accel.tobytes() == (force + imu.accel_bias + imu.accel_sigma * n[3:]).tobytes()
+
+
 def test_load_cells_have_bounded_bias_and_the_stated_noise(params):
     p = params.sensors
     sensors = StrutSensors(p, 250_000, np.random.default_rng(1), np.ones((4, 6)))
