@@ -407,7 +407,7 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
     active = t > 0.35  # enable at 0.3 s, the first commands on the bus within a cycle
     # every drive in BRAKE while ACTIVE (off would put them in FORCE), the lengths held
     assert (s.field("/plant/truth", "legs.*.drive_modes")[active] == 0).all()
-    lengths = s.field("/plant/truth", "strut_lengths")[active]
+    lengths = s.field("/plant/truth", "legs.*.strut_lengths")[active]
     assert np.abs(lengths - lengths[0]).max() < 1e-3
     assert not any(k.endswith("_saturated_s") for k in m)  # braked: no command to saturate
     assert all(f"{leg}_force_mean_n" in m for leg in ("LF", "LH", "RF", "RH"))
