@@ -271,7 +271,7 @@ class LegController:
         self._u_lim = (params.mpc.u_min_n, params.mpc.u_max_n)
         self._mg = -plate.mass_kg * GRAVITY_A[2]
         self.gs = GsModule(params.gs)
-        self.pi = PiController(params.pi, geom, plate)
+        self.pi = PiController(params.pi, geom, plate, *self._u_lim)
         self.impedance = (
             AdaptiveImpedance(params.adaptive)
             if outer == "adaptive"

@@ -4,7 +4,7 @@ Space and units (the paper gives only the two numbers): the PI acts per strut, o
 length error e_i = L_ref,i - L_i in **mm**, where L_ref = IK(pose reference) and L = the
 measured encoder lengths; it commands strut forces in N:
 
-    f_i = f_ff,i + P e_i + I Σ_k e_i(k) - D L_dot_i                   (clamped to ±700 N)
+    f_i = f_ff,i + P e_i + I Σ_k e_i(k) - D L_dot_i                   (clamped to [mpc] u_min/max_n)
 
 - P = 25 N/mm (= 25 kN/m per strut, ~24 Hz plate mode on the 6.4 kg plate: a stiff, sensible
   position servo at 3 ms, ωT ≈ 0.45).
@@ -44,15 +44,16 @@ _ZERO6.flags.writeable = False
 
 @dataclass(frozen=True)
 class PiParams:
-    """`[pi]`: P N/mm, I N/mm per sample (or N/(mm s)), D N s/m, clamps in N."""
+    """`[pi]`: P N/mm, I N/mm per sample (or N/(mm s)), D N s/m, integral clamp N.
+
+    The output clamp is the one strut-force limit, `[mpc] u_min_n/u_max_n`, given at construction.
+    """
 
     p_n_per_mm: float = 25.0
     i_n_per_mm: float = 0.1
     integral_mode: str = "per_sample"
     d_n_s_per_m: float = 200.0
     max_integral_n: float = 200.0
-    u_min_n: float = -700.0
-    u_max_n: float = 700.0
     gravity_feedforward: bool = True
 
     def __post_init__(self) -> None:
@@ -61,8 +62,6 @@ class PiParams:
         for name in ("p_n_per_mm", "i_n_per_mm", "d_n_s_per_m", "max_integral_n"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"PiParams: '{name}' must not be negative")
-        if not self.u_min_n < self.u_max_n:
-            raise ConfigError("PiParams: 'u_max_n' must exceed 'u_min_n'")
 
     @classmethod
     def from_table(cls, t: Table) -> PiParams:
@@ -72,21 +71,23 @@ class PiParams:
             integral_mode=t.str("integral_mode", choices=MODES),
             d_n_s_per_m=t.float("d_n_s_per_m", "N s/m", nonneg=True),
             max_integral_n=t.float("max_integral_n", "N", nonneg=True),
-            u_min_n=t.float("u_min_n", "N"),
-            u_max_n=t.float("u_max_n", "N"),
             gravity_feedforward=t.bool("gravity_feedforward"),
         )
         t.done()
-        if not vals["u_min_n"] < vals["u_max_n"]:
-            raise t.error("u_max_n", f"must exceed u_min_n (got {vals['u_min_n']})")
         return cls(**vals)
 
 
 class PiController:
     """Per-strut length PI (+ strut-rate damping, + gravity feedforward); `step` does no I/O."""
 
-    def __init__(self, p: PiParams, geom: LegGeometry, plate: PlateParams) -> None:
+    def __init__(self, p: PiParams, geom: LegGeometry, plate: PlateParams, u_min_n: float,
+                 u_max_n: float) -> None:
+        """`u_min_n`/`u_max_n`: the strut force limits (N), the MPC's `[mpc]` ones."""
+        if not u_min_n < u_max_n:
+            raise ConfigError(f"PiController: u_max_n ({u_max_n}) must exceed u_min_n ({u_min_n})")
         self.p = p
+        self.u_min_n = u_min_n
+        self.u_max_n = u_max_n
         self._geom = geom
         self._plate = plate
         self.integral_n = np.zeros(6)  # the I term, N (state)
@@ -113,12 +114,12 @@ class PiController:
         # conditional integration: not while saturated with the error pushing further out
         k_i = p.i_n_per_mm if p.integral_mode == "per_sample" else p.i_n_per_mm * dt_s
         grow = k_i * e_mm
-        sat_hi = (u_unsat >= p.u_max_n) & (grow > 0)
-        sat_lo = (u_unsat <= p.u_min_n) & (grow < 0)
+        sat_hi = (u_unsat >= self.u_max_n) & (grow > 0)
+        sat_lo = (u_unsat <= self.u_min_n) & (grow < 0)
         grow[sat_hi | sat_lo] = 0.0
         if np.isfinite(grow).all():
             self.integral_n += grow
             np.clip(self.integral_n, -p.max_integral_n, p.max_integral_n, out=self.integral_n)
         self.error_mm[:] = e_mm
         u = ff + p.p_n_per_mm * e_mm + self.integral_n - p.d_n_s_per_m * l_dot
-        return np.clip(u, p.u_min_n, p.u_max_n)
+        return np.clip(u, self.u_min_n, self.u_max_n)

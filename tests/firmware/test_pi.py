@@ -11,8 +11,10 @@ from firmware.dynamics import forward_dynamics
 from firmware.estimator import LegEstimate
 from firmware.geometry import PlateParams
 from firmware.kinematics import inverse_kinematics, jacobian
+from firmware.leg_controller import LegController
 from firmware.params import load_params
 from firmware.pi import PiController, PiParams
+from firmware.references import Hold
 from firmware.rotation import euler_rate_matrix_inv
 from hal.config import Table
 from hal.errors import ConfigError
@@ -24,7 +26,8 @@ def run_rig(p: PiParams, target, steps, dt=0.003, friction_n=0.0, mass_factor=1.
     fp = load_params()
     geom, plate = fp.geometry, fp.plate
     true_plate = PlateParams(plate.mass_kg * mass_factor, plate.inertia)
-    pi = PiController(p, geom, plate)
+    mpc = fp.controllers.mpc
+    pi = PiController(p, geom, plate, mpc.u_min_n, mpc.u_max_n)
     q, nu = geom.neutral_pose(), np.zeros(6)
     est = LegEstimate()
     hist = []
@@ -32,7 +35,7 @@ def run_rig(p: PiParams, target, steps, dt=0.003, friction_n=0.0, mass_factor=1.
         est.pose, est.twist = q.copy(), nu.copy()
         est.lengths = inverse_kinematics(geom, q)[0]
         u = pi.step(target, est, dt)
-        assert np.all(np.abs(u) <= p.u_max_n)
+        assert np.all((u >= pi.u_min_n) & (u <= pi.u_max_n))
         for _ in range(6):
             l_dot = jacobian(geom, q).T @ nu
             f = u - friction_n * np.tanh(l_dot / 1e-3)
@@ -66,15 +69,33 @@ def test_literal_pi_without_damping_is_not_stable_but_damped_is():
 
 def test_from_table_and_limits():
     d = dict(p_n_per_mm=25.0, i_n_per_mm=0.1, integral_mode="per_sample", d_n_s_per_m=200.0,
-             max_integral_n=200.0, u_min_n=-700.0, u_max_n=700.0, gravity_feedforward=True)
+             max_integral_n=200.0, gravity_feedforward=True)
     assert PiParams.from_table(Table(d, "p.toml", "pi")) == PiParams()
-    with pytest.raises(ConfigError, match=r"'pi.u_max_n'"):
-        PiParams.from_table(Table(dict(d, u_max_n=-800.0), "p.toml", "pi"))
+    # the strut-force limit has one owner, [mpc]: the PI's table refuses its own copy
+    with pytest.raises(ConfigError, match=r"pi.u_max_n"):
+        PiParams.from_table(Table(dict(d, u_max_n=700.0), "p.toml", "pi"))
+    fp = load_params()
+    with pytest.raises(ConfigError, match=r"u_max_n"):
+        PiController(PiParams(), fp.geometry, fp.plate, 700.0, -700.0)
     with pytest.raises(ConfigError, match=r"'pi.integral_mode'"):
         PiParams.from_table(Table(dict(d, integral_mode="x"), "p.toml", "pi"))
 
 
-def test_packaged_toml_tables_parse_and_pi_limits_equal_mpc():
+def test_pi_clamps_to_the_mpc_limits():
+    fp = load_params(overrides=["mpc.u_min_n=-300.0", "mpc.u_max_n=400.0"])
+    lc = LegController(fp.geometry, fp.plate, fp.controllers, kind="pi", outer="off",
+                       reference=Hold(), period_s=0.003, delay_s=0.0015)
+    assert (lc.pi.u_min_n, lc.pi.u_max_n) == (-300.0, 400.0)
+    dz = np.array([0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
+    est = LegEstimate()
+    q = fp.geometry.neutral_pose()
+    est.pose, est.twist, est.lengths = q, np.zeros(6), inverse_kinematics(fp.geometry, q)[0]
+    assert np.all(lc.pi.step(q + dz, est, 0.003) == -300.0)  # up: struts shorten, push in
+    lc.pi.reset()
+    assert np.all(lc.pi.step(q - dz, est, 0.003) == 400.0)
+
+
+def test_packaged_toml_tables_parse():
     from firmware.gs import GsParams
     from firmware.impedance import impedance_from_table
     from firmware.mpc import MpcParams
@@ -87,7 +108,7 @@ def test_packaged_toml_tables_parse_and_pi_limits_equal_mpc():
     pi = PiParams.from_table(Table(doc["pi"], src, "pi"))
     gs = GsParams.from_table(Table(doc["gs"], src, "gs"))
     const, adapt = impedance_from_table(Table(doc["impedance"], src, "impedance"))
-    assert (pi.u_min_n, pi.u_max_n) == (mpc.u_min_n, mpc.u_max_n) == (-700.0, 700.0)
+    assert (mpc.u_min_n, mpc.u_max_n) == (-700.0, 700.0)
     assert (mpc.np, mpc.nc, gs.gain, pi.p_n_per_mm, pi.i_n_per_mm) == (5, 2, 0.12, 25.0, 0.1)
     assert const == type(const)() and adapt == type(adapt)()  # file and code defaults agree
     assert pi == PiParams() and gs == GsParams()
