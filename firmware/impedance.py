@@ -30,8 +30,9 @@ iterated like Eq. (27):
 Signs follow the convention above and match Eqs. (25)-(26) (f - f_env on the left, f_env - f in
 w). With K = 0 the law integrates the force error, so F → F_r for any k_env; w adds a second
 integral against a moving environment (slopes). The stability bound of Eq. (40),
-0 < η < bλ / (bλ + m), is checked when the parameters load (at `period_s`) and again whenever
-`step` is called with another period.
+0 < η < bλ / (bλ + m), needs the control period, which the run owns (the profile): it is checked
+when the parameters load with `period_s=` (every run), when `AdaptiveImpedance` is built with its
+period, and again whenever `step` is called with another period.
 
 Limits (both laws): |ė| ≤ max_rate_m_per_s and |z_offset| ≤ max_offset_m (the strut stroke). At a
 limit the velocity is zeroed and, for the adaptive law, w stops integrating in the direction that
@@ -103,46 +104,36 @@ class ConstantImpedanceParams:
 
 @dataclass(frozen=True)
 class AdaptiveImpedanceParams:
-    """`[impedance.adaptive]`: m kg, b N·s/m, η (-), period_s λ (s) for Eq. (40), limits."""
+    """`[impedance.adaptive]`: m kg, b N·s/m, η (-), limits; Eq. (40) needs the run's period."""
 
     mass_kg: float = 2.0
     damping_n_s_per_m: float = 150.0
     eta: float = 0.02
-    period_s: float = 0.003
     max_offset_m: float = 0.12
     max_rate_m_per_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("mass_kg", "damping_n_s_per_m", "period_s", "max_offset_m",
-                     "max_rate_m_per_s"):
+        for name in ("mass_kg", "damping_n_s_per_m", "eta", "max_offset_m", "max_rate_m_per_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"AdaptiveImpedanceParams: '{name}' must be positive")
-        bound = eta_bound(self.damping_n_s_per_m, self.mass_kg, self.period_s)
-        if not 0.0 < self.eta < bound:
-            raise ConfigError(
-                f"AdaptiveImpedanceParams: 'eta' = {self.eta} violates Eq. (40): "
-                f"0 < eta < b*lambda/(b*lambda + m) = {bound:.6g}"
-            )
 
     @classmethod
     def from_table(cls, t: Table, *, period_s: float | None = None) -> AdaptiveImpedanceParams:
-        """Parse and check Eq. (40) at `period_s` (default: the table's `period_s`)."""
+        """Parse; check Eq. (40) at `period_s` (s) when given (else at `AdaptiveImpedance`)."""
         m = t.float("mass_kg", "kg", positive=True)
         b = t.float("damping_n_s_per_m", "N s/m", positive=True)
         eta = t.float("eta", "-")
-        lam = t.float("period_s", "s", positive=True)
         max_off = t.float("max_offset_m", "m", positive=True)
         max_rate = t.float("max_rate_m_per_s", "m/s", positive=True)
         t.done()
-        lam = lam if period_s is None else float(period_s)
-        bound = eta_bound(b, m, lam)
+        bound = 1.0 if period_s is None else eta_bound(b, m, float(period_s))
         if not 0.0 < eta < bound:
             raise t.error(
                 "eta",
                 f"= {eta} violates the stability bound of Eq. (40): 0 < eta < b*lambda/"
-                f"(b*lambda + m) = {bound:.6g} (b = {b} N s/m, m = {m} kg, lambda = {lam} s)",
+                f"(b*lambda + m) = {bound:.6g} (b = {b} N s/m, m = {m} kg, lambda = {period_s} s)",
             )
-        return cls(m, b, eta, lam, max_off, max_rate)
+        return cls(m, b, eta, max_off, max_rate)
 
 
 def impedance_from_table(
@@ -200,11 +191,25 @@ class ConstantImpedance:
 class AdaptiveImpedance:
     """Eqs. (20)-(27) with the Jung-Hsia-Bonitz form of Eq. (26); `step` returns the Z offset."""
 
-    def __init__(self, p: AdaptiveImpedanceParams) -> None:
+    def __init__(self, p: AdaptiveImpedanceParams, period_s: float | None = None) -> None:
+        """`period_s`: the control period (s), checked against Eq. (40) now; None: at `step`."""
         self.p = p
         self.state = ImpedanceState()
         self.z_offset_m = 0.0
-        self._checked_dt = p.period_s
+        self._checked_dt: float | None = None
+        if period_s is not None:
+            self._check(period_s)
+
+    def _check(self, dt_s: float) -> None:
+        """Eq. (40) at period `dt_s` (s); raises ImpedanceError outside it."""
+        p = self.p
+        bound = eta_bound(p.damping_n_s_per_m, p.mass_kg, dt_s)
+        if not p.eta < bound:
+            raise ImpedanceError(
+                f"adaptive impedance at period {dt_s} s: eta = {p.eta} violates Eq. (40), "
+                f"0 < eta < b*lambda/(b*lambda + m) = {bound:.6g}"
+            )
+        self._checked_dt = dt_s
 
     def reset(self, e0_m: float = 0.0) -> None:
         self.state = ImpedanceState(e=e0_m)
@@ -214,13 +219,7 @@ class AdaptiveImpedance:
         """Z offset (m, up) from the measured and target support forces (N) over dt_s s."""
         p, st = self.p, self.state
         if dt_s != self._checked_dt:
-            bound = eta_bound(p.damping_n_s_per_m, p.mass_kg, dt_s)
-            if not p.eta < bound:
-                raise ImpedanceError(
-                    f"adaptive impedance at period {dt_s} s: eta = {p.eta} violates Eq. (40), "
-                    f"0 < eta < b*lambda/(b*lambda + m) = {bound:.6g}"
-                )
-            self._checked_dt = dt_s
+            self._check(dt_s)
         df = f_meas - f_target
         if df == df:
             b = p.damping_n_s_per_m

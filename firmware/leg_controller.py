@@ -273,7 +273,7 @@ class LegController:
         self.gs = GsModule(params.gs)
         self.pi = PiController(params.pi, geom, plate, *self._u_lim)
         self.impedance = (
-            AdaptiveImpedance(params.adaptive)
+            AdaptiveImpedance(params.adaptive, period_s)
             if outer == "adaptive"
             else ConstantImpedance(params.constant)
             if outer == "constant"

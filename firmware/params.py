@@ -60,7 +60,8 @@ def load_params(
     overrides: "key=value" strings (e.g. "plate.mass_kg=7.0") applied before validation, so they
     pass the same checks. Raises `hal.errors.ConfigError` with one line naming file and key.
     period_s: the control period the firmware will run at; the adaptive impedance gain is checked
-    against Eq. (40) at it (default: `impedance.adaptive.period_s` of the file).
+    against Eq. (40) at it. None (`wheelleg params`, tests): the check waits for the controller,
+    which is built with its period.
     """
     p = DEFAULT_PATH if path is None else Path(path)
     source = str(p)

@@ -64,7 +64,7 @@ def test_constant_matches_eq19_on_nominal_spring():
 
 @pytest.mark.parametrize("dt", [0.003, 0.0005])
 def test_adaptive_settles_to_zero_error_on_unknown_spring(dt):
-    a = AdaptiveImpedance(AdaptiveImpedanceParams(period_s=dt, **STIFF_A))
+    a = AdaptiveImpedance(AdaptiveImpedanceParams(**STIFF_A), period_s=dt)
     f = spring_ground(a, 2.5e5, 0.0132, 640.0, 5.0, dt)
     assert f[0] - 640.0 > 2000.0  # starts far off (the nominal environment is wrong)
     assert f[-1] == pytest.approx(640.0, abs=1e-2)
@@ -74,8 +74,8 @@ def test_adaptive_settles_to_zero_error_on_unknown_spring(dt):
 def test_adaptive_matches_hand_iteration_of_eqs_26_27():
     # m = 10 kg, b = 1000 N s/m, eta = 0.1, T = 0.01 s (bound b T/(b T + m) = 0.5)
     a = AdaptiveImpedance(AdaptiveImpedanceParams(
-        mass_kg=10.0, damping_n_s_per_m=1000.0, eta=0.1, period_s=0.01,
-        max_offset_m=10.0, max_rate_m_per_s=10.0))
+        mass_kg=10.0, damping_n_s_per_m=1000.0, eta=0.1,
+        max_offset_m=10.0, max_rate_m_per_s=10.0), period_s=0.01)
     # n = 1: F = 700, F_r = 600 -> df = 100; w(1) = 0 (no previous sample)
     #   e_dd = (100 - 1000 (0 + 0)) / 10 = 10;  e_d = 0.1;  e = 0.001
     assert a.step(700.0, 600.0, 0.01) == pytest.approx(0.001)
@@ -92,15 +92,23 @@ def test_adaptive_matches_hand_iteration_of_eqs_26_27():
 
 
 def test_eta_outside_eq40_is_refused_with_the_bound():
-    d = dict(mass_kg=20.0, damping_n_s_per_m=3000.0, eta=0.5, period_s=0.003,
+    d = dict(mass_kg=20.0, damping_n_s_per_m=3000.0, eta=0.5,
              max_offset_m=0.12, max_rate_m_per_s=0.5)
     bound = eta_bound(3000.0, 20.0, 0.003)
     assert bound == pytest.approx(9.0 / 29.0)
     with pytest.raises(ConfigError, match=r"'impedance.adaptive.eta'.*0.310345"):
-        AdaptiveImpedanceParams.from_table(Table(d, "params.toml", "impedance.adaptive"))
+        AdaptiveImpedanceParams.from_table(Table(d, "params.toml", "impedance.adaptive"),
+                                           period_s=0.003)
+    # the period is the run's: without it the table alone passes, the controller refuses it
+    loose = AdaptiveImpedanceParams.from_table(Table(d, "params.toml", "impedance.adaptive"))
+    with pytest.raises(ImpedanceError, match=r"0.310345"):
+        AdaptiveImpedance(loose, period_s=0.003)
+    with pytest.raises(ConfigError, match=r"'x.period_s'"):  # the period is not the file's
+        AdaptiveImpedanceParams.from_table(Table(dict(d, period_s=0.003), "p.toml", "x"))
     with pytest.raises(ConfigError, match=r"eta"):
         AdaptiveImpedanceParams.from_table(Table(dict(d, eta=0.0), "p.toml", "x"))
-    ok = AdaptiveImpedanceParams.from_table(Table(dict(d, eta=0.05), "p.toml", "x"))
+    ok = AdaptiveImpedanceParams.from_table(Table(dict(d, eta=0.05), "p.toml", "x"),
+                                            period_s=0.003)
     # valid at 3 ms, not at 0.5 ms (bound 1.5/21.5 = 0.0698 < 0.1)
     with pytest.raises(ConfigError, match=r"0.0697674"):
         AdaptiveImpedanceParams.from_table(Table(dict(d, eta=0.1), "p.toml", "x"),
@@ -129,7 +137,7 @@ def test_table_with_both_subtables():
         "constant": dict(mass_kg=20.0, damping_n_s_per_m=3000.0, stiffness_n_per_m=2e4,
                          env_stiffness_n_per_m=2e5, env_touch_offset_m=0.0032,
                          max_offset_m=0.12, max_rate_m_per_s=0.5),
-        "adaptive": dict(mass_kg=20.0, damping_n_s_per_m=3000.0, eta=0.01, period_s=0.003,
+        "adaptive": dict(mass_kg=20.0, damping_n_s_per_m=3000.0, eta=0.01,
                          max_offset_m=0.12, max_rate_m_per_s=0.5),
     }
     c, a = impedance_from_table(Table(doc, "p.toml", "impedance"))

@@ -139,3 +139,13 @@ def test_unknown_key_in_owned_table(tmp_path):
 
 def test_bad_file(tmp_path):
     _refused(tmp_path / "nope.toml", "file not found")
+
+
+def test_eq40_is_checked_at_the_period_the_run_gives():
+    # eta = 0.1: inside Eq. (40) at 3 ms (bound 0.18), outside at 0.5 ms (0.036); the file has no
+    # period of its own, so without one only the run's period decides
+    over = ["impedance.adaptive.eta=0.1"]
+    assert load_params(overrides=over, period_s=0.003).controllers.adaptive.eta == 0.1
+    assert load_params(overrides=over).controllers.adaptive.eta == 0.1
+    with pytest.raises(ConfigError, match=r"'impedance.adaptive.eta'.*Eq. \(40\)"):
+        load_params(overrides=over, period_s=0.0005)
