@@ -26,7 +26,7 @@ class HalConfig:
     max_counter_delta: int
     heartbeat_period_ns: int
     heartbeat_timeout_ns: int
-    command_timeout_cycles: int
+    missed_command_syncs: int
     rate_limits: tuple[tuple[str, float], ...] = ()  # (signal, largest plausible |d/dt| per s)
     source: str = "<defaults>"
 
@@ -66,7 +66,7 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
     )
     plaus.done()
     drive = root.table("drive")
-    cmd_timeout = drive.int("command_timeout_cycles", "cycles", min=1, max=1000)
+    cmd_timeout = drive.int("missed_command_syncs", "cycles", min=1, max=1000)
     drive.done()
     root.done()
     return HalConfig(
@@ -78,7 +78,7 @@ def load_hal_config(path: str | Path | None = None, overrides: Iterable[str] = (
         max_counter_delta=delta,
         heartbeat_period_ns=hb_ms * 1_000_000,
         heartbeat_timeout_ns=hb_timeout_ms * 1_000_000,
-        command_timeout_cycles=cmd_timeout,
+        missed_command_syncs=cmd_timeout,
         rate_limits=rates,
         source=source,
     )

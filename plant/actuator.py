@@ -88,7 +88,7 @@ class ActuatorBank:
         # The timeout test runs only once the oldest driven strut's command can have expired.
         if t_ns > self._deadline_ns:
             stale = (self.mode == MODE_FORCE) & (
-                t_ns - self.last_cmd_ns > self.p.command_timeout_ns
+                t_ns - self.last_cmd_ns > self.p.silence_timeout_ns
             )
             self.hold_m[stale] = lengths_m[stale]
             self.mode[stale] = MODE_BRAKE
@@ -103,7 +103,7 @@ class ActuatorBank:
     def _update_deadline(self) -> None:
         driven = self.mode == MODE_FORCE
         if driven.any():
-            self._deadline_ns = int(self.last_cmd_ns[driven].min()) + self.p.command_timeout_ns
+            self._deadline_ns = int(self.last_cmd_ns[driven].min()) + self.p.silence_timeout_ns
         else:
             self._deadline_ns = 2**62
 

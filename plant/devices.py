@@ -7,7 +7,7 @@ codecs (a real drive implements the same protocol):
   plant at the SYNC, i.e. when the SYNC frame ended), sent in arbitration order right after it;
 - it applies each RPDO (mode, force) at the RPDO frame's time stamp, after checking length, CRC,
   alive counter and range like a real drive: a bad command frame is ignored and counted, the
-  drive keeps its previous command; after `command_timeout_cycles` SYNCs without a valid command
+  drive keeps its previous command; after `missed_command_syncs` SYNCs without a valid command
   it brakes (mode 0), the safe state;
 - every node sends its heartbeat (NMT state 5 = operational) every `heartbeat_period_ns`;
 - the IMU sends its gyro and accel frames every `plant.imu_period_ns`.
@@ -104,7 +104,7 @@ class _LegDevices:
             s = RxStream(
                 c,
                 self.health[n.node_id],
-                timeout_cycles=config.command_timeout_cycles,
+                timeout_cycles=config.missed_command_syncs,
                 late_ns=1 << 62,
                 max_counter_delta=config.max_counter_delta,
             )
@@ -112,7 +112,7 @@ class _LegDevices:
         self._rpdo_by_node = [s for _, s in self._rpdo.values()]  # in node order, as self.nodes
         self._known = {c.frame_id for c in protocol.bus_messages("leg")}
         self.syncs_since_cmd = [0] * len(self.nodes)
-        self.command_timeout_cycles = config.command_timeout_cycles
+        self.missed_command_syncs = config.missed_command_syncs
         self.braked_on_timeout = [False] * len(self.nodes)
         self.heartbeats = _Heartbeats(protocol, self.nodes, config.heartbeat_period_ns)
 
@@ -162,7 +162,7 @@ class _LegDevices:
             counters[i] = (k + 1) % COUNTER_MODULO  # hal.e2e.next_counter, inlined
         timeline.stamp_and_send(bus, msgs, t_sync)
         since, braked = self.syncs_since_cmd, self.braked_on_timeout
-        limit = self.command_timeout_cycles
+        limit = self.missed_command_syncs
         for i in range(len(since)):
             since[i] += 1
             if since[i] >= limit and not braked[i]:

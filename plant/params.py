@@ -84,7 +84,7 @@ class ActuatorParams:
     stribeck_velocity_mps: float
     friction_reg_velocity_mps: float
     pretension_n: float
-    command_timeout_ns: int
+    silence_timeout_ns: int
     brake_stiffness: float  # N/m
     brake_damping: float  # N s/m
 
@@ -225,7 +225,7 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
         stribeck_velocity_mps=ac.float("stribeck_velocity_mps", "m/s", positive=True),
         friction_reg_velocity_mps=ac.float("friction_reg_velocity_mps", "m/s", positive=True),
         pretension_n=ac.float("pretension_n", "N", nonneg=True),
-        command_timeout_ns=round(ac.float("command_timeout_s", "s", positive=True) * 1e9),
+        silence_timeout_ns=round(ac.float("silence_timeout_s", "s", positive=True) * 1e9),
         brake_stiffness=ac.float("brake_stiffness_n_per_m", "N/m", positive=True),
         brake_damping=ac.float("brake_damping_n_s_per_m", "N s/m", nonneg=True),
     )

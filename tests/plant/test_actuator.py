@@ -92,7 +92,7 @@ def test_brake_holds_the_length_it_had_when_braked(params):
 
 
 def test_a_drive_without_fresh_commands_brakes_after_the_timeout(params):
-    timeout = params.actuator.command_timeout_ns
+    timeout = params.actuator.silence_timeout_ns
     bank = _bank(params)
     lengths = np.full((1, 6), 1.0)
     bank.command(0, 4, 200.0, MODE_FORCE, 0)

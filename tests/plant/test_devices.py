@@ -184,7 +184,7 @@ def test_a_bad_command_frame_is_ignored_and_counted(rig):
 
 
 def test_a_drive_without_commands_brakes_after_the_timeout(rig):
-    n = CFG.command_timeout_cycles
+    n = CFG.missed_command_syncs
     for k in range(n):
         rig.sync.send(rig.fw["leg0"], k * PERIOD, rig.tl["leg0"])
         rig.gw.service(k * PERIOD)
@@ -192,6 +192,15 @@ def test_a_drive_without_commands_brakes_after_the_timeout(rig):
         assert len(brakes) == (6 if k == n - 1 else 0)
     assert all(c[2] == 0.0 and c[3] == 0 for c in brakes)
     assert rig.gw.legs[0].health[4].timeouts == 1
+
+
+def test_without_syncs_the_drive_device_never_brakes(rig):
+    # the SYNC-counted watchdog needs a bus master: a silent one is the plant's time watchdog
+    # (robot.toml actuator.silence_timeout_s, tests/plant/test_actuator.py)
+    for k in range(10 * CFG.missed_command_syncs):
+        rig.gw.service(k * PERIOD)
+    assert not [c for c in rig.plant.commands if c[0] == 0]
+    assert rig.gw.legs[0].health[4].timeouts == 0
 
 
 def test_imu_and_heartbeats_at_their_rates(rig):

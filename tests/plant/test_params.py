@@ -23,7 +23,7 @@ def test_packaged_file_loads_in_si(params):
     assert params.body.mass_kg == pytest.approx(
         params.body.total_mass_kg - 4 * params.plate_mass_kg
     )
-    assert params.actuator.command_timeout_ns == 20_000_000
+    assert params.actuator.silence_timeout_ns == 20_000_000
     assert params.wheel.wheel_torque_limit_nm == pytest.approx(52.0)
 
 
