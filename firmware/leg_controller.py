@@ -271,9 +271,9 @@ class LegController:
         self._u_lim = (params.mpc.u_min_n, params.mpc.u_max_n)
         self._mg = -plate.mass_kg * GRAVITY_A[2]
         self.gs = GsModule(params.gs)
-        self.pi = PiController(params.pi, geom, plate)
+        self.pi = PiController(params.pi, geom, plate, *self._u_lim)
         self.impedance = (
-            AdaptiveImpedance(params.adaptive)
+            AdaptiveImpedance(params.adaptive, period_s)
             if outer == "adaptive"
             else ConstantImpedance(params.constant)
             if outer == "constant"
