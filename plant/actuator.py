@@ -152,7 +152,7 @@ class ActuatorBank:
                 np.array(forces, np.float64), np.array(modes, np.int64), t_ns,
                 float(self.p.force_limit_n),
             )
-            self._deadline_ns = int(oldest) + self.p.command_timeout_ns if driven else 2**62
+            self._deadline_ns = int(oldest) + self.p.silence_timeout_ns if driven else 2**62
         # The timeout test runs only once the oldest driven strut's command can have expired.
         if t_ns > self._deadline_ns:
             stale = (self.mode == MODE_FORCE) & (

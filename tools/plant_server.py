@@ -178,3 +178,12 @@ class PlantServer:
                 self._status_file.close()
             self._status_file = None
         self.server.close()
+
+
+def load_kernels(scratch: Any) -> None:
+    """Run a scratch plant through a few commanded substeps, so the compiled kernels load (or
+    compile, once per installation) before the real-time loop starts, not in its first cycles."""
+    for leg in range(scratch.n_legs):
+        for strut in range(6):
+            scratch.command_strut(leg, strut, 0.0, 1, scratch.substep_ns)
+    scratch.advance_to(4 * scratch.substep_ns)

@@ -49,7 +49,7 @@ def _build(args: argparse.Namespace):
     from plant.terrain import load_terrain
     from tools.assembly import check_duration, check_seed, check_substep, route_overrides
     from tools.errors import UsageError
-    from tools.plant_server import PlantServer
+    from tools.plant_server import PlantServer, load_kernels
     from tools.profiles import load_profile, profile_names
     from tools.socketcand_server import check_loopback
 
@@ -65,10 +65,12 @@ def _build(args: argparse.Namespace):
         check_substep(params, load_profile(name))
     hal_cfg = load_hal_config(None, over.hal)
     protocol = load_protocol()
-    if args.plant == "rig":
-        plant = make_rig(params, args.seed)
-    else:
-        plant = make_robot(params, load_terrain("flat"), args.seed)
+    def make():
+        return (make_rig(params, args.seed) if args.plant == "rig"
+                else make_robot(params, load_terrain("flat"), args.seed))
+
+    load_kernels(make())
+    plant = make()
     return PlantServer(
         plant, protocol, lambda buses: PlantGateway(plant, buses, protocol, hal_cfg),
         host=args.host, port=args.port, status_path=args.status, label=args.plant,
