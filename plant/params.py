@@ -19,7 +19,7 @@ from hal.config import ParamRecord, Table, apply_overrides, load_toml
 from plant import geometry
 
 DEFAULT_PATH = Path(__file__).with_name("robot.toml")
-Z_TRAVEL_M = 0.12  # the stroke must allow this much Z travel either side of neutral (issue 3)
+Z_TRAVEL_M = 0.12  # the stroke must allow this much Z travel either side of neutral
 MAX_OMEGA_DT = 1.6  # stability margin of the explicit stiffness terms (limit is 2)
 
 

@@ -122,7 +122,7 @@ def object_schema(
 ) -> dict[str, Any]:
     """The top-level JSON Schema (draft 2020-12) of a message with exactly `fields`, all required.
 
-    ``closed=False`` allows extra top-level keys (for topics the lead may extend, e.g. metrics).
+    ``closed=False`` allows extra top-level keys (for topics a producer may extend, e.g. metrics).
     """
     s: dict[str, Any] = {"$schema": DIALECT, **_object(fields)}
     if not closed:
