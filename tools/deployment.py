@@ -18,6 +18,7 @@ from typing import Any
 
 from firmware.app import Firmware
 from firmware.clock import MonotonicClock
+from firmware.kernels.warmup import warm_up
 from tools.assembly import RunPlan
 from tools.bus_config import BusSpec, open_buses
 from tools.foxglove.live import open_live
@@ -55,6 +56,7 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
         say(f"deploy: {name}: {s.describe()}")
     raw = open_buses(specs, plan.hal.bitrate_bps)
     recorder, live, buses = None, None, {}
+    warm_up()  # compiled kernels loaded before the mission clock starts: boot costs no mission time
     clock = MonotonicClock()
     epoch_offset = time.time_ns() - clock.now_ns()
     try:

@@ -376,9 +376,6 @@ def _estimate_error_mm(path: Path) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known regression since the compiled firmware landed: the "
-                   "real-time PI run on the rig tracks the Bezier to 130-155 mm against lockstep's "
-                   "49 mm (passed before; bisected to the firmware-kernels change, not yet found)")
 def test_deploy_tracks_like_lockstep_logs_jitter_and_leaves_drives_braked(plant_serve, tmp_path):
     _proc, spec, status = plant_serve
     dur = "2.5"
