@@ -85,6 +85,16 @@ class FakeLeg:
                                            timestamp=(t_sync_ns + 300_000 + 10_000 * i) / 1e9))
 
 
+OPEN: list = []
+"""Every `Harness` built and not yet closed (`close_all`, the conftest's fixture)."""
+
+
+def close_all() -> None:
+    """Shut every open harness's bus (after each test)."""
+    while OPEN:
+        OPEN.pop().bus.shutdown()
+
+
 class Harness:
     """One-leg firmware on a fake bus, stepped as tools/harness.py steps it."""
 
@@ -95,6 +105,7 @@ class Harness:
         self.pose = np.array(pose if pose is not None else [0, 0, -geom.neutral_height_m, 0, 0, 0],
                              dtype=float)
         self.bus = FakeBus()
+        OPEN.append(self)
         self.leg = FakeLeg(self.bus)
         self.clock = SimClock(0)
         cfg = FirmwareConfig(

@@ -26,22 +26,6 @@ NO_CONSISTENCY = "supervision.consistency_tol_m=1.0"
 NO_STUCK = "supervision.stuck_arm_quanta=1e9"
 
 
-@pytest.fixture(autouse=True)
-def _close():
-    made: list[Harness] = []
-    orig = Harness.__init__
-
-    def init(self, *a, **k):
-        orig(self, *a, **k)
-        made.append(self)
-
-    Harness.__init__ = init
-    yield
-    Harness.__init__ = orig
-    for h in made:
-        h.bus.shutdown()
-
-
 @pytest.mark.parametrize("n", [3, 5])
 def test_fk_failure_faults_after_fk_fault_cycles(n):
     # the jump to unreachable lengths would also be refused by the HAL's rate plausibility

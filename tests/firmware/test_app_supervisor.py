@@ -17,22 +17,6 @@ BRAKE, FORCE = 0, 1
 NMT_STOPPED = 4
 
 
-@pytest.fixture(autouse=True)
-def _close():
-    made: list[Harness] = []
-    orig = Harness.__init__
-
-    def init(self, *a, **k):
-        orig(self, *a, **k)
-        made.append(self)
-
-    Harness.__init__ = init
-    yield
-    Harness.__init__ = orig
-    for h in made:
-        h.bus.shutdown()
-
-
 def _reasons(h: Harness) -> list[str]:
     out: list[str] = []
     h.fw.on_transition(lambda t: out.append(t.reason))
