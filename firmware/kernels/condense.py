@@ -88,7 +88,7 @@ def fill_qp(theta: np.ndarray, ew: np.ndarray, sqrt_2q: np.ndarray, su: float,
     """The Δu part of the QP: P_uu = (Θ_wᵀ Θ_w + R₂)/κ, c_u = Θ_wᵀ ew/κ, box, input rows.
 
     Θ_w = √(2Q) Θ su. `work` (nyr, nzu) scratch for Θ_w. Returns (κ, Σ u_prev/su) (the caller
-    checks finiteness). Writes only the leading nzu block of P, c, x_l, x_u and the first NU·(Nc-1)
+    checks finiteness). Writes only the first nzu block of P, c, x_l, x_u and the first NU·(Nc-1)
     rows of h_l, h_u (the full QP's σ entries are set by `fill_output_rows`).
     """
     nyr, nzu = theta.shape
