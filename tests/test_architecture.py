@@ -53,13 +53,6 @@ MODULE_LINES = 350
 FUNCTION_LINES = 60
 VERB_LINES = 120  # a CLI verb parses and prints (~100 lines)
 STDLIB_PRIVATE_TYPES = {"argparse._SubParsersAction"}  # argparse's subparsers have no public type
-# modules owned by the log tools, not yet split: each named with what it exceeds
-OVERSIZE_ELSEWHERE = {
-    "tools/recorder.py", "tools/logtools/reader.py",  # lines
-    "tools/logtools/doctor.py:diagnose", "tools/logtools/recover.py:recover",  # function lines
-    "tools/logtools/synthetic.py:messages",
-}
-SHARED_NAME_ELSEWHERE: set[str] = set()
 
 
 def _tools_files() -> list[pathlib.Path]:
@@ -100,12 +93,12 @@ def test_tools_modules_and_functions_are_small():
         rel = _rel(f)
         n = len(f.read_text().splitlines())
         limit = VERB_LINES if f.parent.name == "commands" else MODULE_LINES
-        if n > limit and rel not in OVERSIZE_ELSEWHERE:
+        if n > limit:
             bad.append(f"{rel}: {n} lines (at most {limit})")
         for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 length = node.end_lineno - node.lineno + 1
-                if length > FUNCTION_LINES and f"{rel}:{node.name}" not in OVERSIZE_ELSEWHERE:
+                if length > FUNCTION_LINES:
                     bad.append(f"{rel}:{node.name}: {length} lines (at most {FUNCTION_LINES})")
     assert not bad, bad
 
@@ -123,7 +116,7 @@ def test_no_two_modules_share_a_name():
     for f in [*tools, *others]:
         seen.setdefault(f.name, []).append(_rel(f))
     clash = {n: where for n, where in seen.items()
-             if len(where) > 1 and n != "errors.py" and n not in SHARED_NAME_ELSEWHERE
+             if len(where) > 1 and n != "errors.py"
              and any(w.startswith("tools/") for w in where)}
     assert not clash, clash
 

@@ -27,7 +27,8 @@ from tools.realtime_bus import RtBus, expected_tpdo_ids
 from tools.realtime_log import DeferredLog
 from tools.realtime_runner import RealtimeRunner, RtOptions, RtOutcome
 from tools.realtime_sched import RtScheduling, default_cpu
-from tools.recorder import Recorder, run_metadata
+from tools.recorder import Recorder
+from tools.run_metadata import run_metadata
 
 RT_CHUNK_BYTES = 64 << 10
 """MCAP chunk size of a real-time log: a chunk is compressed inside one slack window (64 KiB:

@@ -34,7 +34,8 @@ from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC, summary_message, summary_schema
 from tools.logtools.timebase import default_start_ns
 from tools.output import to_jsonable
-from tools.recorder import Recorder, run_metadata
+from tools.recorder import Recorder
+from tools.run_metadata import run_metadata
 from tools.truth import TRUTH_TOPIC, truth_message, truth_schema
 
 PROGRESS_MIN_TICKS = 2000

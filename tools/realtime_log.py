@@ -11,7 +11,8 @@ from collections import deque
 from collections.abc import Sequence
 
 from firmware.telemetry import array_of, integer, obj, string
-from tools.recorder import Recorder, encode_message
+from tools.logtools.log_format import encode_message
+from tools.recorder import Recorder
 
 JITTER_TOPIC = "/rt/jitter"
 

@@ -2,12 +2,11 @@
 
 File layout (what `wheelleg log` relies on; see docs/logs.md):
 
-- header, then the metadata record ``"run"`` (scenario, seed, overrides, versions, git revision,
-  clock source) and the attachments (DBC, parameter files), all before the first chunk, so a
-  killed run still carries them;
-- one JSON-encoded channel per topic with a JSON Schema (draft 2020-12) named after the topic;
-  channel metadata ``wheelleg.nondeterministic`` lists the fields whose values depend on wall time
-  (``*`` = the whole topic), which `wheelleg log compare` ignores;
+- header, then the metadata record ``"run"`` (`tools.run_metadata`: scenario, seed, overrides,
+  versions, git revision, clock source) and the attachments (DBC, parameter files), all before the
+  first chunk, so a killed run still carries them;
+- one JSON-encoded channel per topic (`tools.logtools.log_format`) with a JSON Schema (draft
+  2020-12) named after the topic and its nondeterministic fields in the channel metadata;
 - zstd chunks, closed at every multiple of ``flush_period_ns`` of *log* time (sim time) and the file
   object flushed then, so a killed run loses at most the chunk in progress (one flush period);
 - the summary (schemas, channels, statistics, chunk/attachment/metadata indexes) on `close()`.
@@ -15,57 +14,33 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
 ``log_time == publish_time ==`` sim time + ``sim_epoch_ns`` (the run's start on the calendar,
 recorded in the run metadata as ``sim_epoch_ns``; see `tools.logtools.timebase`); callers pass sim
 time. ``sequence`` counts each channel's messages from 0. log_time must not decrease within a
-channel (the recorder refuses it: the tools rely on it).
-
-Cost: the mcap Writer spends ≈4 µs of Python per message, which at ≈70 messages per whole-robot
-cycle would eat most of the cycle budget (DESIGN.md), so `_FastWriter` appends message records
-to the library's own chunk builder in one ``struct.pack`` and leaves everything else (chunking,
-compression, indexes, statistics, summary) to the library. It checks the library internals it
-touches when constructed and falls back to ``Writer.add_message`` if they ever change; a test
-keeps both paths byte-identical. Figures: ``wheelleg bench log``.
+channel (the recorder refuses it: the tools rely on it). Messages are appended by
+`tools.fast_mcap_writer.FastWriter` (the library's writer with a cheaper message append).
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import re
-import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import orjson
-from mcap.opcode import Opcode
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
-
 from hal.errors import WheellegError
 from tools.errors import LogFileError
-from tools.logtools.schema import (
-    DIALECT,
-    FieldSpec,
-    integer,
-    object_schema,
-    string,
+from tools.fast_mcap_writer import FastWriter
+from tools.logtools.log_format import (
+    NONDETERMINISTIC_KEY,
+    RUN_METADATA,
+    encode_message,
+    schema_name,
 )
+from tools.logtools.schema import DIALECT, integer, object_schema, string
 from tools.logtools.timebase import EPOCH_KEY
+from tools.run_metadata import package_version
 
-__all__ = [
-    "CAN_FRAME_SCHEMA",
-    "NONDETERMINISTIC_KEY",
-    "FieldSpec",
-    "Recorder",
-    "RecorderError",
-    "encode_message",
-    "object_schema",
-    "run_metadata",
-    "schema_name",
-]
-
-NONDETERMINISTIC_KEY = "wheelleg.nondeterministic"
-RUN_METADATA = "run"
+__all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
 
 CAN_FRAME_SCHEMA = object_schema(
     {
@@ -82,8 +57,6 @@ CAN_FRAME_SCHEMA = object_schema(
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
 _FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
 _DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
-_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
-_MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
 
 
 @dataclass(frozen=True)
@@ -99,96 +72,6 @@ class ChannelMeta:
 
 class RecorderError(WheellegError, ValueError):
     """A recorder call was given something a log cannot hold (bad topic, time going back, ...)."""
-
-
-# --- JSON encoding ---------------------------------------------------------------------------
-
-
-def _default(o: Any) -> Any:
-    if hasattr(o, "tolist"):  # numpy values orjson does not take natively (e.g. 0-d, bool_)
-        return o.tolist()
-    if isinstance(o, bytes | bytearray | memoryview):
-        return bytes(o).hex()
-    raise TypeError(f"cannot log a value of type {type(o).__name__}")
-
-
-_OPTS = orjson.OPT_SERIALIZE_NUMPY
-
-
-def encode_message(msg: Mapping[str, Any]) -> bytes:
-    """Compact JSON of `msg` (orjson, numpy arrays in C); NaN/inf become ``null``."""
-    return orjson.dumps(msg, default=_default, option=_OPTS)
-
-
-def schema_name(topic: str) -> str:
-    """``/fw/leg0/estimate`` -> ``wheelleg.fw.leg0.estimate``."""
-    return "wheelleg." + topic.strip("/").replace("/", ".")
-
-
-# --- the writer ------------------------------------------------------------------------------
-
-
-class _FastMessageIndex(MessageIndex):
-    """`MessageIndex` whose `write` packs all entries in one call (the library packs each field
-    of each entry separately: ~1 µs per message at every chunk close); same bytes."""
-
-    def write(self, stream: Any) -> None:
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        n = len(self.records)
-        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n,
-                                 *itertools.chain.from_iterable(self.records)))
-        stream.finish_record()
-
-
-class _FastWriter(Writer):
-    """`mcap.writer.Writer` with a cheaper message append (see the module docstring)."""
-
-    def __init__(self, stream: Any, *, chunk_size: int) -> None:
-        super().__init__(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._limit = chunk_size
-        cb = getattr(self, "_Writer__chunk_builder", None)
-        stats = getattr(self, "_Writer__statistics", None)
-        self.fast = (
-            cb is not None
-            and stats is not None
-            and all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages"))
-            and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
-        )
-        self._cb, self._stats = cb, stats
-
-    def append(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
-        """Add one message record (log_time = publish_time); same bytes as `add_message`."""
-        if not self.fast:
-            self.add_message(channel_id, log_time, data, log_time, sequence)
-            return
-        st, cb = self._stats, self._cb
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        index = cb.message_indices.get(channel_id)
-        if index is None:
-            index = cb.message_indices[channel_id] = _FastMessageIndex(channel_id, [])
-        rw = cb.record_writer
-        index.records.append((log_time, rw.count))
-        cb.num_messages += 1
-        rw.write(
-            _MSG_HEAD.pack(
-                Opcode.MESSAGE, _MSG_FIXED + len(data), channel_id, sequence, log_time, log_time
-            )
-            + data
-        )
-        if rw.count > self._limit:
-            self._Writer__maybe_finalize_chunk()
-
-
-# --- the recorder ----------------------------------------------------------------------------
 
 
 class Recorder:
@@ -231,8 +114,8 @@ class Recorder:
             self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         except OSError as e:
             raise LogFileError(f"{self.path}: cannot create log: {e.strerror}") from e
-        self._writer: _FastWriter | None = _FastWriter(self._fh, chunk_size=chunk_size)
-        self._writer.start(profile="", library=f"wheelleg/{_version('wheelleg')}")
+        self._writer: FastWriter | None = FastWriter(self._fh, chunk_size=chunk_size)
+        self._writer.start(profile="", library=f"wheelleg/{package_version('wheelleg')}")
         self._writer.add_metadata(RUN_METADATA, dict(metadata))
         for name, data, media_type in attachments:
             self._writer.add_attachment(0, 0, name, media_type, bytes(data))
@@ -278,13 +161,9 @@ class Recorder:
         data = json.dumps(full).encode()
         sid = w.register_schema(schema_name(topic), "jsonschema", data)
         cid = w.register_channel(topic, "json", sid, {NONDETERMINISTIC_KEY: ",".join(fields)})
-        self.channel_meta.append(ChannelMeta(topic, "json", schema_name(topic), "jsonschema", data))
         if cid != len(self._topic_of):
             raise RecorderError(f"topic {topic}: unexpected channel id {cid}")  # library changed
-        self._topic_of.append(topic)
-        self._last.append(-1)
-        self._seq.append(0)
-        self._by_topic[topic] = cid
+        self._add_channel(cid, ChannelMeta(topic, "json", schema_name(topic), "jsonschema", data))
         self._schema_of[topic] = (dict(schema), fields)
         return cid
 
@@ -299,14 +178,18 @@ class Recorder:
             raise RecorderError(f"topic {topic!r} is already registered or lacks '/'")
         sid = w.register_schema(schema_name, schema_encoding, bytes(schema_data))
         cid = w.register_channel(topic, message_encoding, sid, {})
-        self.channel_meta.append(
-            ChannelMeta(topic, message_encoding, schema_name, schema_encoding, bytes(schema_data))
+        self._add_channel(
+            cid, ChannelMeta(topic, message_encoding, schema_name, schema_encoding,
+                             bytes(schema_data))
         )
-        self._topic_of.append(topic)
+        return cid
+
+    def _add_channel(self, cid: int, meta: ChannelMeta) -> None:
+        self.channel_meta.append(meta)
+        self._topic_of.append(meta.topic)
         self._last.append(-1)
         self._seq.append(0)
-        self._by_topic[topic] = cid
-        return cid
+        self._by_topic[meta.topic] = cid
 
     def add_tap(self, callback: Any) -> None:
         """Call `callback(channel_id, log_time_ns, data)` with every message written (encoded
@@ -411,7 +294,7 @@ class Recorder:
         self._open_writer().flush()
 
     # -- lifecycle --------------------------------------------------------------------------
-    def _open_writer(self) -> _FastWriter:
+    def _open_writer(self) -> FastWriter:
         if self._writer is None:
             raise RecorderError(f"{self.path}: the recorder is closed")
         return self._writer
@@ -432,59 +315,3 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-# --- run metadata ----------------------------------------------------------------------------
-
-_PACKAGES = ("wheelleg", "numpy", "piqp", "python-can", "mcap", "zstandard", "pymunk", "cantools")
-
-
-def _version(dist: str) -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version(dist)
-    except PackageNotFoundError:
-        return "unknown"
-
-
-def git_revision(repo: str | Path | None = None) -> str:
-    """``git rev-parse HEAD`` (+ ``-dirty`` if the tree has changes), or ``unknown``."""
-    import subprocess
-
-    cwd = Path(repo) if repo is not None else Path(__file__).resolve().parents[1]
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=cwd, capture_output=True, text=True, timeout=5, check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=cwd, capture_output=True, text=True, timeout=5, check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return rev + ("-dirty" if dirty else "")
-
-
-def run_metadata(
-    scenario: str,
-    seed: int,
-    overrides: Sequence[str] = (),
-    clock_source: str = "sim",
-    extra: Mapping[str, str] | None = None,
-) -> dict[str, str]:
-    """The ``run`` metadata record: every value is text (mcap metadata is str -> str)."""
-    import platform
-
-    versions = {"python": platform.python_version(), **{p: _version(p) for p in _PACKAGES}}
-    out = {
-        "scenario": scenario,
-        "seed": str(int(seed)),
-        "overrides": json.dumps(list(overrides)),
-        "versions": json.dumps(versions),
-        "git_revision": git_revision(),
-        "clock_source": clock_source,
-    }
-    out.update(extra or {})
-    return out

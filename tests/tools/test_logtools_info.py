@@ -10,7 +10,8 @@ from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
 from tools.cli import main
 from tools.logtools.info import log_info
 from tools.logtools.synthetic import SyntheticRobot, record_cycles
-from tools.recorder import Recorder, run_metadata
+from tools.recorder import Recorder
+from tools.run_metadata import run_metadata
 
 
 def _wreck_chunks(path):

@@ -12,10 +12,12 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 
 from tools.errors import LogFileError
-from tools.logtools.reader import Scanner, chunk_payload, iter_chunk_messages, parse_chunk
+from tools.logtools.log_format import NONDETERMINISTIC_KEY, encode_message
+from tools.logtools.mcap_records import chunk_payload, iter_chunk_messages, parse_chunk
+from tools.logtools.scanner import Scanner
 from tools.logtools.schema import integer, nested, number, object_schema, string, vector
 from tools.logtools.synthetic import SyntheticRobot, record_cycles
-from tools.recorder import NONDETERMINISTIC_KEY, Recorder, RecorderError, encode_message
+from tools.recorder import Recorder, RecorderError
 
 META = {"scenario": "unit", "seed": "7", "overrides": "[]"}
 

@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from tools.benchmarks.timing import measure, summarize_ns
+from tools.logtools.log_format import encode_message
 from tools.logtools.synthetic import SyntheticRobot, record_cycles, schemas
-from tools.recorder import Recorder, encode_message
+from tools.recorder import Recorder
 
 NAME = "log"
 HELP = "MCAP recorder: µs per whole-robot cycle (with/without), encoding, MB per sim minute"

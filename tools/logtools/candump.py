@@ -17,6 +17,7 @@ from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from tools.atomic_file import atomic_output
 from tools.errors import LogFileError, UsageError
 from tools.logtools.reader import open_log
 
@@ -91,18 +92,9 @@ def run(args: argparse.Namespace) -> int:
             sys.stdout.write(line + "\n")
         return 0
     out = Path(args.output)
-    tmp = out.with_name(out.name + ".part")  # nothing half-written under the real name
     n = 0
-    try:
-        with tmp.open("w") as fh:
-            for n, line in enumerate(lines, 1):  # noqa: B007 (n is the count afterwards)
-                fh.write(line + "\n")
-        tmp.replace(out)
-    except LogFileError:  # an OSError too: the input's own message, unchanged
-        raise
-    except OSError as e:
-        raise LogFileError(f"{out}: cannot write: {e.strerror}") from e
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_output(out, "w") as fh:
+        for n, line in enumerate(lines, 1):  # noqa: B007 (n is the count afterwards)
+            fh.write(line + "\n")
     print(f"{out}: {n} frames")
     return 0

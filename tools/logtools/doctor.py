@@ -23,15 +23,15 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, Header, Schema, Statistics
 
 from tools.errors import LogFileError
-from tools.logtools.reader import (
+from tools.logtools.mcap_records import (
     READ_ERRORS,
-    Scanner,
     chunk_payload,
     iter_chunk_messages,
     iter_records,
     parse_chunk,
     truncated_message,
 )
+from tools.logtools.scanner import Scanner
 from tools.output import print_json
 
 HELP = "check structure, CRCs, counts, schemas and time order of a log"
@@ -86,123 +86,155 @@ class _Protobuf:
         return []
 
 
+class _Survey:
+    """What one pass over the records found: the facts every check reads."""
+
+    def __init__(self) -> None:
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.validators: dict[int, Any] = {}
+        self.counts: Counter[int] = Counter()
+        self.last_t: dict[int, int] = {}
+        self.order_errors: list[str] = []
+        self.schema_errors: list[str] = []
+        self.crc_errors: list[str] = []
+        self.chunk_offsets: set[int] = set()
+        self.chunk_index_offsets: list[int] = []
+        self.stats: Statistics | None = None
+        self.first_op: int | None = None
+        self.data_end = self.footer = False
+        self.validated = 0
+        self.t_min: int | None = None
+        self.t_max: int | None = None
+        self.compressed = self.uncompressed = 0
+
+    def record(self, offset: int, op: int, body: bytes) -> None:
+        """Take in one top-level record."""
+        if self.first_op is None:
+            self.first_op = op
+        if op == Opcode.CHUNK:
+            self.chunk(offset, body)
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+            self.definition(op, body)
+        elif op == Opcode.STATISTICS:
+            self.stats = _read(Statistics, body)
+        elif op == Opcode.CHUNK_INDEX:
+            self.chunk_index_offsets.append(_read(ChunkIndex, body).chunk_start_offset)
+        elif op == Opcode.DATA_END:
+            self.data_end = True
+        elif op == Opcode.FOOTER:
+            self.footer = True
+        elif op == Opcode.HEADER and self.first_op == op:
+            _read(Header, body)
+
+    def definition(self, op: int, body: bytes) -> None:
+        if op == Opcode.SCHEMA:
+            s = _read(Schema, body)
+            self.schemas[s.id] = s
+        elif op == Opcode.CHANNEL:
+            c = _read(Channel, body)
+            self.channels[c.id] = c
+
+    def chunk(self, offset: int, body: bytes) -> None:
+        self.chunk_offsets.add(offset)
+        try:
+            chunk = parse_chunk(body)
+            buf = chunk_payload(chunk, validate_crc=True)
+        except (*READ_ERRORS, LogFileError) as e:
+            self.crc_errors.append(f"chunk at byte {offset}: {e}")
+            return
+        self.compressed += len(chunk.data)
+        self.uncompressed += len(buf)
+        for rop, start, length in iter_records(buf):
+            if rop in (Opcode.SCHEMA, Opcode.CHANNEL):
+                self.definition(rop, buf[start : start + length])
+        for cid, t, _, data in iter_chunk_messages(buf, None):
+            self.message(cid, t, data)
+
+    def message(self, cid: int, t: int, data: bytes) -> None:
+        self.counts[cid] += 1
+        self.t_min = t if self.t_min is None else min(self.t_min, t)
+        self.t_max = t if self.t_max is None else max(self.t_max, t)
+        if t < self.last_t.get(cid, t):
+            topic = self.channels[cid].topic if cid in self.channels else f"channel {cid}"
+            self.order_errors.append(f"{topic}: {t} ns after {self.last_t[cid]} ns")
+        self.last_t[cid] = t
+        n = self.counts[cid]
+        if n <= 4 or n & (n - 1) == 0:  # the first four, then every power of two
+            ctx = (self.channels, self.schemas, self.validators, self.schema_errors)
+            self.validated += _validate(cid, n, data, *ctx)
+
+
 def diagnose(path: str | Path) -> dict[str, Any]:
     """Run every check: ``{"checks": [[name, ok, detail], ...], "stats": {...}, "truncated"}``."""
     scanner = Scanner(path)
-    checks: list[list[Any]] = []
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    validators: dict[int, Any] = {}
-    counts: Counter[int] = Counter()
-    last_t: dict[int, int] = {}
-    order_errors: list[str] = []
-    schema_errors: list[str] = []
-    crc_errors: list[str] = []
-    chunk_offsets: set[int] = set()
-    chunk_index_offsets: list[int] = []
-    stats: Statistics | None = None
-    first_op = None
-    data_end = footer = False
-    validated = 0
-    t_min = t_max = None
-    compressed = uncompressed = 0
-
-    def on_record(op: int, body: bytes) -> None:
-        if op == Opcode.SCHEMA:
-            s = _read(Schema, body)
-            schemas[s.id] = s
-        elif op == Opcode.CHANNEL:
-            c = _read(Channel, body)
-            channels[c.id] = c
-
+    sv = _Survey()
     for offset, op, body in scanner:
-        if first_op is None:
-            first_op = op
-        if op == Opcode.CHUNK:
-            chunk_offsets.add(offset)
-            try:
-                chunk = parse_chunk(body)
-                buf = chunk_payload(chunk, validate_crc=True)
-            except (*READ_ERRORS, LogFileError) as e:
-                crc_errors.append(f"chunk at byte {offset}: {e}")
-                continue
-            compressed += len(chunk.data)
-            uncompressed += len(buf)
-            for rop, start, length in iter_records(buf):
-                if rop in (Opcode.SCHEMA, Opcode.CHANNEL):
-                    on_record(rop, buf[start : start + length])
-            for cid, t, _, data in iter_chunk_messages(buf, None):
-                counts[cid] += 1
-                t_min = t if t_min is None else min(t_min, t)
-                t_max = t if t_max is None else max(t_max, t)
-                if t < last_t.get(cid, t):
-                    topic = channels[cid].topic if cid in channels else f"channel {cid}"
-                    order_errors.append(f"{topic}: {t} ns after {last_t[cid]} ns")
-                last_t[cid] = t
-                n = counts[cid]
-                if n <= 4 or n & (n - 1) == 0:
-                    ctx = (channels, schemas, validators, schema_errors)
-                    validated += _validate(cid, n, data, *ctx)
-        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-            on_record(op, body)
-        elif op == Opcode.STATISTICS:
-            stats = _read(Statistics, body)
-        elif op == Opcode.CHUNK_INDEX:
-            chunk_index_offsets.append(_read(ChunkIndex, body).chunk_start_offset)
-        elif op == Opcode.DATA_END:
-            data_end = True
-        elif op == Opcode.FOOTER:
-            footer = True
-        elif op == Opcode.HEADER and first_op == op:
-            _read(Header, body)
+        sv.record(offset, op, body)
+    return {"file": str(scanner.path), "checks": _structure_checks(sv, scanner.stop)
+            + _summary_checks(sv) + _content_checks(sv), "stats": _stats(sv, scanner),
+            "truncated": scanner.stop}
 
-    def check(name: str, ok: bool, detail: str = "") -> None:
-        checks.append([name, bool(ok), detail])
 
-    check("header", first_op == Opcode.HEADER, "first record" if first_op == Opcode.HEADER else
-          f"first record is opcode {first_op}")
-    check("data end", data_end, "" if data_end else "missing")
-    check("footer", footer and scanner.stop is None, scanner.stop or "")
-    check("summary", stats is not None, "" if stats is not None else "no statistics record")
-    check("chunk CRCs", not crc_errors, f"{len(chunk_offsets)} chunks" if not crc_errors
-          else "; ".join(crc_errors[:3]))
-    if stats is not None:
-        want = dict(stats.channel_message_counts)
-        got = {cid: n for cid, n in counts.items()}
-        bad = [f"channel {c}: summary {want.get(c, 0)}, found {got.get(c, 0)}"
-               for c in sorted(want.keys() | got.keys()) if want.get(c, 0) != got.get(c, 0)]
-        check("message counts", not bad and stats.message_count == sum(counts.values()),
-              "; ".join(bad[:3]) or f"{sum(counts.values())} messages")
-        check("chunk count", stats.chunk_count == len(chunk_offsets),
-              f"summary {stats.chunk_count}, found {len(chunk_offsets)}")
-        if counts:
-            span = (stats.message_start_time, stats.message_end_time)
-            check("time range", span == (t_min, t_max),
-                  f"summary {span[0]}..{span[1]} ns, found {t_min}..{t_max} ns")
-        stray = [o for o in chunk_index_offsets if o not in chunk_offsets]
-        detail = f"{len(chunk_index_offsets)} indexes"
-        detail += f", {len(stray)} point at no chunk" if stray else ""
-        check("chunk indexes", not stray and len(chunk_index_offsets) == len(chunk_offsets), detail)
-    check("time order", not order_errors,
-          "; ".join(order_errors[:3]) or "log_time non-decreasing in every channel")
-    check("schemas", not schema_errors,
-          "; ".join(schema_errors[:3]) or (f"{validated} sampled messages valid" if _HAVE_JSONSCHEMA
-                                           else "not checked (jsonschema is not installed)"))
-    duration = (t_max - t_min) * 1e-9 if counts else 0.0
-    summary = {
+def _structure_checks(sv: _Survey, stop: str | None) -> list[list[Any]]:
+    first = sv.first_op
+    return [
+        ["header", first == Opcode.HEADER,
+         "first record" if first == Opcode.HEADER else f"first record is opcode {first}"],
+        ["data end", sv.data_end, "" if sv.data_end else "missing"],
+        ["footer", sv.footer and stop is None, stop or ""],
+        ["summary", sv.stats is not None, "" if sv.stats is not None else "no statistics record"],
+        ["chunk CRCs", not sv.crc_errors, f"{len(sv.chunk_offsets)} chunks" if not sv.crc_errors
+         else "; ".join(sv.crc_errors[:3])],
+    ]
+
+
+def _summary_checks(sv: _Survey) -> list[list[Any]]:
+    """The statistics and chunk indexes against what the scan counted."""
+    stats, counts, chunks = sv.stats, sv.counts, sv.chunk_offsets
+    if stats is None:
+        return []
+    want = dict(stats.channel_message_counts)
+    bad = [f"channel {c}: summary {want.get(c, 0)}, found {counts.get(c, 0)}"
+           for c in sorted(want.keys() | counts.keys()) if want.get(c, 0) != counts.get(c, 0)]
+    out = [["message counts", not bad and stats.message_count == sum(counts.values()),
+            "; ".join(bad[:3]) or f"{sum(counts.values())} messages"],
+           ["chunk count", stats.chunk_count == len(chunks),
+            f"summary {stats.chunk_count}, found {len(chunks)}"]]
+    if counts:
+        span = (stats.message_start_time, stats.message_end_time)
+        out.append(["time range", span == (sv.t_min, sv.t_max),
+                    f"summary {span[0]}..{span[1]} ns, found {sv.t_min}..{sv.t_max} ns"])
+    stray = [o for o in sv.chunk_index_offsets if o not in chunks]
+    detail = f"{len(sv.chunk_index_offsets)} indexes"
+    detail += f", {len(stray)} point at no chunk" if stray else ""
+    out.append(["chunk indexes", not stray and len(sv.chunk_index_offsets) == len(chunks), detail])
+    return out
+
+
+def _content_checks(sv: _Survey) -> list[list[Any]]:
+    sampled = (f"{sv.validated} sampled messages valid" if _HAVE_JSONSCHEMA
+               else "not checked (jsonschema is not installed)")
+    return [
+        ["time order", not sv.order_errors,
+         "; ".join(sv.order_errors[:3]) or "log_time non-decreasing in every channel"],
+        ["schemas", not sv.schema_errors, "; ".join(sv.schema_errors[:3]) or sampled],
+    ]
+
+
+def _stats(sv: _Survey, scanner: Scanner) -> dict[str, Any]:
+    channels, counts = sv.channels, sv.counts
+    return {
         "bytes": scanner.size,
         "whole_bytes": scanner.valid_bytes,
         "messages": sum(counts.values()),
         "channels": len(channels),
-        "chunks": len(chunk_offsets),
-        "duration_s": duration,
-        "compression_ratio": uncompressed / compressed if compressed else None,
+        "chunks": len(sv.chunk_offsets),
+        "duration_s": (sv.t_max - sv.t_min) * 1e-9 if counts else 0.0,
+        "compression_ratio": sv.uncompressed / sv.compressed if sv.compressed else None,
         "per_topic": {
             (channels[c].topic if c in channels else str(c)): n for c, n in sorted(counts.items())
         },
-    }
-    return {
-        "file": str(scanner.path), "checks": checks, "stats": summary, "truncated": scanner.stop
     }
 
 

@@ -1,74 +1,48 @@
-"""The one way the log tools open an MCAP file: checks, summary, fast message iteration, scanning.
+"""The one way the log tools open a complete MCAP file: summary, channels, fast message iteration.
 
 Every failure to read a file becomes one `LogFileError` line naming the file and what is wrong
 (missing, empty, not MCAP, truncated, corrupt). The mcap library reads the header, the summary, the
-metadata and the attachments; messages are pulled out of each (zstd) chunk with one
-``struct.unpack_from`` per record instead of the library's per-field stream reads, and only for the
-requested channels — that keeps `plot`/`report` of a long run at seconds rather than minutes.
-
-`Scanner` walks the records of a file in order without trusting its end, and stops cleanly at the
-first incomplete record: it is what `doctor` and `recover` use on a killed run.
+metadata and the attachments; messages are pulled out of each (zstd) chunk by
+`tools.logtools.mcap_records`, and only for the requested channels — that keeps `plot`/`report` of
+a long run at seconds rather than minutes. A file without a footer (a killed run) is refused here;
+`tools.logtools.scanner` walks it.
 """
 
 from __future__ import annotations
 
 import io
 import json
-import struct
-import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, Header, Schema, Statistics
+from mcap.records import Channel, Header, Schema, Statistics
 from mcap.summary import Summary
 
 from tools.errors import LogFileError, UsageError
+from tools.logtools.log_format import NONDETERMINISTIC_KEY, RUN_METADATA
+from tools.logtools.mcap_records import (
+    FOOTER_LEN,
+    MAGIC,
+    READ_ERRORS,
+    RECORD_HEAD,
+    check_file,
+    chunk_payload,
+    iter_chunk_messages,
+    iter_records,
+    opname,
+    parse_chunk,
+    truncated_message,
+)
+from tools.logtools.scanner import Scanner
 from tools.logtools.timebase import EPOCH_KEY
 from tools.logtools.topicsel import select
-from tools.recorder import NONDETERMINISTIC_KEY
 
-MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
-_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
-_REC = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")  # channel, sequence, log_time, publish_time
-_MSG_FIXED = _MSG.size
-_DECOMP = zstandard.ZstdDecompressor()
-
-READ_ERRORS = (McapError, zstandard.ZstdError, struct.error, UnicodeDecodeError, ValueError)
-
-
-def truncated_message(path: Path) -> str:
-    return (
-        f"{path}: truncated MCAP log (no footer: the run was killed or the file was cut short); "
-        f"save what is complete with `wheelleg log recover {path} -o OUT.mcap`"
-    )
-
-
-def check_file(path: str | Path) -> tuple[Path, int]:
-    """Refuse a missing, empty or non-MCAP file; return (path, size). Does not need a footer."""
-    p = Path(path)
-    if not p.exists():
-        raise LogFileError(f"{p}: no such file")
-    if p.is_dir():
-        raise LogFileError(f"{p}: is a directory, expected an MCAP log")
-    try:
-        size = p.stat().st_size
-        with p.open("rb") as fh:
-            head = fh.read(len(MAGIC))
-    except OSError as e:
-        raise LogFileError(f"{p}: cannot read: {e.strerror}") from e
-    if size == 0:
-        raise LogFileError(f"{p}: empty file (0 bytes), not an MCAP log")
-    if head != MAGIC:
-        raise LogFileError(f"{p}: not an MCAP file (bad magic bytes)")
-    return p, size
+__all__ = ["ChannelInfo", "LogReader", "check_file", "decode_message", "open_log"]
 
 
 @dataclass(frozen=True)
@@ -124,123 +98,6 @@ def decode_message(ch: ChannelInfo, data: bytes) -> dict[str, Any]:
     return json.loads(data)
 
 
-# --- chunks ----------------------------------------------------------------------------------
-
-
-def parse_chunk(body: bytes) -> Chunk:
-    """A Chunk record from its body (the bytes after opcode and length)."""
-    return Chunk.read(ReadDataStream(io.BytesIO(body)))
-
-
-def chunk_payload(chunk: Chunk, *, validate_crc: bool = False) -> bytes:
-    """The decompressed records of `chunk`; with `validate_crc`, check its uncompressed CRC."""
-    if chunk.compression == "zstd":
-        data = _DECOMP.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise LogFileError(f"unsupported chunk compression '{chunk.compression}'")
-    if len(data) != chunk.uncompressed_size:
-        raise ValueError(
-            f"chunk inflates to {len(data)} bytes, its header says {chunk.uncompressed_size}"
-        )
-    if validate_crc and chunk.uncompressed_crc != 0:
-        crc = zlib.crc32(data)
-        if crc != chunk.uncompressed_crc:
-            raise ValueError(
-                f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}, computed {crc:#010x})"
-            )
-    return data
-
-
-def iter_records(buf: bytes) -> Iterator[tuple[int, int, int]]:
-    """(opcode, body start, body length) of each record in a chunk's payload."""
-    pos, n = 0, len(buf)
-    while pos < n:
-        op, length = _REC.unpack_from(buf, pos)
-        start = pos + 9
-        if start + length > n:
-            raise ValueError(f"record at {pos} overruns its chunk")
-        yield op, start, length
-        pos = start + length
-
-
-def iter_chunk_messages(
-    buf: bytes, wanted: set[int] | None
-) -> Iterator[tuple[int, int, int, bytes]]:
-    """(channel id, log_time, sequence, data) of the messages in a payload, in file order."""
-    for op, start, length in iter_records(buf):
-        if op != Opcode.MESSAGE:
-            continue
-        cid, seq, log_time, _ = _MSG.unpack_from(buf, start)
-        if wanted is None or cid in wanted:
-            yield cid, log_time, seq, buf[start + _MSG_FIXED : start + length]
-
-
-# --- sequential scan (no trust in the file's end) ---------------------------------------------
-
-
-class Scanner:
-    """Walk a file's records from the start without trusting its end (what `doctor` and
-    `recover` use on a killed run). Iterate for ``(offset, opcode, body)``; bodies of opcodes not
-    in `keep` are skipped (returned as ``b""``). Iteration stops cleanly at the first incomplete
-    record; then `stop` says where and why (None: reached the footer and the closing magic) and
-    `valid_bytes` how much of the file was whole.
-    """
-
-    def __init__(self, path: str | Path, *, keep: Iterable[int] | None = None) -> None:
-        self.path, self.size = check_file(path)
-        self._keep = None if keep is None else set(keep)
-        self.stop: str | None = None
-        self.valid_bytes = len(MAGIC)
-
-    def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
-        size = self.size
-        with self.path.open("rb") as fh:
-            fh.seek(len(MAGIC))
-            pos = len(MAGIC)
-            while True:
-                head = fh.read(9)
-                if len(head) < 9:
-                    self.stop = (
-                        f"file ends at byte {size} without a footer"
-                        if not head
-                        else f"incomplete record header at byte {pos}"
-                    )
-                    return
-                op, length = _REC.unpack(head)
-                if pos + 9 + length > size:
-                    self.stop = (
-                        f"incomplete {_opname(op)} record at byte {pos} "
-                        f"({size - pos - 9} of {length} bytes present)"
-                    )
-                    return
-                if self._keep is None or op in self._keep or op == Opcode.FOOTER:
-                    body = fh.read(length)
-                else:
-                    fh.seek(length, io.SEEK_CUR)
-                    body = b""
-                yield pos, op, body
-                pos += 9 + length
-                self.valid_bytes = pos
-                if op == Opcode.FOOTER:
-                    if fh.read(len(MAGIC)) != MAGIC:
-                        self.stop = f"the footer at byte {pos - 9 - length} lacks the closing magic"
-                    else:
-                        self.valid_bytes = pos + len(MAGIC)
-                    return
-
-
-def _opname(op: int) -> str:
-    try:
-        return Opcode(op).name.lower()
-    except ValueError:
-        return f"unknown (opcode {op:#x})"
-
-
-# --- the reader ------------------------------------------------------------------------------
-
-
 class LogReader:
     """An open, complete MCAP log (has a footer). Use as a context manager."""
 
@@ -268,9 +125,9 @@ class LogReader:
             raise LogFileError(f"{self.path}: corrupt MCAP log: {e}") from e
 
     def _check_footer(self) -> None:
-        if self.size < 2 * len(MAGIC) + _FOOTER_LEN:
+        if self.size < 2 * len(MAGIC) + FOOTER_LEN:
             raise LogFileError(truncated_message(self.path))
-        self._fh.seek(self.size - len(MAGIC) - _FOOTER_LEN)
+        self._fh.seek(self.size - len(MAGIC) - FOOTER_LEN)
         tail = self._fh.read()
         if tail[-len(MAGIC):] != MAGIC or tail[0] != Opcode.FOOTER:
             raise LogFileError(truncated_message(self.path))
@@ -290,20 +147,34 @@ class LogReader:
                     channels[c.id] = c
         return {cid: channel_info(c, schemas.get(c.schema_id)) for cid, c in channels.items()}
 
-    def _chunk_bodies(self) -> Iterator[bytes]:
-        if self.summary is not None and self.summary.chunk_indexes:
-            for ci in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-                self._fh.seek(ci.chunk_start_offset)
-                op, length = _REC.unpack(self._fh.read(9))
-                if op != Opcode.CHUNK:
-                    raise LogFileError(f"{self.path}: chunk index points at a {_opname(op)} record")
-                yield self._fh.read(length)
+    def _chunk_bodies(
+        self, wanted: set[int] | None = None, start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[bytes]:
+        """The chunks that may hold messages of `wanted` in [start_ns, end_ns), in file order:
+        by the chunk indexes when the summary has them, else by a scan."""
+        if self.summary is None:
+            for _, op, body in Scanner(self.path, keep=(Opcode.CHUNK,)):
+                if op == Opcode.CHUNK:
+                    yield body
             return
-        if self.summary is not None:
-            return
-        for _, op, body in Scanner(self.path, keep=(Opcode.CHUNK,)):
-            if op == Opcode.CHUNK:
-                yield body
+        for ci in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if start_ns is not None and ci.message_end_time < start_ns:
+                continue
+            if end_ns is not None and ci.message_start_time >= end_ns:
+                continue
+            if wanted is not None and ci.message_index_offsets and not (
+                wanted & ci.message_index_offsets.keys()
+            ):
+                continue
+            yield self._chunk_at(ci.chunk_start_offset)
+
+    def _chunk_at(self, offset: int) -> bytes:
+        self._fh.seek(offset)
+        op, length = RECORD_HEAD.unpack(self._fh.read(RECORD_HEAD.size))
+        if op != Opcode.CHUNK:
+            raise LogFileError(f"{self.path}: chunk index points at a {opname(op)} record")
+        return self._fh.read(length)
 
     # -- what the summary knows -------------------------------------------------------------
     @property
@@ -329,7 +200,7 @@ class LogReader:
             raise LogFileError(f"{self.path}: corrupt metadata: {e}") from e
 
     def run_metadata(self) -> dict[str, str]:
-        return self.metadata().get("run", {})
+        return self.metadata().get(RUN_METADATA, {})
 
     def sim_epoch_ns(self) -> int:
         """log_time of sim time 0 (the run's start on the calendar; 0 in older logs)."""
@@ -366,11 +237,8 @@ class LogReader:
     ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
         """(channel, log_time, sequence, raw JSON) in file order; `end_ns` is exclusive."""
         wanted = self.resolve_topics(topics)
-        chunk_ids = None
-        if self.summary is not None and self.summary.chunk_indexes:
-            chunk_ids = self.summary.chunk_indexes
         try:
-            for body in self._chunk_bodies_filtered(chunk_ids, wanted, start_ns, end_ns):
+            for body in self._chunk_bodies(wanted, start_ns, end_ns):
                 buf = chunk_payload(parse_chunk(body))
                 for cid, t, seq, data in iter_chunk_messages(buf, wanted):
                     if start_ns is not None and t < start_ns:
@@ -382,27 +250,6 @@ class LogReader:
             raise LogFileError(f"{self.path}: message on unknown channel {e}") from e
         except READ_ERRORS as e:
             raise LogFileError(f"{self.path}: corrupt chunk: {e}") from e
-
-    def _chunk_bodies_filtered(
-        self, chunk_indexes: Any, wanted: set[int] | None, start_ns: int | None, end_ns: int | None
-    ) -> Iterator[bytes]:
-        if chunk_indexes is None:
-            yield from self._chunk_bodies()
-            return
-        for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
-            if start_ns is not None and ci.message_end_time < start_ns:
-                continue
-            if end_ns is not None and ci.message_start_time >= end_ns:
-                continue
-            if wanted is not None and ci.message_index_offsets and not (
-                wanted & ci.message_index_offsets.keys()
-            ):
-                continue
-            self._fh.seek(ci.chunk_start_offset)
-            op, length = _REC.unpack(self._fh.read(9))
-            if op != Opcode.CHUNK:
-                raise LogFileError(f"{self.path}: chunk index points at a {_opname(op)} record")
-            yield self._fh.read(length)
 
     def decoded(
         self,
@@ -431,18 +278,3 @@ class LogReader:
 def open_log(path: str | Path) -> LogReader:
     """Open a complete log or raise one `LogFileError` line."""
     return LogReader(path)
-
-
-__all__ = [
-    "MAGIC",
-    "ChannelInfo",
-    "Footer",
-    "LogReader",
-    "Scanner",
-    "check_file",
-    "chunk_payload",
-    "iter_chunk_messages",
-    "iter_records",
-    "open_log",
-    "parse_chunk",
-]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +20,16 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from tools.atomic_file import atomic_output
 from tools.errors import LogFileError, UsageError
-from tools.logtools.reader import READ_ERRORS, Scanner, chunk_payload, iter_records, parse_chunk
+from tools.logtools.mcap_records import (
+    READ_ERRORS,
+    chunk_payload,
+    iter_records,
+    opname,
+    parse_chunk,
+)
+from tools.logtools.scanner import Scanner
 from tools.output import print_json
 
 HELP = "rewrite a killed run's log into a valid file (complete chunks, metadata, attachments)"
@@ -43,6 +50,26 @@ class _Rewriter:
         self.messages = 0
         self.t_min: int | None = None
         self.t_max: int | None = None
+        self.counts = {"chunks": 0, "metadata": 0, "attachments": 0}
+        self.skipped: list[str] = []  # records that did not read, with where and why
+
+    def top_level(self, op: int, body: bytes) -> None:
+        """Copy one record found outside a chunk (a chunk: every record inside it)."""
+        if op == Opcode.CHUNK:
+            buf = chunk_payload(parse_chunk(body), validate_crc=True)
+            for rop, start, length in iter_records(buf):
+                self.record(rop, buf[start : start + length])
+            self.counts["chunks"] += 1
+        elif op == Opcode.METADATA:
+            m = _read(Metadata, body)
+            self.w.add_metadata(m.name, dict(m.metadata))
+            self.counts["metadata"] += 1
+        elif op == Opcode.ATTACHMENT:
+            a = _read(Attachment, body)
+            self.w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+            self.counts["attachments"] += 1
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+            self.record(op, body)
 
     def record(self, op: int, body: bytes) -> None:
         if op == Opcode.SCHEMA:
@@ -81,62 +108,17 @@ def recover(path: str | Path, out: str | Path) -> dict[str, Any]:
     if src.resolve() == dst.resolve():
         raise UsageError(f"{dst}: the output must not be the input file")
     scanner = Scanner(src)
-    tmp = dst.with_name(dst.name + ".part")
-    bad_chunks: list[str] = []
-    counts = {"chunks": 0, "metadata": 0, "attachments": 0}
-    try:
-        with tmp.open("wb") as fh:
-            writer: Writer | None = None
-            rw: _Rewriter | None = None
-            for offset, op, body in scanner:
-                if writer is None:
-                    library = _read(Header, body).library if op == Opcode.HEADER else ""
-                    writer = Writer(fh, compression=CompressionType.ZSTD)
-                    writer.start(profile="", library=library or "wheelleg-recover")
-                    rw = _Rewriter(writer)
-                    if op == Opcode.HEADER:
-                        continue
-                assert rw is not None
-                try:
-                    if op == Opcode.CHUNK:
-                        buf = chunk_payload(parse_chunk(body), validate_crc=True)
-                        for rop, start, length in iter_records(buf):
-                            rw.record(rop, buf[start : start + length])
-                        counts["chunks"] += 1
-                    elif op == Opcode.METADATA:
-                        m = _read(Metadata, body)
-                        writer.add_metadata(m.name, dict(m.metadata))
-                        counts["metadata"] += 1
-                    elif op == Opcode.ATTACHMENT:
-                        a = _read(Attachment, body)
-                        writer.add_attachment(
-                            a.create_time, a.log_time, a.name, a.media_type, a.data
-                        )
-                        counts["attachments"] += 1
-                    elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-                        rw.record(op, body)
-                except (*READ_ERRORS, LogFileError) as e:
-                    bad_chunks.append(f"{_name(op)} at byte {offset}: {e}")
-            if writer is None:
-                raise LogFileError(f"{src}: nothing to recover (no record after the magic)")
-            writer.finish()
-        os.replace(tmp, dst)
-    except LogFileError:  # an OSError too: the input's own message, unchanged
-        raise
-    except OSError as e:
-        raise LogFileError(f"{dst}: cannot write: {e.strerror}") from e
-    finally:
-        tmp.unlink(missing_ok=True)
-    assert rw is not None
+    with atomic_output(dst) as fh:
+        rw = _copy_whole_records(scanner, fh)
     return {
         "input": str(src),
         "output": str(dst),
         "complete": scanner.stop is None,
         "lost": scanner.stop,
-        "skipped": bad_chunks,
+        "skipped": rw.skipped,
         "messages": rw.messages,
         "channels": len(rw.channel_ids),
-        **counts,
+        **rw.counts,
         "start_ns": rw.t_min,
         "end_ns": rw.t_max,
         "span_s": (rw.t_max - rw.t_min) * 1e-9 if rw.messages else 0.0,
@@ -146,11 +128,25 @@ def recover(path: str | Path, out: str | Path) -> dict[str, Any]:
     }
 
 
-def _name(op: int) -> str:
-    try:
-        return Opcode(op).name.lower()
-    except ValueError:
-        return f"opcode {op:#x}"
+def _copy_whole_records(scanner: Scanner, fh: Any) -> _Rewriter:
+    """Every whole record the scanner reaches, through a new Writer on `fh` (finished)."""
+    rw: _Rewriter | None = None
+    for offset, op, body in scanner:
+        if rw is None:
+            library = _read(Header, body).library if op == Opcode.HEADER else ""
+            writer = Writer(fh, compression=CompressionType.ZSTD)
+            writer.start(profile="", library=library or "wheelleg-recover")
+            rw = _Rewriter(writer)
+            if op == Opcode.HEADER:
+                continue
+        try:
+            rw.top_level(op, body)
+        except (*READ_ERRORS, LogFileError) as e:
+            rw.skipped.append(f"{opname(op)} at byte {offset}: {e}")
+    if rw is None:
+        raise LogFileError(f"{scanner.path}: nothing to recover (no record after the magic)")
+    rw.w.finish()
+    return rw
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 
 from tools.errors import LogFileError
+from tools.logtools.log_format import encode_message
 from tools.logtools.reader import open_log
 from tools.logtools.schema import describe_fields
-from tools.recorder import encode_message
 
 
 class LogSeries:

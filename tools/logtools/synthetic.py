@@ -103,8 +103,7 @@ class SyntheticRobot:
     def messages(self, k: int) -> list[tuple[str, int, dict[str, Any]]]:
         t = k * self.period_ns
         s = t * 1e-9
-        r = self._rng
-        out: list[tuple[str, int, dict[str, Any]]] = []
+        out: list[tuple[int, str, dict[str, Any]]] = []
         mode = "BOOT" if k == 0 else "STANDBY" if k < 20 else "ACTIVE"
         if mode != self._mode or k == 0:
             msg = {"mode": mode, "previous": self._mode, "reason": "synthetic"}
@@ -113,30 +112,44 @@ class SyntheticRobot:
         z = -0.976 + 0.02 * np.sin(2 * np.pi * 1.5 * s)
         plate = np.zeros((self.legs, 6))
         for i in range(self.legs):
-            pose = np.array([0.0, 0.0, z, 0.0, 0.0, 0.0]) + r.normal(0, 1e-4, 6)
-            plate[i] = pose
-            lengths = 1.05 + r.normal(0, 1e-3, 6)
-            forces = 250.0 + 40 * np.sin(2 * np.pi * s + i) + r.normal(0, 2, 6)
-            support = float(forces.sum() * 0.8)
-            out.append((t, f"/fw/leg{i}/estimate", {
-                "pose": pose, "twist": r.normal(0, 1e-3, 6), "strut_lengths": lengths,
-                "strut_forces": forces, "support_force": support,
-                "fk_iterations": int(r.integers(1, 4)), "fk_status": "converged", "valid": True,
-            }))
-            out.append((t, f"/fw/leg{i}/control", {
-                "controller": "mpc", "ref": np.array([0, 0, -0.976, 0, 0, 0.0]),
-                "command": forces + r.normal(0, 1, 6), "mpc_status": "solved",
-                "mpc_iterations": int(r.integers(3, 9)),
-                "mpc_solve_time_s": float(self._noise.uniform(3e-5, 9e-5)),
-                "mpc_cost": float(r.uniform(0, 1)), "mpc_slack": 0.0, "fallback": False,
-                "z_offset": float(z + 0.976), "f_target": 1200.0, "f_meas": support,
-                "imp_e": float(r.normal(0, 1e-3)), "imp_e_dot": float(r.normal(0, 1e-2)),
-                "imp_w": float(r.uniform(0.5, 1.5)),
-            }))
-        out.append((t, "/fw/imu", {
+            out += self._leg(t, i, z, plate)
+        out += self._body(t, k)
+        out.append((t, "/plant/truth", self._truth(s, z, plate)))
+        r = self._rng
+        return [(topic, tt, conform(self._schemas[topic], msg, r)) for tt, topic, msg in out]
+
+    def _leg(self, t: int, i: int, z: float, plate: np.ndarray) -> list[tuple[int, str, dict]]:
+        """Leg i's estimate and control (its plate pose goes into `plate[i]`)."""
+        r, s = self._rng, t * 1e-9
+        pose = np.array([0.0, 0.0, z, 0.0, 0.0, 0.0]) + r.normal(0, 1e-4, 6)
+        plate[i] = pose
+        lengths = 1.05 + r.normal(0, 1e-3, 6)
+        forces = 250.0 + 40 * np.sin(2 * np.pi * s + i) + r.normal(0, 2, 6)
+        support = float(forces.sum() * 0.8)
+        estimate = {
+            "pose": pose, "twist": r.normal(0, 1e-3, 6), "strut_lengths": lengths,
+            "strut_forces": forces, "support_force": support,
+            "fk_iterations": int(r.integers(1, 4)), "fk_status": "converged", "valid": True,
+        }
+        control = {
+            "controller": "mpc", "ref": np.array([0, 0, -0.976, 0, 0, 0.0]),
+            "command": forces + r.normal(0, 1, 6), "mpc_status": "solved",
+            "mpc_iterations": int(r.integers(3, 9)),
+            "mpc_solve_time_s": float(self._noise.uniform(3e-5, 9e-5)),
+            "mpc_cost": float(r.uniform(0, 1)), "mpc_slack": 0.0, "fallback": False,
+            "z_offset": float(z + 0.976), "f_target": 1200.0, "f_meas": support,
+            "imp_e": float(r.normal(0, 1e-3)), "imp_e_dot": float(r.normal(0, 1e-2)),
+            "imp_w": float(r.uniform(0.5, 1.5)),
+        }
+        return [(t, f"/fw/leg{i}/estimate", estimate), (t, f"/fw/leg{i}/control", control)]
+
+    def _body(self, t: int, k: int) -> list[tuple[int, str, dict]]:
+        """The IMU, the executive's timing and (every 100 cycles) the HAL counters."""
+        r = self._rng
+        out: list[tuple[int, str, dict]] = [(t, "/fw/imu", {
             "gyro": r.normal(0, 1e-3, 3), "accel": np.array([0, 0, 9.81]) + r.normal(0, 1e-2, 3),
             "roll": float(r.normal(0, 1e-3)), "pitch": float(r.normal(0, 1e-3)), "valid": True,
-        }))
+        })]
         tasks = ("hal_rx", "estimate", "control", "hal_tx")
         exec_ns = self._noise.integers(5_000, 90_000, len(tasks))
         out.append((t, "/fw/executive", {
@@ -149,7 +162,11 @@ class SyntheticRobot:
             out.append((t, "/fw/hal", {
                 f"leg{i}": {f"strut{j}": dict(counters) for j in range(6)} for i in range(self.legs)
             }))
-        out.append((t, "/plant/truth", {
+        return out
+
+    def _truth(self, s: float, z: float, plate: np.ndarray) -> dict[str, Any]:
+        r = self._rng
+        return {
             "body_pose": np.array([0.5 * s, 0, 1.2 + (z + 0.976), 0, 0, 0]),
             "body_twist": np.array([0.5, 0, 0, 0, 0, 0.0]) + r.normal(0, 1e-3, 6),
             "body_accel_z": float(r.normal(0, 0.1)),
@@ -163,8 +180,7 @@ class SyntheticRobot:
             "contact_tangential_n": r.normal(0, 5, self.legs),
             "wheel_x_m": 0.5 * s + np.array([0.4, -0.4, 0.4, -0.4])[: self.legs],
             "distance_m": 0.5 * s,
-        }))
-        return [(topic, tt, conform(self._schemas[topic], msg, r)) for tt, topic, msg in out]
+        }
 
     def cycles(self, n: int) -> Iterator[tuple[list[Frame], list[tuple[str, int, dict]]]]:
         for k in range(n):

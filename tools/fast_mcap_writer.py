@@ -1,0 +1,82 @@
+"""`mcap.writer.Writer` with a message append cheap enough for the recorder's hot path.
+
+The library's `Writer.add_message` spends ≈4 µs of Python per message, which at ≈70 messages per
+whole-robot cycle would eat most of the cycle budget (DESIGN.md), so `FastWriter.append` adds the
+message record to the library's own chunk builder in one ``struct.pack`` and leaves everything else
+(chunking, compression, indexes, statistics, summary) to the library. It checks the library
+internals it touches when constructed and falls back to ``add_message`` if they ever change; a test
+keeps both paths byte-identical. Figures: ``wheelleg bench log``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import struct
+from typing import Any
+
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
+
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+_MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
+
+
+class FastMessageIndex(MessageIndex):
+    """`MessageIndex` whose `write` packs all entries in one call (the library packs each field
+    of each entry separately: ~1 µs per message at every chunk close); same bytes."""
+
+    def write(self, stream: Any) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        n = len(self.records)
+        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
+class FastWriter(Writer):
+    """A zstd-chunked `Writer` with `append` (see the module docstring)."""
+
+    def __init__(self, stream: Any, *, chunk_size: int) -> None:
+        super().__init__(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._limit = chunk_size
+        cb = getattr(self, "_Writer__chunk_builder", None)
+        stats = getattr(self, "_Writer__statistics", None)
+        self.fast = (
+            cb is not None
+            and stats is not None
+            and all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages"))
+            and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
+        )
+        self._cb, self._stats = cb, stats
+
+    def append(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
+        """Add one message record (log_time = publish_time); same bytes as `add_message`."""
+        if not self.fast:
+            self.add_message(channel_id, log_time, data, log_time, sequence)
+            return
+        st, cb = self._stats, self._cb
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = FastMessageIndex(channel_id, [])
+        rw = cb.record_writer
+        index.records.append((log_time, rw.count))
+        cb.num_messages += 1
+        rw.write(
+            _MSG_HEAD.pack(
+                Opcode.MESSAGE, _MSG_FIXED + len(data), channel_id, sequence, log_time, log_time
+            )
+            + data
+        )
+        if rw.count > self._limit:
+            self._Writer__maybe_finalize_chunk()
