@@ -8,7 +8,7 @@ import pytest
 
 from tools.cli import main
 from tools.lockstep_runner import run_scenario
-from tools.sweep.execute import run_sweep
+from tools.sweep.execute import SweepOptions, run_sweep
 from tools.sweep.table import read_table, write_table
 
 SPEC = """
@@ -47,7 +47,7 @@ def die_on_nc2(req):
 @pytest.mark.slow
 def test_table_equals_single_runs_bit_for_bit_and_resume_skips_done_points(tmp_path):
     out = tmp_path / "r.parquet"
-    res = run_sweep(_spec(tmp_path), out=out, workers=2, csv=True)
+    res = run_sweep(_spec(tmp_path), SweepOptions(out=out, workers=2, csv=True))
     assert [r["status"] for r in res.rows] == ["ok", "ok"]
     assert out.with_suffix(".csv").stat().st_size > 0
     rows, meta = read_table(out)
@@ -60,24 +60,24 @@ def test_table_equals_single_runs_bit_for_bit_and_resume_skips_done_points(tmp_p
         assert len(det) == len(meta["metrics"]) > 3
         assert {k: row[k] for k in det} == det  # bit-identical, the None/NaN-free ones and all
         assert row["final_mode"] == alone.metrics["final_mode"]
-        assert row["mpc.nc"] == int(point.overrides[0].split("=")[1])
+        assert row["mpc.nc"] == int(point.run.overrides[0].split("=")[1])
     assert rows[0]["seed"] == rows[1]["seed"]  # common random numbers across the grid
 
     # drop one finished row: --resume runs that one only and keeps the other row as it was
     write_table(out, rows[:1], meta, csv=False)
-    again = run_sweep(_spec(tmp_path), out=out, workers=2, resume=True)
+    again = run_sweep(_spec(tmp_path), SweepOptions(out=out, workers=2, resume=True))
     assert again.ran == 1
     assert again.rows[0]["wall_s"] == rows[0]["wall_s"]  # not re-run: the stored row
     assert again.rows[1]["overshoot_pct"] == rows[1]["overshoot_pct"]
     assert again.rows[1]["wall_s"] != rows[1]["wall_s"]
-    done = run_sweep(_spec(tmp_path), out=out, workers=2, resume=True)
+    done = run_sweep(_spec(tmp_path), SweepOptions(out=out, workers=2, resume=True))
     assert done.ran == 0 and len(done.rows) == 2
 
 
 @pytest.mark.slow
 def test_a_point_that_raises_is_recorded_failed_and_the_sweep_finishes(tmp_path):
     out = tmp_path / "r.parquet"
-    res = run_sweep(_spec(tmp_path), out=out, workers=2, runner=raise_on_nc2)
+    res = run_sweep(_spec(tmp_path), SweepOptions(out=out, workers=2), runner=raise_on_nc2)
     by_nc = {r["mpc.nc"]: r for r in res.rows}
     assert by_nc[1]["status"] == "ok" and by_nc[1]["overshoot_pct"] is not None
     assert by_nc[2]["status"] == "failed"
@@ -86,13 +86,15 @@ def test_a_point_that_raises_is_recorded_failed_and_the_sweep_finishes(tmp_path)
     rows, _ = read_table(out)
     assert [r["status"] for r in rows] == ["ok", "failed"]
     # a resume runs the failed point again (and it fails again: the same error line)
-    again = run_sweep(_spec(tmp_path), out=out, workers=2, resume=True, runner=raise_on_nc2)
+    again = run_sweep(_spec(tmp_path), SweepOptions(out=out, workers=2, resume=True),
+                      runner=raise_on_nc2)
     assert again.ran == 1 and again.rows[1]["error"] == by_nc[2]["error"]
 
 
 @pytest.mark.slow
 def test_a_worker_that_dies_is_a_failed_point_after_dasks_retries(tmp_path):
-    res = run_sweep(_spec(tmp_path), out=tmp_path / "r.parquet", workers=2, runner=die_on_nc2)
+    res = run_sweep(_spec(tmp_path), SweepOptions(out=tmp_path / "r.parquet", workers=2),
+                    runner=die_on_nc2)
     by_nc = {r["mpc.nc"]: r for r in res.rows}
     assert by_nc[1]["status"] == "ok"
     assert by_nc[2]["status"] == "failed" and "KilledWorker" in by_nc[2]["error"]

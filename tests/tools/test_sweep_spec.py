@@ -48,7 +48,7 @@ def test_points_are_the_product_and_apply_scale_and_offset_to_the_files_nominal(
     robot = _robot()
     mass, com = robot["body"]["total_mass_kg"], robot["body"]["com_forward_m"]
     for p in pts:
-        over = dict(o.split("=", 1) for o in p.overrides)
+        over = dict(o.split("=", 1) for o in p.run.overrides)
         assert float(over["plant.body.total_mass_kg"]) == mass * p.axes["mass"]
         assert float(over["plant.body.com_forward_m"]) == com + p.axes["plant.body.com_forward_m"]
         assert over["scenario.impedance"] == f'"{p.axes["impedance"]}"'
@@ -64,8 +64,8 @@ def test_points_are_the_product_and_apply_scale_and_offset_to_the_files_nominal(
 def test_plan_is_deterministic_and_an_added_axis_leaves_the_other_draws(tmp_path):
     a = plan(load_spec(_spec(tmp_path, BASE)))
     b = plan(load_spec(_spec(tmp_path, BASE)))
-    assert [(p.point_id, p.overrides, p.seed) for p in a] == [
-        (p.point_id, p.overrides, p.seed) for p in b
+    assert [(p.point_id, p.run.overrides, p.seed) for p in a] == [
+        (p.point_id, p.run.overrides, p.seed) for p in b
     ]
     extra = BASE + '"plant.contact.friction_coeff" = { dist = "uniform", low = 0.6, high = 0.9 }\n'
     c = plan(load_spec(_spec(tmp_path, extra, "t.toml")))

@@ -13,7 +13,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from tools.commands._options import add_duration_option, add_scheduling_options, add_set_option
+from tools.commands._options import (
+    add_controller_option,
+    add_duration_option,
+    add_scheduling_options,
+    add_set_option,
+)
 from tools.errors import UsageError
 from tools.logtools.options import add_log_arguments, log_options
 from tools.output import print_json
@@ -28,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
     p.add_argument("--scenario", default=DEFAULT_MISSION,
                    help="mission: hold (default), leg-bezier, leg-attitude")
-    p.add_argument("--controller", choices=("mpc", "pi"), default="mpc", help="inner loop")
+    add_controller_option(p)
     p.add_argument("--bus", dest="buses", action="append", default=[], metavar="NAME=SPEC",
                    help="a bus: leg0=socketcan:can0, leg0=kvaser:0:1000000,serial=123, "
                         "leg0=socketcand:127.0.0.1:29536, ...")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from tools.commands._options import add_seed_option, add_set_option
+from tools.commands._options import add_run_options
 from tools.output import print_json
-from tools.scenarios import DEFAULT_SCENARIO, get_scenario
+from tools.scenarios import get_scenario
 
 NAME = "margin"
 HELP = ("inject a multisine at the drives' input, identify L = -U/E per leg and wrench direction, "
@@ -15,11 +15,7 @@ HELP = ("inject a multisine at the drives' input, identify L = -U/E per leg and 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
-    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
-                   help=f"scenario name (default {DEFAULT_SCENARIO})")
-    p.add_argument("--controller", choices=("mpc", "pi"), default="mpc", help="inner loop")
-    add_set_option(p)
-    add_seed_option(p, "seed of every noise source (default 1)")
+    add_run_options(p)
     p.add_argument("--ident", action="append", default=[], metavar="KEY=VALUE",
                    help="override tools/analysis/margin.toml (e.g. periods=3, directions=[\"y\"])")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")

@@ -10,11 +10,12 @@ import sys
 from pathlib import Path
 
 from firmware.modes import Mode
-from tools.commands._options import add_duration_option, add_seed_option, add_set_option
+from tools.commands._options import add_run_options, request_from_args
 from tools.lockstep_runner import RunRequest, run_scenario
 from tools.logtools.options import add_log_arguments, log_options
 from tools.output import print_json
-from tools.scenarios import DEFAULT_SCENARIO, get_scenario
+from tools.scenarios import get_scenario
+from tools.set_text import assignment
 
 NAME = "run"
 HELP = "run a scenario against the virtual CAN plant and write its MCAP log"
@@ -22,16 +23,7 @@ HELP = "run a scenario against the virtual CAN plant and write its MCAP log"
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
-    p.add_argument(
-        "scenario",
-        nargs="?",
-        default=DEFAULT_SCENARIO,
-        help=f"scenario name (default {DEFAULT_SCENARIO}; see `wheelleg scenarios`)",
-    )
-    p.add_argument("--controller", choices=("mpc", "pi"), default="mpc", help="inner loop")
-    add_set_option(p)
-    add_duration_option(p, "simulated seconds (default: the scenario's)")
-    add_seed_option(p, "seed of every noise source (default 1)")
+    add_run_options(p, "simulated seconds (default: the scenario's)")
     p.add_argument(
         "--fault",
         dest="faults",
@@ -60,36 +52,24 @@ def add_robot_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--speed", type=float, default=None, metavar="M_S", help="commanded speed, m/s")
 
 
+ROBOT_FLAGS = {"impedance": "impedance", "legs": "legs", "terrain": "terrain", "speed": "speed_mps"}
+"""Whole-robot flag -> the scenario option (scenario.KEY) it sets."""
+
+
 def robot_overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    if getattr(args, "impedance", None):
-        out.append(f'impedance="{args.impedance}"')
-    if getattr(args, "legs", None):
-        out.append(f'legs="{args.legs}"')
-    if getattr(args, "terrain", None):
-        out.append(f'terrain="{args.terrain}"')
-    if getattr(args, "speed", None) is not None:
-        out.append(f"speed_mps={args.speed!r}")
-    return out
+    """The scenario options the whole-robot flags given stand for."""
+    return [assignment(key, getattr(args, flag)) for flag, key in ROBOT_FLAGS.items()
+            if getattr(args, flag, None) is not None]
 
 
 def run(args: argparse.Namespace) -> int:
     scen = get_scenario(args.scenario)
     log_opts = log_options(args)
-    req = RunRequest(
-        scenario=scen.name,
-        controller=args.controller,
-        overrides=args.overrides,
-        duration_s=args.duration,
-        seed=args.seed,
-        out=args.out,
-        progress=True,
-        plot=not args.no_plot,
-        extra_scenario_options=robot_overrides(args),
-        faults=args.faults,
-        start_time_ns=log_opts.start_time_ns,
-        live_port=log_opts.live_port if log_opts.live else None,
-    )
+    live_port = log_opts.live_port if log_opts.live else None
+    req = request_from_args(RunRequest, args, scenario=scen.name, duration_s=args.duration,
+                            progress=True, plot=not args.no_plot, live_port=live_port,
+                            extra_scenario_options=robot_overrides(args),
+                            start_time_ns=log_opts.start_time_ns)
     res = run_scenario(req)
     print_summary(scen, res)
     if args.json:

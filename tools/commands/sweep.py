@@ -57,20 +57,11 @@ def run(args: argparse.Namespace) -> int:
         return _report(args)
     if args.results is not None:
         raise UsageError(f"unexpected argument '{args.results}' (a sweep takes one SPEC.toml)")
-    from tools.sweep.execute import run_sweep
+    from tools.commands._options import request_from_args
+    from tools.sweep.execute import SweepOptions, run_sweep
     from tools.sweep.summary import format_summary
 
-    res = run_sweep(
-        args.target,
-        out=args.out,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        keep_logs=args.keep_logs,
-        csv=args.csv,
-        resume=args.resume,
-        progress=True,
-        only=args.points,
-    )
+    res = run_sweep(args.target, request_from_args(SweepOptions, args, progress=True))
     n, failed = len(res.rows), res.failed
     print(
         f"sweep {res.spec.name}: {n} of {len(res.points)} points in the table ({res.ran} run "

@@ -27,12 +27,12 @@ OPS: dict[str, Callable[[float, float], bool]] = {
 }
 # the firmware's terminal modes as the table spells them
 TERMINAL_MODES = tuple(m.value for m in Mode if m.is_terminal)
-_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_RE = re.compile(rf"^\s*([A-Za-z_][\w.]*)\s*(<=|>=|==|!=|<|>)\s*({_NUMBER})\s*$")
 
 
 @dataclass(frozen=True)
 class Criterion:
+    """``METRIC OP NUMBER``: a point passes when its metric compares so (a NaN never does)."""
+
     metric: str
     op: str
     threshold: float
@@ -49,6 +49,10 @@ class Criterion:
 
     def __str__(self) -> str:
         return f"{self.metric} {self.op} {self.threshold:g}"
+
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_RE = re.compile(rf"^\s*([A-Za-z_][\w.]*)\s*(<=|>=|==|!=|<|>)\s*({_NUMBER})\s*$")
 
 
 def parse_criterion(text: str, known: Sequence[str] | None = None) -> Criterion:

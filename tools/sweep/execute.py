@@ -69,67 +69,69 @@ def default_table(spec: SweepSpec) -> Path:
     return Path("logs") / "sweeps" / f"{spec.name}.parquet"
 
 
+@dataclass(frozen=True)
+class SweepOptions:
+    """How a sweep runs (the `wheelleg sweep` flags of the same names)."""
+
+    out: Path | None = None  # the results table (default `default_table`)
+    scheduler: str | None = None  # an existing Dask scheduler's address (default: a local one)
+    workers: int | None = None  # local cluster size (default: cores)
+    keep_logs: Path | None = None  # keep every point's log in this folder
+    csv: bool = False  # also write the table as CSV
+    resume: bool = False  # run only the points not finished in `out`
+    progress: bool = False  # a progress bar on a terminal
+    points: str | None = None  # "0-3,17": only these points (same ids: a later resume keeps them)
+
+
 def run_sweep(
     spec_path: str | Path,
-    *,
-    out: Path | None = None,
-    scheduler: str | None = None,
-    workers: int | None = None,
-    keep_logs: Path | None = None,
-    csv: bool = False,
-    resume: bool = False,
-    progress: bool = False,
-    only: str | None = None,
+    opts: SweepOptions = SweepOptions(),
     runner: Callable[[RunRequest], RunResult] = run_scenario,
 ) -> SweepOutcome:
-    """Run the sweep; every input mistake is raised before the first point starts.
-
-    `only` ("0-3,17") runs just those points of the plan (same ids: a later --resume of the
-    whole sweep keeps them).
-    """
+    """Run the sweep; every input mistake is raised before the first point starts."""
     spec = load_spec(spec_path)
     criteria = tuple(parse_criterion(c) for c in spec.criteria)
     points = plan(spec)
-    table = out or default_table(spec)
+    table = opts.out or default_table(spec)
     if table.suffix != ".parquet":
         raise UsageError(f"--out {table}: the results table is a .parquet file")
-    if table.exists() and not resume:
+    if table.exists() and not opts.resume:
         raise UsageError(f"{table}: exists; --resume to continue it, or another --out")
-    done = _resumed(table, points) if resume and table.exists() else {}
+    done = _resumed(table, points) if opts.resume and table.exists() else {}
     try:
         table.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UsageError(f"--out {table}: cannot create folder: {e.strerror}") from None
-    if keep_logs is not None:
+    if opts.keep_logs is not None:
         try:
-            keep_logs.mkdir(parents=True, exist_ok=True)
+            opts.keep_logs.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise UsageError(f"--keep-logs {keep_logs}: cannot create folder: {e}") from None
+            raise UsageError(f"--keep-logs {opts.keep_logs}: cannot create folder: {e}") from None
     meta = _meta(spec, criteria)
     rows = list(done.values())
-    chosen = parse_points(only, len(points)) if only is not None else None
+    chosen = parse_points(opts.points, len(points)) if opts.points is not None else None
     todo = [
         p for p in points if p.point_id not in done and (chosen is None or p.index in chosen)
     ]
     if todo:
-        n = workers if workers is not None or scheduler else min(len(todo), _cores())
-        with Engine(scheduler, n) as eng:
-            _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, spec.name)
+        n = opts.workers if opts.workers is not None or opts.scheduler else min(len(todo), _cores())
+        with Engine(opts.scheduler, n) as eng:
+            _run(eng, todo, rows, meta, table, opts, runner, spec.name)
     _note_columns(meta, rows)
-    write_table(table, rows, meta, csv)
+    write_table(table, rows, meta, opts.csv)
     rows.sort(key=lambda r: r["point"])
     return SweepOutcome(spec, points, rows, meta, table, len(todo), criteria)
 
 
-def _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, name) -> None:
+def _run(eng, todo, rows, meta, table, opts: SweepOptions, runner, name) -> None:
     from tqdm import tqdm
 
     flush_s = settings().flush_interval_s
-    off = None if progress else True  # None: shown on a terminal only
+    off = None if opts.progress else True  # None: shown on a terminal only
     bar = tqdm(total=len(todo), desc=name, unit="point", file=sys.stderr, disable=off)
     last = time.monotonic()
     failed = 0
-    logs = str(keep_logs) if keep_logs is not None else None
+    logs = str(opts.keep_logs) if opts.keep_logs is not None else None
     try:
         for i, row, err in eng.map_unordered(run_point, todo, logs, runner):
             if err is not None:  # the task itself was lost (worker died, cluster gone)
@@ -140,12 +142,12 @@ def _run(eng, todo, rows, meta, table, keep_logs, csv, progress, runner, name) -
             bar.set_postfix(failed=failed, refresh=False)
             if time.monotonic() - last >= flush_s:
                 _note_columns(meta, rows)
-                write_table(table, rows, meta, csv)
+                write_table(table, rows, meta, opts.csv)
                 last = time.monotonic()
     finally:
         bar.close()
         _note_columns(meta, rows)
-        write_table(table, rows, meta, csv)  # an interrupted sweep keeps what finished
+        write_table(table, rows, meta, opts.csv)  # an interrupted sweep keeps what finished
 
 
 def parse_points(text: str, n: int) -> set[int]:

@@ -18,7 +18,7 @@ import math
 import os
 import shlex
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ from plant.params import DEFAULT_PATH as PLANT_PARAMS
 from tools.assembly import SECTIONS, plan_run, route_overrides
 from tools.lockstep_runner import RunRequest
 from tools.scenarios import get_scenario
+from tools.set_text import assignment
 from tools.sweep.sweep_spec import Axis, SweepSpec
 
 SEED_DOMAIN = 0x5EED  # separates the run-seed stream from the axes' draw streams
@@ -44,34 +45,27 @@ class Point:
     index: int
     point_id: str  # stable across re-plans of the same spec: what --resume matches on
     axes: dict[str, Any]  # axis name -> grid value / drawn value; terrain label; replicate
-    scenario: str
-    controller: str
-    overrides: tuple[str, ...]  # every --set of the run, fixed ones first
-    duration_s: float | None
-    seed: int
-    terrain: str | None  # absolute path or built-in name
+    run: RunRequest  # every --set of the run (fixed ones first) and its seed; no log path yet
+    terrain: str | None  # absolute path or built-in name (a scenario option of `run`)
+
+    @property
+    def seed(self) -> int:
+        return self.run.seed
 
     def request(self, out: Path | None) -> RunRequest:
-        extra = (f"terrain={_literal(self.terrain)}",) if self.terrain is not None else ()
-        return RunRequest(
-            scenario=self.scenario,
-            controller=self.controller,
-            overrides=self.overrides,
-            duration_s=self.duration_s,
-            seed=self.seed,
-            out=out,
-            extra_scenario_options=extra,
-        )
+        """The run, logging to `out`."""
+        return replace(self.run, out=out)
 
     def command(self) -> str:
         """The `wheelleg run` line that reproduces this point alone."""
-        words = ["wheelleg", "run", self.scenario]
-        if self.controller != "mpc":
-            words += ["--controller", self.controller]
-        if self.duration_s is not None:
-            words += ["--duration", repr(self.duration_s)]
-        words += ["--seed", str(self.seed)]
-        for o in self.overrides:
+        run = self.run
+        words = ["wheelleg", "run", run.scenario]
+        if run.controller != "mpc":
+            words += ["--controller", run.controller]
+        if run.duration_s is not None:
+            words += ["--duration", repr(run.duration_s)]
+        words += ["--seed", str(run.seed)]
+        for o in run.overrides:
             words += ["--set", o]
         if self.terrain is not None:
             words += ["--terrain", _display_path(self.terrain)]
@@ -115,12 +109,11 @@ def plan(spec: SweepSpec) -> list[Point]:
                         else run_seed(spec.seed, s, ter.label if ter else "", r)
                     )
                     pid = _point_id(spec, controller, over, ter.label if ter else None, seed)
-                    points.append(
-                        Point(
-                            len(points), pid, axes, scen.name, controller, tuple(over),
-                            spec.duration_s, seed, ter.path if ter else None,
-                        )
-                    )
+                    path = ter.path if ter else None
+                    extra = (assignment("terrain", path),) if path is not None else ()
+                    run = RunRequest(scen.name, controller, tuple(over), spec.duration_s, seed,
+                                     extra_scenario_options=extra)
+                    points.append(Point(len(points), pid, axes, run, path))
     for p in points:
         validate(spec, p)
     return points
@@ -164,7 +157,7 @@ def _settings(ax: Axis, v: Any, nominal: _Nominal, spec: SweepSpec) -> list[str]
             value = v
         else:
             value = _combine(nominal.get(key, spec), v, ax.apply, key, spec)
-        out.append(f"{key}={_literal(value)}")
+        out.append(assignment(key, value))
     return out
 
 
@@ -212,21 +205,6 @@ class _Nominal:
         for part in sub_key.split("."):
             node = node[part]
         return node
-
-
-def _literal(v: Any) -> str:
-    """A value as the TOML literal `--set` parses back to the same value (floats round-trip)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)  # shortest round-trip form; inf, -inf and nan are TOML literals too
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_literal(x) for x in v) + "]"
-    raise ConfigError(f"cannot write {v!r} as a --set value")
 
 
 def _short(v: Any) -> str:

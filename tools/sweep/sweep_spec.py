@@ -43,6 +43,7 @@ from typing import Any
 
 from hal.config import Table, load_toml
 from hal.errors import ConfigError
+from tools.assembly import CONTROLLERS
 
 APPLY = ("value", "scale", "offset")
 DISTS = ("uniform", "normal", "log-uniform")
@@ -98,7 +99,7 @@ def load_spec(path: str | Path) -> SweepSpec:
     t = Table(doc, src)
     name = t.str("name", default=p.stem)
     scenario = t.str("scenario")
-    controller = t.str("controller", default="mpc", choices=("mpc", "pi"))
+    controller = t.str("controller", default="mpc", choices=CONTROLLERS)
     duration = t.float("duration_s", "s", positive=True) if t.has("duration_s") else None
     seed = t.int("seed", min=0)
     if t.has("seeds") and t.has("run_seeds"):
