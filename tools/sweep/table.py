@@ -10,10 +10,10 @@ Every write goes to a temporary file renamed over the table: a killed sweep leav
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
+from tools.atomic_file import atomic_output
 from tools.errors import UsageError
 
 META_KEY = b"wheelleg.sweep"
@@ -41,16 +41,13 @@ def write_table(path: Path, rows: list[dict[str, Any]], meta: dict[str, Any], cs
     arrays = {c: _array(pa, [r.get(c) for r in rows]) for c in cols}
     table = pa.table(arrays).replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with atomic_output(path, error=UsageError) as fh:
+        pq.write_table(table, fh)
     if csv:
         import pyarrow.csv as pcsv
 
-        out = path.with_suffix(".csv")
-        tmp = out.with_name(f".{out.name}.tmp")
-        pcsv.write_csv(table, tmp)
-        os.replace(tmp, out)
+        with atomic_output(path.with_suffix(".csv"), error=UsageError) as fh:
+            pcsv.write_csv(table, fh)
 
 
 def read_table(path: str | Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
