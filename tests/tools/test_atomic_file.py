@@ -18,7 +18,7 @@ def test_the_file_appears_when_the_block_ends(tmp_path):
 def test_an_error_leaves_the_old_file_and_no_temporary(tmp_path):
     out = tmp_path / "a.log"
     out.write_text("old")
-    with pytest.raises(LogFileError, match="^in.mcap: corrupt chunk$"), \
+    with pytest.raises(LogFileError, match=r"^in\.mcap: corrupt chunk$"), \
             atomic_output(out, "w") as fh:
         fh.write("half")
         raise LogFileError("in.mcap: corrupt chunk")  # the input's error (an OSError) unchanged
