@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware.app import FirmwareConfig
+from firmware.leg_controller import CONTROLLERS
 from firmware.params import DEFAULT_PATH as FIRMWARE_PARAMS
 from firmware.params import FirmwareParams, load_params
 from hal.codec import Protocol, load_protocol
@@ -32,7 +33,6 @@ from tools.scenarios import get_scenario
 from tools.scenarios.base import SCENARIOS_TOML, Scenario, Setup
 
 SECTIONS = ("firmware", "plant", "hal", "scenario")
-CONTROLLERS = ("mpc", "pi")
 LEG_BUSES = ("leg0", "leg1", "leg2", "leg3")
 BODY_BUS = "body"
 MAX_DURATION_S = 1e6

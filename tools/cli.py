@@ -17,15 +17,7 @@ from typing import NoReturn
 
 from hal.errors import WheellegError
 from tools import commands
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("wheelleg")
-    except PackageNotFoundError:  # running from a source tree without installing
-        return "0+unknown"
+from tools.run_metadata import package_version
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -41,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="wheelleg",
         description="Firmware-in-the-loop simulator for a Stewart-platform wheel-legged robot.",
     )
-    parser.add_argument("--version", action="version", version=f"wheelleg {_version()}")
+    version = f"wheelleg {package_version('wheelleg')}"
+    parser.add_argument("--version", action="version", version=version)
     sub = parser.add_subparsers(dest="verb", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):

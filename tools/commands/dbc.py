@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from hal.codec import load_protocol
+from tools.atomic_file import atomic_output
 from tools.errors import UsageError
 
 NAME = "dbc"
@@ -22,17 +21,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    # a temporary file in the same folder, renamed over the target: never a half-written DBC
     if not path.parent.is_dir():
         raise UsageError(f"{path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except OSError as e:
-        Path(tmp).unlink(missing_ok=True)
-        raise UsageError(f"{path}: cannot write: {e.strerror or e}") from None
+    with atomic_output(path, "w", error=UsageError) as fh:
+        fh.write(text)
 
 
 def run(args: argparse.Namespace) -> int:
