@@ -24,6 +24,7 @@ from firmware.modes import mode_schema
 from firmware.telemetry import Telemetry, array_of, boolean, integer, number, obj, string
 from hal.health import BusHealth, NodeHealth
 
+IMU_TOPIC = "/fw/imu"
 _V6 = array_of(number(), 6)
 
 
@@ -105,7 +106,7 @@ def schemas(n_legs: int, use_imu: bool) -> dict[str, dict]:
             imp_w=number("adaptive term w [m/s]"),
         )
     if use_imu:
-        out["/fw/imu"] = obj(
+        out[IMU_TOPIC] = obj(
             "body IMU as the firmware sees it",
             gyro=_vec("angular rate in R [rad/s]", 3),
             accel=_vec("specific force in R [m/s^2]", 3),

@@ -46,6 +46,10 @@ TOPICS: dict[str, tuple[str, str]] = {
     "/scene/robot": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.SceneUpdate`"),
     "/scene/terrain": ("once (whole robot)", "3D view: `foxglove.SceneUpdate`"),
     "/log": ("each mode transition", "`foxglove.Log` (tools/foxglove/scene.py)"),
+    "/view/attitude/truth": ("each control cycle (simulation)",
+                             "plot degrees (tools/foxglove/attitude_plot.py), truth"),
+    "/view/attitude/firmware": ("each control cycle (whole robot simulation)",
+                                "plot degrees (tools/foxglove/attitude_plot.py), `/fw/imu`"),
 }
 
 

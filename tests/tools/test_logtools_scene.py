@@ -108,3 +108,29 @@ def test_invalid_estimate_and_fallback_are_warnings_once_per_change(tmp_path):
         ("WARNING", "leg 0: estimate valid again"),
         ("WARNING", "leg 0: controller command again"),
     ]
+
+
+def test_attitude_channels_are_the_source_angles_in_degrees(bumps):
+    with open_log(bumps) as log:
+        got = {t: [(ch_t, m) for ch, ch_t, m in log.decoded([t])]
+               for t in ("/view/attitude/truth", "/view/attitude/firmware",
+                         "/plant/truth", "/fw/imu")}
+    pairs = (("/view/attitude/truth", "/plant/truth", lambda m: m["body_pose"][3:5]),
+             ("/view/attitude/firmware", "/fw/imu", lambda m: (m["roll"], m["pitch"])))
+    epoch = got["/plant/truth"][0][0] - got["/plant/truth"][0][1]["t_ns"]
+    for view, source, angles in pairs:
+        assert len(got[view]) == len(got[source]) > 10, view
+        for (tv, v), (ts, s) in zip(got[view], got[source], strict=True):
+            roll, pitch = angles(s)
+            assert tv == ts == v["t_ns"] + epoch
+            assert v["roll_deg"] == pytest.approx(math.degrees(roll), abs=1e-12)
+            assert v["pitch_deg"] == pytest.approx(math.degrees(pitch), abs=1e-12)
+    assert any(v["pitch_deg"] != 0.0 for _, v in got["/view/attitude/truth"])  # not all zero
+
+
+def test_a_rig_log_has_no_firmware_attitude(tmp_path):
+    path = run_scenario(RunRequest(scenario="leg-bezier", duration_s=0.03,
+                                   out=tmp_path / "rig.mcap")).log_path
+    with open_log(path) as log:
+        topics = log.topics()
+    assert "/view/attitude/truth" in topics and "/view/attitude/firmware" not in topics

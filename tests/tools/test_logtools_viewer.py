@@ -5,12 +5,13 @@ from __future__ import annotations
 import jsonschema
 import pytest
 
+from tools.foxglove.main_layout import layout
 from tools.foxglove.scene import CHANNEL_TYPES
 from tools.lockstep_runner import RunRequest, run_scenario
 from tools.logtools.channels import deploy_channels, sim_channels
 from tools.logtools.reader import open_log
 from tools.logtools.schema import array, nested, number, object_schema, vector
-from tools.logtools.viewer_rules import viewer_problems
+from tools.logtools.viewer_rules import layout_problems, viewer_problems
 from tools.scenarios import SCENARIOS
 
 GOOD = object_schema({"p": vector(6, "m"), "legs": array(nested({"f": number("N")}))})
@@ -40,6 +41,30 @@ def test_each_rule_is_reported_with_the_field_path(field, why):
     problems = viewer_problems(schema)
     assert problems and all(p.startswith("bad") for p in problems)
     assert any(why in p for p in problems), problems
+
+
+def test_the_shipped_layout_has_nothing_the_viewer_ignores():
+    assert layout_problems(layout()) == []
+
+
+@pytest.mark.parametrize(
+    ("panel", "why"),
+    [  # what the real viewer ignored in an earlier layout (plotted radians, drew frame labels)
+        ({"paths": [{"value": "/plant/truth.body_pose[4].@degrees"}]}, "'@degrees'"),
+        ({"transforms": {"showLabel": False}}, "scene.transforms"),
+        ({"scene": {"transforms": {"showLabels": False}}}, "not a transforms setting"),
+    ],
+)
+def test_layout_settings_the_viewer_ignores_are_reported(panel, why):
+    problems = layout_problems({"configById": {"3D!x": panel}})
+    assert len(problems) == 1 and why in problems[0] and problems[0].startswith("3D!x")
+
+
+def test_layout_settings_the_viewer_reads_pass():
+    ok = {"paths": [{"value": "/a.b[0].@abs"}, {"value": "/a.b.@derivative"}, {"value": "/a.b"}],
+          "transforms": {"frame:est/leg0": {"visible": False}},
+          "scene": {"transforms": {"showLabel": False, "enablePreloading": True}}}
+    assert layout_problems({"configById": {"3D!x": ok}}) == []
 
 
 def test_a_root_that_is_not_an_object_is_refused():

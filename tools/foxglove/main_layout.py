@@ -13,7 +13,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tools.foxglove.scene import LOG, SCENE_ROBOT, SCENE_TERRAIN, TF_ESTIMATE, TF_TRUTH
+from tools.foxglove.attitude_plot import ATTITUDE_FIRMWARE, ATTITUDE_TRUTH
+from tools.foxglove.scene import (
+    LOG,
+    SCENE_ROBOT,
+    SCENE_TERRAIN,
+    TF_ESTIMATE,
+    TF_TRUTH,
+    estimate_frames,
+)
 from tools.truth import TRUTH_TOPIC
 
 LAYOUT_PATH = Path(__file__).with_name("layout.json")
@@ -32,10 +40,10 @@ def _plot(title: str, series: list[dict[str, Any]]) -> dict[str, Any]:
 def layout() -> dict[str, Any]:
     """The layout document (Foxglove's layout JSON: panel configs and their mosaic)."""
     att = _plot("body attitude [deg]", [
-        _series(f"{TRUTH_TOPIC}.body_pose[4].@degrees", "pitch (truth)"),
-        _series(f"{TRUTH_TOPIC}.body_pose[3].@degrees", "roll (truth)"),
-        _series("/fw/imu.pitch.@degrees", "pitch (firmware)"),
-        _series("/fw/imu.roll.@degrees", "roll (firmware)"),
+        _series(f"{ATTITUDE_TRUTH}.pitch_deg", "pitch (truth)"),
+        _series(f"{ATTITUDE_TRUTH}.roll_deg", "roll (truth)"),
+        _series(f"{ATTITUDE_FIRMWARE}.pitch_deg", "pitch (firmware)"),
+        _series(f"{ATTITUDE_FIRMWARE}.roll_deg", "roll (firmware)"),
     ])
     support = _plot("support forces [N]", [
         s for i, name in enumerate(LEGS) for s in (
@@ -51,8 +59,11 @@ def layout() -> dict[str, Any]:
         "followTf": "body", "followMode": "follow-position",
         "cameraState": {"distance": 4.0, "perspective": True, "phi": 60, "thetaOffset": 45,
                         "targetOffset": [0, 0, 0], "fovy": 45, "near": 0.01, "far": 500},
-        "scene": {"enableStats": False},
-        "transforms": {"showLabel": False},
+        # labels off (eight frames a leg); the transform history preloaded so a seek shows the
+        # robot where it was
+        "scene": {"enableStats": False,
+                  "transforms": {"showLabel": False, "enablePreloading": True}},
+        "transforms": {f"frame:{f}": {"visible": False} for f in estimate_frames(len(LEGS))},
         "topics": {t: {"visible": True} for t in (SCENE_ROBOT, SCENE_TERRAIN, TF_TRUTH)}
         | {TF_ESTIMATE: {"visible": False}},
     }

@@ -90,6 +90,11 @@ def rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
+def estimate_frames(n_legs: int) -> list[str]:
+    """The frames `/tf/estimate` defines, leg by leg: leg base, plate, wheel."""
+    return [f"est/leg{i}{part}" for i in range(n_legs) for part in ("", "/plate", "/wheel")]
+
+
 def _stamp(t_ns: int) -> fm.Timestamp:
     return fm.Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
 
@@ -158,12 +163,14 @@ class RobotScene:
     def estimate_transforms(self, t_ns: int) -> fm.FrameTransforms | None:
         ts = _stamp(t_ns)
         out = []
+        names = estimate_frames(len(self._est))
         for i, pose in enumerate(self._est):
             if pose is None:
                 continue
-            out.append(_tf(ts, "body", f"est/leg{i}", [*self.shape.leg_offsets[i], 0, 0, 0]))
-            out.append(_tf(ts, f"est/leg{i}", f"est/leg{i}/plate", pose))
-            out.append(_tf(ts, f"est/leg{i}/plate", f"est/leg{i}/wheel", self._wheel))
+            base, plate, wheel = names[3 * i: 3 * i + 3]
+            out.append(_tf(ts, "body", base, [*self.shape.leg_offsets[i], 0, 0, 0]))
+            out.append(_tf(ts, base, plate, pose))
+            out.append(_tf(ts, plate, wheel, self._wheel))
         return fm.FrameTransforms(transforms=out) if out else None
 
     def robot(self, t_ns: int, truth: dict) -> fm.SceneUpdate:

@@ -16,6 +16,15 @@ plotted at all. Written here because no Python package carries them:
   integer or object — no nested arrays, no tuple ``items`` lists;
 - extra keys (``additionalProperties`` other than false) are refused even next to
   ``properties``: the viewer would not see them.
+
+`layout_problems` checks a layout (Foxglove's layout JSON, as Lichtblick imports it) against
+what the viewer reads of it; a key it does not read is silently ignored, so nothing else shows:
+
+- a plot path's ``.@modifier`` must be one the time plot applies (``panels/Plot/constants.ts``
+  ``MATH_FUNCTIONS``, and ``derivative``); any other, e.g. ``.@degrees``, plots the raw value;
+- a 3D panel's ``transforms`` holds per-frame settings only (``frame:<id>`` keys); the display
+  settings (labels, axes, preloading) live in ``scene.transforms``
+  (``panels/ThreeDeeRender/IRenderer.ts`` ``RendererConfig``).
 """
 
 from __future__ import annotations
@@ -24,6 +33,14 @@ from collections.abc import Mapping
 from typing import Any
 
 SCALARS = ("boolean", "string", "number", "integer")
+PLOT_MODIFIERS = frozenset((
+    "abs", "acos", "asin", "atan", "ceil", "cos", "log", "log1p", "log2", "log10", "round",
+    "sign", "sin", "sqrt", "tan", "trunc", "derivative",
+))
+SCENE_TRANSFORM_KEYS = frozenset((
+    "editable", "showLabel", "labelSize", "axisScale", "lineWidth", "lineColor",
+    "enablePreloading", "maxPreloadMessages",
+))
 _UNREAD = ("anyOf", "allOf", "not", "$ref", "if", "patternProperties")
 
 
@@ -96,3 +113,22 @@ def _items(item: Any, path: str, out: list[str]) -> None:
     for key in _UNREAD:
         if key in item:
             out.append(f"{path}[]: '{key}' is not read by the viewer")
+
+
+def layout_problems(doc: Mapping[str, Any]) -> list[str]:
+    """Every layout setting the viewer would ignore, one line each naming the panel and key."""
+    out: list[str] = []
+    for panel, cfg in doc.get("configById", {}).items():
+        for series in cfg.get("paths", []):
+            path = series.get("value", "")
+            if ".@" in path and (mod := path.rsplit(".@", 1)[1]) not in PLOT_MODIFIERS:
+                out.append(f"{panel}: {path}: the plot does not apply '@{mod}' (raw values)")
+        if panel.startswith("3D!"):
+            for key in cfg.get("transforms", {}):
+                if not key.startswith("frame:"):
+                    out.append(f"{panel}.transforms.{key}: not a 'frame:<id>' key (display "
+                               "settings go in scene.transforms)")
+            for key in cfg.get("scene", {}).get("transforms", {}):
+                if key not in SCENE_TRANSFORM_KEYS:
+                    out.append(f"{panel}.scene.transforms.{key}: not a transforms setting")
+    return out
