@@ -47,9 +47,11 @@ TOPICS: dict[str, tuple[str, str]] = {
     "/scene/terrain": ("once (whole robot)", "3D view: `foxglove.SceneUpdate`"),
     "/log": ("each mode transition", "`foxglove.Log` (tools/foxglove/scene.py)"),
     "/view/attitude/truth": ("each control cycle (simulation)",
-                             "plot degrees (tools/foxglove/attitude_plot.py), truth"),
+                             "plot degrees (tools/foxglove/derived.py), truth"),
     "/view/attitude/firmware": ("each control cycle (whole robot simulation)",
-                                "plot degrees (tools/foxglove/attitude_plot.py), `/fw/imu`"),
+                                "plot degrees (tools/foxglove/derived.py), `/fw/imu`"),
+    "/view/mode": ("`[scene] rate_hz` (simulation)",
+                   "current mode for State Transitions (tools/foxglove/derived.py)"),
 }
 
 

@@ -134,3 +134,18 @@ def test_a_rig_log_has_no_firmware_attitude(tmp_path):
     with open_log(path) as log:
         topics = log.topics()
     assert "/view/attitude/truth" in topics and "/view/attitude/firmware" not in topics
+
+
+def test_mode_view_holds_the_current_mode_at_the_scene_rate(bumps):
+    with open_log(bumps) as log:
+        view = [(t, m["mode"]) for _, t, m in log.decoded(["/view/mode"])]
+        changes = [(t, m["mode"]) for _, t, m in log.decoded(["/fw/mode"])]
+        truth_t = [t for _, t, _ in log.decoded(["/plant/truth"])]
+    assert len(view) >= 3 and {m for _, m in view} >= {"WAIT_SENSORS", "STANDBY"}
+    for t, mode in view:  # the last transition at or before t
+        assert mode == [m for tc, m in changes if tc <= t][-1]
+    for tc, mode in changes[1:]:  # a transition shows at the next truth message
+        first_after = next(t for t in truth_t if t >= tc)
+        assert (first_after, mode) in view
+    gaps = np.diff([t for t, _ in view])
+    assert gaps.max() <= 50_000_000 + 3_000_000  # [scene] rate_hz 20, plus a control cycle

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tools.foxglove.attitude_plot import ATTITUDE_FIRMWARE, ATTITUDE_TRUTH
+from tools.foxglove.derived import ATTITUDE_FIRMWARE, ATTITUDE_TRUTH, MODE_VIEW
 from tools.foxglove.scene import (
     LOG,
     SCENE_ROBOT,
@@ -67,7 +67,7 @@ def layout() -> dict[str, Any]:
         "topics": {t: {"visible": True} for t in (SCENE_ROBOT, SCENE_TERRAIN, TF_TRUTH)}
         | {TF_ESTIMATE: {"visible": False}},
     }
-    modes = {"paths": [{"value": "/fw/mode.mode", "timestampMethod": "receiveTime",
+    modes = {"paths": [{"value": f"{MODE_VIEW}.mode", "timestampMethod": "receiveTime",
                         "label": "firmware mode"}], "isSynced": True}
     log = {"searchTerms": [], "minLogLevel": 1, "topicToRender": LOG}
     return {

@@ -1,11 +1,11 @@
-"""Wire the viewer's channels into a recorder: the 3D view and the attitude plot watch the
+"""Wire the viewer's channels into a recorder: the 3D view and the derived channels watch the
 truth, IMU, estimate and mode topics go by."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from tools.foxglove.attitude_plot import attach_attitude
+from tools.foxglove.derived import attach_derived
 from tools.foxglove.scene import (
     CHANNEL_TYPES,
     LOG,
@@ -26,7 +26,7 @@ def foxglove_channel(recorder: Any, topic: str) -> int:
 
 
 def attach_scene(recorder: Any, shape: RobotShape) -> RobotScene:
-    """Add the 3D view's and the attitude plot's channels to `recorder` (before the firmware
+    """Add the 3D view's and the derived channels to `recorder` (before the firmware
     boots, for its first mode record); from then on they are written from what is published on
     the watched topics."""
     scene = RobotScene(shape)
@@ -76,7 +76,7 @@ def attach_scene(recorder: Any, shape: RobotShape) -> RobotScene:
         flag(t_ns, i, "fallback", bool(msg["fallback"]), "fallback command in use",
              "controller command again")
 
-    attach_attitude(recorder)
+    attach_derived(recorder, scene.step_ns)
     recorder.observe(TRUTH_TOPIC, on_truth)
     recorder.observe("/fw/mode", on_mode)
     for i in range(len(shape.leg_offsets)):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from firmware.topics import channel_schemas
-from tools.foxglove.attitude_plot import attitude_channels
+from tools.foxglove.derived import derived_channels
 from tools.recorder import CAN_FRAME_SCHEMA
 from tools.truth import TRUTH_TOPIC, truth_schema
 
@@ -37,7 +37,7 @@ def sim_channels(n_legs: int, use_imu: bool) -> dict[str, ChannelSpec]:
     out = {f"/can/{b}": ChannelSpec(CAN_FRAME_SCHEMA) for b in buses}
     out.update(firmware_channels(n_legs, use_imu))
     out[TRUTH_TOPIC] = ChannelSpec(truth_schema(n_legs))
-    out.update({t: ChannelSpec(s) for t, s in attitude_channels(use_imu).items()})
+    out.update({t: ChannelSpec(s) for t, s in derived_channels(use_imu).items()})
     return out
 
 
