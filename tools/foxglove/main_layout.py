@@ -32,8 +32,9 @@ def _series(path: str, label: str) -> dict[str, Any]:
     return {"value": path, "enabled": True, "timestampMethod": "receiveTime", "label": label}
 
 
-def _plot(title: str, series: list[dict[str, Any]]) -> dict[str, Any]:
-    return {"title": title, "paths": series, "showLegend": True, "legendDisplay": "floating",
+def _plot(title: str, series: list[dict[str, Any]], legend: bool = True) -> dict[str, Any]:
+    """A time plot; `legend` False folds the legend away (24 names would cover the curves)."""
+    return {"title": title, "paths": series, "showLegend": legend, "legendDisplay": "floating",
             "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True}
 
 
@@ -54,7 +55,7 @@ def layout() -> dict[str, Any]:
     struts = _plot("strut forces [N]", [
         _series(f"{TRUTH_TOPIC}.legs[{i}].strut_forces[{j}]", f"{name} strut {j + 1}")
         for i, name in enumerate(LEGS) for j in range(6)
-    ])
+    ], legend=False)
     three_d = {
         "followTf": "body", "followMode": "follow-position",
         "cameraState": {"distance": 4.0, "perspective": True, "phi": 60, "thetaOffset": 45,
