@@ -60,7 +60,7 @@ def layout() -> dict[str, Any]:
         "followTf": "body", "followMode": "follow-position",
         "cameraState": {"distance": 4.0, "perspective": True, "phi": 60, "thetaOffset": 45,
                         "targetOffset": [0, 0, 0], "fovy": 45, "near": 0.01, "far": 500},
-        # labels off (eight frames a leg); the transform history preloaded so a seek shows the
+        # labels off (six frames a leg); the transform history preloaded so a seek shows the
         # robot where it was
         "scene": {"enableStats": False,
                   "transforms": {"showLabel": False, "enablePreloading": True}},

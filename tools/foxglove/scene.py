@@ -128,6 +128,7 @@ class RobotScene:
         self.step_ns = round(1e9 / self.cfg.scene_rate_hz)
         n = len(shape.leg_offsets)
         self._est: list[Sequence[float] | None] = [None] * n
+        self._est_names = estimate_frames(n)
         self._wheel = (0.0, 0.0, -shape.axle_offset_m, 0.0, 0.0, 0.0)
         # what does not change from frame to frame, built once (the SDK's objects are immutable)
         n_bins = self.cfg.force_colours - 1
@@ -163,11 +164,10 @@ class RobotScene:
     def estimate_transforms(self, t_ns: int) -> fm.FrameTransforms | None:
         ts = _stamp(t_ns)
         out = []
-        names = estimate_frames(len(self._est))
         for i, pose in enumerate(self._est):
             if pose is None:
                 continue
-            base, plate, wheel = names[3 * i: 3 * i + 3]
+            base, plate, wheel = self._est_names[3 * i: 3 * i + 3]
             out.append(_tf(ts, "body", base, [*self.shape.leg_offsets[i], 0, 0, 0]))
             out.append(_tf(ts, base, plate, pose))
             out.append(_tf(ts, plate, wheel, self._wheel))
