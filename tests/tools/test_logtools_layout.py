@@ -37,8 +37,8 @@ def test_every_layout_path_names_a_field_of_a_logged_channel(bumps):
     assert len(paths) > 30
     with open_log(bumps) as log:
         topics = log.topics()
-        for p in paths:  # Foxglove syntax a.b[2].@degrees -> the tools' a.b.2
-            dotted = re.sub(r"\[(\d+)\]", r".\1", p.removesuffix(".@degrees"))
+        for p in paths:  # Foxglove syntax a.b[2].@abs -> the tools' a.b.2
+            dotted = re.sub(r"\[(\d+)\]", r".\1", re.sub(r"\.@\w+$", "", p))
             resolve_signal(dotted, topics)  # raises on an unknown topic or field
         for cfg in doc["configById"].values():
             for t in cfg.get("topics", {}):
