@@ -90,6 +90,11 @@ def rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
+def estimate_frames(n_legs: int) -> list[str]:
+    """The frames `/tf/estimate` defines, leg by leg: leg base, plate, wheel."""
+    return [f"est/leg{i}{part}" for i in range(n_legs) for part in ("", "/plate", "/wheel")]
+
+
 def _stamp(t_ns: int) -> fm.Timestamp:
     return fm.Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
 
@@ -123,6 +128,7 @@ class RobotScene:
         self.step_ns = round(1e9 / self.cfg.scene_rate_hz)
         n = len(shape.leg_offsets)
         self._est: list[Sequence[float] | None] = [None] * n
+        self._est_names = estimate_frames(n)
         self._wheel = (0.0, 0.0, -shape.axle_offset_m, 0.0, 0.0, 0.0)
         # what does not change from frame to frame, built once (the SDK's objects are immutable)
         n_bins = self.cfg.force_colours - 1
@@ -161,9 +167,10 @@ class RobotScene:
         for i, pose in enumerate(self._est):
             if pose is None:
                 continue
-            out.append(_tf(ts, "body", f"est/leg{i}", [*self.shape.leg_offsets[i], 0, 0, 0]))
-            out.append(_tf(ts, f"est/leg{i}", f"est/leg{i}/plate", pose))
-            out.append(_tf(ts, f"est/leg{i}/plate", f"est/leg{i}/wheel", self._wheel))
+            base, plate, wheel = self._est_names[3 * i: 3 * i + 3]
+            out.append(_tf(ts, "body", base, [*self.shape.leg_offsets[i], 0, 0, 0]))
+            out.append(_tf(ts, base, plate, pose))
+            out.append(_tf(ts, plate, wheel, self._wheel))
         return fm.FrameTransforms(transforms=out) if out else None
 
     def robot(self, t_ns: int, truth: dict) -> fm.SceneUpdate:
