@@ -21,6 +21,7 @@ from firmware.clock import MonotonicClock
 from firmware.kernels.warmup import warm_up
 from tools.assembly import RunPlan
 from tools.bus_config import BusSpec, open_buses
+from tools.cycle_record import CycleRecorder, RecordingClock
 from tools.foxglove.live import open_live
 from tools.logtools.report import summary_message, summary_schema
 from tools.realtime_bus import RtBus, expected_tpdo_ids
@@ -67,8 +68,9 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
                 live.attach(recorder)
         log = DeferredLog(recorder, epoch_offset)
         buses = {n: RtBus(n, b, clock, log=log.frame) for n, b in raw.items()}
-        fw = Firmware(plan.params, plan.protocol, plan.hal, buses, clock, log,
-                                        plan.firmware_config())
+        fw_clock = RecordingClock(clock)  # its readings, per cycle on /rt/cycle: replayable
+        fw = CycleRecorder(Firmware(plan.params, plan.protocol, plan.hal, buses, fw_clock, log,
+                                    plan.firmware_config()), fw_clock, log)
         for name, ids in expected_tpdo_ids(plan.protocol, fw.expected_nodes).items():
             buses[name].expected = frozenset(ids)
         if opts.dry_run:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
+from tools.cycle_record import CYCLE_TOPIC
 from tools.logtools.channels import deploy_channels, sim_channels
 from tools.realtime_log import JITTER_TOPIC
 from tools.truth import TRUTH_TOPIC
@@ -41,6 +42,8 @@ TOPICS: dict[str, tuple[str, str]] = {
     TRUTH_TOPIC: ("each control cycle (simulation only)", "lockstep harness, plant ground truth"),
     "/run/summary": ("once, at the end", "the runner: the metrics the run printed"),
     JITTER_TOPIC: ("every N cycles (deploy only)", "real-time runner (tools/realtime_runner.py)"),
+    CYCLE_TOPIC: ("each control cycle (deploy only)",
+                  "the firmware's clock readings for replay (tools/cycle_record.py)"),
     "/tf/truth": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.FrameTransforms`, truth"),
     "/tf/estimate": ("`[scene] rate_hz`", "3D view: `foxglove.FrameTransforms`, firmware estimate"),
     "/scene/robot": ("`[scene] rate_hz` (simulation)", "3D view: `foxglove.SceneUpdate`"),

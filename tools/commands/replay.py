@@ -15,7 +15,7 @@ HELP = "replay a log's received frames into the firmware (open loop) and compare
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
-    p.add_argument("log", type=Path, help="an MCAP log written by `wheelleg run`")
+    p.add_argument("log", type=Path, help="an MCAP log of `wheelleg run` or `wheelleg deploy`")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="change a firmware (or hal.KEY, scenario.KEY) parameter for the replay")
     p.add_argument("--top", type=int, default=8, metavar="N",

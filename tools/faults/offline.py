@@ -24,7 +24,7 @@ from hal.codec import load_protocol
 from tools.faults.fault_spec import parse_faults
 from tools.faults.inject import FaultInjector
 from tools.profiles import load_profile
-from tools.replay import ReplayBus, _Ends, _frames
+from tools.replay import ReplayBus, _Ends, logged_ticks
 
 
 @dataclass(frozen=True)
@@ -69,8 +69,8 @@ class DetectorRun:
 
 def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[can.Message]]]]:
     """(tick, poll time ns, {bus: frames read}) of every control cycle of the log."""
-    meta, polls, txs = _frames(Path(log))
-    names = sorted({f[0] for tick in txs for f in tick})
+    meta, ticks = logged_ticks(Path(log))
+    names = sorted({f[0] for tick in ticks for f in tick.sent})
     protocol = load_protocol()
     inj = FaultInjector(parse_faults(json.loads(meta.get("faults", "[]")), protocol, names),
                         protocol, int(meta.get("seed", "1")))
@@ -81,8 +81,8 @@ def firmware_view(log: str | Path) -> Iterator[tuple[int, int, dict[str, list[ca
     now = [0]
     inj.bind(lambda: now[0])
     try:
-        for k, poll in enumerate(polls):
-            for bus, t_ns, fid, data in poll:
+        for k, tick in enumerate(ticks):
+            for bus, t_ns, fid, data in tick.poll:
                 raw[bus].rx.append(can.Message(arbitration_id=fid, data=data,
                                                is_extended_id=False, timestamp=t_ns / 1e9))
             now[0] = k * profile.period_ns + profile.sensor_window_ns
@@ -103,7 +103,8 @@ def detector_run(log: str | Path, cfg: DetectorConfig | None = None,
     """Run the detectors on every leg bus of `log`; first detections counted from `onset_ns`."""
     cfg = cfg if cfg is not None else DetectorConfig.from_firmware()
     protocol = load_protocol()
-    meta, _polls, txs = _frames(Path(log))
+    meta, ticks = logged_ticks(Path(log))
+    txs = [t.sent for t in ticks]
     T_ns = load_profile(meta.get("profile", "hardware")).period_ns
     T = T_ns * 1e-9
     lag_s = load_params(None, [], period_s=T).controllers.control.actuator_lag_s

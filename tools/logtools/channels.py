@@ -41,6 +41,8 @@ def sim_channels(n_legs: int, use_imu: bool) -> dict[str, ChannelSpec]:
 
 def deploy_channels() -> dict[str, ChannelSpec]:
     """Channels only a `wheelleg deploy` log holds."""
+    from tools.cycle_record import CYCLE_TOPIC, cycle_schema
     from tools.realtime_log import JITTER_TOPIC, jitter_schema
 
-    return {JITTER_TOPIC: ChannelSpec(jitter_schema(), ("*",))}
+    return {JITTER_TOPIC: ChannelSpec(jitter_schema(), ("*",)),
+            CYCLE_TOPIC: ChannelSpec(cycle_schema(), ("*",))}
