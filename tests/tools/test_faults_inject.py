@@ -6,6 +6,7 @@ import itertools
 
 import can
 import jsonschema
+import numpy as np
 import pytest
 
 from hal.bus import open_bus
@@ -228,3 +229,96 @@ def test_a_run_logs_its_faults_and_is_deterministic(tmp_path):
     assert a.messages("/can/leg0") == b.messages("/can/leg0")
     ev = [(m["event"], m["kind"]) for m in a.messages(FAULTS_TOPIC)]
     assert ev[:2] == [("start", "drop"), ("start", "range")] and ("end", "drop") in ev
+
+
+class _PlantTime:
+    """What the injector reads of a plant: its time."""
+
+    t_ns = 0
+
+
+def _flooded(ends: str):
+    net = Net()
+    inj = FaultInjector(parse_faults([f"babble:leg0@1ms+2ms,id=0x001,ends={ends}"], P, ["leg0"]),
+                        P, 1)
+    timelines = {"leg0": BusTimeline(1_000_000)}
+    plant = _PlantTime()
+    inj.install(net, timelines, plant)
+    now = [0]
+    inj.bind(lambda: now[0])
+    return net, timelines["leg0"], plant, now
+
+
+def _drain(bus) -> list[can.Message]:
+    out = []
+    while (m := bus.recv(0)) is not None:
+        out.append(m)
+    return out
+
+
+def test_the_drives_read_a_flooded_bus_as_the_flood_leaves_it():
+    net, tl, plant, now = _flooded("all")
+    sync = can.Message(arbitration_id=0x080, is_extended_id=False, dlc=0, data=b"")
+    (t_sync,) = tl.stamp_and_send(net.firmware["leg0"], [sync], 1_500_000)
+    assert t_sync > 3 * MS  # the flood (load 1, to 3 ms) holds it back
+    now[0] = 1_500_000  # the devices serviced at the SYNC's phase
+    got = _drain(net.plant["leg0"])
+    assert got and {m.arbitration_id for m in got} == {0x001}  # the flood, not the SYNC yet
+    assert all(round(m.timestamp * 1e9) <= now[0] for m in got)
+    plant.t_ns = t_sync  # the plant's substeps reach the SYNC's end on the wire
+    rest = _drain(net.plant["leg0"])
+    assert rest[-1].arbitration_id == 0x080 and round(rest[-1].timestamp * 1e9) == t_sync
+    flood = [m for m in got + rest if m.arbitration_id == 0x001]
+    stamps = [round(m.timestamp * 1e9) for m in got + rest]
+    assert stamps == sorted(stamps) and min(stamps) > 1 * MS
+    assert len(flood) == 2 * MS // round(flood[1].timestamp * 1e9 - flood[0].timestamp * 1e9)
+
+
+def test_a_flood_seen_by_the_firmware_end_only_leaves_the_drives_their_frames_at_once():
+    net, tl, _plant, now = _flooded("fw")
+    sync = can.Message(arbitration_id=0x080, is_extended_id=False, dlc=0, data=b"")
+    tl.stamp_and_send(net.firmware["leg0"], [sync], 1_500_000)
+    now[0] = 1_500_000
+    assert [m.arbitration_id for m in _drain(net.plant["leg0"])] == [0x080]
+
+
+def test_after_a_flood_its_backlog_still_holds_frames_then_the_bus_is_plain_again():
+    net, tl, plant, now = _flooded("all")
+    fw = net.firmware["leg0"]
+    syncs = [can.Message(arbitration_id=0x080, is_extended_id=False, dlc=8, data=bytes(8))
+             for _ in range(40)]
+    for k, m in enumerate(syncs[:30]):  # 30 frames ready during the flood: a backlog after it
+        tl.stamp_and_send(fw, [m], 1 * MS + k * 60_000)
+    late = tl.stamp_and_send(fw, [syncs[30]], 3 * MS + 10_000)[0]  # ready after, behind them
+    free = tl.stamp_and_send(fw, [syncs[31]], 20 * MS)[0]  # the bus idle again
+    assert late > 5 * MS  # 30 frames of ~0.13 ms each after the window
+    now[0] = plant.t_ns = 4 * MS
+    seen = [round(m.timestamp * 1e9) for m in _drain(net.plant["leg0"])
+            if m.arbitration_id == 0x080]
+    assert seen and late not in seen and max(seen) <= now[0]  # the backlog frame waits
+    now[0] = plant.t_ns = late
+    seen = [round(m.timestamp * 1e9) for m in _drain(net.plant["leg0"])
+            if m.arbitration_id == 0x080]
+    # once the backlog is through, a frame is read at once, as without faults (before its end)
+    assert late in seen and free in seen and free > now[0]
+
+
+def test_drives_on_a_flooded_bus_never_apply_a_command_the_flood_held_as_if_on_time(tmp_path):
+    # the rig under a 30 ms flood: its drives stop hearing SYNC and commands, brake on their own
+    # silence watchdog, and stay braked; seen from the firmware's end only, the backlog's stale
+    # FORCE commands reached them before the bus had delivered them and drove the struts again
+    from tools.lockstep_runner import RunRequest, run_scenario
+    from tools.logtools.series import load_series
+    from tools.truth import TRUTH_TOPIC
+
+    refs = {}
+    for ends in ("all", "fw"):
+        res = run_scenario(RunRequest(
+            scenario="leg-bezier", duration_s=0.6, out=tmp_path / f"{ends}.mcap",
+            faults=(f"babble:leg0@0.5s+30ms,id=0x001,ends={ends}",)))
+        s = load_series(res.log_path, [TRUTH_TOPIC])
+        t = s.field(TRUTH_TOPIC, "t_ns") / 1e9  # plant time
+        modes = s.field(TRUTH_TOPIC, "legs.*.drive_modes")[:, 0]
+        braked = np.flatnonzero((t > 0.5) & (modes.max(axis=1) == 0))
+        refs[ends] = modes[braked[0]:].max()  # any strut in FORCE after the first full brake
+    assert refs["all"] == 0 and refs["fw"] == 1

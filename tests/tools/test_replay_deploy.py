@@ -8,6 +8,7 @@ real `wheelleg deploy` against `wheelleg plant-serve` on loopback and replays it
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 
 import pytest
@@ -19,6 +20,8 @@ from tools.cli import main
 from tools.cycle_record import CYCLE_TOPIC
 from tools.logtools.reader import open_log
 from tools.replay import replay
+
+from .test_deploy import REPO, _cli, plant_serve  # noqa: F401  (the plant-serve fixture)
 
 # a loaded 2-core machine stalls the unpinned runner now and then: not a dead node
 TOLERANT = ["hal.rx.timeout_cycles=30", "hal.heartbeat.consumer_timeout_ms=2000"]
@@ -114,3 +117,21 @@ def test_the_cli_replays_a_deploy_log(deploy_log, capsys):
     assert out["identical"]
     assert main(["replay", str(deploy_log), "--set", "pi.p_n_per_mm=30"]) == 1
     assert "first divergence at tick" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_deploy_against_plant_serve_replays_identically(plant_serve, tmp_path):  # noqa: F811
+    _proc, spec, _status = plant_serve
+    out = tmp_path / "rt.mcap"
+    dep = subprocess.run(_cli("deploy", "--bus", spec, "--out", str(out), "--scenario",
+                              "leg-bezier", "--controller", "pi", "--duration", "1.0",
+                              *(a for o in TOLERANT for a in ("--set", o))),
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.exists(), dep.stderr
+    rep = subprocess.run(_cli("replay", str(out), "--json"), cwd=REPO, capture_output=True,
+                         text=True, timeout=120)
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert json.loads(rep.stdout.strip().splitlines()[-1])["identical"]
+    rep = subprocess.run(_cli("replay", str(out), "--set", "pi.p_n_per_mm=30"), cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 1 and "first divergence at tick" in rep.stdout, rep.stdout

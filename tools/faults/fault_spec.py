@@ -56,9 +56,13 @@ KINDS: dict[str, Kind] = {
     "bus_off": Kind("bus", {},
                     "every frame of a bus lost in both directions; the firmware's end reads a "
                     "bus-off error frame at onset (as SocketCAN reports it)"),
-    "babble": Kind("bus", {"id": ("int", 0x001), "load": ("float", 1.0), "dlc": ("int", 8)},
+    "babble": Kind("bus", {"id": ("int", 0x001), "load": ("float", 1.0), "dlc": ("int", 8),
+                           "ends": ("str", "all")},
                    "a node floods frames of identifier `id` at `load` of the bus time: they win "
-                   "arbitration and delay every lower-priority frame on the bus timeline"),
+                   "arbitration and delay every lower-priority frame on the bus timeline; "
+                   "ends=all: every node reads the bus as the flood leaves it (the drives get "
+                   "the flood, and SYNC and commands when they really end), fw: only the "
+                   "firmware's end does"),
     "imu_loss": Kind("bus", {}, "the IMU's gyro and accel frames lost (heartbeat alive)"),
     "drive_ignore": Kind("node", {},
                          "the drive keeps applying the last command it had before onset"),
@@ -238,8 +242,8 @@ def _check_options(spec: str, kind: str, o: dict) -> None:
     elif kind == "corrupt" and (o["what"] not in ("crc", "counter", "bits") or o["bits"] < 1):
         bad = "what crc|counter|bits, bits >= 1"
     elif kind == "babble" and (not 0 <= o["id"] <= 0x7FF or not 0.0 < o["load"] <= 1.0
-                               or not 0 <= o["dlc"] <= 8):
-        bad = "id 0..0x7FF, 0 < load <= 1, dlc 0..8"
+                               or not 0 <= o["dlc"] <= 8 or o["ends"] not in ("all", "fw")):
+        bad = "id 0..0x7FF, 0 < load <= 1, dlc 0..8, ends all|fw"
     elif kind == "drive_nmt" and not 0 <= o["state"] <= 127:
         bad = "state 0..127"
     elif kind == "drive_emcy" and not (0 <= o["code"] <= 0xFFFF and 0 <= o["register"] <= 0xFF):

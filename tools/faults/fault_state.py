@@ -19,3 +19,4 @@ class FaultState:
         self.frozen: dict[int, Any] = {}  # frame id -> frozen payload / counter
         self.done_once = False
         self.bitrate = 1_000_000  # of its bus (babble timing), set by `FaultInjector.install`
+        self.delayed: set[tuple[int, int]] = set()  # (id, bus stamp ns) of frames a flood held

@@ -13,9 +13,10 @@ if TYPE_CHECKING:
 
 class FaultyBus(can.BusABC):
     """One end ("fw" | "plant") of a lockstep bus: the plant end's `recv` applies the faults on
-    the firmware's commands (`FaultInjector.on_tx`); the firmware end's `recv` publishes the fault
-    events the sim time has passed and hands over, per poll, the injected frames and what the rx
-    faults leave of the frames on the wire (`FaultInjector.injected`, `on_rx`)."""
+    the firmware's commands (`FaultInjector.on_tx`) and hands them over as the bus delivers them
+    (`FaultInjector.to_plant`: a flood holds frames back); the firmware end's `recv` publishes
+    the fault events the sim time has passed and hands over, per poll, the injected frames and
+    what the rx faults leave of the frames on the wire (`FaultInjector.injected`, `on_rx`)."""
 
     def __init__(self, raw: can.BusABC, injector: FaultInjector, name: str, end: str) -> None:
         self.raw = raw
@@ -33,8 +34,8 @@ class FaultyBus(can.BusABC):
             while (msg := self.raw.recv(0)) is not None:
                 msg = self._inj.on_tx(self.name, msg)
                 if msg is not None:
-                    return msg
-            return None
+                    self._out.append(msg)
+            return self._inj.to_plant(self.name, self._out)
         if not self._out:
             inj = self._inj
             now = inj.now()

@@ -38,7 +38,7 @@ import numpy as np
 from hal.codec import Protocol
 from hal.timeline import BusTimeline
 from hal.tx import MODE_BRAKE
-from tools.faults.babble import BabbleTimeline, babble_frames
+from tools.faults.babble import PLANT_END, BabbleTimeline, babble_frames
 from tools.faults.fault_spec import FOREVER_NS, FaultSpec
 from tools.faults.fault_state import FaultState
 from tools.faults.faulty_bus import FaultyBus
@@ -88,6 +88,12 @@ class FaultInjector:
         self._ids = FrameIds(protocol)
         self.last_command: dict[tuple[str, int], tuple[float, float]] = {}
         self._held_by_bus: dict[str, deque] = {}
+        self._plant_t: Callable[[], int] = lambda: 0
+        # buses whose drives read the bus as a flood leaves it (babble, ends=all)
+        self._flooded: dict[str, list[FaultState]] = {}
+        for st in self.states:
+            if st.spec.kind == "babble" and st.spec.opt("ends") == "all":
+                self._flooded.setdefault(st.spec.bus, []).append(st)
 
     @property
     def specs(self) -> tuple[FaultSpec, ...]:
@@ -113,8 +119,10 @@ class FaultInjector:
                 if st.spec.kind == "babble" and st.spec.bus in timelines:
                     st.bitrate = timelines[st.spec.bus].bitrate
                     timelines[st.spec.bus] = BabbleTimeline(st.bitrate, st)
-        if plant is not None and any(s.spec.kind in PLANT_KINDS for s in self.states):
-            return FaultyPlant(plant, self.states, self._ids)
+        if plant is not None:
+            self._plant_t = lambda: plant.t_ns
+            if any(s.spec.kind in PLANT_KINDS for s in self.states):
+                return FaultyPlant(plant, self.states, self._ids)
         return plant
 
     def wrap_bus(self, name: str, end: str, bus: can.BusABC) -> can.BusABC:
@@ -258,6 +266,34 @@ class FaultInjector:
                 st.frames += 1
         return msg
 
+    def to_plant(self, bus: str, queue: deque) -> can.Message | None:
+        """The next frame the drives' end of `bus` reads from `queue` (frames off the wire, in
+        order), or None. On a flooded bus (babble, ends=all) the drives read the bus as the flood
+        leaves it: the flood's own frames, merged in by stamp, and a frame the flood held back
+        (SYNC, a command) only once the sim time has passed its stamp, with everything behind it
+        waiting. The time is the later of the firmware's clock and the plant's (the harness
+        services the devices at the firmware's phases and between the plant's substeps)."""
+        floods = self._flooded.get(bus)
+        if floods is None:
+            return queue.popleft() if queue else None
+        now = max(self.now(), self._plant_t())
+        extra = [m for st in floods for m in babble_frames(st, min(now, st.spec.end_ns),
+                                                           PLANT_END)]
+        if extra:
+            merged = sorted([*queue, *extra], key=lambda m: m.timestamp)  # stable: wire order
+            queue.clear()
+            queue.extend(merged)
+        if not queue:
+            return None
+        head = queue[0]
+        key = (head.arbitration_id, round(head.timestamp * 1e9))
+        for st in floods:
+            if key in st.delayed:
+                if key[1] > now:
+                    return None  # still on its way: the flood held it back
+                st.delayed.discard(key)
+        return queue.popleft()
+
     def injected(self, bus: str, now: int) -> list[can.Message]:
         """Frames a fault adds to the firmware's end by `now`: EMCY, bus-off, babble, held."""
         out: list[can.Message] = []
@@ -284,7 +320,7 @@ class FaultInjector:
                                        timestamp=s.start_ns / 1e9))
                 st.frames += 1
             elif s.kind == "babble":
-                out += babble_frames(st, min(now, s.end_ns))
+                out += babble_frames(st, min(now, s.end_ns))  # the firmware end's copy
         return out
 
     def _held(self, bus: str) -> deque:

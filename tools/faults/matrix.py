@@ -73,6 +73,7 @@ ROWS: tuple[Row, ...] = (
         overrides=("scenario.enable_at_s=0.1",), onset_s=0.03),
     Row("bus-off", "bus_off:leg0@{t}s"),
     Row("babbling node 30 ms", "babble:leg0@{t}s+30ms,id=0x001"),
+    Row("babble, fw end only", "babble:leg0@{t}s+30ms,id=0x001,ends=fw"),
     Row("drive ignores commands", "drive_ignore:leg0.3@{t}s"),
     Row("drive EMCY", "drive_emcy:leg0.3@{t}s"),
     Row("drive NMT stopped", "drive_nmt:leg0.3@{t}s,state=4"),
