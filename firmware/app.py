@@ -164,12 +164,14 @@ class Firmware:
         self._stop_reason: str | None = None
         sv = params.supervision
         tpdo = protocol.node_message(protocol.cylinders[0], "TPDO").spec
+        braked = tuple(i for i, b in enumerate(self._braked) if b)
         self.sensor_checks = SensorChecks(
             sv, n, self._dt, tpdo.signal("strut_length").scale,
-            tpdo.signal("strut_force").scale, params.controllers.control.actuator_lag_s)
+            tpdo.signal("strut_force").scale, params.controllers.control.actuator_lag_s, braked)
         tracking = tuple(i for i, m in enumerate(config.missions) if m.outer != "off")
         self.robot_checks = (RobotChecks(sv, n, self._dt, params.controllers.mpc.u_max_n,
-                                         support_legs=tracking) if config.use_imu else None)
+                                         support_legs=tracking, braked_legs=braked)
+                             if config.use_imu else None)
         self._valid6 = np.zeros(6, dtype=bool)
         self._support = np.zeros(n)
         self._degraded = ""  # why the struts were braked from ACTIVE (latched: no re-enable)

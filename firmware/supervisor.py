@@ -106,7 +106,9 @@ class SensorChecks:
     """The plausibility rules of every leg's readings, vectorised over legs × struts."""
 
     def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, length_quantum_m: float,
-                 force_quantum_n: float, lag_s: float) -> None:
+                 force_quantum_n: float, lag_s: float, braked_legs: tuple[int, ...] = ()) -> None:
+        """`braked_legs`: legs whose struts are braked, never commanded (a rigid mission): no
+        command to track, so the force-tracking rule does not judge them."""
         n = 6 * n_legs
         self.n_legs = n_legs
         self.lengths = np.zeros(n)
@@ -122,6 +124,10 @@ class SensorChecks:
         self.tracking = ForceTracking(n, period_s, lag_s, p.force_delay_cycles, p.force_tol_n,
                                       p.force_tol_rel, p.force_cycles,
                                       round(p.force_settle_s / period_s))
+        self._commanded = np.ones(n, dtype=bool)  # struts that receive FORCE when forcing
+        for i in braked_legs:
+            self._commanded[6 * i:6 * i + 6] = False
+        self._judged = np.zeros(n, dtype=bool)
         self.suspect = np.zeros(n, dtype=bool)  # strut readings not to be used this cycle
         self.leg_suspect = np.zeros(n_legs, dtype=bool)
         self._by_leg = self.suspect.reshape(n_legs, 6)  # a view: one reduction for every leg
@@ -160,7 +166,8 @@ class SensorChecks:
         fired = bool(s.any() or d.any() or z.any())
         f = None
         if self._forcing:
-            f = self.tracking.update(self.forces, self.commands, valid)
+            np.logical_and(valid, self._commanded, out=self._judged)
+            f = self.tracking.update(self.forces, self.commands, self._judged)
             np.logical_or(self.suspect, f, out=self.suspect)
             fired = fired or bool(f.any())
         self._by_leg.any(axis=1, out=self.leg_suspect)
@@ -185,29 +192,31 @@ class RobotChecks:
     """Whole-robot rules on the IMU attitude and rates, the legs' support and their commands."""
 
     def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, u_max_n: float,
-                 support_legs: tuple[int, ...] | None = None) -> None:
+                 support_legs: tuple[int, ...] | None = None,
+                 braked_legs: tuple[int, ...] = ()) -> None:
         """`support_legs`: the legs whose support is watched (default all): the force-tracking
-        ones; a pose-holding leg's wheel lifting is the rigid robot's three-point stance."""
+        ones; a pose-holding leg's wheel lifting is the rigid robot's three-point stance.
+        `braked_legs`: legs braked, never commanded (a rigid mission): neither their support nor
+        the saturation of their (unsent) commands is judged."""
         self.p = p
         self.n_legs = n_legs
-        self.support_legs = tuple(range(n_legs)) if support_legs is None else support_legs
+        legs = tuple(range(n_legs)) if support_legs is None else support_legs
+        self.support_legs = tuple(i for i in legs if i not in braked_legs)
+        self.commanded_legs = tuple(i for i in range(n_legs) if i not in braked_legs)
         self._T = period_s
         self._support_cycles = max(1, math.ceil(p.support_loss_s / period_s))
         self._sat_cycles = max(1, math.ceil(p.saturation_s / period_s))
         self._sat_n = p.saturation_fraction * u_max_n
         self.unloaded = [0] * n_legs  # consecutive cycles below support_min_n
         self.saturated = [0] * n_legs  # consecutive cycles with a strut at the limit
-        lo, hi = p.oscillation_band_hz
-        self._bp = _bandpass_coefficients(lo, hi, period_s)
-        self._alpha = -math.expm1(-period_s / p.oscillation_window_s)
+        self.band = BandRms(p.oscillation_band_hz, p.oscillation_window_s, period_s)
         self.reset()
 
     def reset(self) -> None:
         """At activation: counters, filters and margins start over."""
         self.unloaded = [0] * self.n_legs
         self.saturated = [0] * self.n_legs
-        self._z = [[0.0, 0.0], [0.0, 0.0]]  # biquad states, roll and pitch rate
-        self.mean_square = 0.0
+        self.band.reset()
         self.max_tilt_rad = 0.0
         self.min_support_n = math.inf
         self.max_unloaded_s = 0.0
@@ -218,7 +227,7 @@ class RobotChecks:
     @property
     def oscillation_radps(self) -> float:
         """RMS of the band-passed body roll and pitch rates, rad/s."""
-        return math.sqrt(self.mean_square)
+        return self.band.rms
 
     def update(self, roll: float, pitch: float, gyro_x: float, gyro_y: float,
                support_n: np.ndarray, commands: np.ndarray) -> int:
@@ -240,7 +249,7 @@ class RobotChecks:
                 self.reason = (f"support lost: leg{i} below {p.support_min_n:.0f} N for "
                                f"{p.support_loss_s:.2f} s")
                 return FAULT
-        for i in range(self.n_legs):
+        for i in self.commanded_legs:
             sat = float(np.abs(commands[i]).max()) >= self._sat_n
             self.saturated[i] = self.saturated[i] + 1 if sat else 0
             self.max_saturated_s = max(self.max_saturated_s, self.saturated[i] * T)
@@ -248,12 +257,7 @@ class RobotChecks:
                 self.reason = (f"struts saturated: leg{i} at {self._sat_n:.0f} N for "
                                f"{p.saturation_s:.2f} s; struts braked")
                 return DEGRADE
-        ms = 0.0
-        for j, x in enumerate((gyro_x, gyro_y)):
-            y = _biquad(self._bp, self._z[j], x)
-            ms += y * y
-        self.mean_square += self._alpha * (ms - self.mean_square)
-        osc = math.sqrt(self.mean_square)
+        osc = self.band.update(gyro_x, gyro_y)
         self.max_oscillation_radps = max(self.max_oscillation_radps, osc)
         if osc > p.oscillation_limit_radps:
             lo, hi = p.oscillation_band_hz
@@ -261,6 +265,33 @@ class RobotChecks:
                            f"beyond {p.oscillation_limit_radps:g}; struts braked")
             return DEGRADE
         return NONE
+
+
+class BandRms:
+    """The oscillation monitor's measure: two signals (body roll and pitch rate, rad/s) each
+    through a second-order band-pass `band_hz`, their summed squares through a first-order mean
+    with time constant `window_s`; `rms` = its square root (rad/s). One sample per `period_s`."""
+
+    def __init__(self, band_hz: tuple[float, float], window_s: float, period_s: float) -> None:
+        self._bp = _bandpass_coefficients(band_hz[0], band_hz[1], period_s)
+        self._alpha = -math.expm1(-period_s / window_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self._z = [[0.0, 0.0], [0.0, 0.0]]  # biquad states of the two signals
+        self.mean_square = 0.0
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.mean_square)
+
+    def update(self, x: float, y: float) -> float:
+        """One sample of both signals; returns the RMS after it."""
+        bp, z = self._bp, self._z
+        a = _biquad(bp, z[0], x)
+        b = _biquad(bp, z[1], y)
+        self.mean_square += self._alpha * (a * a + b * b - self.mean_square)
+        return math.sqrt(self.mean_square)
 
 
 def _bandpass_coefficients(lo_hz: float, hi_hz: float, period_s: float

@@ -89,6 +89,42 @@ def test_a_command_below_the_saturation_fraction_is_not_saturated():
     assert all(rc.update(0.0, 0.0, 0.0, 0.0, SUPPORT, cmd) == NONE for _ in range(100))
 
 
+def test_a_braked_leg_is_judged_neither_for_support_nor_for_its_unsent_commands():
+    # a rigid mission brakes a leg's struts: its wheel may lift, its computed command is never sent
+    rc = RobotChecks(_params(support_min_n=20.0, support_loss_s=0.03, saturation_s=0.03), 4, T,
+                     U_MAX, support_legs=(0, 1, 2, 3), braked_legs=(2,))
+    low, cmd = SUPPORT.copy(), CALM.copy()
+    low[2], cmd[2, 0] = -50.0, U_MAX
+    assert all(rc.update(0.0, 0.0, 0.0, 0.0, low, cmd) == NONE for _ in range(100))
+    low[1] = 0.0  # a commanded leg still is
+    assert max(rc.update(0.0, 0.0, 0.0, 0.0, low, CALM) for _ in range(20)) == FAULT
+
+
+def test_force_tracking_does_not_judge_a_braked_leg():
+    from firmware.supervisor import SensorChecks
+
+    p = load_params()
+    lag = p.controllers.control.actuator_lag_s
+    checks = SensorChecks(p.supervision, 2, T, 1e-6, 0.05, lag, braked_legs=(1,))
+    lengths, still = np.full(6, 0.9), np.zeros(6)
+    valid = np.ones(6, dtype=bool)
+    commanded = np.full(6, 100.0)
+    noise = np.random.default_rng(1)
+
+    def cycle(force_leg0, force_leg1):
+        # the load cells' noise: a live cell never repeats (the frozen-cell rule stays quiet)
+        checks.load(0, lengths, still, force_leg0 + noise.normal(0, 2, 6), valid, commanded)
+        checks.load(1, lengths, still, force_leg1 + noise.normal(0, 2, 6), valid, commanded)
+        return checks.update()
+
+    cycle(np.full(6, 100.0), np.full(6, 100.0))
+    checks.activate()
+    n = 2 * p.supervision.force_cycles + round(p.supervision.force_settle_s / T)
+    assert not any(cycle(np.full(6, 100.0), np.full(6, -400.0)) for _ in range(n))
+    assert any(cycle(np.full(6, -400.0), np.full(6, -400.0)) for _ in range(n))
+    assert checks.fault.startswith("leg0 strut 1: force does not follow")
+
+
 def _sine(rc: RobotChecks, f_hz: float, amp: float, seconds: float, axis: int = 0) -> int:
     worst = NONE
     for k in range(round(seconds / T)):

@@ -52,3 +52,22 @@ def test_a_drive_not_following_its_command_is_detected(spec, lag, tmp_path):
                                   faults=(spec,))).log_path
     r = detector_run(log, CFG, onset_ns=500_000_000)
     assert 0 <= r.first_force_tick - 167 <= within, r
+
+
+@pytest.mark.slow
+def test_the_oscillation_monitor_degrades_on_a_real_body_oscillation_only(tmp_path):
+    # speed-bumps, constant impedance, left legs tracking: the body falls into a 40 Hz roll
+    # cycle as the hind-left wheel comes down bump 2 (~20.4 s) and the monitor brakes the struts.
+    # Real, not an IMU artefact: the true body rates through the monitor's own filter reach the
+    # threshold when it fires, and were far below it (on the same two bumps) until the onset.
+    from tools.faults.offline import oscillation_track
+
+    res = run_scenario(RunRequest(scenario="speed-bumps", out=tmp_path / "c.mcap",
+                                  extra_scenario_options=('impedance="constant"', 'legs="left"')))
+    assert res.final_mode == "STANDBY", res.final_mode
+    o = oscillation_track(res.log_path)
+    assert 20.0 < o.t_s[-1] < 22.0  # degraded then (ACTIVE ends)
+    assert o.truth_radps[-1] >= 0.9 * o.limit  # the body itself, in the band, at the limit
+    assert abs(o.imu_radps[-1] - o.truth_radps[-1]) < 0.1 * o.limit  # the IMU saw what it did
+    quiet = o.t_s < 20.0
+    assert o.truth_radps[quiet].max() < 0.1 * o.limit and o.imu_radps[quiet].max() < 0.1 * o.limit

@@ -5,12 +5,14 @@ the log's frames in lockstep order (tools/replay.py) through the run's own fault
 decodes each leg's strut lengths and velocities from the TPDOs that pass the E2E checks and runs
 the stuck-encoder and length/velocity consistency detectors on them, so their false-alarm margin
 on fault-free runs and their detection time on faulted runs are measured on exactly the data the
-firmware would give them, before the firmware calls them.
+firmware would give them, before the firmware calls them. `oscillation_track` runs the
+oscillation monitor's own measure on the firmware's IMU readings and on the true body rates.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -198,3 +200,49 @@ def _commands(tx, bus: str, rpdo, out: np.ndarray) -> bool:
         out[e[0]] = force
         n += 1
     return n == 6
+
+
+@dataclass
+class OscillationTrack:
+    """The oscillation monitor's measure over a run's ACTIVE cycles (rad/s, per cycle): from
+    the firmware's IMU gyro (what the monitor saw) and from the plant's true body rates (is the
+    body really oscillating?), with `limit` the firmware's own threshold."""
+
+    t_s: np.ndarray
+    imu_radps: np.ndarray
+    truth_radps: np.ndarray
+    limit: float
+
+    @property
+    def margin(self) -> float:
+        """Worst IMU band RMS over the threshold (< 1: never degrades)."""
+        return float(self.imu_radps.max()) / self.limit if self.imu_radps.size else 0.0
+
+
+def oscillation_track(log: str | Path, overrides: Sequence[str] = ()) -> OscillationTrack:
+    """`firmware.supervisor.BandRms` (the monitor's own filter, `[supervision]` thresholds) on the
+    log's /fw/imu gyro and /plant/truth body rates, from activation to the first mode after it."""
+    from firmware.supervisor import BandRms
+    from tools.logtools.reader import open_log
+    from tools.truth import TRUTH_TOPIC
+
+    with open_log(log) as lg:
+        meta = lg.run_metadata()
+        T = load_profile(meta.get("profile", "hardware")).period_s
+        modes = [(t, m["mode"]) for _, t, m in lg.decoded(["/fw/mode"])]
+        t_on = next((t for t, m in modes if m == "ACTIVE"), None)
+        if t_on is None:
+            return OscillationTrack(np.zeros(0), np.zeros(0), np.zeros(0), math.nan)
+        t_off = next((t for t, m in modes if t > t_on and m != "ACTIVE"), 1 << 62)
+        imu = [(t, m["gyro"]) for _, t, m in lg.decoded(["/fw/imu"])
+               if t_on <= t < t_off]
+        truth = [m["body_twist"][3:5] for _, t, m in lg.decoded([TRUTH_TOPIC])
+                 if t_on <= t < t_off]  # one per cycle, at its end: cycle by cycle with the IMU's
+    s = load_params(None, list(overrides), period_s=T).supervision
+    fw, tr = (BandRms(s.oscillation_band_hz, s.oscillation_window_s, T) for _ in range(2))
+    ts, a, b = [], [], []
+    for (t, g), w in zip(imu, truth, strict=False):
+        ts.append((t - modes[0][0]) * 1e-9)
+        a.append(fw.update(g[0], g[1]))
+        b.append(tr.update(w[0], w[1]))
+    return OscillationTrack(np.array(ts), np.array(a), np.array(b), s.oscillation_limit_radps)
