@@ -14,8 +14,9 @@ Two rule sets, each built once with preallocated state and `update()`d once per 
 - force tracking: `ForceTracking` of each load cell against the command sent (through
   `control.actuator_lag_s` and `force_delay_cycles`), tolerance `force_tol_n` +
   `force_tol_rel`·|f̂| for `force_cycles` cycles, only while FORCE is commanded and not for
-  `force_settle_s` after activation -> FAULT (a jammed strut, a drive braking on its own or
-  ignoring commands, a biased load cell).
+  `force_settle_s` after activation, never on a braked (rigid-mission) leg, which has no
+  command -> FAULT (a jammed strut, a drive braking on its own or ignoring commands, a biased
+  load cell).
 A strut flagged by any of them this cycle makes its leg's reading unusable (the controller repeats
 its command), so no suspect reading reaches a controller.
 
@@ -24,8 +25,9 @@ its command), so no suspect reading reaches a controller.
 - support loss: a force-tracking leg's support force (estimator, Z of the external wrench, N)
   below `support_min_n` for `support_loss_s` -> FAULT (a pose-holding leg's wheel may lift: the
   rigid robot's three-point stance over a bump; the tilt rule guards it);
-- sustained saturation: a leg with a strut command at `saturation_fraction` of the MPC's force
-  limit for `saturation_s` -> DEGRADE (braked struts);
+- sustained saturation: a commanded leg with a strut command at `saturation_fraction` of the
+  MPC's force limit for `saturation_s` -> DEGRADE (braked struts; a braked leg's command is
+  computed, never sent, and neither it nor that leg's support is judged);
 - oscillation: the RMS of the body roll and pitch rates through a band-pass
   (`oscillation_band_hz`, second-order, then a mean square over `oscillation_window_s`) beyond
   `oscillation_limit_radps` -> DEGRADE (braked struts: a passive robot cannot limit-cycle).
