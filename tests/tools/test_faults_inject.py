@@ -94,6 +94,7 @@ def cycle(net, now, k, **kw) -> list[can.Message]:
     ("drop:leg0.3@1s,colour=red", "unknown option"),
     ("drop:leg0.3@1s,p=2", "out of range"),
     ("babble:leg0@1s", "needs a duration"),
+    ("babble:leg0@1s+1ms,ends=plant", "ends all|fw"),
     ("drop:leg0.3@1e400s", "too large"),
     ("imu_loss:leg0@1s", "body bus"),
     ("leg0.3", "expected KIND"),
