@@ -417,14 +417,14 @@ ROLLS_OVER = pytest.mark.xfail(strict=True, reason="adaptive, left legs tracking
                                "the pothole (docs/scenarios.md, terrain cases)")
 # The robot-level supervisor (firmware/supervisor.py) ends these runs before the robot is across:
 # the force-tracking modes fall into the 20-60 Hz body-rate cycle at the edge and the oscillation
-# monitor brakes the struts (STANDBY); the braked robot loses a wheel's support (FAULT) or a load
-# cell goes beyond its range (node timeout). The terrain target is not met yet (docs/scenarios.md).
+# monitor brakes the struts (STANDBY); on the braked robot a load cell goes beyond its range
+# (node timeout). The terrain target is not met yet (docs/scenarios.md).
 NOT_ACROSS = {
     **{("adaptive", t): "oscillation monitor: body-rate cycle at the kerb" for t in
        ("kerb_right", "kerb_both")},
     **{("constant", t): "oscillation monitor: body-rate cycle at the edge" for t in
        ("pothole_right", "pothole_both", "kerb_right", "kerb_both")},
-    **{("rigid", t): "braked robot: support lost or load cell beyond its range" for t in
+    **{("rigid", t): "braked robot: a load cell beyond its range (node timeout)" for t in
        ("pothole_right", "pothole_both", "kerb_right", "kerb_both")},
 }
 
