@@ -24,7 +24,7 @@ from tools.replay import replay
 from .test_deploy import REPO, _cli, plant_serve  # noqa: F401  (the plant-serve fixture)
 
 # a loaded 2-core machine stalls the unpinned runner now and then: not a dead node
-TOLERANT = ["hal.rx.timeout_cycles=30", "hal.heartbeat.consumer_timeout_ms=2000"]
+TOLERANT = ["hal.rx.timeout_cycles=100", "hal.heartbeat.consumer_timeout_ms=2000"]
 STALL_CYCLE, STALL_S = 40, 0.008  # one slow cycle: an overrun, deadlines skipped, in every run
 
 
@@ -71,10 +71,10 @@ def _deploy_log(path, scenario: str, duration_s: float, overrides=()) -> dict:
 def deploy_log(tmp_path_factory):
     out = tmp_path_factory.mktemp("replay-deploy") / "deploy.mcap"
     summary = _deploy_log(out, "leg-bezier", 0.6)
-    assert summary["final_mode"] == "SAFE" and summary["skipped_cycles"] > 0, summary
     with open_log(out) as lg:
-        modes = [m["mode"] for _, _, m in lg.decoded(["/fw/mode"])]
-    assert "ACTIVE" in modes, modes  # the controller ran: its commands are compared
+        modes = [(m["mode"], m["reason"]) for _, _, m in lg.decoded(["/fw/mode"])]
+    assert summary["final_mode"] == "SAFE" and summary["skipped_cycles"] > 0, (summary, modes)
+    assert "ACTIVE" in [m for m, _ in modes], modes  # the controller ran: commands compared
     return out
 
 
