@@ -36,19 +36,26 @@ class LegGeometry:
 class BodyParams:
     total_mass_kg: float
     mass_kg: float  # body alone = total - 4 plates
-    inertia_kgm2: np.ndarray  # (3,) diagonal about the body CoM
+    gyration_radii_m: np.ndarray  # (3,) about the body CoM, body axes
     wheelbase_m: float
     track_m: float
     com_forward_m: float
+    com_lateral_m: float
     base_frame_z_m: float
+
+    @property
+    def inertia_kgm2(self) -> np.ndarray:
+        """(3,) diagonal about the body CoM: mass_kg k^2, so a mass change keeps the shape."""
+        return self.mass_kg * self.gyration_radii_m**2
 
     def leg_offsets(self) -> np.ndarray:
         """Origins of the leg base frames A in the body frame R, (4, 3) m, order LF, LH, RF, RH."""
         xf = 0.5 * self.wheelbase_m - self.com_forward_m
         xh = -0.5 * self.wheelbase_m - self.com_forward_m
-        y = 0.5 * self.track_m
+        yl = 0.5 * self.track_m - self.com_lateral_m
+        yr = -0.5 * self.track_m - self.com_lateral_m
         z = self.base_frame_z_m
-        return np.array([[xf, y, z], [xh, y, z], [xf, -y, z], [xh, -y, z]])
+        return np.array([[xf, yl, z], [xh, yl, z], [xf, yr, z], [xh, yr, z]])
 
 
 @dataclass(frozen=True)
@@ -182,16 +189,19 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
     body = BodyParams(
         total_mass_kg=total,
         mass_kg=total - 4 * plate_mass,
-        inertia_kgm2=np.array(bt.floats("inertia_kgm2", "kg m^2", length=3, positive=True)),
+        gyration_radii_m=np.array(bt.floats("gyration_radii_m", "m", length=3, positive=True)),
         wheelbase_m=bt.float("wheelbase_m", "m", positive=True),
         track_m=bt.float("track_m", "m", positive=True),
         com_forward_m=bt.float("com_forward_m", "m"),
+        com_lateral_m=bt.float("com_lateral_m", "m"),
         base_frame_z_m=bt.float("base_frame_z_m", "m"),
     )
     bt.done()
-    _check_inertia(bt, body.inertia_kgm2)
+    _check_inertia(bt, body.gyration_radii_m**2, "gyration_radii_m")
     if abs(body.com_forward_m) >= 0.5 * body.wheelbase_m:
         raise bt.error("com_forward_m", "puts the CoM outside the wheelbase")
+    if abs(body.com_lateral_m) >= 0.5 * body.track_m:
+        raise bt.error("com_lateral_m", "puts the CoM outside the track")
 
     w = root.table("wheel")
     wheel = WheelParams(
@@ -306,13 +316,13 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
     )
 
 
-def _check_inertia(table: Table, diag: np.ndarray) -> None:
-    # Principal moments of a real body obey the triangle inequality (I1 <= I2 + I3, ...).
+def _check_inertia(table: Table, diag: np.ndarray, key: str = "inertia_kgm2") -> None:
+    # Principal moments of a real body obey the triangle inequality (I1 <= I2 + I3, ...);
+    # k^2 = I/m obeys the same.
     s = diag.sum()
     if np.any(2.0 * diag > s + 1e-12):
         raise table.error(
-            "inertia_kgm2",
-            f"is not physically possible (triangle inequality fails: {diag.tolist()})",
+            key, f"is not physically possible (triangle inequality fails: {diag.tolist()})"
         )
 
 

@@ -33,6 +33,23 @@ def test_body_inertia_is_the_documented_box(params):
     np.testing.assert_allclose(params.body.inertia_kgm2, box, rtol=2e-3)
 
 
+def test_body_inertia_moves_with_the_body_mass():
+    nominal = load_robot()
+    heavy = load_robot(overrides=["body.total_mass_kg=303.36"])  # x 1.2
+    ratio = heavy.body.mass_kg / nominal.body.mass_kg
+    assert ratio > 1.2  # the plates' mass is not scaled: the body alone grows more
+    np.testing.assert_allclose(heavy.body.inertia_kgm2, ratio * nominal.body.inertia_kgm2,
+                               rtol=1e-12)
+
+
+def test_sideways_com_moves_the_leg_frames_in_y():
+    nominal = load_robot()
+    left = load_robot(overrides=["body.com_lateral_m=0.05"])
+    d = left.body.leg_offsets() - nominal.body.leg_offsets()
+    np.testing.assert_allclose(d[:, 1], -0.05, atol=1e-15)  # CoM left = the legs further right
+    np.testing.assert_allclose(d[:, [0, 2]], 0.0, atol=1e-15)
+
+
 def test_overrides_go_through_the_same_checks():
     p = load_robot(overrides=["sim.substep_us=125"])
     assert p.substep_ns == 125_000
@@ -64,6 +81,16 @@ def _edit(tmp_path: Path, old: str, new: str) -> Path:
             "inertia_kgm2 = [0.32, 0.32, 0.64]",
             "inertia_kgm2 = [0.32, 0.0, 0.64]",
             r"'plate.inertia_kgm2' must be positive",
+        ),
+        (
+            "com_lateral_m = 0.0",
+            "com_lateral_m = -0.45",
+            r"'body.com_lateral_m' puts the CoM outside the track",
+        ),
+        (
+            "gyration_radii_m = [0.25208, 0.36084, 0.41633]",
+            "gyration_radii_m = [0.25208, 0.36084, 0.7]",
+            r"'body.gyration_radii_m' is not physically possible",
         ),
         (
             "gravity_mps2 = 9.81",

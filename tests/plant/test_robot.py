@@ -30,6 +30,20 @@ def bump(tmp_path_factory):
     return load_terrain(str(f))
 
 
+def test_sideways_com_loads_the_left_wheels_more():
+    p = load_robot(overrides=["body.com_lateral_m=0.05"])
+    robot = make_robot(p, load_terrain("flat"), seed=1)
+    robot.advance_to(200_000_000)
+    support = robot.support_forces()
+    y = p.body.leg_offsets()[:, 1]  # wheel lines' Y about the CoM
+    assert support.sum() == pytest.approx(p.body.total_mass_kg * p.gravity_mps2, rel=1e-6)
+    assert support[0] > support[2] + 20 and support[1] > support[3] + 20
+    # roll balance about the body's CoM: what each leg carries of the body (its support less its
+    # plate's weight) has no moment there
+    body_share = support - p.plate_mass_kg * p.gravity_mps2
+    assert abs(float(body_share @ y)) < 1e-4 * support.sum()
+
+
 def test_standing_robot_is_in_equilibrium_and_supports_its_weight(params):
     robot = make_robot(params, load_terrain("flat"), seed=1)
     weight = params.body.total_mass_kg * params.gravity_mps2
