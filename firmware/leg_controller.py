@@ -84,11 +84,30 @@ from firmware.rotation import euler_rate_matrix, rotation_matrix
 from hal.config import Table
 
 CONTROLLERS = ("mpc", "pi")
+HARDWARE = ("rig", "robot")
+"""What the firmware can drive: the paper's single-leg rig, the whole robot (`[drives.<name>]`)."""
 
 
 def _zero_z(w: tuple[float, ...]) -> tuple[float, ...]:
     return (w[0], w[1], 0.0, *w[3:])
 OUTER_LOOPS = ("adaptive", "constant", "off")
+
+
+def drive_force_limit(t: Table, hardware: str) -> float:
+    """`[drives]`: every hardware's strut force limit (N, symmetric), parsed; `hardware`'s one.
+
+    The one owner of the limit the controllers respect: the MPC's input box (Eq. 13, `MpcParams`
+    u_min_n/u_max_n), the PI's clamp and the whole-robot saturation rule derive from it.
+    """
+    if hardware not in HARDWARE:
+        raise t.error(hardware, f"is not a known hardware (known: {', '.join(HARDWARE)})")
+    limits = {}
+    for name in HARDWARE:
+        sub = t.table(name)
+        limits[name] = sub.float("force_limit_n", "N", positive=True)
+        sub.done()
+    t.done()
+    return limits[hardware]
 
 
 @dataclass(frozen=True)

@@ -168,8 +168,10 @@ class MpcParams:
             raise _fail(t, "eps_abs", "eps_abs must be positive and eps_rel >= 0")
 
     @classmethod
-    def from_table(cls, t: Table) -> MpcParams:
-        """Parse and validate `[mpc]`; every problem names the file and dotted key."""
+    def from_table(cls, t: Table, *, force_limit_n: float) -> MpcParams:
+        """Parse and validate `[mpc]`; every problem names the file and dotted key.
+
+        force_limit_n: the hardware's strut force limit (N, `[drives]`): u within ±it."""
         vals = dict(
             np=t.int("np", "samples", min=2, max=100),
             nc=t.int("nc", "samples", min=1, max=99),
@@ -179,8 +181,8 @@ class MpcParams:
             r_period_s=t.float("r_period_s", "s", positive=True),
             r_period_exponent=t.float("r_period_exponent", "-", min=0.0, max=8.0),
             rho=t.float("rho", "m^-2", positive=True),
-            u_min_n=t.float("u_min_n", "N"),
-            u_max_n=t.float("u_max_n", "N"),
+            u_min_n=-float(force_limit_n),
+            u_max_n=float(force_limit_n),
             du_min_n=t.float("du_min_n", "N/sample"),
             du_max_n=t.float("du_max_n", "N/sample"),
             y_min=t.floats("y_min", "m|rad", length=6),

@@ -18,7 +18,7 @@ from firmware.estimator import EstimatorParams
 from firmware.geometry import LegGeometry, PlateParams, geometry_from_table, plate_from_table
 from firmware.gs import GsParams
 from firmware.impedance import impedance_from_table
-from firmware.leg_controller import ControllerParams, ControlParams
+from firmware.leg_controller import ControllerParams, ControlParams, drive_force_limit
 from firmware.mpc import MpcParams
 from firmware.pi import PiParams
 from firmware.supervisor import SupervisionParams
@@ -47,6 +47,7 @@ class FirmwareParams:
     records: tuple[ParamRecord, ...]
     source: str
     doc: dict[str, Any]
+    hardware: str = "rig"
 
 
 def load_params(
@@ -54,6 +55,7 @@ def load_params(
     overrides: Sequence[str] = (),
     *,
     period_s: float | None = None,
+    hardware: str = "rig",
 ) -> FirmwareParams:
     """Read and validate `path` (default: the packaged firmware/params.toml).
 
@@ -62,6 +64,8 @@ def load_params(
     period_s: the control period the firmware will run at; the adaptive impedance gain is checked
     against Eq. (40) at it. None (`wheelleg params`, tests): the check waits for the controller,
     which is built with its period.
+    hardware: what the firmware drives, "rig" or "robot" (`[drives]`: its strut force limit);
+    the run's scenario names it (tools.assembly), `wheelleg params` and the tests take the rig.
     """
     p = DEFAULT_PATH if path is None else Path(path)
     source = str(p)
@@ -70,9 +74,10 @@ def load_params(
     geometry = geometry_from_table(root.table("geometry"))
     plate = plate_from_table(root.table("plate"))
     constant, adaptive = impedance_from_table(root.table("impedance"), period_s=period_s)
+    limit = drive_force_limit(root.table("drives"), hardware)
     controllers = ControllerParams(
         control=ControlParams.from_table(root.table("control")),
-        mpc=MpcParams.from_table(root.table("mpc")),
+        mpc=MpcParams.from_table(root.table("mpc"), force_limit_n=limit),
         gs=GsParams.from_table(root.table("gs")),
         constant=constant,
         adaptive=adaptive,
@@ -96,4 +101,5 @@ def load_params(
         records=tuple(root.records),
         source=source,
         doc=doc,
+        hardware=hardware,
     )

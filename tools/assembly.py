@@ -179,7 +179,9 @@ def plan_run(
     doc = scen.options_doc(scen_over)
     profile = load_profile(str(doc.get("profile", "hardware")))
     fw_over = [*doc.get("firmware_overrides", []), *over.firmware]
-    params = load_params(None, fw_over, period_s=profile.period_s)
+    params = load_params(None, fw_over, period_s=profile.period_s, hardware=scen.plant)
+    protocol = load_protocol()
+    check_force_limit(params, protocol)
     hal_cfg = load_hal_config(None, [*profile.hal_overrides, *over.hal])
     mpc = params.controllers.mpc
     robot = load_robot(None, over.plant)
@@ -201,8 +203,21 @@ def plan_run(
     if round(duration * 1e9) < profile.period_ns:
         raise UsageError(f"--duration {duration:g} s is shorter than one control period "
                          f"({profile.period_s:g} s, {profile.name} profile)")
-    return RunPlan(scen, controller, over, setup, profile, params, hal_cfg, load_protocol(), doc,
+    return RunPlan(scen, controller, over, setup, profile, params, hal_cfg, protocol, doc,
                    duration)
+
+
+def check_force_limit(params: FirmwareParams, protocol: Protocol) -> None:
+    """The hardware's strut force limit must fit the bus: the command signal carries it and the
+    load-cell signal reads it (hal/wheelleg.dbc force_cmd, strut_force)."""
+    cyl = protocol.cylinders[0]
+    lim = params.controllers.mpc.u_max_n
+    for kind, name in (("RPDO", "force_cmd"), ("TPDO", "strut_force")):
+        sig = protocol.node_message(cyl, kind).spec.signal(name)
+        if not (sig.minimum <= -lim and lim <= sig.maximum):
+            raise UsageError(f"drives.{params.hardware}.force_limit_n = {lim:g} N is beyond the "
+                             f"bus's {name} range [{sig.minimum:g}, {sig.maximum:g}] N "
+                             f"(hal/wheelleg.dbc)")
 
 
 def check_substep(robot: RobotParams, profile: Profile) -> None:

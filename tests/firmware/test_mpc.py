@@ -267,13 +267,14 @@ def test_params_from_packaged_toml_and_refusals(tmp_path):
     doc = load_toml(DEFAULT_PATH)
     if "mpc" not in doc:
         pytest.skip("[mpc] not yet appended to firmware/params.toml")
-    p = MpcParams.from_table(Table(doc["mpc"], "params.toml", "mpc"))
-    assert (p.np, p.nc, p.u_max_n) == (5, 2, 700.0)
+    p = MpcParams.from_table(Table(doc["mpc"], "params.toml", "mpc"), force_limit_n=700.0)
+    assert (p.np, p.nc, p.u_min_n, p.u_max_n) == (5, 2, -700.0, 700.0)
     bad = dict(doc["mpc"], nc=5)
     with pytest.raises(ConfigError, match=r"params.toml: 'mpc.nc'"):
-        MpcParams.from_table(Table(bad, "params.toml", "mpc"))
+        MpcParams.from_table(Table(bad, "params.toml", "mpc"), force_limit_n=700.0)
     with pytest.raises(ConfigError, match=r"'mpc.typo' is not a known parameter"):
-        MpcParams.from_table(Table(dict(doc["mpc"], typo=1), "params.toml", "mpc"))
+        MpcParams.from_table(Table(dict(doc["mpc"], typo=1), "params.toml", "mpc"),
+                             force_limit_n=700.0)
     with pytest.raises(ConfigError):
         replace(p, du_min_n=1.0)
 

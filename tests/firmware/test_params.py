@@ -149,3 +149,25 @@ def test_eq40_is_checked_at_the_period_the_run_gives():
     assert load_params(overrides=over).controllers.adaptive.eta == 0.1
     with pytest.raises(ConfigError, match=r"'impedance.adaptive.eta'.*Eq. \(40\)"):
         load_params(overrides=over, period_s=0.0005)
+
+
+def test_the_strut_force_limit_is_the_named_hardwares():
+    from hal.config import load_toml
+
+    doc = load_toml(DEFAULT_PATH)["drives"]
+    for hw in ("rig", "robot"):
+        mpc = load_params(hardware=hw).controllers.mpc
+        lim = doc[hw]["force_limit_n"]
+        assert (mpc.u_min_n, mpc.u_max_n) == (-lim, lim)
+    assert doc["robot"]["force_limit_n"] > doc["rig"]["force_limit_n"]  # the rig is the paper's
+    assert load_params().hardware == "rig"
+    over = load_params(overrides=["drives.robot.force_limit_n=900.0"], hardware="robot")
+    assert over.controllers.mpc.u_max_n == 900.0
+    with pytest.raises(ConfigError, match=r"'drives.tank' is not a known hardware") as info:
+        load_params(hardware="tank")
+    assert "\n" not in str(info.value)
+    with pytest.raises(ConfigError, match=r"'drives.rig.force_limit_n' must be positive"):
+        load_params(overrides=["drives.rig.force_limit_n=0.0"])
+    # the limit's one owner: [mpc] refuses a copy
+    with pytest.raises(ConfigError, match=r"unknown key 'mpc.u_max_n'"):
+        load_params(overrides=["mpc.u_max_n=700.0"])

@@ -71,7 +71,7 @@ def test_from_table_and_limits():
     d = dict(p_n_per_mm=25.0, i_n_per_mm=0.1, integral_mode="per_sample", d_n_s_per_m=200.0,
              max_integral_n=200.0, gravity_feedforward=True)
     assert PiParams.from_table(Table(d, "p.toml", "pi")) == PiParams()
-    # the strut-force limit has one owner, [mpc]: the PI's table refuses its own copy
+    # the strut-force limit has one owner, [drives]: the PI's table refuses its own copy
     with pytest.raises(ConfigError, match=r"pi.u_max_n"):
         PiParams.from_table(Table(dict(d, u_max_n=700.0), "p.toml", "pi"))
     fp = load_params()
@@ -81,18 +81,18 @@ def test_from_table_and_limits():
         PiParams.from_table(Table(dict(d, integral_mode="x"), "p.toml", "pi"))
 
 
-def test_pi_clamps_to_the_mpc_limits():
-    fp = load_params(overrides=["mpc.u_min_n=-300.0", "mpc.u_max_n=400.0"])
+def test_pi_clamps_to_the_hardware_limit():
+    fp = load_params(overrides=["drives.rig.force_limit_n=300.0"])
     lc = LegController(fp.geometry, fp.plate, fp.controllers, kind="pi", outer="off",
                        reference=Hold(), period_s=0.003, delay_s=0.0015)
-    assert (lc.pi.u_min_n, lc.pi.u_max_n) == (-300.0, 400.0)
+    assert (lc.pi.u_min_n, lc.pi.u_max_n) == (-300.0, 300.0)
     dz = np.array([0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
     est = LegEstimate()
     q = fp.geometry.neutral_pose()
     est.pose, est.twist, est.lengths = q, np.zeros(6), inverse_kinematics(fp.geometry, q)[0]
     assert np.all(lc.pi.step(q + dz, est, 0.003) == -300.0)  # up: struts shorten, push in
     lc.pi.reset()
-    assert np.all(lc.pi.step(q - dz, est, 0.003) == 400.0)
+    assert np.all(lc.pi.step(q - dz, est, 0.003) == 300.0)
 
 
 def test_packaged_toml_tables_parse():
@@ -104,7 +104,7 @@ def test_packaged_toml_tables_parse():
 
     doc = load_toml(DEFAULT_PATH)
     src = str(DEFAULT_PATH)
-    mpc = MpcParams.from_table(Table(doc["mpc"], src, "mpc"))
+    mpc = MpcParams.from_table(Table(doc["mpc"], src, "mpc"), force_limit_n=700.0)
     pi = PiParams.from_table(Table(doc["pi"], src, "pi"))
     gs = GsParams.from_table(Table(doc["gs"], src, "gs"))
     const, adapt = impedance_from_table(Table(doc["impedance"], src, "impedance"))

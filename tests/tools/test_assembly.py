@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from firmware.params import DEFAULT_PATH as FIRMWARE_PARAMS
 from hal.errors import ConfigError
 from tools.assembly import plan_run, route_overrides
 from tools.errors import UsageError
@@ -76,3 +77,20 @@ def test_the_plant_substep_must_divide_the_runs_period():
     with pytest.raises(UsageError, match="does not divide"):
         plan.robot()
     plan_run("leg-bezier", overrides=["plant.sim.substep_us=300"]).robot()  # 3 ms: fine
+
+
+def test_the_run_takes_the_force_limit_of_its_scenarios_hardware():
+    from hal.config import load_toml
+
+    drives = load_toml(FIRMWARE_PARAMS)["drives"]
+    for name, hw in (("leg-step", "rig"), ("leg-bezier", "rig"), ("speed-bumps", "robot")):
+        plan = plan_run(name)
+        lim = drives[hw]["force_limit_n"]
+        assert plan.params.hardware == hw
+        assert (plan.params.controllers.mpc.u_min_n, plan.params.controllers.mpc.u_max_n) == \
+            (-lim, lim)
+    # a limit the bus cannot carry is refused before the run, in one line
+    with pytest.raises(UsageError, match=r"drives.robot.force_limit_n = 5000 N is beyond the "
+                                         r"bus's force_cmd range") as info:
+        plan_run("speed-bumps", overrides=["drives.robot.force_limit_n=5000"])
+    assert "\n" not in str(info.value)
