@@ -369,6 +369,7 @@ class Firmware:
             if (checks.leg_suspect[i] or not rx.encoder.reading.valid.all()
                     or not rx.force_sensor.reading.valid.all()):
                 self._used_invalid += 1  # an independent re-check: must never count
+            inputs.others_saturated = any(c.saturated for c in self.controllers if c is not ctrl)
             fb = self.attitude_feedback
             if fb is not None:
                 if ctrl.impedance is not None:

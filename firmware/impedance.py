@@ -37,6 +37,11 @@ period, and again whenever `step` is called with another period.
 Limits (both laws): |ė| ≤ max_rate_m_per_s and |z_offset| ≤ max_offset_m (the strut stroke). At a
 limit the velocity is zeroed and, for the adaptive law, w stops integrating in the direction that
 would push further into it (anti-windup).
+
+Anti-windup across the loops: `step(..., hold=True)` (the caller's: struts at their force limit,
+on this leg or on another) keeps e and w and zeroes ė, so the offset stops growing while the
+struts cannot deliver more force; the Eq. (19) feed-forward x_r of the constant law still
+follows its target.
 """
 
 from __future__ import annotations
@@ -173,12 +178,15 @@ class ConstantImpedance:
         """Eq. (19) as an offset from the base reference: x_env - F_r / k_env, m."""
         return self.p.env_touch_offset_m - f_target / self.p.env_stiffness_n_per_m
 
-    def step(self, f_meas: float, f_target: float, dt_s: float) -> float:
-        """Z offset (m, up) from the measured and target support forces (N) over dt_s s."""
+    def step(self, f_meas: float, f_target: float, dt_s: float, *, hold: bool = False) -> float:
+        """Z offset (m, up) from the measured and target support forces (N) over dt_s s;
+        hold: struts saturated, the state is kept (module doc)."""
         p, st = self.p, self.state
         df = f_meas - f_target
         x_r = self.x_r(f_target)
-        if df == df:  # a NaN measurement is not integrated
+        if hold:
+            st.e_dot = 0.0
+        elif df == df:  # a NaN measurement is not integrated
             acc = (df - p.damping_n_s_per_m * st.e_dot - p.stiffness_n_per_m * st.e) / p.mass_kg
             # the stroke limit applies to the whole offset x_r + e
             lim = p.max_offset_m
@@ -215,13 +223,18 @@ class AdaptiveImpedance:
         self.state = ImpedanceState(e=e0_m)
         self.z_offset_m = e0_m
 
-    def step(self, f_meas: float, f_target: float, dt_s: float) -> float:
-        """Z offset (m, up) from the measured and target support forces (N) over dt_s s."""
+    def step(self, f_meas: float, f_target: float, dt_s: float, *, hold: bool = False) -> float:
+        """Z offset (m, up) from the measured and target support forces (N) over dt_s s;
+        hold: struts saturated, e and w are kept (module doc)."""
         p, st = self.p, self.state
         if dt_s != self._checked_dt:
             self._check(dt_s)
         df = f_meas - f_target
-        if df == df:
+        if hold:
+            st.e_dot = 0.0
+            if df == df:
+                st.df_prev = df
+        elif df == df:
             b = p.damping_n_s_per_m
             dw = -p.eta * st.df_prev / b  # η (F_r - F)(n-1) / b
             # anti-windup: at a stroke limit w may only grow in the direction that leads back

@@ -12,6 +12,12 @@ Per cycle, in this order (all in the leg base frame A, SI):
 5. the X/Y plate force `LegInputs.f_xy` (the IMU yaw damping, firmware/attitude.py) is added to
    the MPC's command (only those two wrench components change; not on the PI path).
 
+Anti-windup across the loops: a leg whose last command had a strut beyond `[control]
+windup_fraction` of the hardware's force limit (`[drives]`) is `saturated`; while it or another
+leg is (`LegInputs.others_saturated`, the caller's), its outer impedance loop and G/s module hold
+their integrals: the offsets stop growing while the struts cannot deliver more force, instead
+of loading the saturated (e.g. pose-holding) legs further until they yield.
+
 The body-level loop's inputs (`LegInputs`: the attitude correction of the force target and the
 yaw-damping plate force) are arguments of `step`, filled by the caller in a structure it
 allocated at boot; the controller keeps a copy of the last ones (`last_inputs`, telemetry).
@@ -124,7 +130,8 @@ class ControlParams:
     z_stiffness_n_per_m (N/m) and z_damping_n_s_per_m (N s/m) are the soft spring and damper
     that tie the plate to the outer loop's Z reference and velocity. free_tilt_xy_gain (-): the
     scale of a force-tracking leg's MPC X, Y plate force when no leg holds pose (set by the
-    caller as `LegController.xy_gain`; see the module doc).
+    caller as `LegController.xy_gain`; see the module doc). windup_fraction (-): a strut command
+    beyond this fraction of the force limit holds the outer loops' integrals (module doc).
     """
 
     actuator_lag_s: float = 0.0015
@@ -136,6 +143,7 @@ class ControlParams:
     z_stiffness_n_per_m: float = 6000.0
     z_damping_n_s_per_m: float = 0.0
     free_tilt_xy_gain: float = 1.0
+    windup_fraction: float = 0.98
 
     @classmethod
     def from_table(cls, t: Table) -> ControlParams:
@@ -149,6 +157,7 @@ class ControlParams:
             z_stiffness_n_per_m=t.float("z_stiffness_n_per_m", "N/m", positive=True, max=1.0e6),
             z_damping_n_s_per_m=t.float("z_damping_n_s_per_m", "N s/m", nonneg=True, max=1.0e4),
             free_tilt_xy_gain=t.float("free_tilt_xy_gain", "", positive=True, max=1.0),
+            windup_fraction=t.float("windup_fraction", "-", positive=True, max=1.0),
         )
         if p.lag_model and p.actuator_lag_s == 0.0:
             raise t.error("lag_model", "needs actuator_lag_s > 0 (or set lag_model = false)")
@@ -175,20 +184,25 @@ class LegInputs:
     Allocated once by the caller and filled in place before each `LegController.step`.
     f_correction: N, added to the support-force target (attitude feedback).
     f_xy: (2,) N, X and Y force on the plate in A added to the MPC's command (yaw damping).
+    others_saturated: another leg's struts are at their force limit: this leg's outer loops hold
+    (anti-windup across the loops, so they do not drive the saturated legs into yielding).
     """
 
     f_correction: float = 0.0
     f_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    others_saturated: bool = False
 
     def clear(self) -> None:
-        """No input: zero correction and plate force."""
+        """No input: zero correction and plate force, no saturation elsewhere."""
         self.f_correction = 0.0
         self.f_xy[:] = 0.0
+        self.others_saturated = False
 
     def copy_from(self, other: LegInputs) -> None:
         """Take `other`'s values (no allocation)."""
         self.f_correction = float(other.f_correction)
         self.f_xy[:] = other.f_xy
+        self.others_saturated = bool(other.others_saturated)
 
 
 _NO_INPUTS = LegInputs()
@@ -288,6 +302,9 @@ class LegController:
         self.mpc = Mpc(mp, nx=self._nx, compiled=compiled)
         self._compiled = compiled
         self._u_lim = (params.mpc.u_min_n, params.mpc.u_max_n)
+        self._sat_lim = (cp.windup_fraction * params.mpc.u_min_n,
+                         cp.windup_fraction * params.mpc.u_max_n)
+        self.saturated = False  # the last command had a strut at its force limit
         self._mg = -plate.mass_kg * GRAVITY_A[2]
         self.gs = GsModule(params.gs)
         self.pi = PiController(params.pi, geom, plate, *self._u_lim)
@@ -354,6 +371,7 @@ class LegController:
         self.z_offset = 0.0
         self.gs.reset()
         self.pi.reset()
+        self.saturated = False
         if self.impedance is not None:
             self.impedance.reset()
 
@@ -371,16 +389,18 @@ class LegController:
         self.last_inputs.copy_from(inp)
         t_k = t_ns - t_ns % self._dt_ns if t_sample_ns is None else int(t_sample_ns)
         f_goal = self.f_target + inp.f_correction
+        hold = self.saturated or inp.others_saturated  # anti-windup across the loops
         if self.impedance is not None:
-            self.z_offset = self.impedance.step(est.support_force, f_goal, self._dt)
+            self.z_offset = self.impedance.step(est.support_force, f_goal, self._dt, hold=hold)
         ref_now = self._reference.sample(t_k).copy()
         ref_now[2] += self.z_offset
         self.last_ref = ref_now
         if self.kind == "pi":
             u = self.pi.step(ref_now, est, self._dt)
             self._u_prev = u
+            self.saturated = self._at_limit(u)
             return u
-        correction = self.gs.step(ref_now - est.pose, self._dt)
+        correction = self.gs.step(ref_now - est.pose, self._dt, freeze=hold)
         preview = self._preview(t_k, correction)
         if self._compiled:
             model_d, x0, J = self._lin.update(est, self._u_prev)
@@ -403,7 +423,13 @@ class LegController:
             if push:
                 u = self._add_xy_force(J, u, f_xy)
         self._u_prev = u
+        self.saturated = self._at_limit(u)
         return u
+
+    def _at_limit(self, u: np.ndarray) -> bool:
+        """Whether a strut command is beyond `windup_fraction` of the force limit."""
+        lo, hi = self._sat_lim
+        return bool(u.max() >= hi or u.min() <= lo)
 
     def _linearise_ref(self, est: LegEstimate):
         """The numpy reference of `_Linearisation.update`: Eq. (11) with the drives' lag, the

@@ -167,3 +167,25 @@ def test_default_gains_track_a_moving_soft_environment():
     b = AdaptiveImpedanceParams().damping_n_s_per_m
     assert abs(ea[-1]) < 0.1 * b * v  # type 2: the ramp error dies out
     assert ec[-1] > b * v  # the constant law's K keeps pulling back: a growing error
+
+
+@pytest.mark.parametrize("law", ["constant", "adaptive"])
+def test_hold_keeps_the_offset_while_the_struts_are_saturated(law):
+    def make():
+        return (ConstantImpedance(ConstantImpedanceParams()) if law == "constant"
+                else AdaptiveImpedance(AdaptiveImpedanceParams(), 0.003))
+
+    free, held = make(), make()
+    for c in (free, held):
+        for _ in range(5):
+            c.step(900.0, 640.0, 0.003)  # overloaded: the offset grows (retract)
+    start = held.z_offset_m
+    w0 = held.state.w
+    for _ in range(20):
+        free.step(900.0, 640.0, 0.003)
+        held.step(900.0, 640.0, 0.003, hold=True)
+    assert held.z_offset_m == start and held.state.w == w0  # nothing integrated
+    assert free.z_offset_m > start + 1e-4  # the same error keeps moving a free loop
+    # released, it integrates again from where it was (no jump: within one step's rate clamp)
+    nxt = held.step(900.0, 640.0, 0.003)
+    assert start < nxt <= start + held.p.max_rate_m_per_s * 0.003 + 1e-12

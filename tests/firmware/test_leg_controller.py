@@ -94,3 +94,44 @@ def test_the_compiled_step_matches_the_numpy_reference(outer):
         ua = a.step(est_a, (k + 1) * 3_000_000, inputs=inputs)
         ub = b.step(est_b, (k + 1) * 3_000_000, inputs=inputs)
         assert ua == pytest.approx(ub, abs=1e-6)  # N, of commands of ~100 N
+
+
+def _overloaded(limit_n: float) -> tuple[LegController, LegEstimate]:
+    """A force-tracking leg 300 N over its target, struts limited to `limit_n`."""
+    p = load_params(overrides=[f"drives.rig.force_limit_n={limit_n}"])
+    ctrl = LegController(p.geometry, p.plate, p.controllers, kind="mpc", outer="adaptive",
+                         reference=Hold(), period_s=0.003, delay_s=0.0015)
+    est = LegEstimate(pose=np.array(NEUTRAL_POSE, dtype=float), strut_forces=np.full(6, -100.0),
+                      support_force=600.0, valid=True)
+    ctrl.activate(est, f_target=600.0)
+    est.support_force = 900.0
+    return ctrl, est
+
+
+def test_a_saturated_leg_holds_its_outer_loop():
+    ctrl, est = _overloaded(50.0)  # the Z force law asks more than 50 N of some strut
+    ctrl.step(est, 3_000_000)
+    assert ctrl.saturated
+    z1, gs1 = ctrl.z_offset, ctrl.gs.correction.copy()
+    for k in range(2, 6):
+        ctrl.step(est, k * 3_000_000)
+    assert ctrl.z_offset == z1  # held while its struts are at the limit
+    np.testing.assert_array_equal(ctrl.gs.correction, gs1)
+    free, est2 = _overloaded(700.0)
+    for k in range(1, 6):
+        free.step(est2, k * 3_000_000)
+    assert not free.saturated
+    assert free.z_offset > z1 + 1e-5  # the same error moves an unsaturated leg's offset
+
+
+def test_another_legs_saturation_holds_this_legs_outer_loop():
+    ctrl, est = _overloaded(700.0)
+    ctrl.step(est, 3_000_000)
+    z1 = ctrl.z_offset
+    inputs = LegInputs(others_saturated=True)
+    for k in range(2, 6):
+        ctrl.step(est, k * 3_000_000, inputs=inputs)
+    assert not ctrl.saturated and ctrl.z_offset == z1
+    inputs.others_saturated = False
+    ctrl.step(est, 6 * 3_000_000, inputs=inputs)
+    assert ctrl.z_offset > z1
