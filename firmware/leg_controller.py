@@ -396,7 +396,10 @@ class LegController:
         ref_now[2] += self.z_offset
         self.last_ref = ref_now
         if self.kind == "pi":
-            u = self.pi.step(ref_now, est, self._dt)
+            if self.pi.p.accel_feedforward:
+                u = self.pi.step(ref_now, est, self._dt, *self._ref_motion(t_k))
+            else:
+                u = self.pi.step(ref_now, est, self._dt)
             self._u_prev = u
             self.saturated = self._at_limit(u)
             return u
@@ -425,6 +428,21 @@ class LegController:
         self._u_prev = u
         self.saturated = self._at_limit(u)
         return u
+
+    def _ref_motion(self, t_k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Reference twist (6,) and acceleration (6,) where the command lands (t_k + delay), by
+        central differences over one period; angular ones as T(ε) ε̇, T(ε) ε̈ (the Ṫ ε̇ term,
+        second order in the rates, is left out)."""
+        dt = self._dt
+        ext = self._reference.preview(t_k + self._preview_shift_ns - 2 * self._dt_ns,
+                                      self._dt_ns, 3)
+        rate = (ext[2] - ext[0]) * (0.5 / dt)
+        acc = (ext[2] - 2.0 * ext[1] + ext[0]) * (1.0 / (dt * dt))
+        e = ext[1]
+        t_e = euler_rate_matrix(e[3], e[4], e[5])
+        twist = np.concatenate([rate[:3], t_e @ rate[3:]])
+        accel = np.concatenate([acc[:3], t_e @ acc[3:]])
+        return twist, accel
 
     def _at_limit(self, u: np.ndarray) -> bool:
         """Whether a strut command is beyond `windup_fraction` of the force limit."""

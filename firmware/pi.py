@@ -13,7 +13,11 @@ measured encoder lengths; it commands strut forces in N:
   per second instead (mode "per_second"), 0.1 N/(mm s) would take minutes to act: not a working
   controller.
 - f_ff = J_p(q_ref)^-1 (-w_g): the static gravity hold at the reference pose (inverse dynamics
-  at rest), so the PI starts from the same physics knowledge the MPC's model has.
+  at rest), so the PI starts from the same physics knowledge the MPC's model has. With
+  `accel_feedforward` (deviation, a computed-torque feed-forward: Eq. 11 solved for f) it is
+  the inverse dynamics J_p^-1 (M_p ν̇_ref + C_p ν_ref - w_g) along the reference, whose twist and
+  acceleration the caller gives (`LegController`: central differences of the reference at the
+  instant the command lands); the MPC's prediction model carries the same terms.
 - D L_dot (N s/m on the strut rate from the estimated twist, L_dot = J_p^T nu): deviation. A PI
   on a force-driven mass has no damping term at all (m s^3 + P s + I has no s^2 coefficient:
   unstable), so the literal PI would be a strawman that oscillates; every real servo drive
@@ -46,7 +50,8 @@ _ZERO6.flags.writeable = False
 class PiParams:
     """`[pi]`: P N/mm, I N/mm per sample (or N/(mm s)), D N s/m, integral clamp N.
 
-    The output clamp is the one strut-force limit, `[mpc] u_min_n/u_max_n`, given at construction.
+    The output clamp is the one strut-force limit, `[drives]` (the MPC's u_min_n/u_max_n), given
+    at construction. accel_feedforward: add the reference's inertial forces to the feed-forward.
     """
 
     p_n_per_mm: float = 25.0
@@ -55,6 +60,7 @@ class PiParams:
     d_n_s_per_m: float = 200.0
     max_integral_n: float = 200.0
     gravity_feedforward: bool = True
+    accel_feedforward: bool = False
 
     def __post_init__(self) -> None:
         if self.integral_mode not in MODES:
@@ -72,6 +78,7 @@ class PiParams:
             d_n_s_per_m=t.float("d_n_s_per_m", "N s/m", nonneg=True),
             max_integral_n=t.float("max_integral_n", "N", nonneg=True),
             gravity_feedforward=t.bool("gravity_feedforward"),
+            accel_feedforward=t.bool("accel_feedforward"),
         )
         t.done()
         return cls(**vals)
@@ -98,18 +105,22 @@ class PiController:
         self.integral_n[:] = 0.0
         self.error_mm[:] = 0.0
 
-    def step(self, ref_pose: np.ndarray, est: LegEstimate, dt_s: float) -> np.ndarray:
-        """Six strut forces (N) tracking `ref_pose` (6,) m|rad from the estimate `est`."""
+    def step(self, ref_pose: np.ndarray, est: LegEstimate, dt_s: float,
+             ref_twist: np.ndarray = _ZERO6, ref_accel: np.ndarray = _ZERO6) -> np.ndarray:
+        """Six strut forces (N) tracking `ref_pose` (6,) m|rad from the estimate `est`;
+        ref_twist (m/s, rad/s), ref_accel (m/s², rad/s²): the reference's, for the
+        acceleration feed-forward (used only with `accel_feedforward`)."""
         p = self.p
         L_ref, _ = inverse_kinematics(self._geom, ref_pose)
         e_mm = (L_ref - est.lengths) * 1e3
         J = jacobian(self._geom, est.pose)
         l_dot = J.T @ est.twist
-        ff = (
-            inverse_dynamics(self._geom, self._plate, ref_pose, _ZERO6, _ZERO6)
-            if p.gravity_feedforward
-            else _ZERO6
-        )
+        if p.accel_feedforward:
+            ff = inverse_dynamics(self._geom, self._plate, ref_pose, ref_twist, ref_accel)
+        elif p.gravity_feedforward:
+            ff = inverse_dynamics(self._geom, self._plate, ref_pose, _ZERO6, _ZERO6)
+        else:
+            ff = _ZERO6
         u_unsat = ff + p.p_n_per_mm * e_mm + self.integral_n - p.d_n_s_per_m * l_dot
         # conditional integration: not while saturated with the error pushing further out
         k_i = p.i_n_per_mm if p.integral_mode == "per_sample" else p.i_n_per_mm * dt_s

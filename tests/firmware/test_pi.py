@@ -69,7 +69,7 @@ def test_literal_pi_without_damping_is_not_stable_but_damped_is():
 
 def test_from_table_and_limits():
     d = dict(p_n_per_mm=25.0, i_n_per_mm=0.1, integral_mode="per_sample", d_n_s_per_m=200.0,
-             max_integral_n=200.0, gravity_feedforward=True)
+             max_integral_n=200.0, gravity_feedforward=True, accel_feedforward=False)
     assert PiParams.from_table(Table(d, "p.toml", "pi")) == PiParams()
     # the strut-force limit has one owner, [drives]: the PI's table refuses its own copy
     with pytest.raises(ConfigError, match=r"pi.u_max_n"):
@@ -118,3 +118,39 @@ def test_packaged_toml_tables_parse():
     assert replace(mpc, qv_diag=(0.0,) * 6) == MpcParams()
     # the adaptive gain also passes Eq. (40) at the paper-sim period
     impedance_from_table(Table(doc["impedance"], src, "impedance"), period_s=0.0005)
+
+
+def test_accel_feedforward_adds_the_references_inertial_force():
+    fp = load_params(overrides=["pi.accel_feedforward=true"])
+    geom, plate, mpc = fp.geometry, fp.plate, fp.controllers.mpc
+    pi = PiController(fp.controllers.pi, geom, plate, mpc.u_min_n, mpc.u_max_n)
+    q = geom.neutral_pose()
+    est = LegEstimate()
+    est.pose, est.twist, est.lengths = q, np.zeros(6), inverse_kinematics(geom, q)[0]
+    static = pi.step(q, est, 0.003)
+    pi.reset()
+    acc = np.array([2.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    moving = pi.step(q, est, 0.003, np.zeros(6), acc)
+    # on the pose, at rest: the extra strut forces give the plate exactly m a (Eq. 10)
+    w = jacobian(geom, q) @ (moving - static)
+    assert w == pytest.approx([plate.mass_kg * 2.0, 0.0, -plate.mass_kg, 0.0, 0.0, 0.0],
+                              abs=1e-9)
+    # the paper's PI (the default) ignores the reference's motion
+    paper = PiController(load_params().controllers.pi, geom, plate, mpc.u_min_n, mpc.u_max_n)
+    assert np.array_equal(paper.step(q, est, 0.003, np.zeros(6), acc), static)
+
+
+def test_the_leg_controller_gives_the_pi_the_references_acceleration_where_it_lands():
+    from firmware.references import Sine
+
+    fp = load_params(overrides=["pi.accel_feedforward=true"])
+    amp, f_hz, delay = 0.01, 2.0, 0.0015
+    ref = Sine("x", amp, f_hz, base_pose=fp.geometry.neutral_pose())
+    lc = LegController(fp.geometry, fp.plate, fp.controllers, kind="pi", outer="off",
+                       reference=ref, period_s=0.003, delay_s=delay)
+    t_k = 30_000_000
+    twist, accel = lc._ref_motion(t_k)
+    w, t = 2 * np.pi * f_hz, t_k * 1e-9 + delay
+    assert twist[0] == pytest.approx(amp * w * np.cos(w * t), rel=2e-3)
+    assert accel[0] == pytest.approx(-amp * w * w * np.sin(w * t), rel=2e-3)
+    assert np.abs(np.r_[twist[1:], accel[1:]]).max() < 1e-12
