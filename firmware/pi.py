@@ -60,7 +60,7 @@ class PiParams:
     d_n_s_per_m: float = 200.0
     max_integral_n: float = 200.0
     gravity_feedforward: bool = True
-    accel_feedforward: bool = False
+    accel_feedforward: bool = True
 
     def __post_init__(self) -> None:
         if self.integral_mode not in MODES:

@@ -69,7 +69,7 @@ def test_literal_pi_without_damping_is_not_stable_but_damped_is():
 
 def test_from_table_and_limits():
     d = dict(p_n_per_mm=25.0, i_n_per_mm=0.1, integral_mode="per_sample", d_n_s_per_m=200.0,
-             max_integral_n=200.0, gravity_feedforward=True, accel_feedforward=False)
+             max_integral_n=200.0, gravity_feedforward=True, accel_feedforward=True)
     assert PiParams.from_table(Table(d, "p.toml", "pi")) == PiParams()
     # the strut-force limit has one owner, [drives]: the PI's table refuses its own copy
     with pytest.raises(ConfigError, match=r"pi.u_max_n"):
@@ -121,7 +121,7 @@ def test_packaged_toml_tables_parse():
 
 
 def test_accel_feedforward_adds_the_references_inertial_force():
-    fp = load_params(overrides=["pi.accel_feedforward=true"])
+    fp = load_params()
     geom, plate, mpc = fp.geometry, fp.plate, fp.controllers.mpc
     pi = PiController(fp.controllers.pi, geom, plate, mpc.u_min_n, mpc.u_max_n)
     q = geom.neutral_pose()
@@ -135,15 +135,16 @@ def test_accel_feedforward_adds_the_references_inertial_force():
     w = jacobian(geom, q) @ (moving - static)
     assert w == pytest.approx([plate.mass_kg * 2.0, 0.0, -plate.mass_kg, 0.0, 0.0, 0.0],
                               abs=1e-9)
-    # the paper's PI (the default) ignores the reference's motion
-    paper = PiController(load_params().controllers.pi, geom, plate, mpc.u_min_n, mpc.u_max_n)
+    # the paper's PI as printed ignores the reference's motion
+    paper = PiController(replace(fp.controllers.pi, accel_feedforward=False), geom, plate,
+                         mpc.u_min_n, mpc.u_max_n)
     assert np.array_equal(paper.step(q, est, 0.003, np.zeros(6), acc), static)
 
 
 def test_the_leg_controller_gives_the_pi_the_references_acceleration_where_it_lands():
     from firmware.references import Sine
 
-    fp = load_params(overrides=["pi.accel_feedforward=true"])
+    fp = load_params()
     amp, f_hz, delay = 0.01, 2.0, 0.0015
     ref = Sine("x", amp, f_hz, base_pose=fp.geometry.neutral_pose())
     lc = LegController(fp.geometry, fp.plate, fp.controllers, kind="pi", outer="off",

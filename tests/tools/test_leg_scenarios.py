@@ -78,6 +78,9 @@ def test_leg_bezier_mpc_under_paper_error_and_beats_pi(tmp_path):
     assert mpc["max_error_mm"] < 0.3, mpc
     assert mpc["qp_solved_pct"] >= 99.9
     pi, _ = _run(tmp_path, "leg-bezier", "pi", name="bz-pi")
+    # a fair baseline: the PI with its inverse-dynamics feed-forward (measured 3.9 mm; the
+    # paper's PI 2.7 mm; without the feed-forward 44 mm, docs/tuning.md)
+    assert pi["max_error_mm"] < 5.0, pi
     assert mpc["max_error_mm"] < pi["max_error_mm"], (mpc, pi)
     assert mpc["rms_error_mm"] < pi["rms_error_mm"], (mpc, pi)
 
