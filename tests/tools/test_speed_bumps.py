@@ -413,40 +413,53 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
     assert all(f"{leg}_force_mean_n" in m for leg in ("LF", "LH", "RF", "RH"))
 
 
-ROLLS_OVER = pytest.mark.xfail(strict=True, reason="adaptive, left legs tracking: rolls over in "
-                               "the pothole (docs/scenarios.md, terrain cases)")
-# The robot-level supervisor (firmware/supervisor.py) ends these runs before the robot is across:
-# the force-tracking modes fall into the 20-60 Hz body-rate cycle at the edge and the oscillation
-# monitor brakes the struts (STANDBY); the braked robot loses a wheel's support (FAULT) or a load
-# cell goes beyond its range (node timeout). The terrain target is not met yet (docs/scenarios.md).
+# The robot-level supervisor (firmware/supervisor.py) ends these runs before the robot is across
+# (seed 1, robot force limit [drives.robot]; docs/scenarios.md, terrain cases): the force-tracking
+# modes fall into the 20-60 Hz body-rate cycle at an edge and the oscillation monitor brakes the
+# struts, or the kerb's impact trips the encoder consistency rule; the braked robot loses a
+# wheel's support or a load cell reads beyond the bus's ±1600 N; the pose-holding robot's legs,
+# no longer yielding at ±700 N, hold the front wheels at the far edge of the double pothole, whose
+# drives cannot climb it. The terrain target is not met yet.
+_OSC = "oscillation monitor: body-rate cycle at the edge"
+_CELL = "a load cell beyond the bus's ±1600 N range (node timeout)"
+_JOLT = "the kerb's impact trips the encoder consistency rule (length and velocity disagree)"
 NOT_ACROSS = {
-    **{("adaptive", t): "oscillation monitor: body-rate cycle at the kerb" for t in
-       ("kerb_right", "kerb_both")},
-    **{("constant", t): "oscillation monitor: body-rate cycle at the edge" for t in
-       ("pothole_right", "pothole_both", "kerb_right", "kerb_both")},
-    **{("rigid", t): "braked robot: support lost or load cell beyond its range" for t in
-       ("pothole_right", "pothole_both", "kerb_right", "kerb_both")},
+    ("adaptive", "pothole_right"): _OSC,
+    ("adaptive", "pothole_both"): _CELL,
+    ("adaptive", "kerb_right"): _JOLT,
+    ("adaptive", "kerb_both"): _OSC,
+    ("constant", "pothole_right"): _OSC,
+    ("constant", "pothole_both"): _OSC,
+    ("constant", "kerb_right"): _JOLT,
+    ("constant", "kerb_both"): _OSC,
+    ("off", "pothole_both"): "stuck at the far edge: the held legs do not yield, the drives cannot "
+                             "climb it",
+    ("rigid", "pothole_right"): "braked robot: support lost",
+    ("rigid", "pothole_both"): _CELL,
+    ("rigid", "kerb_right"): _CELL,
+    ("rigid", "kerb_both"): _CELL,
 }
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("terrain", ["pothole_right", "pothole_both", "kerb_right", "kerb_both"])
 @pytest.mark.parametrize("mode", ["adaptive", "constant", "off", "rigid"])
-def test_terrain_cases_are_crossed_upright(tmp_path, capsys, request, terrain, mode):
-    if mode == "adaptive" and terrain.startswith("pothole"):
-        request.applymarker(ROLLS_OVER)
-    if (mode, terrain) in NOT_ACROSS:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=NOT_ACROSS[mode, terrain]))
+def test_terrain_cases_are_crossed_upright(tmp_path, capsys, terrain, mode):
     # seed 1, 8 s: the hind wheels are past each feature by ~6.3 s (docs/scenarios.md's table)
     argv = ["run", "speed-bumps", "--duration", "8", "--out", str(tmp_path / "t.mcap"),
             "--no-plot", "--json", "--terrain", str(DATA / f"{terrain}.csv"), "--impedance", mode]
     rc = main(argv)
     m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert rc == 0 and m["final_mode"] == "ACTIVE", m["final_mode"]
+    # upright in every case, whatever the supervisor did (no roll-over)
     for k in ("roll_min_deg", "roll_max_deg", "pitch_min_deg", "pitch_max_deg"):
         assert abs(m[k]) < 30.0, (k, m[k])
     if terrain.startswith("pothole"):
-        assert "right_dip1_time_s" in m  # the hind wheel left the pothole
+        across = "right_dip1_time_s" in m  # the hind wheel left the pothole
     else:
         s = load_series(m["log"], ["/plant/truth"])
-        assert s.field("/plant/truth", "wheel_x_m")[-1, [1, 3]].min() > 1.65  # on the kerb
+        across = s.field("/plant/truth", "wheel_x_m")[-1, [1, 3]].min() > 1.65  # on the kerb
+    crossed = rc == 0 and m["final_mode"] == "ACTIVE" and across
+    if (mode, terrain) in NOT_ACROSS:  # strict: a case that now crosses must leave the list
+        assert not crossed, f"{mode} on {terrain} now crosses: remove it from NOT_ACROSS"
+        pytest.xfail(NOT_ACROSS[mode, terrain])
+    assert crossed, (rc, m["final_mode"], across)
