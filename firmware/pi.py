@@ -4,7 +4,7 @@ Space and units (the paper gives only the two numbers): the PI acts per strut, o
 length error e_i = L_ref,i - L_i in **mm**, where L_ref = IK(pose reference) and L = the
 measured encoder lengths; it commands strut forces in N:
 
-    f_i = f_ff,i + P e_i + I Σ_k e_i(k) - D L_dot_i                   (clamped to [mpc] u_min/max_n)
+    f_i = f_ff,i + P e_i + I Σ_k e_i(k) - D L_dot_i          (clamped to the [drives] force limit)
 
 - P = 25 N/mm (= 25 kN/m per strut, ~24 Hz plate mode on the 6.4 kg plate: a stiff, sensible
   position servo at 3 ms, ωT ≈ 0.45).
@@ -89,7 +89,7 @@ class PiController:
 
     def __init__(self, p: PiParams, geom: LegGeometry, plate: PlateParams, u_min_n: float,
                  u_max_n: float) -> None:
-        """`u_min_n`/`u_max_n`: the strut force limits (N), the MPC's `[mpc]` ones."""
+        """`u_min_n`/`u_max_n`: the strut force limits (N), the hardware's `[drives]` one."""
         if not u_min_n < u_max_n:
             raise ConfigError(f"PiController: u_max_n ({u_max_n}) must exceed u_min_n ({u_min_n})")
         self.p = p
