@@ -135,3 +135,28 @@ def test_another_legs_saturation_holds_this_legs_outer_loop():
     inputs.others_saturated = False
     ctrl.step(est, 6 * 3_000_000, inputs=inputs)
     assert ctrl.z_offset > z1
+
+
+def test_the_firmware_holds_the_force_tracking_legs_while_another_leg_saturates():
+    from tests.firmware.rig import Rig
+    from tests.firmware.test_app import QUIET_RULES
+
+    # left legs adaptive, right legs hold pose; ACTIVE from tick 10, no strut near its limit
+    # before tick ~40 (the struts' largest command: ~200 N at tick 20)
+    rig = Rig(robot=True, overrides=QUIET_RULES)
+    try:
+        rig.run(16)
+        assert not any(c.saturated for c in rig.fw.controllers)
+        ctrls = rig.fw.controllers
+        tracking = [c for c in ctrls if c.impedance is not None]
+        assert len(tracking) == 2
+        before = [(c.impedance.state.e, c.impedance.state.w) for c in tracking]
+        rig.run(1)  # free: the standing robot's force errors move the offsets
+        moved = [(c.impedance.state.e, c.impedance.state.w) for c in tracking]
+        assert all(m != b for m, b in zip(moved, before, strict=True))
+        ctrls[2].saturated = True  # a pose-holding leg at its force limit (its last step)
+        rig.run(1)  # the force-tracking legs step before it in the cycle: they see it and hold
+        held = [(c.impedance.state.e, c.impedance.state.w) for c in tracking]
+        assert held == moved
+    finally:
+        rig.close()
