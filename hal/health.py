@@ -169,19 +169,39 @@ REJECT_REASONS = (
 def _accept_source(
     codec: MessageCodec, late_ns: int, max_delta: int, limits: Sequence[float | None]
 ) -> str:
-    """Python source of `accept(self, msg, now_ns)` for one stream: `RxStream.accept_reference`
-    (steps 1-7 of the module doc) unrolled with every constant inlined (the frame's layout and
-    CRC from the codec, the stream's late window, counter tolerance and rate limits), so a frame
-    costs one call. The tests hold it to the reference on a corpus of good and bad frames."""
+    """Python source of `accept(self, msg, now_ns)` and `accept_frame(self, ts, data, now_ns)`
+    for one stream: `RxStream.accept_reference` (steps 1-7 of the module doc) unrolled with every
+    constant inlined (the frame's layout and CRC from the codec, the stream's late window,
+    counter tolerance and rate limits), so a frame costs one call. `accept_frame` is the same
+    check of a plain data frame given as its time stamp (s) and payload (its DLC is its length,
+    `hal.lockstep_bus`). The tests hold both to the reference on a corpus of good and bad
+    frames."""
+    checks = _accept_checks(codec, late_ns, max_delta, limits)
+    n = codec.dlc
+    msg_head = [
+        f"def accept(self, msg, now_ns):  # {codec.name}",
+        "    data = msg.data",
+        f"    if msg.dlc != {n} or len(data) != {n}:",
+        "        return self._reject('length')",
+        "    ts = msg.timestamp",
+    ]
+    frame_head = [
+        f"def accept_frame(self, ts, data, now_ns):  # {codec.name}",
+        f"    if len(data) != {n}:",
+        "        return self._reject('length')",
+    ]
+    return "\n".join(msg_head + checks) + "\n\n\n" + "\n".join(frame_head + checks) + "\n"
+
+
+def _accept_checks(
+    codec: MessageCodec, late_ns: int, max_delta: int, limits: Sequence[float | None]
+) -> list[str]:
+    """The lines of `_accept_source` after the length check (`data`, `ts` bound)."""
     pay = codec.payload_specs
     body, vals = field_source(pay)
     cb = codec.crc_byte
     got = f"(v >> {8 * cb}) & 255" if cb else "v & 255"
     src = [
-        f"def accept(self, msg, now_ns):  # {codec.name}",
-        "    data = msg.data",
-        f"    if msg.dlc != {codec.dlc} or len(data) != {codec.dlc}:",
-        "        return self._reject('length')",
         "    v = int.from_bytes(data, 'little')",
         f"    if ({got}) != ({codec.crc_expr}):",
         "        return self._reject('crc')",
@@ -198,7 +218,7 @@ def _accept_source(
         "            return self._reject('repeated')",
         f"        if delta > {max_delta}:",
         "            return self._reject('skipped')",
-        "    t = round(msg.timestamp * 1e9)",
+        "    t = round(ts * 1e9)",
         "    if t > now_ns:",
         "        return self._reject('early')",
         f"    if now_ns - t > {late_ns}:",
@@ -235,20 +255,20 @@ def _accept_source(
         "    self.health.frames_ok += 1",
         "    return True",
     ]
-    return "\n".join(src) + "\n"
+    return src
 
 
 _ACCEPT_CACHE: dict[tuple, object] = {}
 
 
-def _compiled_accept(codec: MessageCodec, late_ns: int, max_delta: int, limits: tuple):
+def _compiled_accept(codec: MessageCodec, late_ns: int, max_delta: int, limits: tuple) -> tuple:
     key = (codec.source, late_ns, max_delta, limits)  # the source is the whole layout and CRC
     fn = _ACCEPT_CACHE.get(key)
     if fn is None:
         scope = dict(codec.crc_scope)
         source = _accept_source(codec, late_ns, max_delta, limits)
         exec(compile(source, f"<accept {codec.name}>", "exec"), scope)
-        fn = _ACCEPT_CACHE[key] = scope["accept"]
+        fn = _ACCEPT_CACHE[key] = (scope["accept"], scope["accept_frame"])
     return fn
 
 
@@ -260,6 +280,7 @@ class RxStream:
 
     __slots__ = (
         "accept",
+        "accept_frame",
         "bad",
         "check",
         "codec",
@@ -305,9 +326,11 @@ class RxStream:
         if len(limits) != len(self.values):
             raise ValueError(f"{codec.name}: one rate limit per payload signal")
         self.rate_limits = limits
-        # accept(msg, now_ns) -> bool: the generated form of `accept_reference`
-        fn = _compiled_accept(codec, late_ns, max_counter_delta, limits)
+        # accept(msg, now_ns) -> bool: the generated form of `accept_reference`;
+        # accept_frame(ts, data, now_ns) -> bool: the same for a plain frame (hal.lockstep_bus)
+        fn, fn_frame = _compiled_accept(codec, late_ns, max_counter_delta, limits)
         self.accept = types.MethodType(fn, self)
+        self.accept_frame = types.MethodType(fn_frame, self)
 
     def _reject(self, reason: str) -> bool:
         h = self.health

@@ -6,9 +6,13 @@ sent by one endpoint is delivered to every other open endpoint (and to itself wi
 set), like python-can's `virtual` interface. It differs from `virtual` where lockstep simulation
 needs speed and a realistic controller state, never in what a receiver reads:
 
-- delivery is a `collections.deque` append of a shallow copy (the payload is shared when it is
-  immutable `bytes`, copied when it is a `bytearray`) instead of a `deepcopy` into a
-  `queue.Queue` per receiver; `recv(timeout=0)` is a `popleft`;
+- delivery is a `collections.deque` append instead of a `deepcopy` into a `queue.Queue` per
+  receiver. A plain data frame (standard identifier, immutable `bytes` payload of `dlc` bytes, no
+  remote/error/FD flags) travels as one shared `(timestamp_s, arbitration_id, data)` tuple: no
+  `can.Message` is built per frame per receiver unless a reader asks for one (`recv`, `drain`).
+  Anything else travels as a shallow copy (a `bytearray` payload copied). `drain_frames()` hands the
+  pending entries over as they are (tuples and messages, oldest first): the lockstep drivers'
+  one call per cycle;
 - the time stamp the sender set is always kept (`virtual`'s `preserve_timestamps=True`): in
   lockstep a frame's `timestamp` is sim time (`hal.timeline.BusTimeline` sets it);
 - each endpoint has a controller state (`state`, python-can's `BusState`) that can be set, as a
@@ -48,6 +52,9 @@ _channels_lock = threading.Lock()
 _BUS_OFF = BusState.ERROR
 _new = object.__new__
 
+Frame = tuple[float, int, bytes]
+"""A plain data frame as delivered: (timestamp_s, arbitration_id, data); see the module doc."""
+
 
 class LockstepBus(can.BusABC):
     """One endpoint (controller) on a lockstep channel; see the module docstring."""
@@ -65,7 +72,7 @@ class LockstepBus(can.BusABC):
         self.channel_id = channel
         self.channel_info = f"lockstep bus channel {channel}"
         self.receive_own_messages = bool(receive_own_messages)
-        self._queue: deque[Message] = deque()
+        self._queue: deque[Frame | Message] = deque()
         self._cv = threading.Condition()
         self._waiters = 0
         self._state = BusState.ACTIVE
@@ -86,27 +93,23 @@ class LockstepBus(can.BusABC):
         if self._state is _BUS_OFF:
             raise CanOperationError(f"{self.channel_info}: bus-off, cannot transmit")
         data = msg.data
-        shared = type(data) is bytes  # immutable: one object for every receiver
         ts = msg.timestamp
         self._last_timestamp = ts
+        plain = (
+            type(data) is bytes
+            and msg.dlc == len(data)
+            and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd
+                     or msg.bitrate_switch or msg.error_state_indicator)
+        )
+        frame = (ts, msg.arbitration_id, data) if plain else None  # one immutable entry for all
         for peer in self._targets:
             if peer._state is _BUS_OFF:
                 peer.dropped += 1
                 continue
-            c = _new(Message)
-            c.timestamp = ts
-            c.arbitration_id = msg.arbitration_id
-            c.is_extended_id = msg.is_extended_id
-            c.is_remote_frame = msg.is_remote_frame
-            c.is_error_frame = msg.is_error_frame
-            c.channel = self.channel_id
-            c.dlc = msg.dlc
-            c.data = data if shared else bytearray(data)  # nobody's edit reaches another
-            c.is_fd = msg.is_fd
-            c.is_rx = peer is not self
-            c.bitrate_switch = msg.bitrate_switch
-            c.error_state_indicator = msg.error_state_indicator
-            peer._queue.append(c)
+            if frame is not None and peer is not self:
+                peer._queue.append(frame)
+            else:
+                peer._queue.append(_copy(msg, self.channel_id, peer is not self))
             if peer._waiters:
                 with peer._cv:
                     peer._cv.notify_all()
@@ -117,7 +120,8 @@ class LockstepBus(can.BusABC):
         if self._filters is None and not self._is_shutdown:
             q = self._queue
             if q:
-                return q.popleft()
+                e = q.popleft()
+                return frame_message(e, self.channel_id) if e.__class__ is tuple else e
             if timeout == 0:
                 return None
         if self._is_shutdown:
@@ -127,6 +131,15 @@ class LockstepBus(can.BusABC):
     def drain(self) -> list[Message]:
         """Every frame pending now, oldest first (what `recv(timeout=0)` in a loop would return,
         in one call: a lockstep receiver polls once per cycle and takes everything)."""
+        if self._is_shutdown:
+            raise CanOperationError(f"{self.channel_info}: bus is shut down")
+        ch = self.channel_id
+        return [frame_message(e, ch) if e.__class__ is tuple else e for e in self.drain_frames()]
+
+    def drain_frames(self) -> list[Frame | Message]:
+        """Every entry pending now, oldest first, as delivered: a plain data frame as its
+        `(timestamp_s, arbitration_id, data)` tuple, any other frame as its `can.Message`
+        (filters applied). The same frames `drain` returns, without building the messages."""
         if self._is_shutdown:
             raise CanOperationError(f"{self.channel_info}: bus is shut down")
         q = self._queue
@@ -161,7 +174,8 @@ class LockstepBus(can.BusABC):
         """Pop frames until one passes the filters (software filtering, as python-can's)."""
         q = self._queue
         while q:
-            msg = q.popleft()
+            e = q.popleft()
+            msg = frame_message(e, self.channel_id) if e.__class__ is tuple else e
             if self._filters is None or self._matches_filters(msg):
                 return msg
         return None
@@ -211,6 +225,45 @@ class LockstepBus(can.BusABC):
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         with _channels_lock:
             return [{"interface": INTERFACE, "channel": ch} for ch in _channels]
+
+
+def _copy(msg: Message, channel: Hashable, is_rx: bool) -> Message:
+    """A receiver's own copy of `msg` (a `bytearray` payload copied: nobody's edit reaches
+    another)."""
+    c = _new(Message)
+    c.timestamp = msg.timestamp
+    c.arbitration_id = msg.arbitration_id
+    c.is_extended_id = msg.is_extended_id
+    c.is_remote_frame = msg.is_remote_frame
+    c.is_error_frame = msg.is_error_frame
+    c.channel = channel
+    c.dlc = msg.dlc
+    data = msg.data
+    c.data = data if type(data) is bytes else bytearray(data)
+    c.is_fd = msg.is_fd
+    c.is_rx = is_rx
+    c.bitrate_switch = msg.bitrate_switch
+    c.error_state_indicator = msg.error_state_indicator
+    return c
+
+
+def frame_message(frame: Frame, channel: Hashable) -> Message:
+    """The received `can.Message` of a plain data frame entry."""
+    ts, can_id, data = frame
+    c = _new(Message)
+    c.timestamp = ts
+    c.arbitration_id = can_id
+    c.is_extended_id = False
+    c.is_remote_frame = False
+    c.is_error_frame = False
+    c.channel = channel
+    c.dlc = len(data)
+    c.data = data
+    c.is_fd = False
+    c.is_rx = True
+    c.bitrate_switch = False
+    c.error_state_indicator = False
+    return c
 
 
 def _rewire(channel: Hashable) -> None:

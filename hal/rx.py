@@ -49,6 +49,7 @@ from hal.error_frames import controller_state
 from hal.errors import ConfigError
 from hal.hal_config import HalConfig
 from hal.health import EMCY_NO_ERROR, BusHealth, NodeHealth, RxStream
+from hal.lockstep_bus import frame_message
 
 _ERROR = can.BusState.ERROR
 _PASSIVE = can.BusState.PASSIVE
@@ -109,6 +110,7 @@ class _BusRx:
         self._streams: list[RxStream] = []
         self._node_streams: list[tuple[NodeHealth, list[RxStream]]] = []
         self._routes: dict[int, object] = {}
+        self._frame_routes: dict[int, object] = {}  # the streams' accept_frame, by identifier
         self._hb_timeout_ns = config.heartbeat_timeout_ns
         self._frame_state = can.BusState.ACTIVE  # as the last error frame announced it
         self._healthy = False
@@ -147,6 +149,7 @@ class _BusRx:
             if hh is h:
                 lst.append(s)
         self._routes[codec.frame_id] = s.accept
+        self._frame_routes[codec.frame_id] = s.accept_frame
         return s
 
     def _finish(self, kind: str) -> None:
@@ -201,18 +204,32 @@ class _BusRx:
             self._frame_state = state
 
     def poll(self, bus: can.BusABC, now_ns: int) -> int:
-        """Drain every pending frame (`recv(timeout=0)`, or the lockstep bus's `drain()`), check
-        and count; returns frames read.
+        """Drain every pending frame (`recv(timeout=0)`, or the lockstep bus's `drain_frames()`),
+        check and count; returns frames read.
 
         Call exactly once per control cycle: each call is one cycle for the timeouts.
         """
         routes = self._routes
         bh = self.bus_health
-        drain = getattr(bus, "drain", None)  # a lockstep bus hands over the cycle in one call
+        # a lockstep bus hands over the cycle in one call, plain frames as (ts, id, data) tuples
+        drain = getattr(bus, "drain_frames", None)
         frames = drain() if drain is not None else iter(partial(bus.recv, 0), None)
+        fast = self._frame_routes
         n = 0
         for msg in frames:
             n += 1
+            if msg.__class__ is tuple:
+                ts, fid, data = msg
+                accept = fast.get(fid)
+                if accept is not None:
+                    accept(ts, data, now_ns)
+                    continue
+                route = routes.get(fid)
+                if route is None:
+                    bh.unknown_id += 1
+                else:
+                    route(frame_message(msg, bus.channel_id), now_ns)
+                continue
             if msg.is_error_frame:
                 self._on_error_frame(msg)
                 continue

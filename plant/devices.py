@@ -41,12 +41,12 @@ from typing import Any
 import can
 import numpy as np
 
-from hal.bus import timestamp_ns
 from hal.codec import NodeInfo, Protocol
 from hal.e2e import COUNTER_MODULO, next_counter
 from hal.errors import BusError
 from hal.hal_config import HalConfig
 from hal.health import BusHealth, NodeHealth, RxStream
+from hal.lockstep_bus import Frame
 from hal.timeline import BusTimeline
 
 NMT_OPERATIONAL = 5
@@ -80,9 +80,10 @@ class _Heartbeats:
         timeline.stamp_and_send(bus, msgs, due)
 
 
-def _drain(bus: can.BusABC) -> Iterable[can.Message]:
-    """Every frame pending on `bus` now: the lockstep bus's `drain()`, else `recv(0)` in a loop."""
-    drain = getattr(bus, "drain", None)
+def _drain(bus: can.BusABC) -> Iterable[can.Message | Frame]:
+    """Every frame pending on `bus` now: the lockstep bus's `drain_frames()` (plain data frames
+    as `(timestamp_s, arbitration_id, data)` tuples), else `recv(0)` in a loop."""
+    drain = getattr(bus, "drain_frames", None)
     return drain() if drain is not None else iter(partial(bus.recv, 0), None)
 
 
@@ -128,24 +129,33 @@ class _LegDevices:
         since, braked, leg = self.syncs_since_cmd, self.braked_on_timeout, self.leg
         command = plant.command_strut
         for msg in frames:
-            fid = msg.arbitration_id
-            if msg.is_error_frame:
-                bh.error_frames += 1
-                continue
-            if msg.is_remote_frame or msg.is_extended_id or fid not in known:
+            if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus)
+                ts, fid, data = msg
+                plain = True
+            else:
+                fid = msg.arbitration_id
+                if msg.is_error_frame:
+                    bh.error_frames += 1
+                    continue
+                if msg.is_remote_frame or msg.is_extended_id:
+                    bh.unknown_id += 1
+                    continue
+                ts, data, plain = msg.timestamp, msg.data, False
+            if fid not in known:
                 bh.unknown_id += 1
                 continue
             entry = rpdo.get(fid)
             if entry is None:
                 if fid == sync_id:
-                    self._answer_sync(plant, bus, timeline, timestamp_ns(msg))
+                    self._answer_sync(plant, bus, timeline, round(ts * 1e9))
                     answered = True
                 else:
                     bh.not_for_us += 1
                 continue
             strut, stream = entry
-            t = timestamp_ns(msg)
-            if not stream.accept(msg, t) or stream.bad:
+            t = round(ts * 1e9)  # = hal.bus.timestamp_ns
+            ok = stream.accept_frame(ts, data, t) if plain else stream.accept(msg, t)
+            if not ok or stream.bad:
                 continue  # a bad frame or an out-of-range mode or force: counted, ignored
             mode, force = stream.values
             since[strut] = 0
@@ -193,8 +203,13 @@ class _ImuDevice:
         self._known = {c.frame_id for c in protocol.bus_messages("body")}
         self.heartbeats = _Heartbeats(protocol, (node,), config.heartbeat_period_ns)
 
-    def on_frame(self, msg: can.Message) -> None:
-        if msg.is_error_frame:
+    def on_frame(self, msg: can.Message | Frame) -> None:
+        if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus)
+            if msg[1] in self._known:
+                self.bus_health.not_for_us += 1  # SYNC: the IMU is free-running
+            else:
+                self.bus_health.unknown_id += 1
+        elif msg.is_error_frame:
             self.bus_health.error_frames += 1
         elif msg.is_remote_frame or msg.is_extended_id or msg.arbitration_id not in self._known:
             self.bus_health.unknown_id += 1

@@ -283,6 +283,27 @@ def test_the_generated_accept_decides_exactly_as_the_reference():
                 "implausible", "frames_ok"))
 
 
+def test_the_generated_accept_frame_decides_exactly_as_the_reference():
+    """The lockstep bus's plain-frame form (time stamp and payload, no can.Message)."""
+    rng = random.Random(11)
+    codec = TPDO[0]
+    limits = [2.0, None, 2.0e6]
+    fast, ref = (RxStream(codec, NodeHealth("CYL1", 1), timeout_cycles=3, late_ns=PERIOD,
+                          max_counter_delta=1, rate_limits=limits) for _ in range(2))
+    for msg, now in _corpus(rng, codec, 3000):
+        assert fast.accept_frame(msg.timestamp, bytes(msg.data), now) == ref.accept_reference(
+            msg, now)
+        assert (fast.values, fast.t_ns, fast.ok, fast.check.last) == (
+            ref.values, ref.t_ns, ref.ok, ref.check.last)
+        if rng.random() < 0.3:
+            fast.end_cycle()
+            ref.end_cycle()
+    assert fast.health == ref.health
+    assert all(getattr(fast.health, r) > 0 for r in
+               ("crc", "length", "out_of_range", "repeated", "skipped", "late", "early",
+                "implausible", "frames_ok"))
+
+
 # -- no invalid reading is ever handed out as valid ------------------------------------------------
 def test_under_injected_garbage_no_invalid_reading_is_handed_out_as_valid(buses):
     """A seeded injector corrupts a quarter of the frames in every detectable way; an oracle

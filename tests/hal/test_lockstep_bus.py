@@ -157,3 +157,37 @@ def test_drain_takes_every_pending_frame_in_order_and_applies_filters(wire):
     assert [m.arbitration_id for m in b.drain()] == [0x181, 0x182]
     assert [m.arbitration_id for m in c.drain()] == [0x181, 0x201, 0x182]
     assert b.drain() == [] and c.recv(0) is None
+
+
+def _plain(fid, data, t):
+    """A frame as the lockstep drivers send it: a reused message given an immutable payload."""
+    m = _msg(fid=fid, t=t)
+    m.data = data  # python-can's constructor would make it a bytearray
+    return m
+
+
+def test_drain_frames_hands_plain_frames_over_as_tuples_and_the_rest_as_messages(wire):
+    a, b = wire(), wire()
+    a.send(_plain(0x181, b"\x01\x02", 0.25))
+    a.send(can.Message(arbitration_id=0x1ABCDE, data=b"\x03", is_extended_id=True))
+    a.send(_msg(fid=0x182, data=bytearray(b"\x04")))  # a mutable payload: copied, as a message
+    a.send(can.Message(arbitration_id=0x183, data=b"\x05\x06", dlc=3, is_extended_id=False))
+    a.send(can.Message(arbitration_id=0x184, is_remote_frame=True, dlc=2, is_extended_id=False))
+    got = b.drain_frames()
+    assert got[0] == (0.25, 0x181, b"\x01\x02")
+    assert [type(e) for e in got[1:]] == [can.Message] * 4
+    assert got[1].is_extended_id and got[2].data == bytearray(b"\x04") and got[3].dlc == 3
+    assert got[4].is_remote_frame and b.drain_frames() == []
+
+
+def test_a_plain_frame_read_with_recv_is_the_message_virtual_would_give(wire):
+    a, b = wire(), wire()
+    sent = _plain(0x181, b"\x01\x02", 0.5)
+    a.send(sent)
+    a.send(sent)
+    got = b.recv(0)
+    assert got.equals(sent, timestamp_delta=None, check_channel=False)
+    assert got.timestamp == 0.5 and got.is_rx and got.channel == a.channel_id
+    assert (got.dlc, got.is_fd, got.bitrate_switch, got.error_state_indicator) == (
+        2, False, False, False)
+    assert b.drain()[0].equals(got, timestamp_delta=None)
