@@ -14,8 +14,8 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
+from hal.batch_codec import BatchEncoder
 from hal.codec import Protocol
-from hal.e2e import COUNTER_MODULO
 from hal.errors import ProtocolError
 from hal.timeline import BusTimeline
 
@@ -69,9 +69,10 @@ class Actuator:
     """The six cylinder drives of one leg bus, commanded through their RPDOs.
 
     `write` sends, in node order (= arbitration order), one E2E-protected RPDO per drive with its
-    own alive counter. Forces are saturated to the DBC range of `force_cmd` (counted in
-    `saturated`); a non-finite force commands that strut's brake with zero force instead
-    (counted in `nonfinite`), so a numerical fault upstream lands in the safe state.
+    own alive counter, the six encoded in one compiled call (hal/batch_codec.py). Forces are
+    saturated to the DBC range of `force_cmd` (counted in `saturated`); a non-finite force
+    commands that strut's brake with zero force instead (counted in `nonfinite`), so a numerical
+    fault upstream lands in the safe state.
     """
 
     def __init__(self, protocol: Protocol) -> None:
@@ -90,8 +91,9 @@ class Actuator:
             )
             for c in self._codecs
         ]
-        self._encoders = [c.encode for c in self._codecs]
-        self._counters = [0] * len(self._codecs)
+        self._batch = BatchEncoder(self._codecs)  # rows: drive_mode, force_cmd
+        self._modes = [MODE_BRAKE] * len(self._codecs)
+        self._forces = [0.0] * len(self._codecs)
         self.saturated = 0
         self.nonfinite = 0
         self.writes = 0
@@ -112,9 +114,9 @@ class Actuator:
         if len(forces_n) != len(self._codecs):
             raise ProtocolError(f"expected {len(self._codecs)} forces, got {len(forces_n)}")
         lo, hi = self.force_min_n, self.force_max_n
-        counters, msgs = self._counters, self._msgs
+        msgs, modes, fs = self._msgs, self._modes, self._forces
         values = forces_n.tolist() if isinstance(forces_n, np.ndarray) else forces_n
-        for i, c in enumerate(self._encoders):
+        for i in range(len(msgs)):
             f = float(values[i])
             m = mode
             if not lo <= f <= hi:  # also true for NaN
@@ -124,9 +126,13 @@ class Actuator:
                 else:
                     f = lo if f < lo else hi
                     self.saturated += 1
-            k = counters[i]
-            msgs[i].data = c((m, f), k)
-            counters[i] = (k + 1) % COUNTER_MODULO  # hal.e2e.next_counter, inlined
+            modes[i] = m
+            fs[i] = f
+        batch = self._batch
+        batch.values[0] = modes
+        batch.values[1] = fs
+        for msg, data in zip(msgs, batch.encode(), strict=True):
+            msg.data = data
         failed, why = _send(bus, msgs, now_ns, timeline)
         if failed:
             self.send_errors += failed

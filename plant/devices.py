@@ -41,8 +41,9 @@ from typing import Any
 import can
 import numpy as np
 
+from hal.batch_codec import BatchEncoder
 from hal.codec import NodeInfo, Protocol
-from hal.e2e import COUNTER_MODULO, next_counter
+from hal.e2e import next_counter
 from hal.errors import BusError
 from hal.hal_config import HalConfig
 from hal.health import BusHealth, NodeHealth, RxStream
@@ -98,8 +99,10 @@ class _LegDevices:
         self.bus_health = BusHealth(name)
         self._tpdo = [protocol.node_message(n, "TPDO") for n in self.nodes]
         self._tpdo_msgs = [_message(c) for c in self._tpdo]
-        self._tpdo_encode = [c.encode for c in self._tpdo]
-        self._tpdo_counter = [0] * len(self.nodes)
+        self._tpdo_batch = BatchEncoder(self._tpdo)  # rows: length, velocity, force
+        if self._tpdo[0].payload_names != ("strut_length", "strut_velocity", "strut_force"):
+            raise BusError(f"TPDO payload must be (strut_length, strut_velocity, strut_force), "
+                           f"got {self._tpdo[0].payload_names}")
         self._sync_id = protocol.sync.frame_id
         # commands: RxStream does the drive's checks; a command is never "late" for a drive
         self._rpdo: dict[int, tuple[int, RxStream]] = {}
@@ -165,14 +168,13 @@ class _LegDevices:
 
     def _answer_sync(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, t_sync: int) -> None:
         lengths, velocities, forces = plant.sample_struts(self.leg)
-        counters, msgs = self._tpdo_counter, self._tpdo_msgs
-        for i, (enc, x, v, f) in enumerate(
-            zip(self._tpdo_encode, lengths.tolist(), velocities.tolist(), forces.tolist(),
-                strict=True)
-        ):
-            k = counters[i]
-            msgs[i].data = enc((x, v, f), k)
-            counters[i] = (k + 1) % COUNTER_MODULO  # hal.e2e.next_counter, inlined
+        batch, msgs = self._tpdo_batch, self._tpdo_msgs
+        vals = batch.values
+        vals[0] = lengths
+        vals[1] = velocities
+        vals[2] = forces
+        for msg, data in zip(msgs, batch.encode(), strict=True):
+            msg.data = data
         timeline.stamp_and_send(bus, msgs, t_sync)
         since, braked = self.syncs_since_cmd, self.braked_on_timeout
         limit = self.missed_command_syncs

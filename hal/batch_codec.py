@@ -1,0 +1,146 @@
+"""One batch of E2E-protected frames (a leg's six TPDOs or six RPDOs) encoded in one compiled call.
+
+The senders of the lockstep cycle send their frames in batches of one message kind, one frame per
+node: the six drives answer a SYNC with six TPDOs, the firmware commands six RPDOs. Every message
+of a batch has the same payload layout; only the data ID (so the CRC seed) and the alive counter
+differ. `BatchEncoder.encode` packs the whole batch with `encode_rows`, a numba kernel over
+preallocated arrays: the arithmetic of the generated `MessageCodec.encode` (hal/codec.py, the
+reference the tests hold it to, bit for bit) without Python's per-operation cost:
+
+    raw_j = round((x_j - offset_j) / scale_j), saturated to the bit field   (ties to even)
+    v = OR_j (raw_j & mask_j) << start_j  |  (counter & 15) << counter_shift
+    CRC = profile 1 CRC-8 over the data ID bytes, then every byte but the CRC byte (hal/e2e.py)
+
+A value whose scaled form is not finite has no raw count: the batch is then encoded by the
+reference, which raises as it always did (the senders never hand over one: the drives' samples
+are finite, the actuator brakes a non-finite command before encoding).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+
+from hal.codec import MessageCodec
+from hal.e2e import COUNTER_MODULO, CRC8_TABLE
+from hal.errors import ProtocolError
+
+_kernel = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+
+# columns of the per-signal layout array `sig`
+SIG_OFFSET, SIG_SCALE, SIG_MIN, SIG_MAX, SIG_START, SIG_MASK = range(6)
+
+_TABLE = np.array(CRC8_TABLE, dtype=np.int64)
+MAX_SIGNAL_BITS = 52  # a bit field's mask and limits must be exact in the float64 layout array
+
+
+@_kernel
+def encode_rows(x, counters, sig, ctr_shift, crc_byte, seeds, table, modulo, out):
+    """Frame i (row i of `out`, uint8 (n, dlc)) from column i of `x` (float64 (signals, n)) and
+    alive counter `counters[i]`. Returns the number of values whose scaled form is not finite:
+    0 means every row of `out` is valid and every counter has advanced (mod `modulo`); otherwise
+    `out` is garbage and the counters are as they were."""
+    n, dlc = out.shape
+    bad = 0
+    for i in range(n):
+        v = np.uint64(0)
+        for j in range(sig.shape[0]):
+            y = (x[j, i] - sig[j, SIG_OFFSET]) / sig[j, SIG_SCALE]
+            if not np.isfinite(y):
+                bad += 1
+                continue
+            r = np.rint(y)  # round half to even, as Python's round
+            if r < sig[j, SIG_MIN]:
+                r = sig[j, SIG_MIN]
+            elif r > sig[j, SIG_MAX]:
+                r = sig[j, SIG_MAX]
+            v |= (np.uint64(np.int64(r)) & np.uint64(sig[j, SIG_MASK])) << np.uint64(
+                sig[j, SIG_START])
+        k = counters[i]
+        if crc_byte >= 0:
+            v |= np.uint64(k & 15) << np.uint64(ctr_shift)
+        crc = seeds[i]
+        for b in range(dlc):
+            byte = (v >> np.uint64(8 * b)) & np.uint64(255)
+            out[i, b] = byte
+            if b != crc_byte:
+                crc = table[crc ^ byte]
+        if crc_byte >= 0:
+            out[i, crc_byte] = crc
+    if bad == 0:
+        for i in range(n):
+            counters[i] = (counters[i] + 1) % modulo
+    return bad
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or, on a fresh installation, compile) the kernel now, not in a sender's first cycle
+    (once a process; the argument types are the ones `BatchEncoder.encode` passes)."""
+    global _warm
+    if not _warm:
+        encode_rows(np.zeros((1, 1)), np.zeros(1, dtype=np.int64), np.ones((1, 6)), 0, 0,
+                    np.zeros(1, dtype=np.int64), _TABLE, COUNTER_MODULO,
+                    np.zeros((1, 1), dtype=np.uint8))
+        _warm = True
+
+
+class BatchEncoder:
+    """Encodes one frame of each of `codecs` (same payload layout and DLC) per call.
+
+    `values` holds the batch's payload, one row per payload signal (`payload_names` order), one
+    column per codec; `counters` the alive counter each frame gets next (advanced by `encode`).
+    """
+
+    def __init__(self, codecs: Sequence[MessageCodec]) -> None:
+        self.codecs = tuple(codecs)
+        if not self.codecs:
+            raise ProtocolError("batch encoder: no messages")
+        c0 = self.codecs[0]
+        layout = [(s.start, s.length, s.signed, s.scale, s.offset) for s in c0.payload_specs]
+        for c in self.codecs[1:]:
+            same = [(s.start, s.length, s.signed, s.scale, s.offset) for s in c.payload_specs]
+            if (c.dlc, c.e2e, c.crc_byte, c.counter_shift, same) != (
+                c0.dlc, c0.e2e, c0.crc_byte, c0.counter_shift, layout
+            ):
+                raise ProtocolError(f"batch encoder: {c.name} is not laid out as {c0.name}")
+        if any(s.length > MAX_SIGNAL_BITS for s in c0.payload_specs):
+            raise ProtocolError(
+                f"batch encoder: {c0.name} has a signal over {MAX_SIGNAL_BITS} bits")
+        self.dlc = c0.dlc
+        self._sig = np.array(
+            [[s.offset, s.scale, s.field_min, s.field_max, s.start, (1 << s.length) - 1]
+             for s in c0.payload_specs],
+            dtype=np.float64,
+        ).reshape(len(c0.payload_specs), 6)
+        self._ctr_shift = c0.counter_shift
+        self._crc_byte = c0.crc_byte if c0.e2e else -1
+        self._seeds = np.array([c.seed for c in self.codecs], dtype=np.int64)
+        n = len(self.codecs)
+        self.values = np.zeros((len(c0.payload_specs), n))
+        self.counters = np.zeros(n, dtype=np.int64)
+        self._out = np.zeros((n, self.dlc), dtype=np.uint8)
+        self._cuts = tuple((i * self.dlc, (i + 1) * self.dlc) for i in range(n))
+        warm_up()
+
+    def encode(self) -> list[bytes]:
+        """The batch's frames from `values` and `counters` (then advanced), codec order."""
+        if encode_rows(self.values, self.counters, self._sig, self._ctr_shift, self._crc_byte,
+                       self._seeds, _TABLE, COUNTER_MODULO, self._out):
+            return self.encode_reference()  # a non-finite value: the reference says what
+        buf = self._out.tobytes()
+        return [buf[a:b] for a, b in self._cuts]
+
+    def encode_reference(self) -> list[bytes]:
+        """`encode` by the codecs' own (generated Python) encoders: what the kernel must equal."""
+        cols = self.values.T.tolist()
+        out = []
+        for i, c in enumerate(self.codecs):
+            k = int(self.counters[i])
+            out.append(c.encode(cols[i], k))
+            self.counters[i] = (k + 1) % COUNTER_MODULO
+        return out

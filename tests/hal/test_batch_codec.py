@@ -1,0 +1,71 @@
+"""hal/batch_codec.py: the compiled batch encoder gives the generated codecs' bytes, bit for bit."""
+
+import random
+
+import numpy as np
+import pytest
+
+from hal.batch_codec import BatchEncoder, encode_rows
+from hal.codec import load_protocol
+from hal.errors import ProtocolError
+
+PROTO = load_protocol()
+TPDO = [PROTO.node_message(n, "TPDO") for n in PROTO.cylinders]
+RPDO = [PROTO.node_message(n, "RPDO") for n in PROTO.cylinders]
+
+
+def _values(rng, codecs, n_rows):
+    """Per payload signal: values inside, at and beyond the DBC range, and exact ties."""
+    out = []
+    for s in codecs[0].payload_specs:
+        lo, hi = s.minimum, s.maximum
+        span = hi - lo
+        row = []
+        for _ in range(n_rows):
+            kind = rng.random()
+            if kind < 0.6:
+                x = rng.uniform(lo, hi)
+            elif kind < 0.8:
+                x = rng.uniform(lo - span, hi + span)  # saturates
+            elif kind < 0.9:  # an exact tie between two raw counts: round half to even
+                x = (rng.randint(int(lo / s.scale), int(hi / s.scale)) + 0.5) * s.scale + s.offset
+            else:
+                x = rng.choice([lo, hi, 0.0, -0.0, 1e300, -1e300])
+            row.append(x)
+        out.append(row)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("codecs", [TPDO, RPDO], ids=["TPDO", "RPDO"])
+def test_the_kernel_encodes_exactly_as_the_generated_codecs(codecs):
+    rng = random.Random(3)
+    fast, ref = BatchEncoder(codecs), BatchEncoder(codecs)
+    start = np.array([rng.randrange(15) for _ in codecs], dtype=np.int64)
+    fast.counters[:], ref.counters[:] = start, start
+    for _ in range(500):
+        fast.values[:] = ref.values[:] = _values(rng, codecs, len(codecs))
+        assert fast.encode() == ref.encode_reference()
+        assert (fast.counters == ref.counters).all()
+    assert set(fast.counters.tolist()) <= set(range(15))
+
+
+def test_a_non_finite_value_raises_as_the_reference_and_leaves_the_counters():
+    enc = BatchEncoder(TPDO)
+    enc.counters[:] = 7
+    enc.values[:] = 1.0
+    enc.values[2, 3] = np.nan
+    raw = np.zeros((6, 8), dtype=np.uint8)
+    assert encode_rows(enc.values, enc.counters, enc._sig, TPDO[0].counter_shift,
+                       TPDO[0].crc_byte, enc._seeds, np.arange(256), 15, raw) == 1
+    assert (enc.counters == 7).all()
+    with pytest.raises(ValueError):
+        enc.encode()
+    with pytest.raises(ValueError):
+        TPDO[3].encode((1.0, 1.0, float("nan")), 7)
+
+
+def test_messages_of_different_layouts_are_refused():
+    with pytest.raises(ProtocolError, match="not laid out as"):
+        BatchEncoder([TPDO[0], RPDO[1]])
+    with pytest.raises(ProtocolError, match="no messages"):
+        BatchEncoder([])
