@@ -340,11 +340,6 @@ class _Audit:
                 self._rx.served_invalid += 1
 
 
-def _fresh(streams: list[RxStream], ts: list[int], now_ns: int, late_ns: int) -> list[bool]:
-    """Per stream: the last frame was accepted (so not timed out) and is not stale (usable)."""
-    return [s.ok and now_ns - t <= late_ns for s, t in zip(streams, ts, strict=True)]
-
-
 class StrutEncoder:
     """Strut length and velocity of the six cylinder nodes of one leg bus."""
 
@@ -365,7 +360,8 @@ class StrutEncoder:
         ls = [v[li] for v in vals]
         vs = [v[vi] for v in vals]
         ts = [s.t_ns for s in streams]
-        valid = _fresh(streams, ts, now_ns, self._late_ns)
+        late = self._late_ns  # valid: the last frame was accepted (not timed out), not stale
+        valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
         r.lengths_m[:] = ls
         r.velocities_mps[:] = vs
         r.t_ns[:] = ts
@@ -393,7 +389,8 @@ class StrutForceSensor:
         streams = self._streams
         fs = [s.values[fi] for s in streams]
         ts = [s.t_ns for s in streams]
-        valid = _fresh(streams, ts, now_ns, self._late_ns)
+        late = self._late_ns  # valid: as StrutEncoder.read
+        valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
         r.forces_n[:] = fs
         r.t_ns[:] = ts
         r.valid[:] = valid

@@ -34,7 +34,7 @@ then send what is due up to `now_ns`. The plant interface used (and nothing else
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from functools import partial
 from typing import Any
 
@@ -81,11 +81,11 @@ class _Heartbeats:
         timeline.stamp_and_send(bus, msgs, due)
 
 
-def _drain(bus: can.BusABC) -> Iterable[can.Message | Frame]:
-    """Every frame pending on `bus` now: the lockstep bus's `drain_frames()` (plain data frames
-    as `(timestamp_s, arbitration_id, data)` tuples), else `recv(0)` in a loop."""
+def _drainer(bus: can.BusABC) -> Callable[[], Iterable[can.Message | Frame]]:
+    """What returns every frame pending on `bus` now: the lockstep bus's `drain_frames` (plain
+    data frames as `(timestamp_s, arbitration_id, data)` tuples), else `recv(0)` in a loop."""
     drain = getattr(bus, "drain_frames", None)
-    return drain() if drain is not None else iter(partial(bus.recv, 0), None)
+    return drain if drain is not None else lambda: iter(partial(bus.recv, 0), None)
 
 
 class _LegDevices:
@@ -264,19 +264,22 @@ class PlantGateway:
         self.legs = [_LegDevices(i, protocol, config, f"leg{i}") for i in range(plant.n_legs)]
         self.imu = _ImuDevice(protocol, config, plant.imu_period_ns) if self.has_imu else None
         self._leg_ends = [
-            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"]) for i, d in enumerate(self.legs)
+            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"], _drainer(self.buses[f"leg{i}"]))
+            for i, d in enumerate(self.legs)
         ]
+        self._body_drain = _drainer(self.buses["body"]) if self.has_imu else None
 
     def service(self, now_ns: int) -> None:
         """Drain every bus and act on its frames, then send the heartbeats and IMU frames due."""
         plant = self.plant
-        for dev, bus, tl in self._leg_ends:
-            if not dev.on_frames(plant, bus, tl, _drain(bus)):
+        for dev, bus, tl, drain in self._leg_ends:
+            frames = drain()
+            if not (frames and dev.on_frames(plant, bus, tl, frames)):
                 # see the module doc: heartbeats wait for the cycle's commands, which outrank them
                 dev.heartbeats.send_due(bus, tl, now_ns)
         if self.imu is not None:
             bus, tl = self.buses["body"], self.timelines["body"]
-            for msg in _drain(bus):
+            for msg in self._body_drain():
                 self.imu.on_frame(msg)
             self.imu.send_due(self.plant, bus, tl, now_ns)
             self.imu.heartbeats.send_due(bus, tl, now_ns)
