@@ -1,4 +1,5 @@
-"""Benchmark group `can`: codec cost per frame (ours vs cantools), one lockstep cycle of frames.
+"""Benchmark group `can`: codec cost per frame (ours vs cantools), a leg's batch of six TPDOs
+(compiled kernel, with its reference ratio), one lockstep cycle of frames.
 
 The cycle case runs the real drivers and plant devices over the in-process buses: per leg
 1 SYNC + 6 TPDO + 6 RPDO (sent, received, checked, decoded) x 4 legs, plus the IMU's 2 frames,
@@ -15,6 +16,7 @@ import time
 import cantools
 import numpy as np
 
+from hal.batch_codec import BatchEncoder
 from hal.bus import SIM_INTERFACES, open_sim_pair
 from hal.codec import load_protocol
 from hal.hal_config import load_hal_config
@@ -78,7 +80,19 @@ def _codec_cases(repeat: int) -> dict:
             lambda: tpdo.unpack(frame), repeat=repeat
         ),
         "decode TPDO (cantools)": measure(lambda: db.decode_message(fid, frame), repeat=repeat),
+        **_batch_case(proto, repeat),
     }
+
+
+def _batch_case(proto, repeat: int) -> dict:
+    """A leg's six TPDOs encoded by the compiled batch kernel and by its reference."""
+    batch = BatchEncoder([proto.node_message(n, "TPDO") for n in proto.cylinders])
+    batch.values[:] = np.array([[1.0], [0.1], [-100.0]]) + 0.001 * np.arange(6)
+    fig = measure(batch.encode, repeat=repeat)
+    ref = measure(batch.encode_reference, repeat=repeat)
+    fig["reference_median_us"] = ref["median_us"]
+    fig["reference_ratio"] = ref["median_us"] / fig["median_us"]
+    return {"encode 6 TPDO (batch kernel; reference: the generated codecs)": fig}
 
 
 def _cycle_case(repeat: int, interface: str) -> dict:
