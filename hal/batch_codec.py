@@ -20,14 +20,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numba
 import numpy as np
 
 from hal.codec import MessageCodec
 from hal.e2e import COUNTER_MODULO, CRC8_TABLE
 from hal.errors import ProtocolError
-
-_kernel = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+from hal.jit import kernel, registries_without_scipy
 
 # columns of the per-signal layout array `sig`
 SIG_OFFSET, SIG_SCALE, SIG_MIN, SIG_MAX, SIG_START, SIG_MASK = range(6)
@@ -36,7 +34,7 @@ _TABLE = np.array(CRC8_TABLE, dtype=np.int64)
 MAX_SIGNAL_BITS = 52  # a bit field's mask and limits must be exact in the float64 layout array
 
 
-@_kernel
+@kernel
 def encode_rows(x, counters, sig, ctr_shift, crc_byte, seeds, table, modulo, out):
     """Frame i (row i of `out`, uint8 (n, dlc)) from column i of `x` (float64 (signals, n)) and
     alive counter `counters[i]`. Returns the number of values whose scaled form is not finite:
@@ -83,9 +81,10 @@ def warm_up() -> None:
     (once a process; the argument types are the ones `BatchEncoder.encode` passes)."""
     global _warm
     if not _warm:
-        encode_rows(np.zeros((1, 1)), np.zeros(1, dtype=np.int64), np.ones((1, 6)), 0, 0,
-                    np.zeros(1, dtype=np.int64), _TABLE, COUNTER_MODULO,
-                    np.zeros((1, 1), dtype=np.uint8))
+        with registries_without_scipy():
+            encode_rows(np.zeros((1, 1)), np.zeros(1, dtype=np.int64), np.ones((1, 6)), 0, 0,
+                        np.zeros(1, dtype=np.int64), _TABLE, COUNTER_MODULO,
+                        np.zeros((1, 1), dtype=np.uint8))
         _warm = True
 
 

@@ -7,17 +7,11 @@ uses (float64 C-contiguous and writable; piqp's F-ordered matrices; int64 pivots
 first control cycle runs at its normal speed and no task overruns its budget at start-up.
 Kernels only called from inside other kernels need no warm-up of their own.
 
-The first call also loads numba's lowering registries, and with them numba imports SciPy's BLAS
-(`scipy.linalg`, a few hundred ms) for `np.dot` and friends whenever SciPy is installed. No
-kernel uses BLAS or LAPACK (kernels/linalg.py), so the warm-up loads the registries as numba does
-without SciPy: a kernel calling a BLAS routine would fail to compile, which the kernel tests see.
+The first call also loads numba's lowering registries: the warm-up dispatches without SciPy's
+BLAS (`hal.jit.registries_without_scipy`, why there).
 """
 
 from __future__ import annotations
-
-import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 
@@ -25,23 +19,9 @@ from firmware.kernels import condense as kc
 from firmware.kernels import estimator as ke
 from firmware.kernels import linalg as kl
 from firmware.kernels import model as km
+from hal.jit import registries_without_scipy
 
 _done = False
-_SCIPY_BLAS = "scipy.linalg.cython_blas"  # what numba.np.linalg.ensure_blas imports
-
-
-@contextmanager
-def _registries_without_scipy() -> Iterator[None]:
-    """numba's registries load (at the first dispatch) as if SciPy were absent: no BLAS import."""
-    if _SCIPY_BLAS in sys.modules:  # already imported by someone: nothing to save
-        yield
-        return
-    sys.modules[_SCIPY_BLAS] = None  # an import of it raises ImportError (the import protocol)
-    try:
-        yield
-    finally:
-        if sys.modules.get(_SCIPY_BLAS, 0) is None:
-            del sys.modules[_SCIPY_BLAS]
 
 
 def warm_up() -> None:
@@ -49,7 +29,7 @@ def warm_up() -> None:
     global _done
     if _done:
         return
-    with _registries_without_scipy():
+    with registries_without_scipy():
         _call_every_kernel()
     _done = True
 

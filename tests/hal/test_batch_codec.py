@@ -1,6 +1,9 @@
 """hal/batch_codec.py: the compiled batch encoder gives the generated codecs' bytes, bit for bit."""
 
 import random
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -69,3 +72,22 @@ def test_messages_of_different_layouts_are_refused():
         BatchEncoder([TPDO[0], RPDO[1]])
     with pytest.raises(ProtocolError, match="no messages"):
         BatchEncoder([])
+
+
+def test_the_first_encoder_loads_its_kernel_without_importing_scipy_linalg():
+    """Built first in a process (the plant devices are, before the firmware boots), it is the
+    first numba dispatch: it must not make numba import SciPy's BLAS (hal/jit.py)."""
+    pytest.importorskip("scipy")
+    code = textwrap.dedent("""
+        import sys
+        from hal.batch_codec import BatchEncoder
+        from hal.codec import load_protocol
+        p = load_protocol()
+        BatchEncoder([p.node_message(n, "TPDO") for n in p.cylinders])
+        assert "scipy.linalg" not in sys.modules, "numba imported scipy.linalg"
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "ok"
