@@ -259,12 +259,12 @@ class _BusRx:
                 s = streams[0]
                 if s.fresh:  # RxStream.end_cycle's common case, inlined
                     s.fresh = False
-                    s.missed = 0
-                    s.timed_out = False
+                    s.missed = h.missed_cycles = 0
+                    s.timed_out = h.timed_out = False
                 else:
                     s.end_cycle()
-                h.timed_out = s.timed_out
-                h.missed_cycles = s.missed
+                    h.timed_out = s.timed_out
+                    h.missed_cycles = s.missed
             else:
                 for s in streams:
                     s.end_cycle()
