@@ -266,10 +266,13 @@ class _BusRx:
                     h.timed_out = s.timed_out
                     h.missed_cycles = s.missed
             else:
+                timed_out, missed = False, 0
                 for s in streams:
                     s.end_cycle()
-                h.timed_out = any(s.timed_out for s in streams)
-                h.missed_cycles = max(s.missed for s in streams)
+                    timed_out = timed_out or s.timed_out
+                    missed = s.missed if s.missed > missed else missed
+                h.timed_out = timed_out
+                h.missed_cycles = missed
             if h.hb_t_ns >= 0 and not h.hb_lost and now_ns - h.hb_t_ns > hb_timeout:
                 h.hb_lost = True
                 h.hb_timeouts += 1
@@ -348,8 +351,11 @@ class StrutEncoder:
         self._li, self._vi = li, vi
         self._late_ns = rx.late_ns
         n = len(streams)
-        z = np.zeros
-        self.reading = EncoderReading(z(n), z(n), z(n, np.int64), z(n, np.int64), z(n, bool))
+        # rows of two blocks (lengths, velocities; t_ns, age_ns): one store each per read
+        self._lv = np.zeros((2, n))
+        self._times = np.zeros((2, n), dtype=np.int64)
+        self.reading = EncoderReading(self._lv[0], self._lv[1], self._times[0], self._times[1],
+                                      np.zeros(n, dtype=bool))
         self._audit = _Audit(rx, streams[0].codec, (li, vi))
 
     def read(self, now_ns: int) -> EncoderReading:
@@ -362,11 +368,9 @@ class StrutEncoder:
         ts = [s.t_ns for s in streams]
         late = self._late_ns  # valid: the last frame was accepted (not timed out), not stale
         valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
-        r.lengths_m[:] = ls
-        r.velocities_mps[:] = vs
-        r.t_ns[:] = ts
+        self._lv[:] = (ls, vs)
+        self._times[:] = (ts, [now_ns - t for t in ts])
         r.valid[:] = valid
-        np.subtract(now_ns, r.t_ns, out=r.age_ns)
         self._audit.count([ls, vs], ts, valid, now_ns)
         return r
 
@@ -379,8 +383,9 @@ class StrutForceSensor:
         self._fi = fi
         self._late_ns = rx.late_ns
         n = len(streams)
-        z = np.zeros
-        self.reading = ForceReading(z(n), z(n, np.int64), z(n, np.int64), z(n, bool))
+        self._times = np.zeros((2, n), dtype=np.int64)  # rows t_ns, age_ns: one store per read
+        self.reading = ForceReading(np.zeros(n), self._times[0], self._times[1],
+                                    np.zeros(n, dtype=bool))
         self._audit = _Audit(rx, streams[0].codec, (fi,))
 
     def read(self, now_ns: int) -> ForceReading:
@@ -392,9 +397,8 @@ class StrutForceSensor:
         late = self._late_ns  # valid: as StrutEncoder.read
         valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
         r.forces_n[:] = fs
-        r.t_ns[:] = ts
+        self._times[:] = (ts, [now_ns - t for t in ts])
         r.valid[:] = valid
-        np.subtract(now_ns, r.t_ns, out=r.age_ns)
         self._audit.count([fs], ts, valid, now_ns)
         return r
 
