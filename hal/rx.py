@@ -49,6 +49,7 @@ from hal.error_frames import controller_state
 from hal.errors import ConfigError
 from hal.hal_config import HalConfig
 from hal.health import EMCY_NO_ERROR, BusHealth, NodeHealth, RxStream
+from hal.lockstep_bus import frame_message
 
 _ERROR = can.BusState.ERROR
 _PASSIVE = can.BusState.PASSIVE
@@ -109,6 +110,7 @@ class _BusRx:
         self._streams: list[RxStream] = []
         self._node_streams: list[tuple[NodeHealth, list[RxStream]]] = []
         self._routes: dict[int, object] = {}
+        self._frame_routes: dict[int, object] = {}  # the streams' accept_frame, by identifier
         self._hb_timeout_ns = config.heartbeat_timeout_ns
         self._frame_state = can.BusState.ACTIVE  # as the last error frame announced it
         self._healthy = False
@@ -147,6 +149,7 @@ class _BusRx:
             if hh is h:
                 lst.append(s)
         self._routes[codec.frame_id] = s.accept
+        self._frame_routes[codec.frame_id] = s.accept_frame
         return s
 
     def _finish(self, kind: str) -> None:
@@ -201,18 +204,32 @@ class _BusRx:
             self._frame_state = state
 
     def poll(self, bus: can.BusABC, now_ns: int) -> int:
-        """Drain every pending frame (`recv(timeout=0)`, or the lockstep bus's `drain()`), check
-        and count; returns frames read.
+        """Drain every pending frame (`recv(timeout=0)`, or the lockstep bus's `drain_frames()`),
+        check and count; returns frames read.
 
         Call exactly once per control cycle: each call is one cycle for the timeouts.
         """
         routes = self._routes
         bh = self.bus_health
-        drain = getattr(bus, "drain", None)  # a lockstep bus hands over the cycle in one call
+        # a lockstep bus hands over the cycle in one call, plain frames as (ts, id, data) tuples
+        drain = getattr(bus, "drain_frames", None)
         frames = drain() if drain is not None else iter(partial(bus.recv, 0), None)
+        fast = self._frame_routes
         n = 0
         for msg in frames:
             n += 1
+            if msg.__class__ is tuple:
+                ts, fid, data = msg
+                accept = fast.get(fid)
+                if accept is not None:
+                    accept(ts, data, now_ns)
+                    continue
+                route = routes.get(fid)
+                if route is None:
+                    bh.unknown_id += 1
+                else:
+                    route(frame_message(msg, bus.channel_id), now_ns)
+                continue
             if msg.is_error_frame:
                 self._on_error_frame(msg)
                 continue
@@ -242,17 +259,20 @@ class _BusRx:
                 s = streams[0]
                 if s.fresh:  # RxStream.end_cycle's common case, inlined
                     s.fresh = False
-                    s.missed = 0
-                    s.timed_out = False
+                    s.missed = h.missed_cycles = 0
+                    s.timed_out = h.timed_out = False
                 else:
                     s.end_cycle()
-                h.timed_out = s.timed_out
-                h.missed_cycles = s.missed
+                    h.timed_out = s.timed_out
+                    h.missed_cycles = s.missed
             else:
+                timed_out, missed = False, 0
                 for s in streams:
                     s.end_cycle()
-                h.timed_out = any(s.timed_out for s in streams)
-                h.missed_cycles = max(s.missed for s in streams)
+                    timed_out = timed_out or s.timed_out
+                    missed = s.missed if s.missed > missed else missed
+                h.timed_out = timed_out
+                h.missed_cycles = missed
             if h.hb_t_ns >= 0 and not h.hb_lost and now_ns - h.hb_t_ns > hb_timeout:
                 h.hb_lost = True
                 h.hb_timeouts += 1
@@ -323,11 +343,6 @@ class _Audit:
                 self._rx.served_invalid += 1
 
 
-def _fresh(streams: list[RxStream], ts: list[int], now_ns: int, late_ns: int) -> list[bool]:
-    """Per stream: the last frame was accepted (so not timed out) and is not stale (usable)."""
-    return [s.ok and now_ns - t <= late_ns for s, t in zip(streams, ts, strict=True)]
-
-
 class StrutEncoder:
     """Strut length and velocity of the six cylinder nodes of one leg bus."""
 
@@ -336,8 +351,11 @@ class StrutEncoder:
         self._li, self._vi = li, vi
         self._late_ns = rx.late_ns
         n = len(streams)
-        z = np.zeros
-        self.reading = EncoderReading(z(n), z(n), z(n, np.int64), z(n, np.int64), z(n, bool))
+        # rows of two blocks (lengths, velocities; t_ns, age_ns): one store each per read
+        self._lv = np.zeros((2, n))
+        self._times = np.zeros((2, n), dtype=np.int64)
+        self.reading = EncoderReading(self._lv[0], self._lv[1], self._times[0], self._times[1],
+                                      np.zeros(n, dtype=bool))
         self._audit = _Audit(rx, streams[0].codec, (li, vi))
 
     def read(self, now_ns: int) -> EncoderReading:
@@ -348,12 +366,11 @@ class StrutEncoder:
         ls = [v[li] for v in vals]
         vs = [v[vi] for v in vals]
         ts = [s.t_ns for s in streams]
-        valid = _fresh(streams, ts, now_ns, self._late_ns)
-        r.lengths_m[:] = ls
-        r.velocities_mps[:] = vs
-        r.t_ns[:] = ts
+        late = self._late_ns  # valid: the last frame was accepted (not timed out), not stale
+        valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
+        self._lv[:] = (ls, vs)
+        self._times[:] = (ts, [now_ns - t for t in ts])
         r.valid[:] = valid
-        np.subtract(now_ns, r.t_ns, out=r.age_ns)
         self._audit.count([ls, vs], ts, valid, now_ns)
         return r
 
@@ -366,8 +383,9 @@ class StrutForceSensor:
         self._fi = fi
         self._late_ns = rx.late_ns
         n = len(streams)
-        z = np.zeros
-        self.reading = ForceReading(z(n), z(n, np.int64), z(n, np.int64), z(n, bool))
+        self._times = np.zeros((2, n), dtype=np.int64)  # rows t_ns, age_ns: one store per read
+        self.reading = ForceReading(np.zeros(n), self._times[0], self._times[1],
+                                    np.zeros(n, dtype=bool))
         self._audit = _Audit(rx, streams[0].codec, (fi,))
 
     def read(self, now_ns: int) -> ForceReading:
@@ -376,11 +394,11 @@ class StrutForceSensor:
         streams = self._streams
         fs = [s.values[fi] for s in streams]
         ts = [s.t_ns for s in streams]
-        valid = _fresh(streams, ts, now_ns, self._late_ns)
+        late = self._late_ns  # valid: as StrutEncoder.read
+        valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
         r.forces_n[:] = fs
-        r.t_ns[:] = ts
+        self._times[:] = (ts, [now_ns - t for t in ts])
         r.valid[:] = valid
-        np.subtract(now_ns, r.t_ns, out=r.age_ns)
         self._audit.count([fs], ts, valid, now_ns)
         return r
 

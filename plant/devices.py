@@ -34,19 +34,20 @@ then send what is due up to `now_ns`. The plant interface used (and nothing else
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from functools import partial
 from typing import Any
 
 import can
 import numpy as np
 
-from hal.bus import timestamp_ns
+from hal.batch_codec import BatchEncoder
 from hal.codec import NodeInfo, Protocol
-from hal.e2e import COUNTER_MODULO, next_counter
+from hal.e2e import next_counter
 from hal.errors import BusError
 from hal.hal_config import HalConfig
 from hal.health import BusHealth, NodeHealth, RxStream
+from hal.lockstep_bus import Frame
 from hal.timeline import BusTimeline
 
 NMT_OPERATIONAL = 5
@@ -80,10 +81,11 @@ class _Heartbeats:
         timeline.stamp_and_send(bus, msgs, due)
 
 
-def _drain(bus: can.BusABC) -> Iterable[can.Message]:
-    """Every frame pending on `bus` now: the lockstep bus's `drain()`, else `recv(0)` in a loop."""
-    drain = getattr(bus, "drain", None)
-    return drain() if drain is not None else iter(partial(bus.recv, 0), None)
+def _drainer(bus: can.BusABC) -> Callable[[], Iterable[can.Message | Frame]]:
+    """What returns every frame pending on `bus` now: the lockstep bus's `drain_frames` (plain
+    data frames as `(timestamp_s, arbitration_id, data)` tuples), else `recv(0)` in a loop."""
+    drain = getattr(bus, "drain_frames", None)
+    return drain if drain is not None else lambda: iter(partial(bus.recv, 0), None)
 
 
 class _LegDevices:
@@ -97,8 +99,10 @@ class _LegDevices:
         self.bus_health = BusHealth(name)
         self._tpdo = [protocol.node_message(n, "TPDO") for n in self.nodes]
         self._tpdo_msgs = [_message(c) for c in self._tpdo]
-        self._tpdo_encode = [c.encode for c in self._tpdo]
-        self._tpdo_counter = [0] * len(self.nodes)
+        self._tpdo_batch = BatchEncoder(self._tpdo)  # rows: length, velocity, force
+        if self._tpdo[0].payload_names != ("strut_length", "strut_velocity", "strut_force"):
+            raise BusError(f"TPDO payload must be (strut_length, strut_velocity, strut_force), "
+                           f"got {self._tpdo[0].payload_names}")
         self._sync_id = protocol.sync.frame_id
         # commands: RxStream does the drive's checks; a command is never "late" for a drive
         self._rpdo: dict[int, tuple[int, RxStream]] = {}
@@ -128,24 +132,33 @@ class _LegDevices:
         since, braked, leg = self.syncs_since_cmd, self.braked_on_timeout, self.leg
         command = plant.command_strut
         for msg in frames:
-            fid = msg.arbitration_id
-            if msg.is_error_frame:
-                bh.error_frames += 1
-                continue
-            if msg.is_remote_frame or msg.is_extended_id or fid not in known:
+            if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus)
+                ts, fid, data = msg
+                plain = True
+            else:
+                fid = msg.arbitration_id
+                if msg.is_error_frame:
+                    bh.error_frames += 1
+                    continue
+                if msg.is_remote_frame or msg.is_extended_id:
+                    bh.unknown_id += 1
+                    continue
+                ts, data, plain = msg.timestamp, msg.data, False
+            if fid not in known:
                 bh.unknown_id += 1
                 continue
             entry = rpdo.get(fid)
             if entry is None:
                 if fid == sync_id:
-                    self._answer_sync(plant, bus, timeline, timestamp_ns(msg))
+                    self._answer_sync(plant, bus, timeline, round(ts * 1e9))
                     answered = True
                 else:
                     bh.not_for_us += 1
                 continue
             strut, stream = entry
-            t = timestamp_ns(msg)
-            if not stream.accept(msg, t) or stream.bad:
+            t = round(ts * 1e9)  # = hal.bus.timestamp_ns
+            ok = stream.accept_frame(ts, data, t) if plain else stream.accept(msg, t)
+            if not ok or stream.bad:
                 continue  # a bad frame or an out-of-range mode or force: counted, ignored
             mode, force = stream.values
             since[strut] = 0
@@ -155,14 +168,13 @@ class _LegDevices:
 
     def _answer_sync(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, t_sync: int) -> None:
         lengths, velocities, forces = plant.sample_struts(self.leg)
-        counters, msgs = self._tpdo_counter, self._tpdo_msgs
-        for i, (enc, x, v, f) in enumerate(
-            zip(self._tpdo_encode, lengths.tolist(), velocities.tolist(), forces.tolist(),
-                strict=True)
-        ):
-            k = counters[i]
-            msgs[i].data = enc((x, v, f), k)
-            counters[i] = (k + 1) % COUNTER_MODULO  # hal.e2e.next_counter, inlined
+        batch, msgs = self._tpdo_batch, self._tpdo_msgs
+        vals = batch.values
+        vals[0] = lengths
+        vals[1] = velocities
+        vals[2] = forces
+        for msg, data in zip(msgs, batch.encode(), strict=True):
+            msg.data = data
         timeline.stamp_and_send(bus, msgs, t_sync)
         since, braked = self.syncs_since_cmd, self.braked_on_timeout
         limit = self.missed_command_syncs
@@ -193,8 +205,13 @@ class _ImuDevice:
         self._known = {c.frame_id for c in protocol.bus_messages("body")}
         self.heartbeats = _Heartbeats(protocol, (node,), config.heartbeat_period_ns)
 
-    def on_frame(self, msg: can.Message) -> None:
-        if msg.is_error_frame:
+    def on_frame(self, msg: can.Message | Frame) -> None:
+        if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus)
+            if msg[1] in self._known:
+                self.bus_health.not_for_us += 1  # SYNC: the IMU is free-running
+            else:
+                self.bus_health.unknown_id += 1
+        elif msg.is_error_frame:
             self.bus_health.error_frames += 1
         elif msg.is_remote_frame or msg.is_extended_id or msg.arbitration_id not in self._known:
             self.bus_health.unknown_id += 1
@@ -247,19 +264,22 @@ class PlantGateway:
         self.legs = [_LegDevices(i, protocol, config, f"leg{i}") for i in range(plant.n_legs)]
         self.imu = _ImuDevice(protocol, config, plant.imu_period_ns) if self.has_imu else None
         self._leg_ends = [
-            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"]) for i, d in enumerate(self.legs)
+            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"], _drainer(self.buses[f"leg{i}"]))
+            for i, d in enumerate(self.legs)
         ]
+        self._body_drain = _drainer(self.buses["body"]) if self.has_imu else None
 
     def service(self, now_ns: int) -> None:
         """Drain every bus and act on its frames, then send the heartbeats and IMU frames due."""
         plant = self.plant
-        for dev, bus, tl in self._leg_ends:
-            if not dev.on_frames(plant, bus, tl, _drain(bus)):
+        for dev, bus, tl, drain in self._leg_ends:
+            frames = drain()
+            if not (frames and dev.on_frames(plant, bus, tl, frames)):
                 # see the module doc: heartbeats wait for the cycle's commands, which outrank them
                 dev.heartbeats.send_due(bus, tl, now_ns)
         if self.imu is not None:
             bus, tl = self.buses["body"], self.timelines["body"]
-            for msg in _drain(bus):
+            for msg in self._body_drain():
                 self.imu.on_frame(msg)
             self.imu.send_due(self.plant, bus, tl, now_ns)
             self.imu.heartbeats.send_due(bus, tl, now_ns)
