@@ -290,10 +290,11 @@ def test_a_failing_send_is_counted_and_ends_the_run_as_a_bus_error():
     assert "Transmit buffer full" in out.reason and bus.errors > 0
 
 
-def test_the_real_firmware_runs_and_stops_safely_through_its_runtime_interface():
+@pytest.mark.parametrize("n_legs", [1, 4])  # four: the benchmark's case (live cells, heartbeats)
+def test_the_real_firmware_runs_and_stops_safely_through_its_runtime_interface(n_legs):
     from tools.benchmarks.realtime import run_fake
 
-    fig = run_fake(1, 300, rt=False)  # 0.9 s: hold enabled at 10 ms, then the mission's end
+    fig = run_fake(n_legs, 300, rt=False)  # 0.9 s: hold enabled at 10 ms, then the mission's end
     assert fig["outcome"].startswith("mission complete"), fig["outcome"]
     assert fig["safe_state_confirmed"] and fig["final_mode"] == "SAFE"
     assert fig["buses"]["leg0"]["errors"] == 0 and fig["window_timeouts"] < 30

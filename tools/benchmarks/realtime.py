@@ -51,15 +51,15 @@ class StaticPlant:
         self._velocities = np.zeros(6)
         self._forces = np.full((n_legs, 6), force_n)
         self._read = np.zeros((n_legs, 6))
-        self._dither = 0.0
+        self._dither = np.zeros(n_legs)  # per leg: a shared one would repeat for an even count
         protocol = load_protocol()
         tpdo = protocol.node_message(protocol.cylinders[0], "TPDO").spec
         self._quantum_n = tpdo.signal("strut_force").scale  # the dither: one DBC quantum
         self.modes = np.full((n_legs, 6), -1)
 
     def sample_struts(self, leg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self._dither = self._quantum_n - self._dither
-        np.add(self._forces[leg], self._dither, out=self._read[leg])
+        self._dither[leg] = self._quantum_n - self._dither[leg]
+        np.add(self._forces[leg], self._dither[leg], out=self._read[leg])
         return self._lengths, self._velocities, self._read[leg]
 
     def sample_imu(self) -> None:
@@ -107,7 +107,8 @@ class FakeNodes:
                                     load_hal_config(None, []))
 
     def service(self, now_ns: int) -> None:
-        self.gateway.service(now_ns)
+        self.gateway.service(now_ns)  # the SYNC burst: TPDOs
+        self.gateway.service(now_ns)  # a quiet bus: the heartbeats due (they wait for a quiet bus)
 
     def shutdown(self) -> None:
         wrappers = getattr(self, "wrappers", {})
