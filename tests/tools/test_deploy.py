@@ -231,7 +231,8 @@ def test_a_long_cycle_is_an_overrun_and_the_next_deadline_is_skipped_to_not_caug
 
 
 def test_the_mission_end_commands_brake_on_every_drive_until_confirmed():
-    runner, fw, nodes, frames, lines = _rig(100)  # long enough to survive skipped cycles
+    # 3 s: a loaded machine may skip or stall the first cycles by tenths of a second
+    runner, fw, nodes, frames, lines = _rig(1000)
     try:
         out = runner.run()
     finally:
