@@ -150,6 +150,7 @@ class Firmware:
                 period_s=self._dt,
                 delay_s=config.actuation_delay_ns * 1e-9,
                 xy_gain=xy_gain,
+                free_base=config.use_imu,
             )
             for m in config.missions
         ]

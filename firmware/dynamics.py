@@ -18,6 +18,13 @@ strut forces (the paper's own "A f_i = A s_i f_i" before Eq. 9) and that G_p onl
 the force rows: G_p [0; m_p g] = [m_p g; 0] = w_g, so M^-1 J (f + J^-1 w_g) = M^-1 (J f + w_g).
 We keep w_g (and w_ext) as a wrench instead of folding them into the inputs.
 
+The leg base is not inertial on the robot: frame A is fixed to the body, which the strut
+wrench's reaction -J_p f (about B's origin) accelerates too. `base_compliance` is the body's
+share (deviation from the paper's rig, whose base is the ground): treated as a free rigid body
+over the prediction horizon, the body's acceleration at the point coincident with B is
+Lambda^-1 (-J_p f), so the plate's acceleration *relative to A* gains Lambda^-1 J_p f on top of
+M_p^-1 J_p f (firmware/model.py `continuous_model`, docs/controllers.md "The body's share").
+
 Units: m, kg, N, N m, s; twist nu = (v m/s, omega rad/s) and accelerations (m/s^2, rad/s^2) in A.
 """
 
@@ -67,6 +74,23 @@ def wheel_contact_wrench(force_A: np.ndarray, point_A: np.ndarray) -> np.ndarray
     F = np.asarray(force_A, dtype=float)
     r = np.asarray(point_A, dtype=float)
     return np.concatenate([F, np.cross(r, F)])
+
+
+def base_compliance(
+    mass_kg: float, inertia_kgm2: Sequence[float], r_A: np.ndarray
+) -> np.ndarray:
+    """Lambda^-1 = X^T M_b^-1 X (6,6): the body's spatial acceleration at a point per wrench there.
+
+    The body: mass_kg (kg), diagonal inertia about its CoM in A's axes (kg m^2; A is fixed to the
+    body, so its axes are the body's); r_A (3,) m: the point (B's origin) relative to the body's
+    CoM, in A. A wrench w about the point is X w = [F; tau + r x F] about the CoM, and the
+    point's acceleration is [a + alpha x r; alpha] = X^T [a; alpha] (velocity terms neglected).
+    Units: rows (m/s^2, rad/s^2) per column (N, N m).
+    """
+    X = np.eye(6)
+    X[3:, :3] = skew(np.asarray(r_A, dtype=float))
+    m_inv = np.diag([1.0 / mass_kg] * 3 + [1.0 / i for i in inertia_kgm2])
+    return X.T @ m_inv @ X
 
 
 def _bias(

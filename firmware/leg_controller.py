@@ -72,6 +72,7 @@ from firmware.kernels import model as km
 from firmware.kernels.linalg import solve_into
 from firmware.kinematics import jacobian
 from firmware.model import (
+    BaseBody,
     DiscreteModel,
     continuous_model,
     discretize_with_delay,
@@ -181,7 +182,7 @@ class _Linearisation:
     model.py; buffers allocated here once). Reference: `LegController._linearise_ref`."""
 
     def __init__(self, geom: LegGeometry, plate: PlateParams, nx: int, period_s: float,
-                 delay_s: float, cp: ControlParams) -> None:
+                 delay_s: float, cp: ControlParams, body: BaseBody) -> None:
         self._base = np.array(geom.base_cols)
         self._plate_cols = np.array(geom.plate_cols)
         self._inertia = np.array(plate.inertia)
@@ -190,7 +191,8 @@ class _Linearisation:
         self._lag = cp.lag_model
         k = 1.0 / cp.actuator_lag_s if cp.lag_model else 0.0
         f0 = cp.pretension_n if cp.lag_model else 0.0
-        self._consts = np.array([plate.mass_kg, *GRAVITY_A, k, f0, period_s, delay_s])
+        self._consts = np.array([plate.mass_kg, *GRAVITY_A, k, f0, period_s, delay_s,
+                                 *body.consts()])
         self._zero6 = np.zeros(6)
         self.J = np.zeros((6, 6))
         self._ws = np.zeros(km.LEG_WS)
@@ -239,6 +241,7 @@ class LegController:
         period_s: float,
         delay_s: float,
         xy_gain: float = 1.0,
+        free_base: bool = False,
         compiled: bool = True,
     ) -> None:
         if kind not in CONTROLLERS:
@@ -285,7 +288,10 @@ class LegController:
         # scale of the MPC's X, Y plate force (force_z legs only; the caller's, fixed at boot)
         self._xy_gain = np.full(2, float(xy_gain))
         self._scale_xy = self.force_z and float(xy_gain) != 1.0
-        self._lin = _Linearisation(geom, plate, self._nx, period_s, self._delay, cp)
+        # the body's share of the plate's motion in A (the robot's base moves; the rig's does not)
+        self._body = BaseBody(mp.body_mass_kg, mp.body_inertia_kgm2, mp.body_base_z_m,
+                              mp.body_share if free_base else 0.0)
+        self._lin = _Linearisation(geom, plate, self._nx, period_s, self._delay, cp, self._body)
         self._w = np.zeros(6)
         self._out = np.zeros(6)
         self.f_target = 0.0
@@ -393,6 +399,7 @@ class LegController:
         model_c = continuous_model(
             self._geom, self._plate, est.pose, est.twist,
             wrench_ext=est.wrench_ext if cp.use_external_wrench else None,
+            body=self._body, strut_forces=est.strut_forces,
         )
         x0 = self._x0
         x0[:6] = est.pose

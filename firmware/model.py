@@ -13,6 +13,17 @@ external wrench) in the affine term c, so input limits (+-700 N) apply to u dire
 At the linearisation point A x + B f + c equals the nonlinear Eq. (10) exactly (U_p and C_p are
 evaluated there); the model's error over a horizon comes only from J_p, R, T and omega drifting.
 
+`BaseBody` (deviation, robot only): the leg's base frame A is fixed to a body that the struts'
+reaction moves, so the plate's pose in A answers a strut force with the plate's inertia *and* the
+body's share (firmware/dynamics.py `base_compliance`, Lambda^-1 at B):
+
+    v_dot, omega_dot += s Lambda^-1 J_p (f - f_m)
+
+s (`mpc.body_share`) scales the body's compliance (1: this leg alone on a free body; n: n legs
+pushing it in phase); f_m are the strut forces measured at the linearisation, so the term is the
+body's answer to the *change* of force over the horizon (the body's present motion is in the
+measured relative twist already, and its supported equilibrium is not disturbed).
+
 `with_actuator_lag` appends the drives' current loops (deviation, documented there): the state
 becomes [p, euler, v, omega, f] (18) with f the six actual strut forces and u the force commands.
 `discretize_with_delay` gives the hold over the period and over the dead time together (the
@@ -32,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware.dynamics import GRAVITY_A, gravity_wrench
+from firmware.dynamics import GRAVITY_A, base_compliance, gravity_wrench
 from firmware.geometry import LegGeometry, PlateParams
 from firmware.kinematics import jacobian
 from firmware.rotation import euler_rate_matrix_inv, rotation_matrix, skew
@@ -66,6 +77,31 @@ class DiscreteModel:
     dt_s: float
 
 
+@dataclass(frozen=True)
+class BaseBody:
+    """The body under the leg's base as the prediction sees it (`[mpc] body_*`).
+
+    mass_kg (kg) and inertia_kgm2 (3,) about its CoM in A's axes (kg m^2): the body without the
+    plates; base_z_m: A's origin below (negative) the body's CoM, m (the horizontal offsets of the
+    legs are left out: they couple the plate's Z force into the body's roll and pitch, which the
+    force-tracking legs' Z law owns); share: the scale s of the body's compliance (-).
+    """
+
+    mass_kg: float
+    inertia_kgm2: tuple[float, float, float]
+    base_z_m: float
+    share: float
+
+    def compliance(self, pose: np.ndarray) -> np.ndarray:
+        """s Lambda^-1 (6,6) at B's origin for the plate `pose` (m, rad) in A."""
+        r = np.array([pose[0], pose[1], pose[2] + self.base_z_m], dtype=float)
+        return self.share * base_compliance(self.mass_kg, self.inertia_kgm2, r)
+
+    def consts(self) -> np.ndarray:
+        """[mass, Ixx, Iyy, Izz, base_z, share] for firmware/kernels/model.py."""
+        return np.array([self.mass_kg, *self.inertia_kgm2, self.base_z_m, self.share])
+
+
 def continuous_model(
     geom: LegGeometry,
     plate: PlateParams,
@@ -73,11 +109,14 @@ def continuous_model(
     twist: np.ndarray,
     wrench_ext: np.ndarray | None = None,
     gravity: Sequence[float] = GRAVITY_A,
+    body: BaseBody | None = None,
+    strut_forces: np.ndarray | None = None,
 ) -> LtvModel:
     """(A, B, c) of Eq. (11) frozen at `pose` (m, rad) and `twist` (m/s, rad/s).
 
     wrench_ext: external wrench on the plate about B's origin in A (N, N m), e.g. the estimated
-    ground force at the wheel; None for the hanging rig.
+    ground force at the wheel; None for the hanging rig. body: the body's share (module
+    docstring; None: the paper's inertial base) with strut_forces f_m (6,) N (None: zeros).
     """
     q = np.asarray(pose, dtype=float)
     nu = np.asarray(twist, dtype=float)
@@ -103,6 +142,11 @@ def continuous_model(
     c = np.zeros(N_STATE)
     c[6:9] = inv_m * w[:3]
     c[9:12] = I_A_inv @ w[3:]
+    if body is not None and body.share > 0.0:
+        LJ = body.compliance(q) @ J
+        B[6:] += LJ
+        if strut_forces is not None:
+            c[6:] -= LJ @ np.asarray(strut_forces, dtype=float)
     return LtvModel(A, B, c)
 
 

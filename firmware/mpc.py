@@ -115,6 +115,9 @@ class MpcParams:
     u_min_n/u_max_n: strut force limits, N (paper ±700 N).   du_min_n/du_max_n: N per sample.
     y_min/y_max: pose workspace limits (m, rad), softened by σ.
     max_iter, eps_abs, eps_rel: piqp settings.
+    body_mass_kg, body_inertia_kgm2, body_base_z_m, body_share: the body under the legs' bases
+        as the prediction model sees it (firmware/model.py `BaseBody`; used on the robot only,
+        the rig's base is the ground); body_share = 0: the paper's inertial base.
     """
 
     np: int = 5
@@ -134,6 +137,10 @@ class MpcParams:
     max_iter: int = 50
     eps_abs: float = 1e-7
     eps_rel: float = 1e-8
+    body_mass_kg: float = 1.0
+    body_inertia_kgm2: tuple[float, ...] = (1.0, 1.0, 1.0)
+    body_base_z_m: float = 0.0
+    body_share: float = 0.0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -166,6 +173,12 @@ class MpcParams:
             raise _fail(t, "max_iter", "must be at least 1")
         if not (self.eps_abs > 0 and self.eps_rel >= 0):
             raise _fail(t, "eps_abs", "eps_abs must be positive and eps_rel >= 0")
+        if not self.body_mass_kg > 0:
+            raise _fail(t, "body_mass_kg", f"must be positive (got {self.body_mass_kg})")
+        if len(self.body_inertia_kgm2) != 3 or not all(i > 0 for i in self.body_inertia_kgm2):
+            raise _fail(t, "body_inertia_kgm2", "must be 3 positive numbers")
+        if not self.body_share >= 0:
+            raise _fail(t, "body_share", f"must not be negative (got {self.body_share})")
 
     @classmethod
     def from_table(cls, t: Table) -> MpcParams:
@@ -188,6 +201,10 @@ class MpcParams:
             max_iter=t.int("max_iter", min=1, max=10000),
             eps_abs=t.float("eps_abs", "-", positive=True),
             eps_rel=t.float("eps_rel", "-", nonneg=True),
+            body_mass_kg=t.float("body_mass_kg", "kg", positive=True),
+            body_inertia_kgm2=t.floats("body_inertia_kgm2", "kg m^2", length=3, positive=True),
+            body_base_z_m=t.float("body_base_z_m", "m"),
+            body_share=t.float("body_share", "-", min=0.0, max=16.0),
         )
         t.done()
         p = object.__new__(cls)

@@ -83,6 +83,57 @@ def linearise_into(base: np.ndarray, plate_cols: np.ndarray, mass: float, inerti
 
 
 @kernel
+def body_share_into(body: np.ndarray, pose: np.ndarray, J: np.ndarray, forces: np.ndarray,
+                    K: np.ndarray, g: np.ndarray, L: np.ndarray, jf: np.ndarray) -> None:
+    """The body's share of the plate's acceleration in A: K += s Λ⁻¹ J, g -= s Λ⁻¹ J f_m.
+
+    body: [mass kg, Ixx, Iyy, Izz kg m², base_z m, share s]; Λ⁻¹ = Xᵀ M_b⁻¹ X at
+    r = p + (0, 0, base_z) (reference: firmware/dynamics.py `base_compliance`, firmware/model.py
+    `BaseBody`). L: (6, 6) scratch; jf: (6,) scratch.
+    """
+    s = body[5]
+    im = 1.0 / body[0]
+    rx, ry, rz = pose[0], pose[1], pose[2] + body[4]
+    # blocks [[im I + Sᵀ Ii S, Sᵀ Ii], [Ii S, Ii]] with S = [r]x and Ii = diag(1 / I)
+    for i in range(3):
+        for j in range(3):
+            acc = im if i == j else 0.0
+            for k in range(3):
+                acc += _skew(rx, ry, rz, k, i) * _skew(rx, ry, rz, k, j) / body[1 + k]
+            L[i, j] = acc
+            L[3 + i, j] = _skew(rx, ry, rz, i, j) / body[1 + i]
+            L[j, 3 + i] = L[3 + i, j]
+            L[3 + i, 3 + j] = 1.0 / body[1 + i] if i == j else 0.0
+    for r in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += J[r, j] * forces[j]
+        jf[r] = acc
+    for r in range(6):
+        gf = 0.0
+        for k in range(6):
+            gf += L[r, k] * jf[k]
+        g[r] -= s * gf
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += L[r, k] * J[k, j]
+            K[r, j] += s * acc
+
+
+@kernel
+def _skew(x: float, y: float, z: float, i: int, j: int) -> float:
+    """Entry (i, j) of [r]x for r = (x, y, z)."""
+    if i == j:
+        return 0.0
+    if i == 0:
+        return -z if j == 1 else y
+    if i == 1:
+        return z if j == 0 else -x
+    return -y if j == 0 else x
+
+
+@kernel
 def _sandwich(R: np.ndarray, M: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> None:
     """out = R M Rᵀ (3x3)."""
     for i in range(3):
@@ -352,7 +403,8 @@ def leg_model_into(base: np.ndarray, plate_cols: np.ndarray, inertia: np.ndarray
     x0 = the estimate propagated over the dead time with the previous command.
 
     consts: [mass kg, gravity x, y, z m/s², k 1/s (0: no lag model), pretension N, period s,
-    dead time s]. ws: (LEG_WS,) scratch. False at gimbal lock.
+    dead time s, then the body (`body_share_into`; share 0: the inertial base)] (14,). ws:
+    (LEG_WS,) scratch. False at gimbal lock.
     """
     nx = Ad.shape[0]
     o = 0
@@ -385,6 +437,8 @@ def leg_model_into(base: np.ndarray, plate_cols: np.ndarray, inertia: np.ndarray
     if not linearise_into(base, plate_cols, consts[0], inertia, inertia_inv, pose, twist,
                           wrench, grav, J, Tinv, W, K, g, work):
         return False
+    if consts[13] > 0.0:
+        body_share_into(consts[8:14], pose, J, strut_forces, K, g, work[7], work[6, 0])
     k, f0, period, delay = consts[4], consts[5], consts[6], consts[7]
     discretise_into(Tinv, W, K, g, k, f0, period, Ad, Bd, cd, dwork, phi)
     discretise_into(Tinv, W, K, g, k, f0, delay, Add, Bdd, cdd, dwork, phi)

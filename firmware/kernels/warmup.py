@@ -66,7 +66,7 @@ def _call_every_kernel() -> None:
                      np.zeros(6), z6.copy(), np.zeros(2, dtype=np.int64), np.zeros(ke.EST_WS),
                      piv)
     kl.solve_into(e6, z6, np.zeros(6), np.zeros((6, 6)), piv)
-    consts = np.array([1.0, 0.0, 0.0, -9.81, 1.0, 0.0, 1e-3, 1e-3])
+    consts = np.array([1.0, 0.0, 0.0, -9.81, 1.0, 0.0, 1e-3, 1e-3, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0])
     for nx in (12, 18):
         Ad, Bd, cd = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx)
         km.leg_model_into(base, plate, I3.copy(), I3.copy(), consts, q, z6.copy(), z6.copy(),

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware.dynamics import (
+    base_compliance,
     coriolis_matrix,
     forward_dynamics,
     gravity_wrench,
@@ -119,3 +120,28 @@ def test_inverse_dynamics_on_singular_leg_raises():
     assert np.linalg.matrix_rank(jacobian(geom, geom.neutral_pose())) < 6
     with pytest.raises(KinematicsError, match="singular"):
         inverse_dynamics(geom, PLATE, geom.neutral_pose(), np.zeros(6), np.zeros(6))
+
+
+def test_base_compliance_is_the_free_bodys_acceleration_at_the_point():
+    # Newton-Euler of a free rigid body, written out: a wrench (F, tau) at r from the CoM gives
+    # a = F/m, alpha = I^-1 (tau + r x F), and the point accelerates with a + alpha x r
+    rng = np.random.default_rng(3)
+    m, inertia = 227.1, (14.43, 29.57, 39.37)
+    for _ in range(20):
+        r = rng.normal(0, 0.6, 3)
+        F, tau = rng.normal(0, 100, 3), rng.normal(0, 30, 3)
+        alpha = (tau + np.cross(r, F)) / np.array(inertia)
+        want = np.concatenate([F / m + np.cross(alpha, r), alpha])
+        L = base_compliance(m, inertia, r)
+        np.testing.assert_allclose(L @ np.concatenate([F, tau]), want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(L, L.T, atol=1e-15)  # a compliance: symmetric, positive
+        assert np.linalg.eigvalsh(L).min() > 0
+
+
+def test_base_compliance_of_the_robots_body_under_a_plate():
+    # 1.15 m below the CoM a lateral force rolls the body: the body moves the point 60 % as much
+    # as the plate's own mass does (the share the inertial-base model leaves out)
+    L = base_compliance(227.1, (14.43, 29.57, 39.37), np.array([0.0, 0.0, -1.151]))
+    assert L[1, 1] == pytest.approx(1 / 227.1 + 1.151**2 / 14.43, rel=1e-12)
+    assert 0.5 < L[1, 1] * PLATE.mass_kg < 0.7
+    assert L[3, 1] == pytest.approx(1.151 / 14.43, rel=1e-12)  # +Y below the CoM rolls it +X

@@ -6,7 +6,17 @@ import numpy as np
 import pytest
 
 from firmware.dynamics import forward_dynamics, inverse_dynamics, wheel_contact_wrench
-from firmware.model import C_OUTPUT, LtvModel, continuous_model, discretize, expm
+from firmware.dynamics import base_compliance
+from firmware.kinematics import jacobian
+from firmware.model import (
+    C_OUTPUT,
+    BaseBody,
+    LtvModel,
+    continuous_model,
+    discretize,
+    expm,
+)
+from firmware.rotation import rotation_matrix
 from firmware.params import load_params
 from firmware.rotation import euler_rate_matrix_inv
 
@@ -59,6 +69,32 @@ def test_continuous_model_equals_nonlinear_dynamics_at_its_point():
     np.testing.assert_allclose(m.A[:, :6], 0)  # no pose feedback in Eq. (11)
     np.testing.assert_allclose(m.c[:6], 0)
     np.testing.assert_allclose(C_OUTPUT @ x, Q0)
+
+
+def test_the_body_share_is_the_plates_acceleration_relative_to_the_moving_base():
+    # the plate (Eq. 10) minus the body's point under B (free body, reaction -J f): the model's
+    # twist rows answer a change of strut force with both; at f = f_m they equal Eq. (11)
+    body = BaseBody(227.1, (14.43, 29.57, 39.37), -0.175, 1.0)
+    f_m = inverse_dynamics(GEOM, PLATE, Q0, NU0, np.zeros(6))
+    df = np.array([30.0, -20.0, 10.0, 40.0, -25.0, 5.0])
+    base = continuous_model(GEOM, PLATE, Q0, NU0)
+    m = continuous_model(GEOM, PLATE, Q0, NU0, body=body, strut_forces=f_m)
+    x = np.concatenate([Q0, NU0])
+    J = jacobian(GEOM, Q0, rotation_matrix(*Q0[3:]))
+    r = Q0[:3] + np.array([0.0, 0.0, -0.175])
+    body_acc = base_compliance(227.1, (14.43, 29.57, 39.37), r) @ (-J @ df)
+    want = _xdot(Q0, NU0, f_m + df)
+    want[6:] -= body_acc
+    np.testing.assert_allclose(m.A @ x + m.B @ (f_m + df) + m.c, want, atol=1e-12)
+    np.testing.assert_allclose(m.A @ x + m.B @ f_m + m.c, base.A @ x + base.B @ f_m + base.c,
+                               atol=1e-12)
+    # share 2: twice the body's compliance; share 0: the inertial base exactly
+    m2 = continuous_model(GEOM, PLATE, Q0, NU0, body=BaseBody(227.1, (14.43, 29.57, 39.37),
+                                                                  -0.175, 2.0), strut_forces=f_m)
+    np.testing.assert_allclose(m2.B - base.B, 2.0 * (m.B - base.B), atol=1e-12)
+    m0 = continuous_model(GEOM, PLATE, Q0, NU0, body=BaseBody(227.1, (1.0, 1.0, 1.0), 0.0, 0.0),
+                          strut_forces=f_m)
+    np.testing.assert_array_equal(m0.B, base.B)
 
 
 def test_zoh_of_double_integrator_is_exact():

@@ -13,7 +13,13 @@ import pytest
 
 from firmware.dynamics import GRAVITY_A
 from firmware.kernels import model as km
-from firmware.model import continuous_model, discretize, with_actuator_lag
+from firmware.model import (
+    BaseBody,
+    continuous_model,
+    discretize,
+    discretize_with_delay,
+    with_actuator_lag,
+)
 from firmware.params import load_params
 
 
@@ -100,3 +106,40 @@ def test_phi_functions_match_their_series_definition_on_both_branches():
             zf = Fraction(z)
             exact = float(sum(zf**i / math.factorial(i + j) for i in range(200)))
             assert phi[j] == pytest.approx(exact, rel=1e-10, abs=1e-300)
+
+
+@pytest.mark.parametrize("lag", [True, False])
+def test_the_leg_model_with_the_body_share_matches_the_reference(lag):
+    # leg_model_into (linearise, the body's share, both holds, x0 over the dead time) against
+    # continuous_model(body=...) + with_actuator_lag + discretize_with_delay
+    p = load_params()
+    g, plate = p.geometry, p.plate
+    rng = np.random.default_rng(11)
+    nx = 18 if lag else 12
+    tau, f0, h, delay = 1.5e-3, 10.0, 3e-3, 1.5e-3
+    for share in (0.0, 1.0, 2.5):
+        body = BaseBody(227.1, (14.43, 29.57, 39.37), -0.175, share)
+        consts = np.array([plate.mass_kg, *GRAVITY_A, 1.0 / tau if lag else 0.0,
+                           f0 if lag else 0.0, h, delay, *body.consts()])
+        for _ in range(20):
+            q = g.neutral_pose() + rng.normal(0, [0.03, 0.03, 0.03, 0.1, 0.1, 0.2])
+            nu = rng.normal(0, [0.3, 0.3, 0.3, 2.0, 2.0, 2.0])
+            w = rng.normal(0, [50, 50, 500, 20, 20, 20])
+            fm = rng.normal(-100, 60, 6)
+            u_prev = rng.normal(-100, 60, 6)
+            J = np.zeros((6, 6))
+            Ad, Bd, cd, x0 = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx), np.zeros(nx)
+            assert km.leg_model_into(np.array(g.base_cols), np.array(g.plate_cols),
+                                     np.array(plate.inertia), np.array(plate.inertia_inv),
+                                     consts, q, nu, w, fm, u_prev, J, Ad, Bd, cd, x0,
+                                     np.zeros(km.LEG_WS))
+            m = continuous_model(g, plate, q, nu, wrench_ext=w, body=body, strut_forces=fm)
+            x = np.concatenate([q, nu])
+            if lag:
+                m = with_actuator_lag(m, tau, f0)
+                x = np.concatenate([x, fm])
+            d, dd = discretize_with_delay(m, h, delay)
+            for a, b in ((Ad, d.Ad), (Bd, d.Bd), (cd, d.cd)):
+                _close(a, b)
+            np.testing.assert_allclose(x0, dd.Ad @ x + dd.Bd @ u_prev + dd.cd, rtol=1e-10,
+                                       atol=1e-12)
