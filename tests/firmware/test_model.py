@@ -5,8 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from firmware.dynamics import forward_dynamics, inverse_dynamics, wheel_contact_wrench
-from firmware.dynamics import base_compliance
+from firmware.dynamics import (
+    base_compliance,
+    forward_dynamics,
+    inverse_dynamics,
+    wheel_contact_wrench,
+)
 from firmware.kinematics import jacobian
 from firmware.model import (
     C_OUTPUT,
@@ -16,9 +20,8 @@ from firmware.model import (
     discretize,
     expm,
 )
-from firmware.rotation import rotation_matrix
 from firmware.params import load_params
-from firmware.rotation import euler_rate_matrix_inv
+from firmware.rotation import euler_rate_matrix_inv, rotation_matrix
 
 P = load_params()
 GEOM, PLATE = P.geometry, P.plate
