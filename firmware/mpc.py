@@ -117,7 +117,8 @@ class MpcParams:
     max_iter, eps_abs, eps_rel: piqp settings.
     body_mass_kg, body_inertia_kgm2, body_base_z_m, body_share: the body under the legs' bases
         as the prediction model sees it (firmware/model.py `BaseBody`; used on the robot only,
-        the rig's base is the ground); body_share = 0: the paper's inertial base.
+        the rig's base is the ground: `LegController(free_base=False)`); body_share = 0: the
+        paper's inertial base.
     """
 
     np: int = 5
@@ -137,10 +138,10 @@ class MpcParams:
     max_iter: int = 50
     eps_abs: float = 1e-7
     eps_rel: float = 1e-8
-    body_mass_kg: float = 1.0
-    body_inertia_kgm2: tuple[float, ...] = (1.0, 1.0, 1.0)
-    body_base_z_m: float = 0.0
-    body_share: float = 0.0
+    body_mass_kg: float = 227.1
+    body_inertia_kgm2: tuple[float, ...] = (14.43, 29.57, 39.37)
+    body_base_z_m: float = -0.175
+    body_share: float = 4.0
 
     def __post_init__(self) -> None:
         self.validate()
