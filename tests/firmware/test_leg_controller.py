@@ -94,3 +94,25 @@ def test_the_compiled_step_matches_the_numpy_reference(outer):
         ua = a.step(est_a, (k + 1) * 3_000_000, inputs=inputs)
         ub = b.step(est_b, (k + 1) * 3_000_000, inputs=inputs)
         assert ua == pytest.approx(ub, abs=1e-6)  # N, of commands of ~100 N
+
+
+def test_the_bodys_share_enters_the_prediction_on_a_free_base_only():
+    # the robot's base moves with the body (firmware/model.py BaseBody), the rig's does not:
+    # a lateral plate force (1 N) on the robot moves the plate in A by its own mass and the
+    # body's (mostly its roll): 1 + s m_p (1/M + h^2 / I_xx) ~ 3.5 times the rig's answer
+    p = load_params()
+    est = LegEstimate(pose=np.array(NEUTRAL_POSE, dtype=float), strut_forces=np.full(6, -100.0),
+                      support_force=600.0, valid=True)
+    lateral = {}
+    for free in (False, True):
+        c = LegController(p.geometry, p.plate, p.controllers, kind="mpc", outer="off",
+                          reference=Hold(), period_s=0.003, delay_s=0.0015, free_base=free)
+        m, _, J = c._lin.update(est, np.zeros(6))
+        f_y = np.linalg.solve(J, np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0]))
+        lateral[free] = float(m.Ad[7, 12:18] @ f_y)  # plate Y velocity after T, per N (lag model)
+    mp = p.controllers.mpc
+    h = NEUTRAL_POSE[2] + mp.body_base_z_m
+    want = 1.0 + mp.body_share * p.plate.mass_kg * (1.0 / mp.body_mass_kg
+                                                     + h**2 / mp.body_inertia_kgm2[0])
+    assert lateral[True] / lateral[False] == pytest.approx(want, rel=1e-9)
+    assert 3.0 < want < 4.0
