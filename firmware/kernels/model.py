@@ -7,7 +7,8 @@ is used instead (docs/controllers.md "Discretisation"): with x = [p, ε, v, ω, 
     ṗ = v,  ε̇ = T⁻¹ ω,  v̇ = K_v f + g_v,  ω̇ = W ω + K_ω f + g_ω,  ḟ = -k f + k u - k f₀
 
 (W = -I_A⁻¹ [ω]× I_A, K = M_p⁻¹ J_p, k = 1/τ, f₀ the pretension; without the lag model u
-drives the twist directly). The state matrix is block triangular: the drives' block is -k I,
+drives the twist directly; on the robot K and g also carry the body's share, `body_share_into`).
+The state matrix is block triangular: the drives' block is -k I,
 exponentiated in closed form (e^{-kh}); the rigid block is [[0, U], [0, W]] with W nonzero only
 on ω, so e^{W s} = Σ Wⁿ sⁿ/n! is a 3x3 series, and every integral of the hold reduces to the
 scalars bₙ = h^{n+1}/(n+1)! and aₙ = ∫₀ʰ (h-s)ⁿ/n! e^{-ks} ds = h^{n+1} φ_{n+1}(-kh)
