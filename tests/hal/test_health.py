@@ -263,36 +263,19 @@ def _corpus(rng, codec, n):
                           is_extended_id=False, timestamp=stamp / 1e9), t
 
 
-def test_the_generated_accept_decides_exactly_as_the_reference():
-    rng = random.Random(7)
-    codec = TPDO[0]
-    limits = [2.0, None, 2.0e6]
-    mk = [RxStream(codec, NodeHealth("CYL1", 1), timeout_cycles=3, late_ns=PERIOD,
-                   max_counter_delta=1, rate_limits=limits) for _ in range(2)]
-    fast, ref = mk
-    for msg, now in _corpus(rng, codec, 3000):
-        assert fast.accept(msg, now) == ref.accept_reference(msg, now)
-        assert (fast.values, fast.t_ns, fast.ok, fast.check.last) == (
-            ref.values, ref.t_ns, ref.ok, ref.check.last)
-        if rng.random() < 0.3:
-            fast.end_cycle()
-            ref.end_cycle()
-    assert fast.health == ref.health
-    assert all(getattr(fast.health, r) > 0 for r in
-               ("crc", "length", "out_of_range", "repeated", "skipped", "late", "early",
-                "implausible", "frames_ok"))
-
-
-def test_the_generated_accept_frame_decides_exactly_as_the_reference():
-    """The lockstep bus's plain-frame form (time stamp and payload, no can.Message)."""
-    rng = random.Random(11)
+@pytest.mark.parametrize("form", ["message", "frame"])
+def test_the_generated_accept_decides_exactly_as_the_reference(form):
+    """Both receive forms: a can.Message, and the lockstep bus's plain frame (time stamp and
+    payload, no can.Message)."""
+    rng = random.Random(7 if form == "message" else 11)
     codec = TPDO[0]
     limits = [2.0, None, 2.0e6]
     fast, ref = (RxStream(codec, NodeHealth("CYL1", 1), timeout_cycles=3, late_ns=PERIOD,
                           max_counter_delta=1, rate_limits=limits) for _ in range(2))
     for msg, now in _corpus(rng, codec, 3000):
-        assert fast.accept_frame(msg.timestamp, bytes(msg.data), now) == ref.accept_reference(
-            msg, now)
+        got = (fast.accept(msg, now) if form == "message"
+               else fast.accept_frame(msg.timestamp, bytes(msg.data), now))
+        assert got == ref.accept_reference(msg, now)
         assert (fast.values, fast.t_ns, fast.ok, fast.check.last) == (
             ref.values, ref.t_ns, ref.ok, ref.check.last)
         if rng.random() < 0.3:
