@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from tools.logtools.series import load_series
+from tools.scenarios.speed_bumps import LEG_NAMES
 
 TRUTH = "/plant/truth"
 NEUTRAL_Z = -0.976
@@ -63,7 +64,7 @@ def _attitude(ax, s, t) -> None:
 
 def _forces(ax, s, t) -> None:
     f = s.field(TRUTH, "support_n")
-    for i, name in enumerate(("LF", "LH", "RF", "RH")):
+    for i, name in enumerate(LEG_NAMES):
         ax.plot(t, f[:, i], label=name, lw=0.8)
 
 

@@ -26,9 +26,9 @@ from tools.analysis.loop_margin import (
 )
 from tools.assembly import plan_run
 from tools.errors import UsageError
+from tools.scenarios.speed_bumps import LEG_NAMES
 
 CONFIG_PATH = Path(__file__).with_name("margin.toml")
-LEG_NAMES = ("LF", "LH", "RF", "RH")
 
 
 @dataclass(frozen=True)

@@ -22,10 +22,10 @@ from tools.foxglove.scene import (
     TF_TRUTH,
     estimate_frames,
 )
+from tools.scenarios.speed_bumps import LEG_NAMES as LEGS
 from tools.truth import TRUTH_TOPIC
 
 LAYOUT_PATH = Path(__file__).with_name("layout.json")
-LEGS = ("LF", "LH", "RF", "RH")
 
 
 def _series(path: str, label: str) -> dict[str, Any]:
