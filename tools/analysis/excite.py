@@ -14,6 +14,7 @@ buses, firmware, lockstep order), without the MCAP log: it returns the records.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -103,6 +104,11 @@ class LoopExcitation:
             msg.data = bytearray(codec.encode((mode, force), codec.counter(msg.data)))
         self.e[leg, k, strut] = force
         return msg
+
+    @staticmethod
+    def to_plant(bus: str, queue: deque) -> can.Message | None:
+        """The drives read the commands in wire order (no flood on these buses)."""
+        return queue.popleft() if queue else None
 
     def wrench(self, leg: int, direction: int, start: int) -> tuple[np.ndarray, np.ndarray]:
         """(u_w, e_w): the command and the drives' input in wrench direction `direction`, from
