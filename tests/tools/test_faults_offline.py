@@ -54,20 +54,30 @@ def test_a_drive_not_following_its_command_is_detected(spec, lag, tmp_path):
     assert 0 <= r.first_force_tick - 167 <= within, r
 
 
+FRICTIONLESS = ("plant.actuator.static_friction_coeff=0", "plant.actuator.dynamic_friction_coeff=0",
+                "plant.actuator.friction_floor_n=0")
+
+
 @pytest.mark.slow
 def test_the_oscillation_monitor_degrades_on_a_real_body_oscillation_only(tmp_path):
-    # speed-bumps, constant impedance, left legs tracking: the body falls into a 40 Hz roll
-    # cycle as the hind-left wheel comes down bump 2 (~20.4 s) and the monitor brakes the struts.
-    # Real, not an IMU artefact: the true body rates through the monitor's own filter reach the
-    # threshold when it fires, and were far below it (on the same two bumps) until the onset.
+    # speed-bumps, constant impedance, left legs tracking, on frictionless cylinders (outside the
+    # envelope: the drives' friction is what damps the plates' collective roll mode, docs/margins.md):
+    # the body falls into a ~39 Hz roll cycle within half a second and the monitor brakes the
+    # struts. Real, not an IMU artefact: the true body rates through the monitor's own filter
+    # reach the threshold when it fires. The same run with the nominal cylinders stays ACTIVE,
+    # far below it.
     from tools.faults.offline import oscillation_track
 
-    res = run_scenario(RunRequest(scenario="speed-bumps", out=tmp_path / "c.mcap",
-                                  extra_scenario_options=('impedance="constant"', 'legs="left"')))
-    assert res.final_mode == "STANDBY", res.final_mode
+    opts = ('impedance="constant"', 'legs="left"')
+    res = run_scenario(RunRequest(scenario="speed-bumps", out=tmp_path / "c.mcap", duration_s=3.0,
+                                  overrides=FRICTIONLESS, extra_scenario_options=opts))
+    assert res.final_reason.startswith("oscillation"), res.final_reason
     o = oscillation_track(res.log_path)
-    assert 20.0 < o.t_s[-1] < 22.0  # degraded then (ACTIVE ends)
+    assert o.t_s[-1] < 2.0  # degraded then (ACTIVE ends)
     assert o.truth_radps[-1] >= 0.9 * o.limit  # the body itself, in the band, at the limit
     assert abs(o.imu_radps[-1] - o.truth_radps[-1]) < 0.1 * o.limit  # the IMU saw what it did
-    quiet = o.t_s < 20.0
-    assert o.truth_radps[quiet].max() < 0.1 * o.limit and o.imu_radps[quiet].max() < 0.1 * o.limit
+    nominal = run_scenario(RunRequest(scenario="speed-bumps", out=tmp_path / "n.mcap",
+                                      duration_s=3.0, extra_scenario_options=opts))
+    assert nominal.final_mode == "ACTIVE", nominal.final_reason
+    q = oscillation_track(nominal.log_path)
+    assert q.truth_radps.max() < 0.25 * q.limit and q.imu_radps.max() < 0.25 * q.limit

@@ -413,25 +413,12 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
     assert all(f"{leg}_force_mean_n" in m for leg in ("LF", "LH", "RF", "RH"))
 
 
-# The robot-level supervisor (firmware/supervisor.py) ends these runs before the robot is across
-# (seed 1, robot force limit [drives.robot]; docs/scenarios.md, terrain cases): the force-tracking
-# modes fall into the 20-60 Hz body-rate cycle at an edge and the oscillation monitor brakes the
-# struts, or the kerb's impact trips the encoder consistency rule; the braked robot loses a
-# wheel's support or a load cell reads beyond the bus's ±1600 N; the pose-holding robot's legs,
-# no longer yielding at ±700 N, hold the front wheels at the far edge of the double pothole, whose
-# drives cannot climb it. The terrain target is not met yet.
-_OSC = "oscillation monitor: body-rate cycle at the edge"
+# The cases not crossed yet (seed 1, robot force limit [drives.robot]; docs/scenarios.md, terrain
+# cases): the braked robot loses a wheel's support or a load cell reads beyond the bus's ±1600 N;
+# the pose-holding robot's legs, no longer yielding, hold the front wheels at the far edge of the
+# double pothole, whose drives cannot climb it. The force-tracking modes cross every case.
 _CELL = "a load cell beyond the bus's ±1600 N range (node timeout)"
-_JOLT = "the kerb's impact trips the encoder consistency rule (length and velocity disagree)"
 NOT_ACROSS = {
-    ("adaptive", "pothole_right"): _OSC,
-    ("adaptive", "pothole_both"): _CELL,
-    ("adaptive", "kerb_right"): _JOLT,
-    ("adaptive", "kerb_both"): _OSC,
-    ("constant", "pothole_right"): _OSC,
-    ("constant", "pothole_both"): _OSC,
-    ("constant", "kerb_right"): _JOLT,
-    ("constant", "kerb_both"): _OSC,
     ("off", "pothole_both"): "stuck at the far edge: the held legs do not yield, the drives cannot "
                              "climb it",
     ("rigid", "pothole_right"): "braked robot: support lost",
