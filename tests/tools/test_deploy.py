@@ -383,12 +383,13 @@ def test_deploy_tracks_like_lockstep_logs_jitter_and_leaves_drives_braked(plant_
     dur = "2.5"
     # the same mission in lockstep first (the reference of "tracks as it should"; not beside the
     # real-time run: two cores)
-    sim = subprocess.run(_cli("run", "leg-bezier", "--controller", "pi", "--duration", dur,
-                              "--out", str(tmp_path / "sim.mcap")), cwd=REPO, capture_output=True,
-                         text=True, timeout=120)
+    # the paper's PI (gravity hold only): with the inverse-dynamics feed-forward (an open-loop
+    # force) the real-time error depends on the machine's load (docs/deploy.md, tracking)
+    pi = ("--controller", "pi", "--duration", dur, "--set", "pi.accel_feedforward=false")
+    sim = subprocess.run(_cli("run", "leg-bezier", *pi, "--out", str(tmp_path / "sim.mcap")),
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
     assert sim.returncode == 0, sim.stderr
-    dep = _deploy(spec, tmp_path / "rt.mcap", "--scenario", "leg-bezier", "--controller", "pi",
-                  "--duration", dur)
+    dep = _deploy(spec, tmp_path / "rt.mcap", "--scenario", "leg-bezier", *pi)
     out, err = dep.communicate(timeout=120)
     # on failure, say what both real-time processes saw (modes, lateness, the plant's lag)
     assert dep.returncode == 0, f"{err}\n{out}\nplant-serve status: {status()}"
