@@ -60,8 +60,8 @@ FRICTIONLESS = ("plant.actuator.static_friction_coeff=0", "plant.actuator.dynami
 
 @pytest.mark.slow
 def test_the_oscillation_monitor_degrades_on_a_real_body_oscillation_only(tmp_path):
-    # speed-bumps, constant impedance, left legs tracking, on frictionless cylinders (outside the
-    # envelope: the drives' friction is what damps the plates' collective roll mode, docs/margins.md):
+    # speed-bumps, constant impedance, left legs tracking, on frictionless cylinders (outside
+    # the envelope: the drives' friction damps the plates' collective roll mode, docs/margins.md):
     # the body falls into a ~39 Hz roll cycle within half a second and the monitor brakes the
     # struts. Real, not an IMU artefact: the true body rates through the monitor's own filter
     # reach the threshold when it fires. The same run with the nominal cylinders stays ACTIVE,

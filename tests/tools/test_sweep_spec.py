@@ -145,9 +145,11 @@ def test_criteria_parse_safely_and_judge_failed_and_missing_values_as_failing():
         {"status": "ok", "pitch_p2p_deg": None},
         {"status": "failed"},
         {"status": "ok", "pitch_p2p_deg": 0.1, "final_mode": "FAULT"},
+        {"status": "ok", "pitch_p2p_deg": 0.1, "final_mode": "STANDBY",
+         "final_reason": "oscillation: body rate beyond its limit; struts braked"},
     ]
-    assert pass_fraction(rows, [c]) == 1 / 5
-    assert pass_fraction(rows, [parse_criterion("pitch_p2p_deg <= 1.2")]) == 2 / 5
+    assert pass_fraction(rows, [c]) == 1 / 6
+    assert pass_fraction(rows, [parse_criterion("pitch_p2p_deg <= 1.2")]) == 2 / 6
 
 
 def test_summary_worst_follows_the_criterion_else_the_largest_magnitude():

@@ -1,7 +1,8 @@
 """Pass criteria: `METRIC OP NUMBER` (OP one of < <= > >= == !=), parsed without eval.
 
-A point passes when its run finished (status ok) out of a terminal mode (FAULT, SAFE: the
-mission was not completed) and every criterion holds; a missing or NaN metric fails its criterion.
+A point passes when its run finished (status ok), the firmware did not stop its mission (a
+terminal mode, FAULT or SAFE, or a `final_reason`: degraded to braked struts — what makes
+`wheelleg run` exit 1) and every criterion holds; a missing or NaN metric fails its criterion.
 The pass fraction is over every point of the table.
 """
 
@@ -70,6 +71,8 @@ def parse_criterion(text: str, known: Sequence[str] | None = None) -> Criterion:
 
 def passes(row: dict[str, Any], criteria: Sequence[Criterion]) -> bool:
     if row.get("status") != "ok" or row.get("final_mode") in TERMINAL_MODES:
+        return False
+    if row.get("final_reason"):  # the mission was stopped (degraded), whatever the metrics say
         return False
     return all(c.holds(row.get(c.metric)) for c in criteria)
 

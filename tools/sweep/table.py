@@ -1,8 +1,8 @@
 """The results table of a sweep: one row per point, Parquet (pyarrow), optionally also CSV.
 
-Columns: the bookkeeping (`point`, `point_id`, `status`, `error`, `final_mode`, `wall_s`, `seed`,
-`command`, `log`), every axis value, every scenario metric, and the run's wall-clock figures as
-`run.*`. The Parquet schema's metadata (`wheelleg.sweep`) names the sweep and which columns are
+Columns: the bookkeeping (`point`, `point_id`, `status`, `error`, `final_mode`, `final_reason`,
+`wall_s`, `seed`, `command`, `log`), every axis value, every scenario metric, and the run's
+wall-clock figures as `run.*`. The Parquet schema's metadata (`wheelleg.sweep`) names the sweep and which columns are
 grid axes, random axes and metrics, and the pass criteria, so the report needs nothing else.
 Every write goes to a temporary file renamed over the table: a killed sweep leaves a readable one.
 """
@@ -17,7 +17,7 @@ from tools.atomic_file import atomic_output
 from tools.errors import UsageError
 
 META_KEY = b"wheelleg.sweep"
-FIRST = ("point", "point_id", "status", "error", "final_mode", "wall_s", "seed")
+FIRST = ("point", "point_id", "status", "error", "final_mode", "final_reason", "wall_s", "seed")
 LAST = ("command", "log")
 
 

@@ -46,6 +46,7 @@ def run_point(
         return row
     row.update(status="ok", error=None, wall_s=time.perf_counter() - t0)
     row["final_mode"] = _final_mode(res, figures)
+    row["final_reason"] = res.final_reason or None  # why the firmware stopped the mission
     row.update(flatten(metrics))
     row.update(flatten(figures, FIGURES_PREFIX))
     return row
