@@ -2,8 +2,9 @@
 
 Columns: the bookkeeping (`point`, `point_id`, `status`, `error`, `final_mode`, `final_reason`,
 `wall_s`, `seed`, `command`, `log`), every axis value, every scenario metric, and the run's
-wall-clock figures as `run.*`. The Parquet schema's metadata (`wheelleg.sweep`) names the sweep and which columns are
-grid axes, random axes and metrics, and the pass criteria, so the report needs nothing else.
+wall-clock figures as `run.*`. The Parquet schema's metadata (`wheelleg.sweep`) names the sweep
+and which columns are grid axes, random axes and metrics, and the pass criteria, so the report
+needs nothing else.
 Every write goes to a temporary file renamed over the table: a killed sweep leaves a readable one.
 """
 
