@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from tools.commands._options import add_seed_option
 from tools.errors import UsageError
 from tools.output import print_json
 
@@ -19,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="folder of the runs' logs (default logs/faults)")
     p.add_argument("--only", action="append", default=[], metavar="NAME",
                    help="run only rows whose name contains NAME (repeatable)")
-    p.add_argument("--seed", type=int, default=1, help="seed of every run (default 1)")
+    add_seed_option(p, "seed of every run (default 1)")
     p.add_argument("--png", type=Path, default=None, metavar="FILE.png",
                    help="write the matrix figure (default DIR/faults.png)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tools.commands._options import add_set_option
 from tools.output import print_json
 
 NAME = "replay"
@@ -16,8 +17,7 @@ HELP = "replay a log's received frames into the firmware (open loop) and compare
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(NAME, help=HELP, description=HELP)
     p.add_argument("log", type=Path, help="an MCAP log of `wheelleg run` or `wheelleg deploy`")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="change a firmware (or hal.KEY, scenario.KEY) parameter for the replay")
+    add_set_option(p, accepts=("firmware", "hal", "scenario"))  # the firmware's side of the run
     p.add_argument("--top", type=int, default=8, metavar="N",
                    help="command signals listed by size of change (default 8)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.replay import replay
 
     check_file(args.log)
-    res = replay(args.log, args.sets)
+    res = replay(args.log, args.overrides)
     d = res.divergence
     if d is None:
         print(f"identical: {res.ticks} ticks, {res.frames_compared} firmware frames")
