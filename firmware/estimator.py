@@ -143,12 +143,8 @@ class LegEstimator:
         """One estimate step; `est.valid` is False unless every sensor and FK succeeded."""
         if not self._compiled:
             return self._update_ref(lengths, velocities, forces, sensors_valid, dt_s)
-        est = self.est
-        est.lengths = lengths
-        est.strut_forces = forces
+        est = self._take(lengths, forces, sensors_valid)
         if not sensors_valid:
-            est.valid = False
-            est.fk_status = "sensors_invalid"
             return est
         target = np.ascontiguousarray(lengths, dtype=np.float64)
         if target.shape != (6,):
@@ -182,6 +178,16 @@ class LegEstimator:
         est.valid = True
         return est
 
+    def _take(self, lengths: np.ndarray, forces: np.ndarray, sensors_valid: bool) -> LegEstimate:
+        """The cycle's readings into the estimate; invalid sensors make it invalid (no FK)."""
+        est = self.est
+        est.lengths = lengths
+        est.strut_forces = forces
+        if not sensors_valid:
+            est.valid = False
+            est.fk_status = "sensors_invalid"
+        return est
+
     def _update_ref(
         self,
         lengths: np.ndarray,
@@ -191,12 +197,8 @@ class LegEstimator:
         dt_s: float,
     ) -> LegEstimate:
         """The numpy reference of `update` (same results to rounding)."""
-        est = self.est
-        est.lengths = lengths
-        est.strut_forces = forces
+        est = self._take(lengths, forces, sensors_valid)
         if not sensors_valid:
-            est.valid = False
-            est.fk_status = "sensors_invalid"
             return est
         fk = forward_kinematics(self._geom, lengths, self._guess, max_iter=self._p.fk_max_iter)
         est.fk_iterations = fk.iterations
