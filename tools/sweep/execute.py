@@ -24,7 +24,8 @@ from tools.sweep.plan import Point, plan
 from tools.sweep.settings import settings
 from tools.sweep.summary import MetricSummary, summarize
 from tools.sweep.sweep_spec import SweepSpec, load_spec
-from tools.sweep.table import read_table, write_table
+from tools.sweep.table import FIRST as BOOKKEEPING
+from tools.sweep.table import LAST, read_table, write_table
 from tools.sweep.worker import FIGURES_PREFIX, base_row, error_line, run_point
 
 
@@ -201,9 +202,7 @@ def _meta(spec: SweepSpec, criteria: tuple[Criterion, ...]) -> dict[str, Any]:
 
 def _note_columns(meta: dict[str, Any], rows: list[dict[str, Any]]) -> None:
     """Record which columns are metrics and figures (from the finished rows)."""
-    known = set(meta["axes"]) | {
-        "point", "point_id", "status", "error", "final_mode", "wall_s", "seed", "command", "log",
-    }
+    known = set(meta["axes"]) | set(BOOKKEEPING) | set(LAST)
     metrics = dict.fromkeys(meta["metrics"])
     figures = dict.fromkeys(meta["figures"])
     for r in rows:
