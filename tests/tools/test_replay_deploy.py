@@ -46,11 +46,11 @@ def _deploy_log(path, scenario: str, duration_s: float, overrides=()) -> dict:
 
         def _answer(self, now_ns: int) -> None:
             nodes.service(now_ns)
-            if self.cycles == STALL_CYCLE:
-                time.sleep(STALL_S)
 
         def _cycle(self, due: int) -> None:
             nodes.service(self.clock.now_ns())
+            if self.cycles == STALL_CYCLE:
+                time.sleep(STALL_S)  # a stall before the cycle: it wakes late and overruns
             super()._cycle(due)
 
     plan = plan_run(scenario, "pi", route_overrides([*TOLERANT, *overrides], verb="deploy"),
