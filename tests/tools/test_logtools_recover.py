@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import select
+import queue
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -44,16 +45,22 @@ SCRIPT = textwrap.dedent(
 
 
 def _read_lines_until(proc, word, timeout_s=30.0):
+    # a reader thread: select() on a text pipe misses lines that readline() has already buffered
+    q: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [q.put(x) for x in proc.stdout] + [q.put(None)],
+                     daemon=True).start()
     lines, deadline = [], time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], 0.5)
-        if ready:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line.strip())
-            if line.strip() == word:
-                return lines
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            line = q.get(timeout=left)
+        except queue.Empty:
+            break
+        if line is None:
+            break
+        lines.append(line.strip())
+        if line.strip() == word:
+            return lines
+    proc.kill()
     raise AssertionError(f"recorder script never said {word!r}: {lines} {proc.stderr.read()}")
 
 
