@@ -401,8 +401,13 @@ class Executive:
         clock = self._clock
         tick = self._tick
         now = clock.now_ns()
-        if p == 0 and self._t0_ns is None:
-            self._t0_ns = now - tick * self.period_ns
+        if p == 0:
+            if self._t0_ns is None:
+                self._t0_ns = now - tick * self.period_ns
+            # a task not run this tick reports 0; reset here, not in end_tick: the last tick's
+            # message stays as published until the tick is over (firmware/telemetry.py)
+            for m in self._task_msgs:
+                m["exec_ns"] = 0
         perf = clock.perf_ns
         fns = self._fns
         enabled = self._enabled
@@ -450,8 +455,6 @@ class Executive:
             msg["cycle_overruns"] = self.cycle_overruns
             msg["deadline_misses"] = self.deadline_misses
             self._telemetry.publish(TOPIC, now, msg)
-        for m in self._task_msgs:
-            m["exec_ns"] = 0
         self._cycle_acc = 0
         self._next_phase = 0
         self._tick = tick + 1

@@ -190,11 +190,10 @@ class ModeMachine:
         self._since_ns = now
         self.reason = reason
         self.transitions += 1
-        msg = self._msg
-        msg["mode"] = mode.value
-        msg["previous"] = previous.value
-        msg["reason"] = reason
-        self._telemetry.publish(TOPIC, now, msg)
+        # a new message per transition (rare): a tick may change mode twice, and a sink may
+        # hold the first until the tick ends (firmware/telemetry.py)
+        self._msg = {"mode": mode.value, "previous": previous.value, "reason": reason}
+        self._telemetry.publish(TOPIC, now, self._msg)
         if self._on_enter is not None:
             self._on_enter(mode, previous, reason)
         if self._listeners:

@@ -6,10 +6,14 @@ firmware must not import tools/. The helpers build only what Foxglove, Lichtblic
 PlotJuggler parse: objects with declared properties, arrays of numbers or of objects (no maps,
 no nullable unions; firmware/topics.py).
 
-Contract of `publish` (what lets the firmware keep its hot path allocation-free): a publisher may
-reuse and mutate the same message dict on every call, so a sink must consume (serialize or copy)
-`msg` before returning and never keep a reference to it. `t_ns` is the firmware's time base
-(`Clock.now_ns()`, sim time in lockstep), never a performance counter.
+Contract of `publish` (what lets the firmware keep its hot path allocation-free): a publisher
+reuses the same message dict (and the arrays in it) tick after tick, but leaves a published message
+unchanged until its tick has ended (`end_tick` returned); a sink may keep a reference until then
+and no longer, so it consumes (serialises or copies) `msg` either at once or when the runtime
+drains it after the tick (`BufferedTelemetry`: the lockstep runtime's way of keeping the log's
+encoding out of the firmware's measured phases, as an MCU's telemetry task only fills a transmit
+buffer). `t_ns` is the firmware's time base (`Clock.now_ns()`, sim time in lockstep), never a
+performance counter.
 
 `nondeterministic_fields` names top-level fields whose values depend on the machine (execution
 times, overrun counts): a determinism check of two runs with the same seed skips them.
@@ -39,7 +43,8 @@ class Telemetry(Protocol):
         ...
 
     def publish(self, topic: str, t_ns: int, msg: dict) -> None:
-        """Send `msg` on `topic`, stamped `t_ns` (firmware time, ns). Must not keep `msg`."""
+        """Send `msg` on `topic`, stamped `t_ns` (firmware time, ns); keep `msg` no longer than
+        the end of the tick."""
         ...
 
 
@@ -109,6 +114,57 @@ class NullTelemetry:
 
     def publish(self, topic: str, t_ns: int, msg: dict) -> None:
         """Drop the message."""
+
+
+class BufferedTelemetry:
+    """Holds the tick's messages (references, in publish order) until `drain()` hands them to
+    `sink`; declarations go through at once.
+
+    `publish` is one store into preallocated slots (grown only if a tick publishes more than
+    `capacity` messages), so the firmware's telemetry task costs what filling its messages costs;
+    the runtime calls `drain()` after `end_tick` (the publishers leave their messages unchanged
+    until then: the contract above). Order and content reach `sink` as if published directly.
+    """
+
+    def __init__(self, sink: Telemetry, capacity: int = 64) -> None:
+        self.sink = sink
+        self._topics: list[str] = [""] * capacity
+        self._stamps: list[int] = [0] * capacity
+        self._msgs: list[dict | None] = [None] * capacity
+        self._n = 0
+
+    def declare(
+        self, topic: str, schema: dict, nondeterministic_fields: Sequence[str] = ()
+    ) -> None:
+        """Forward the declaration now (the sink learns every topic before its first message)."""
+        self.sink.declare(topic, schema, nondeterministic_fields)
+
+    def publish(self, topic: str, t_ns: int, msg: dict) -> None:
+        """Keep a reference to `msg` until `drain()`."""
+        n = self._n
+        if n == len(self._msgs):
+            self._topics.append(topic)
+            self._stamps.append(t_ns)
+            self._msgs.append(msg)
+        else:
+            self._topics[n] = topic
+            self._stamps[n] = t_ns
+            self._msgs[n] = msg
+        self._n = n + 1
+
+    @property
+    def pending(self) -> int:
+        """Messages held since the last `drain()`."""
+        return self._n
+
+    def drain(self) -> int:
+        """Publish the held messages on `sink`, in publish order; returns how many."""
+        n, self._n = self._n, 0
+        sink, topics, stamps, msgs = self.sink, self._topics, self._stamps, self._msgs
+        for i in range(n):
+            sink.publish(topics[i], stamps[i], msgs[i])
+            msgs[i] = None
+        return n
 
 
 class MemoryTelemetry:

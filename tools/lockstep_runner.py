@@ -22,6 +22,7 @@ from firmware.app import Firmware
 from firmware.clock import SimClock
 from firmware.executive import ExecutiveStats
 from firmware.modes import Mode, Transition
+from firmware.telemetry import BufferedTelemetry
 from plant.devices import PlantGateway
 from tools.assembly import RunPlan, check_seed, check_writable, plan_run
 from tools.errors import UsageError
@@ -81,8 +82,7 @@ def run_scenario(req: RunRequest) -> RunResult:
     log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
     check_writable(log_path)
     plant = make_plant(plan, req.seed)
-    names = plan.buses
-    bitrate = plan.hal.bitrate_bps
+    names, bitrate = plan.buses, plan.hal.bitrate_bps
     fault_specs = [*plan.options_doc.get("faults", ()), *req.faults]
     injector = FaultInjector(parse_faults(fault_specs, plan.protocol, names), plan.protocol,
                              req.seed)
@@ -93,8 +93,7 @@ def run_scenario(req: RunRequest) -> RunResult:
     gateway = PlantGateway(device_plant, net.plant, plan.protocol, plan.hal, timelines=timelines)
     meta = run_metadata(req.scenario, req.seed, list(req.overrides), "sim",
                         extra={**plan.metadata(), "faults": json.dumps(fault_specs)})
-    capture = Capture(set(plan.scenario.topics))
-    live = open_live(req.live_port)
+    capture, live = Capture(set(plan.scenario.topics)), open_live(req.live_port)
     recorder = Recorder(log_path, metadata=meta, attachments=plan.attachments(),
                         sim_epoch_ns=req.start_time_ns)
     attach_scene(recorder, scene_shape(plan.setup, plan.robot(), plant.n_legs))
@@ -102,24 +101,26 @@ def run_scenario(req: RunRequest) -> RunResult:
         live.attach(recorder)
     try:
         tel = Tee(recorder, capture)
+        held = BufferedTelemetry(tel)  # logged after each tick, not in the firmware's phases
         clock = SimClock(0)
-        fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, tel,
+        fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, held,
                       plan.firmware_config(), timelines)
         transitions: list[Transition] = []
         fw.on_transition(transitions.append)
-        injector.bind(clock.now_ns, tel)
+        injector.bind(clock.now_ns, held)
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         frames = FrameLog(recorder, firmware_ids(plan.protocol))
         for bus_name, timeline in timelines.items():
             timeline.tap = frames.tap(bus_name)
         lock = Lockstep(plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
-                        profile=plan.profile, on_tick=_on_tick(plan, plant, frames, tel))
+                        profile=plan.profile, on_tick=_on_tick(plan, plant, frames, tel, held))
         if live is not None:
             live.wait_for_client()
         bar = _progress(plan.n_ticks, req.progress, req.scenario)
         timing = lock.run(plan.n_ticks, progress=bar.update if bar else None)
         if bar:
             bar.close()
+        held.drain()
         metrics = to_jsonable(plan.scenario.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
         _publish_summary(recorder, lock.t_ns, metrics, figures)
@@ -169,12 +170,14 @@ def make_plant(plan: RunPlan, seed: int):
     return plant
 
 
-def _on_tick(plan: RunPlan, plant, frames: FrameLog, tel: Tee):
-    """Per tick: the frames to the log, the scenario's drive start, the plant's ground truth."""
+def _on_tick(plan: RunPlan, plant, frames: FrameLog, tel: Tee, held: BufferedTelemetry):
+    """Per tick: the held telemetry and the frames to the log, the scenario's drive start, the
+    plant's ground truth."""
     setup = plan.setup
     drive_at_ns = [round(setup.drive_start_s * 1e9) if setup.drive_speed_mps else None]
 
     def on_tick(tick: int, t_ns: int) -> None:
+        held.drain()
         frames.flush()
         if drive_at_ns[0] is not None and t_ns >= drive_at_ns[0]:
             plant.set_drive_speed(setup.drive_speed_mps)  # the scenario's, not the firmware's

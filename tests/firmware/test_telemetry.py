@@ -83,3 +83,68 @@ def test_null_telemetry_accepts_anything_and_both_sinks_satisfy_the_protocol():
     tm.publish("/undeclared", 0, {"anything": object()})
     assert isinstance(tm, Telemetry)
     assert isinstance(MemoryTelemetry(), Telemetry)
+
+
+# --- BufferedTelemetry: held until the tick ends, then forwarded in order -------------------------
+
+
+def test_buffered_telemetry_forwards_on_drain_in_publish_order_and_grows_past_capacity():
+    from firmware.telemetry import BufferedTelemetry
+
+    mem = MemoryTelemetry()
+    buf = BufferedTelemetry(mem, capacity=2)
+    buf.declare("/a", SCHEMA)
+    assert "/a" in mem.schemas  # declarations go through at once
+    msgs = [{"t": i, "f": 0.0, "name": "a", "per": [], "q": [0.0, 1.0, 2.0]} for i in range(5)]
+    for i, m in enumerate(msgs):
+        buf.publish("/a", 10 * i, m)
+    assert mem.records == [] and buf.pending == 5
+    assert buf.drain() == 5 and buf.pending == 0
+    assert mem.stamps("/a") == [0, 10, 20, 30, 40]
+    assert [m["t"] for m in mem.messages("/a")] == [0, 1, 2, 3, 4]
+    assert buf.drain() == 0 and len(mem.records) == 5  # nothing twice
+    buf.publish("/a", 50, msgs[0])
+    buf.drain()
+    assert mem.stamps("/a")[-1] == 50
+
+
+def test_the_executive_leaves_its_message_as_published_until_the_next_tick():
+    """A sink that holds /fw/executive until after end_tick sees the tick's execution times."""
+    from firmware.clock import SimClock
+    from firmware.executive import TOPIC, Executive, Task
+    from firmware.telemetry import BufferedTelemetry
+
+    class Perf:
+        t = 0
+
+        def __call__(self):
+            Perf.t += 1000
+            return Perf.t
+
+    mem = MemoryTelemetry()
+    buf = BufferedTelemetry(mem)
+    clock = SimClock(0, perf=Perf())
+    ex = Executive([Task("work", "compute", 1, 0, 100_000, lambda k, t: None)], 3_000_000,
+                   clock, buf)
+    for k in range(3):
+        clock.set(k * 3_000_000)
+        for phase in ("sync", "compute", "write"):
+            ex.run_phase(phase)
+        ex.end_tick()
+        buf.drain()
+    assert [m["tasks"][0]["exec_ns"] for m in mem.messages(TOPIC)] == [1000, 1000, 1000]
+
+
+def test_two_mode_changes_in_one_tick_reach_a_holding_sink_as_two_messages():
+    from firmware.clock import SimClock
+    from firmware.modes import TOPIC, Mode, ModeMachine
+    from firmware.telemetry import BufferedTelemetry
+
+    mem = MemoryTelemetry()
+    buf = BufferedTelemetry(mem)
+    m = ModeMachine(SimClock(0), buf)
+    m.request(Mode.WAIT_SENSORS, "boot complete")
+    m.fault("test fault")
+    buf.drain()
+    assert [(x["previous"], x["mode"]) for x in mem.messages(TOPIC)] == [
+        ("NONE", "BOOT"), ("BOOT", "WAIT_SENSORS"), ("WAIT_SENSORS", "FAULT")]
