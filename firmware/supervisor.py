@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware.kernels import supervision as ks
 from firmware.supervision import Debounce, ForceTracking, LengthRateConsistency, StuckSignal
 from hal.config import Table
 
@@ -108,9 +109,12 @@ class SensorChecks:
     """The plausibility rules of every leg's readings, vectorised over legs × struts."""
 
     def __init__(self, p: SupervisionParams, n_legs: int, period_s: float, length_quantum_m: float,
-                 force_quantum_n: float, lag_s: float, braked_legs: tuple[int, ...] = ()) -> None:
+                 force_quantum_n: float, lag_s: float, braked_legs: tuple[int, ...] = (),
+                 *, compiled: bool = True) -> None:
         """`braked_legs`: legs whose struts are braked, never commanded (a rigid mission): no
-        command to track, so the force-tracking rule does not judge them."""
+        command to track, so the force-tracking rule does not judge them. `compiled`: run the
+        rules as one kernel (firmware/kernels/supervision.py), else the detectors one by one
+        (the numpy reference the kernel tests hold it to)."""
         n = 6 * n_legs
         self.n_legs = n_legs
         self.lengths = np.zeros(n)
@@ -136,6 +140,43 @@ class SensorChecks:
         self._views = [slice(6 * i, 6 * i + 6) for i in range(n_legs)]
         self._forcing = False
         self.fault = ""  # the first rule that fired ("" = none)
+        self._compiled = compiled
+        self._bind_kernel_state(n)
+
+    def _bind_kernel_state(self, n: int) -> None:
+        """Put every array the rules keep into the kernel's three blocks (views: the detectors
+        and the kernel share one state; layout in firmware/kernels/supervision.py)."""
+        st, co, de, fz, tr = (self.stuck, self.consistency, self.inconsistent, self.frozen_cell,
+                              self.tracking)
+        F, N, B = (np.zeros((ks.F_ROWS, n)), np.zeros((ks.I_ROWS, n), dtype=np.int64),
+                   np.zeros((ks.B_ROWS, n), dtype=bool))
+        for block, rows in (
+            (F, ((ks.F_L, self, "lengths"), (ks.F_V, self, "velocities"), (ks.F_F, self, "forces"),
+                 (ks.F_U, self, "commands"), (ks.F_S_PREV, st, "_prev"), (ks.F_C_L, co, "_l"),
+                 (ks.F_C_V, co, "_v"), (ks.F_C_RES, co, "residual"), (ks.F_Z_PREV, fz, "_prev"),
+                 (ks.F_T_PRED, tr, "predicted"), (ks.F_T_RES, tr, "residual"))),
+            (N, ((ks.I_S_RUN, st, "run"), (ks.I_S_MAX, st, "max_run"), (ks.I_D_COUNT, de, "count"),
+                 (ks.I_Z_RUN, fz, "run"), (ks.I_Z_MAX, fz, "max_run"), (ks.I_T_RUN, tr, "run"),
+                 (ks.I_T_MAX, tr, "max_run"))),
+            (B, ((ks.B_VALID, self, "valid"), (ks.B_CMD, self, "_commanded"),
+                 (ks.B_JUDGED, self, "_judged"), (ks.B_S_BAD, st, "bad"), (ks.B_C_BAD, co, "bad"),
+                 (ks.B_C_WAS, co, "_was_valid"), (ks.B_D_OUT, de, "out"), (ks.B_Z_BAD, fz, "bad"),
+                 (ks.B_T_BAD, tr, "bad"), (ks.B_SUSPECT, self, "suspect"))),
+        ):
+            for row, obj, name in rows:
+                block[row] = getattr(obj, name)
+                setattr(obj, name, block[row])
+        self._F, self._N, self._B = F, N, B
+        self._by_leg = self.suspect.reshape(self.n_legs, 6)
+        c = np.zeros(ks.C_LEN)
+        c[ks.C_S_HALF_Q], c[ks.C_S_ARM] = st.half_q, st.arm_rate
+        c[ks.C_C_HALF_T], c[ks.C_C_TOL] = co._half_t, co.tol
+        c[ks.C_Z_HALF_Q] = fz.half_q
+        c[ks.C_T_ALPHA], c[ks.C_T_TOL_N], c[ks.C_T_TOL_REL] = tr.alpha, tr.tol_n, tr.tol_rel
+        self._c = c
+        self._s = np.zeros(ks.S_LEN, dtype=np.int64)
+        self._s[[ks.S_S_CYCLES, ks.S_D_CYCLES, ks.S_Z_CYCLES, ks.S_T_CYCLES]] = (
+            st.cycles, de.cycles, fz.cycles, tr.cycles)
 
     def load(self, i: int, lengths: np.ndarray, velocities: np.ndarray, forces: np.ndarray,
              valid: np.ndarray, command: np.ndarray) -> None:
@@ -158,6 +199,34 @@ class SensorChecks:
 
     def update(self) -> bool:
         """Run every rule on the loaded readings; True when one fired (`fault` names it)."""
+        if not self._compiled:
+            return self._update_ref()
+        st, co, fz, tr, s = self.stuck, self.consistency, self.frozen_cell, self.tracking, self._s
+        s[ks.S_S_PRIMED] = st._primed
+        s[ks.S_C_PRIMED] = co._primed
+        s[ks.S_Z_PRIMED] = fz._primed
+        forcing = self._forcing
+        s[ks.S_FORCING] = forcing
+        if forcing:  # ForceTracking.update's ring and settling bookkeeping
+            n_rows = len(tr._rows)
+            tr._i = (tr._i + 1) % n_rows
+            s[ks.S_T_NEW] = tr._i
+            s[ks.S_T_OLD] = (tr._i + 1) % n_rows
+            s[ks.S_T_SETTLING] = tr._left > 0
+            if tr._left > 0:
+                tr._left -= 1
+        fired = ks.sensor_checks_into(self._F, self._N, self._B, tr._hist, self._c, s,
+                                      self.leg_suspect)
+        st._primed = co._primed = fz._primed = True
+        if fired and not self.fault:
+            self.fault = _reason(((st.bad, "encoder stuck"),
+                                  (self.inconsistent.out, "length and velocity disagree"),
+                                  (fz.bad, "load cell frozen"),
+                                  (tr.bad if forcing else None, _FORCE_REASON)))
+        return bool(fired)
+
+    def _update_ref(self) -> bool:
+        """The numpy reference of `update`: the detectors one after the other."""
         valid = self.valid
         s = self.stuck.update(self.lengths, self.velocities, valid)
         c = self.consistency.update(self.lengths, self.velocities, valid)
@@ -175,10 +244,12 @@ class SensorChecks:
         self._by_leg.any(axis=1, out=self.leg_suspect)
         if fired and not self.fault:
             self.fault = _reason(((s, "encoder stuck"), (d, "length and velocity disagree"),
-                                  (z, "load cell frozen"),
-                                  (f, "force does not follow its command (jammed strut, "
-                                      "braking or ignoring drive, or biased load cell)")))
+                                  (z, "load cell frozen"), (f, _FORCE_REASON)))
         return fired
+
+
+_FORCE_REASON = ("force does not follow its command (jammed strut, braking or ignoring drive, "
+                 "or biased load cell)")
 
 
 def _reason(rules) -> str:

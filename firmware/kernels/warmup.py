@@ -19,6 +19,7 @@ from firmware.kernels import condense as kc
 from firmware.kernels import estimator as ke
 from firmware.kernels import linalg as kl
 from firmware.kernels import model as km
+from firmware.kernels import supervision as ks
 from hal.jit import registries_without_scipy
 
 _done = False
@@ -64,3 +65,7 @@ def _call_every_kernel() -> None:
     km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
     kc.finish_into(np.zeros(7), np.zeros((7, 7), order="F"), np.zeros(7), 1.0, z6, -np.ones(6),
                    np.ones(6), np.zeros((1, 6)))
+    ks.sensor_checks_into(np.zeros((ks.F_ROWS, 6)), np.zeros((ks.I_ROWS, 6), dtype=np.int64),
+                          np.zeros((ks.B_ROWS, 6), dtype=bool), np.zeros((2, 6)),
+                          np.zeros(ks.C_LEN), np.zeros(ks.S_LEN, dtype=np.int64),
+                          np.zeros(1, dtype=bool))
