@@ -360,6 +360,9 @@ class Executive:
         # allows it)
         self._task_msgs = [{"task": name, "exec_ns": 0, "overruns": 0} for name in self._names]
         self._fault_msgs = [{"task": name, "count": 0} for name in self._names]
+        # run_phase's accounting state, looked up once a phase
+        self._acc = (self._count, self._last, self._sum, self._max, self._budgets, self._ring,
+                     self._ring_pos, ring, self._task_msgs)
         self._msg = {
             "tick": 0,
             "tasks": self._task_msgs,
@@ -411,6 +414,8 @@ class Executive:
         perf = clock.perf_ns
         fns = self._fns
         enabled = self._enabled
+        # `_account`, inlined for the common case (a run within budget): one call less per task
+        count, last, total, mx, budgets, rings, ring_pos, ring_len, msgs = self._acc
         phase_start = perf()
         for i in self._due[p][tick % self._hyper]:
             if not enabled[i]:
@@ -424,7 +429,19 @@ class Executive:
                 if self._reraise:
                     raise
                 continue
-            self._account(i, perf() - t0)
+            dt = perf() - t0
+            if dt > budgets[i]:
+                self._account(i, dt)
+                continue
+            count[i] += 1
+            last[i] = dt
+            total[i] += dt
+            if dt > mx[i]:
+                mx[i] = dt
+            pos = ring_pos[i]
+            rings[i][pos] = dt
+            ring_pos[i] = pos + 1 if pos + 1 < ring_len else 0
+            msgs[i]["exec_ns"] = dt
         self._cycle_acc += perf() - phase_start
         self._next_phase = p + 1
 

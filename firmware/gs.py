@@ -67,7 +67,13 @@ class GsModule:
     def __init__(self, p: GsParams) -> None:
         self.p = p
         self._clamp = np.asarray(p.max_correction, dtype=float)
+        self._neg_clamp = -self._clamp
         self._mask = np.asarray(p.axes, dtype=float)
+        # the integrator's gain per axis, by mode (per_second: times the period, set in `step`)
+        self._k_mask = self._mask * p.gain if p.mode == "per_sample" else None
+        self._k_dt = -1.0
+        self._k_per_s = self._mask
+        self._w = np.zeros(6)
         self.correction = np.zeros(6)
 
     def reset(self) -> None:
@@ -83,8 +89,15 @@ class GsModule:
         if not freeze:
             e = np.asarray(error, dtype=float)
             if np.isfinite(e).all():
-                k = self.p.gain if self.p.mode == "per_sample" else self.p.gain * dt_s
-                self.correction += (k * self._mask) * e
+                km = self._k_mask
+                if km is None:  # per_second: k = gain·T, recomputed only when T changes
+                    if dt_s != self._k_dt:
+                        self._k_dt = dt_s
+                        self._k_per_s = (self.p.gain * dt_s) * self._mask
+                    km = self._k_per_s
+                w = self._w
+                np.multiply(km, e, out=w)
                 c = self.correction
-                np.minimum(np.maximum(c, -self._clamp, out=c), self._clamp, out=c)
+                c += w
+                np.minimum(np.maximum(c, self._neg_clamp, out=c), self._clamp, out=c)
         return self.correction.copy()

@@ -217,7 +217,7 @@ class MpcParams:
         return p
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class MpcResult:
     """One solve. u (6,) N is what goes to the actuators (the fallback's when `fallback`).
 
@@ -262,7 +262,11 @@ class CondensedQp:
 class _DenseQp:
     """One piqp DenseSolver of fixed size with its own F-contiguous buffers (set up once)."""
 
-    def __init__(self, n: int, ng: int, p: MpcParams) -> None:
+    def __init__(self, n: int, ng: int, p: MpcParams, *, fixed_g: bool = False) -> None:
+        # fixed_g: G never changes after its first update (the lean QP's input rows, filled in
+        # after set-up): passed to piqp once, then kept there
+        self._fixed_g = fixed_g
+        self._g_sent = False
         self.P = np.zeros((n, n), order="F")
         self.c = np.zeros(n)
         self.G = np.zeros((ng, n), order="F") if ng else None
@@ -286,9 +290,12 @@ class _DenseQp:
     def solve(self) -> tuple[str, np.ndarray, int, float]:
         """(status name, scaled solution, iterations, piqp run time s)."""
         sol = self.solver
-        sol.update(
-            P=self.P, c=self.c, G=self.G, h_l=self.h_l, h_u=self.h_u, x_l=self.x_l, x_u=self.x_u
-        )
+        if self._g_sent:
+            sol.update(P=self.P, c=self.c, h_l=self.h_l, h_u=self.h_u, x_l=self.x_l, x_u=self.x_u)
+        else:
+            sol.update(P=self.P, c=self.c, G=self.G, h_l=self.h_l, h_u=self.h_u, x_l=self.x_l,
+                       x_u=self.x_u)
+            self._g_sent = self._fixed_g
         status = sol.solve()
         r = sol.result
         info = r.info
@@ -353,7 +360,7 @@ class Mpc:
         self._e = np.zeros(nyr)
         # two fixed-size QPs, both set up once: "lean" (box + input rows; used when no output row
         # can be active, then σ = 0 exactly) and "full" (adds the soft output rows and σ)
-        self._lean = _DenseQp(nzu, nr, p)
+        self._lean = _DenseQp(nzu, nr, p, fixed_g=True)
         self._full = _DenseQp(nzu + 1, nr + 2 * nyr, p)
         steps = np.arange(2, n_c + 1, dtype=float)[:, None]  # row k-1 bounds Σ_{j≤k} Δu_j
         self._span_lo = steps * (p.du_min_n / su)
