@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
-from operator import attrgetter
 
 from firmware.executive import NONDETERMINISTIC as EXECUTIVE_NONDETERMINISTIC
 from firmware.executive import TOPIC as EXECUTIVE_TOPIC
@@ -162,17 +161,15 @@ class HalCounters:
             for nid, h in rx.health.items():
                 self._nodes.append((h, {"bus": name, "node": int(nid),
                                         **dict.fromkeys(self._NODE, 0.0)}))
-        self._bus_get = attrgetter(*self._BUS)
-        self._node_get = attrgetter(*self._NODE)
         self._bus_msgs = [m for _, m in self._buses]
         self._node_msgs = [m for _, m in self._nodes]
 
     def fill(self, msg: dict) -> None:
-        # one attrgetter call per source and one dict update (floats for the schema's numbers)
-        bus_get, node_get = self._bus_get, self._node_get
         for src, m in self._buses:
-            m.update(zip(self._BUS, map(float, bus_get(src)), strict=True))
+            for k in self._BUS:
+                m[k] = float(getattr(src, k))
         for src, m in self._nodes:
-            m.update(zip(self._NODE, map(float, node_get(src)), strict=True))
+            for k in self._NODE:
+                m[k] = float(getattr(src, k))
         msg["buses"] = self._bus_msgs
         msg["nodes"] = self._node_msgs
