@@ -283,6 +283,7 @@ class RobotChecks:
         self.unloaded = [0] * n_legs  # consecutive cycles below support_min_n
         self.saturated = [0] * n_legs  # consecutive cycles with a strut at the limit
         self.band = BandRms(p.oscillation_band_hz, p.oscillation_window_s, period_s)
+        self._mags = np.zeros((n_legs, 6))  # |commands|, N
         self.reset()
 
     def reset(self) -> None:
@@ -322,8 +323,13 @@ class RobotChecks:
                 self.reason = (f"support lost: leg{i} below {p.support_min_n:.0f} N for "
                                f"{p.support_loss_s:.2f} s")
                 return FAULT
+        # every leg's largest |command| in two array calls (not two per leg)
+        mags = self._mags if self._mags.shape == commands.shape else np.empty(commands.shape)
+        self._mags = mags
+        np.abs(commands, out=mags)
+        peak = mags.max(axis=1).tolist()
         for i in self.commanded_legs:
-            sat = float(np.abs(commands[i]).max()) >= self._sat_n
+            sat = peak[i] >= self._sat_n
             self.saturated[i] = self.saturated[i] + 1 if sat else 0
             self.max_saturated_s = max(self.max_saturated_s, self.saturated[i] * T)
             if self.saturated[i] >= self._sat_cycles:
