@@ -236,6 +236,17 @@ class Sine(_Base):
         d[:, self._i] = [a * sin(w * sk + ph) if sk >= 0.0 else 0.0 for sk in s.tolist()]
         return d
 
+    def preview(self, t_ns: int, dt_ns: int, n: int) -> np.ndarray:
+        """`_Base.preview` with the relative times as Python floats (`_rel_s`'s int → float
+        rounding, without its array round trip): the MPC asks for one every cycle."""
+        t, dt, t0 = int(t_ns), int(dt_ns), self.t0_ns
+        a, w, ph, sin = self.amplitude, self._w, self._phase, math.sin
+        d = np.zeros((n, 6))
+        d[:, self._i] = [a * sin(w * sk + ph) if sk >= 0.0 else 0.0
+                         for sk in [(t - t0 + dt * k) * 1e-9 for k in range(n)]]
+        d += self.base  # = base + d (IEEE addition commutes, signed zeros included)
+        return d
+
 
 def _quintic(tau: float) -> float:
     """s(τ) = 10τ³ - 15τ⁴ + 6τ⁵ on [0, 1]: s' = s'' = 0 at both ends."""
