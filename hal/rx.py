@@ -366,10 +366,14 @@ class StrutEncoder:
         ls = [v[li] for v in vals]
         vs = [v[vi] for v in vals]
         ts = [s.t_ns for s in streams]
+        ages = [now_ns - t for t in ts]
         late = self._late_ns  # valid: the last frame was accepted (not timed out), not stale
-        valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
-        self._lv[:] = (ls, vs)
-        self._times[:] = (ts, [now_ns - t for t in ts])
+        valid = [s.ok and a <= late for s, a in zip(streams, ages, strict=True)]
+        # one store per row (a list into a row is cheaper than a tuple of lists into the block)
+        r.lengths_m[:] = ls
+        r.velocities_mps[:] = vs
+        r.t_ns[:] = ts
+        r.age_ns[:] = ages
         r.valid[:] = valid
         self._audit.count([ls, vs], ts, valid, now_ns)
         return r
@@ -394,10 +398,12 @@ class StrutForceSensor:
         streams = self._streams
         fs = [s.values[fi] for s in streams]
         ts = [s.t_ns for s in streams]
+        ages = [now_ns - t for t in ts]
         late = self._late_ns  # valid: as StrutEncoder.read
-        valid = [s.ok and now_ns - t <= late for s, t in zip(streams, ts, strict=True)]
+        valid = [s.ok and a <= late for s, a in zip(streams, ages, strict=True)]
         r.forces_n[:] = fs
-        self._times[:] = (ts, [now_ns - t for t in ts])
+        r.t_ns[:] = ts
+        r.age_ns[:] = ages
         r.valid[:] = valid
         self._audit.count([fs], ts, valid, now_ns)
         return r
