@@ -31,20 +31,31 @@ def predict_into(Ad: np.ndarray, Bd: np.ndarray, cd: np.ndarray, x0: np.ndarray,
         Z[0, r, 0] = x0[r]
         for j in range(NU):
             Z[0, r, 1 + j] = 0.0
+    # seven sums per row, each over m in order (the reference's order, so bit for bit the same),
+    # interleaved: independent chains instead of one long chain of dependent additions
     for i in range(n_p):
         for r in range(nx):
             d = cd[r]
             for j in range(NU):
                 d += Bd[r, j] * u_prev[j]
-            s = d
+            s0, s1, s2, s3 = d, Bd[r, 0], Bd[r, 1], Bd[r, 2]
+            s4, s5, s6 = Bd[r, 3], Bd[r, 4], Bd[r, 5]
             for m in range(nx):
-                s += Ad[r, m] * Z[i, m, 0]
-            Z[i + 1, r, 0] = s
-            for j in range(NU):
-                t = Bd[r, j]
-                for m in range(nx):
-                    t += Ad[r, m] * Z[i, m, 1 + j]
-                Z[i + 1, r, 1 + j] = t
+                a = Ad[r, m]
+                s0 += a * Z[i, m, 0]
+                s1 += a * Z[i, m, 1]
+                s2 += a * Z[i, m, 2]
+                s3 += a * Z[i, m, 3]
+                s4 += a * Z[i, m, 4]
+                s5 += a * Z[i, m, 5]
+                s6 += a * Z[i, m, 6]
+            Z[i + 1, r, 0] = s0
+            Z[i + 1, r, 1] = s1
+            Z[i + 1, r, 2] = s2
+            Z[i + 1, r, 3] = s3
+            Z[i + 1, r, 4] = s4
+            Z[i + 1, r, 5] = s5
+            Z[i + 1, r, 6] = s6
     nyr, nzu = theta.shape
     for r in range(nyr):
         i = r // ny
@@ -87,34 +98,51 @@ def fill_qp(theta: np.ndarray, ew: np.ndarray, sqrt_2q: np.ndarray, su: float,
             h_u: np.ndarray, work: np.ndarray) -> tuple[float, float]:
     """The Δu part of the QP: P_uu = (Θ_wᵀ Θ_w + R₂)/κ, c_u = Θ_wᵀ ew/κ, box, input rows.
 
-    Θ_w = √(2Q) Θ su. `work` (nyr, nzu) scratch for Θ_w. Returns (κ, Σ u_prev/su) (the caller
+    Θ_w = √(2Q) Θ su. `work` (nyr, nzu) scratch (holding Θ_wᵀ). Returns (κ, Σ u_prev/su) (the caller
     checks finiteness). Writes only the first nzu block of P, c, x_l, x_u and the first NU·(Nc-1)
     rows of h_l, h_u (the full QP's σ entries are set by `fill_output_rows`).
     """
     nyr, nzu = theta.shape
+    wt = work.reshape((nzu, nyr))  # Θ_wᵀ in the scratch: the sums below run along a row
     for r in range(nyr):
         w = sqrt_2q[r] * su
         for k in range(nzu):
-            work[r, k] = theta[r, k] * w
+            wt[k, r] = theta[r, k] * w
     kappa = -math.inf
     for a in range(nzu):
-        for b in range(a, nzu):
-            s = 0.0
+        # four sums at a time, each over r in order (bit for bit the one-at-a-time form):
+        # independent chains of additions instead of one
+        b = a
+        while b + 3 < nzu:
+            s0 = s1 = s2 = s3 = 0.0
             for r in range(nyr):
-                s += work[r, a] * work[r, b]
-            if a == b:
-                s += r2[a]
-                if s > kappa or s != s:
-                    kappa = s
-            P[a, b] = s
-            P[b, a] = s
+                wa = wt[a, r]
+                s0 += wa * wt[b, r]
+                s1 += wa * wt[b + 1, r]
+                s2 += wa * wt[b + 2, r]
+                s3 += wa * wt[b + 3, r]
+            P[a, b] = P[b, a] = s0
+            P[a, b + 1] = P[b + 1, a] = s1
+            P[a, b + 2] = P[b + 2, a] = s2
+            P[a, b + 3] = P[b + 3, a] = s3
+            b += 4
+        while b < nzu:
+            s0 = 0.0
+            for r in range(nyr):
+                s0 += wt[a, r] * wt[b, r]
+            P[a, b] = P[b, a] = s0
+            b += 1
+        s = P[a, a] + r2[a]
+        P[a, a] = s
+        if s > kappa or s != s:
+            kappa = s
     inv_k = 1.0 / kappa
     for a in range(nzu):
         for b in range(nzu):
             P[a, b] *= inv_k
         s = 0.0
         for r in range(nyr):
-            s += work[r, a] * ew[r]
+            s += wt[a, r] * ew[r]
         c[a] = s * inv_k
     ups_sum = 0.0
     n_rows = span_lo.shape[0]
