@@ -9,6 +9,7 @@ very messages written to the log (kept in memory for the topics the metrics read
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 from collections.abc import Sequence
@@ -116,10 +117,7 @@ def run_scenario(req: RunRequest) -> RunResult:
                         profile=plan.profile, on_tick=_on_tick(plan, plant, frames, tel, held))
         if live is not None:
             live.wait_for_client()
-        bar = _progress(plan.n_ticks, req.progress, req.scenario)
-        timing = lock.run(plan.n_ticks, progress=bar.update if bar else None)
-        if bar:
-            bar.close()
+        timing = _run_ticks(lock, plan, req)
         held.drain()
         metrics = to_jsonable(plan.scenario.metrics(capture.series(), meta))
         figures = to_jsonable(_run_figures(capture, fw, timing))
@@ -134,6 +132,21 @@ def run_scenario(req: RunRequest) -> RunResult:
         png = plot_log(log_path, list(plan.scenario.key_signals), log_path.with_suffix(".png"))[0]
     return RunResult({**metrics, **figures}, log_path, png, final_mode=figures["final_mode"],
                      final_reason=terminal_reason(transitions))
+
+
+def _run_ticks(lock: Lockstep, plan: RunPlan, req: RunRequest):
+    """Every tick of the run, with the boot's objects frozen out of Python's cyclic collector
+    (its full collections then scan only what the run itself keeps; unfrozen after the run, so a
+    sweep worker's earlier runs can still be collected)."""
+    bar = _progress(plan.n_ticks, req.progress, req.scenario)
+    gc.collect()
+    gc.freeze()
+    try:
+        return lock.run(plan.n_ticks, progress=bar.update if bar else None)
+    finally:
+        gc.unfreeze()
+        if bar:
+            bar.close()
 
 
 def _publish_summary(recorder: Recorder, t_ns: int, metrics: dict, figures: dict) -> None:
