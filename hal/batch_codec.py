@@ -126,13 +126,23 @@ class BatchEncoder:
         self._cuts = tuple((i * self.dlc, (i + 1) * self.dlc) for i in range(n))
         warm_up()
 
-    def encode(self) -> list[bytes]:
-        """The batch's frames from `values` and `counters` (then advanced), codec order."""
-        if encode_rows(self.values, self.counters, self._sig, self._ctr_shift, self._crc_byte,
-                       self._seeds, _TABLE, COUNTER_MODULO, self._out):
-            return self.encode_reference()  # a non-finite value: the reference says what
+    @property
+    def layout_args(self) -> tuple:
+        """`encode_rows`'s arguments after (x, counters), `out` last: for a kernel that fills
+        `values` and encodes the batch in the same compiled call (then `frames()`)."""
+        return (self._sig, self._ctr_shift, self._crc_byte, self._seeds, _TABLE, COUNTER_MODULO,
+                self._out)
+
+    def frames(self) -> list[bytes]:
+        """The frames the last successful `encode_rows` wrote, codec order."""
         buf = self._out.tobytes()
         return [buf[a:b] for a, b in self._cuts]
+
+    def encode(self) -> list[bytes]:
+        """The batch's frames from `values` and `counters` (then advanced), codec order."""
+        if encode_rows(self.values, self.counters, *self.layout_args):
+            return self.encode_reference()  # a non-finite value: the reference says what
+        return self.frames()
 
     def encode_reference(self) -> list[bytes]:
         """`encode` by the codecs' own (generated Python) encoders: what the kernel must equal."""

@@ -14,13 +14,54 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
-from hal.batch_codec import BatchEncoder
+from hal.batch_codec import BatchEncoder, encode_rows
 from hal.codec import Protocol
 from hal.errors import ProtocolError
+from hal.jit import kernel, registries_without_scipy
 from hal.timeline import BusTimeline
 
 MODE_BRAKE = 0  # hold / brake: the safe state
 MODE_FORCE = 1  # track the commanded axial force
+
+
+@kernel
+def command_rows(forces, mode, lo, hi, counts, x, counters, sig, ctr_shift, crc_byte, seeds,
+                 table, modulo, out):
+    """One leg's RPDOs in one call: row 0 of `x` the drive modes, row 1 the forces f_i [N]
+    saturated to [lo, hi] (counts[0] += 1 each) or, when not finite, 0 N with the brake
+    (counts[1] += 1 each); then `encode_rows` (hal/batch_codec.py) into `out`. Returns its
+    result (0: every frame encoded). `Actuator.write_reference` is the plain form."""
+    for i in range(forces.shape[0]):
+        f = forces[i]
+        m = mode
+        if not lo <= f <= hi:  # also true for NaN
+            if not np.isfinite(f):
+                f = 0.0
+                m = MODE_BRAKE
+                counts[1] += 1
+            else:
+                f = lo if f < lo else hi
+                counts[0] += 1
+        x[0, i] = m
+        x[1, i] = f
+    return encode_rows(x, counters, sig, ctr_shift, crc_byte, seeds, table, modulo, out)
+
+
+def _warm_up(actuator: Actuator) -> None:
+    """Load (or compile) `command_rows` at construction, not in the first `hal_tx` (once a
+    process; the types `write` passes, on scratch copies so no counter moves)."""
+    global _warm
+    if not _warm:
+        b = actuator._batch
+        sig, shift, crc_byte, seeds, table, modulo, out = actuator._layout
+        with registries_without_scipy():
+            command_rows(np.zeros(len(b.codecs)), MODE_BRAKE, 0.0, 0.0, np.zeros(2, np.int64),
+                         b.values.copy(), b.counters.copy(), sig, shift, crc_byte, seeds, table,
+                         modulo, out.copy())
+        _warm = True
+
+
+_warm = False
 
 
 def _send(
@@ -75,7 +116,8 @@ class Actuator:
     fault upstream lands in the safe state.
     """
 
-    def __init__(self, protocol: Protocol) -> None:
+    def __init__(self, protocol: Protocol, *, compiled: bool = True) -> None:
+        self.compiled = compiled  # False: the plain-Python reference (`_encode_reference`)
         self._codecs = [protocol.node_message(n, "RPDO") for n in protocol.cylinders]
         c0 = self._codecs[0]
         if c0.payload_names != ("drive_mode", "force_cmd"):
@@ -92,6 +134,10 @@ class Actuator:
             for c in self._codecs
         ]
         self._batch = BatchEncoder(self._codecs)  # rows: drive_mode, force_cmd
+        self._layout = self._batch.layout_args
+        self._counts = np.zeros(2, dtype=np.int64)  # this write's saturated, non-finite
+        if compiled:
+            _warm_up(self)
         self._modes = [MODE_BRAKE] * len(self._codecs)
         self._forces = [0.0] * len(self._codecs)
         self.saturated = 0
@@ -113,10 +159,34 @@ class Actuator:
             raise ProtocolError(f"drive mode must be 0 (brake) or 1 (force), got {mode!r}")
         if len(forces_n) != len(self._codecs):
             raise ProtocolError(f"expected {len(self._codecs)} forces, got {len(forces_n)}")
+        if self.compiled and forces_n.__class__ is np.ndarray and forces_n.dtype == np.float64:
+            counts = self._counts
+            counts[:] = 0
+            if command_rows(forces_n, mode, self.force_min_n, self.force_max_n, counts,
+                            self._batch.values, self._batch.counters, *self._layout):
+                # every value is finite once braked: the encoder cannot refuse one
+                raise ProtocolError("RPDO batch: a value without a raw count")
+            self.saturated += int(counts[0])
+            self.nonfinite += int(counts[1])
+            frames = self._batch.frames()
+        else:
+            frames = self._encode_reference(forces_n, mode)
+        msgs = self._msgs
+        for msg, data in zip(msgs, frames, strict=True):
+            msg.data = data
+        failed, why = _send(bus, msgs, now_ns, timeline)
+        if failed:
+            self.send_errors += failed
+            self.last_send_error = why
+        self.writes += 1
+
+    def _encode_reference(self, forces_n: Sequence[float], mode: int) -> list[bytes]:
+        """Saturate, brake the non-finite and encode, plain Python (what `command_rows` is
+        held to; also the path of a force sequence that is not a float64 array)."""
         lo, hi = self.force_min_n, self.force_max_n
-        msgs, modes, fs = self._msgs, self._modes, self._forces
+        modes, fs = self._modes, self._forces
         values = forces_n.tolist() if isinstance(forces_n, np.ndarray) else forces_n
-        for i in range(len(msgs)):
+        for i in range(len(self._msgs)):
             f = float(values[i])
             m = mode
             if not lo <= f <= hi:  # also true for NaN
@@ -131,10 +201,4 @@ class Actuator:
         batch = self._batch
         batch.values[0] = modes
         batch.values[1] = fs
-        for msg, data in zip(msgs, batch.encode(), strict=True):
-            msg.data = data
-        failed, why = _send(bus, msgs, now_ns, timeline)
-        if failed:
-            self.send_errors += failed
-            self.last_send_error = why
-        self.writes += 1
+        return batch.encode_reference() if not self.compiled else batch.encode()

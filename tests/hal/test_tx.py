@@ -91,3 +91,36 @@ def test_a_bus_off_controller_refuses_frames_and_the_drivers_count_it(buses, wit
     fw.state = can.BusState.ACTIVE
     act.write(fw, [1.0] * 6, 1, 200_000, tl)
     assert act.send_errors == 6 and len(_drain(dev)) == 6
+
+
+class _Sink:
+    """A bus that keeps what it is sent (payload bytes and identifier)."""
+
+    def __init__(self):
+        self.frames = []
+
+    def send(self, msg):
+        self.frames.append((msg.arbitration_id, bytes(msg.data)))
+
+
+def test_the_compiled_write_equals_the_reference_on_random_and_edge_forces():
+    import numpy as np
+
+    rng = np.random.default_rng(11)
+    fast, ref = Actuator(PROTO), Actuator(PROTO, compiled=False)
+    lo, hi = fast.force_min_n, fast.force_max_n
+    edge = [lo, hi, np.nextafter(hi, np.inf), np.nextafter(lo, -np.inf), -0.0, 0.0,
+            math.nan, math.inf, -math.inf, 1e300, -1e300, 0.025, -0.075, 1e-12]
+    sinks = _Sink(), _Sink()
+    for k in range(600):
+        forces = rng.uniform(1.3 * lo, 1.3 * hi, 6)
+        if k % 3 == 0:
+            picks = rng.integers(0, 6, rng.integers(1, 7))
+            forces[picks] = rng.choice(edge, len(picks))
+        mode = int(rng.integers(0, 2))
+        for act, sink in zip((fast, ref), sinks, strict=True):
+            act.write(sink, forces.copy(), mode, k * 3_000_000)
+    assert sinks[0].frames == sinks[1].frames and len(sinks[0].frames) == 3600
+    assert (fast.saturated, fast.nonfinite) == (ref.saturated, ref.nonfinite)
+    assert fast.saturated > 100 and fast.nonfinite > 50  # the edges were exercised
+    assert list(fast._batch.counters) == list(ref._batch.counters)
