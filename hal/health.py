@@ -35,12 +35,14 @@ from __future__ import annotations
 
 import types
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import can
+import numpy as np
 
 from hal.codec import MessageCodec, field_source
 from hal.e2e import COUNTER_MODULO, SEQ_REPEATED, SEQ_SKIPPED, CounterCheck
+from hal.rx_kernels import COL_NAMES
 
 EMCY_NO_ERROR = 0x0000  # CiA 301 emergency error code "error reset or no error"
 
@@ -164,6 +166,34 @@ class BusHealth:
 REJECT_REASONS = (
     "length", "crc", "out_of_range", "repeated", "skipped", "late", "early", "implausible",
 )  # fmt: skip
+
+
+def _row_field(q: int, kind: str) -> property:
+    """Attribute `q` of a health row, as the dataclass field's type (bool, int, or a reason)."""
+    if kind == "bool":
+        return property(lambda h: bool(h._row[q]),
+                        lambda h, x: h._row.__setitem__(q, bool(x)))
+    if kind == "str":  # last_reject: the reason's index in REJECT_REASONS, -1 = ""
+        return property(lambda h: REJECT_REASONS[h._row[q]] if h._row[q] >= 0 else "",
+                        lambda h, x: h._row.__setitem__(q, REJECT_REASONS.index(x) if x else -1))
+    return property(lambda h: int(h._row[q]), lambda h, x: h._row.__setitem__(q, x))
+
+
+class NodeHealthRow(NodeHealth):
+    """A `NodeHealth` whose counters and state live in `row` (int64, `hal.rx_kernels.COL_NAMES`
+    columns), the row of a receiver's array the compiled receive path updates; the same fields,
+    read and written as attributes (the other fields stay plain)."""
+
+    def __init__(self, row: np.ndarray, *args: object, **kw: object) -> None:
+        self._row = row
+        super().__init__(*args, **kw)
+
+
+_KINDS = {f.name: str(f.type) for f in fields(NodeHealth)}
+for _q, _name in enumerate(COL_NAMES):
+    setattr(NodeHealthRow, _name, _row_field(_q, _KINDS[_name]))
+if COL_NAMES[: len(REJECT_REASONS)] != REJECT_REASONS:
+    raise AssertionError("hal.rx_kernels.COL_NAMES must start with REJECT_REASONS")
 
 
 def _accept_source(

@@ -45,11 +45,29 @@ import can
 import numpy as np
 
 from hal.codec import MessageCodec, NodeInfo, Protocol
+from hal.e2e import COUNTER_MODULO, CRC8_TABLE
 from hal.error_frames import controller_state
-from hal.errors import ConfigError
+from hal.errors import ConfigError, ProtocolError
 from hal.hal_config import HalConfig
-from hal.health import EMCY_NO_ERROR, BusHealth, NodeHealth, RxStream
+from hal.health import EMCY_NO_ERROR, BusHealth, NodeHealth, NodeHealthRow, RxStream
 from hal.lockstep_bus import frame_message
+from hal.rx_kernels import (
+    COL_NAMES,
+    P_CRC_BYTE,
+    P_CTR_SHIFT,
+    P_DLC,
+    P_HB_TIMEOUT,
+    P_LATE_NS,
+    P_MAX_DELTA,
+    P_MODULO,
+    P_N,
+    P_TIMEOUT,
+    ST_LAST,
+    ST_N,
+    accept_rows,
+    read_rows,
+    signal_layout,
+)
 
 _ERROR = can.BusState.ERROR
 _PASSIVE = can.BusState.PASSIVE
@@ -120,10 +138,12 @@ class _BusRx:
     def node_ids(self) -> tuple[int, ...]:
         return tuple(self.health)
 
-    def _add_node(self, node: NodeInfo) -> NodeHealth:
+    def _add_node(self, node: NodeInfo, row: np.ndarray | None = None) -> NodeHealth:
         hb = self.protocol.node_message(node, "HB")
         nmt = hb.spec.signal(hb.payload_names[0])
-        h = NodeHealth(node.name, node.node_id, nmt_operational=nmt.choice("operational"))
+        op = nmt.choice("operational")
+        h = (NodeHealth(node.name, node.node_id, nmt_operational=op) if row is None
+             else NodeHealthRow(row, node.name, node.node_id, nmt_operational=op))
         self._nmt_names = dict(nmt.choices)
         self.health[node.node_id] = h
         emcy = self.protocol.node_message(node, "EMCY")
@@ -245,14 +265,18 @@ class _BusRx:
         self._end_cycle(bus.state, now_ns)
         return n
 
-    def _end_cycle(self, state: can.BusState, now_ns: int) -> None:
+    def _bus_state(self, state: can.BusState) -> bool:
+        """Update the bus's controller state; True when neither bus-off nor error-passive."""
         bh = self.bus_health
         off = state is _ERROR or self._frame_state is _ERROR
         if off and not bh.bus_off:
             bh.bus_off_events += 1
         bh.bus_off = off
         bh.error_passive = not off and (state is _PASSIVE or self._frame_state is _PASSIVE)
-        healthy = not (off or bh.error_passive)
+        return not (off or bh.error_passive)
+
+    def _end_cycle(self, state: can.BusState, now_ns: int) -> None:
+        healthy = self._bus_state(state)
         hb_timeout = self._hb_timeout_ns
         for h, streams in self._node_streams:
             if len(streams) == 1:
@@ -343,23 +367,46 @@ class _Audit:
                 self._rx.served_invalid += 1
 
 
+class _RowReader:
+    """Signals `idx` of a compiled leg receiver's rows, read in one call (`read_rows`)."""
+
+    def __init__(self, rx: LegBusRx, idx: tuple[int, ...], out: np.ndarray,
+                 times: np.ndarray, valid: np.ndarray) -> None:
+        self._rx = rx
+        codec = rx.tpdo_codec
+        sig = [codec.spec.signal(codec.payload_names[i]) for i in idx]
+        self._idx = np.array(idx, dtype=np.int64)
+        self._limits = np.array([(x.minimum, x.maximum) for x in sig], dtype=np.float64)
+        self._args = (rx.late_ns, rx.rows, rx.values, self._idx, self._limits, out, times, valid)
+
+    def read(self, now_ns: int) -> None:
+        self._rx.served_invalid += read_rows(now_ns, *self._args)
+
+
 class StrutEncoder:
     """Strut length and velocity of the six cylinder nodes of one leg bus."""
 
-    def __init__(self, rx: _BusRx, streams: list[RxStream], li: int, vi: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, li: int, vi: int) -> None:
         self._streams = streams
         self._li, self._vi = li, vi
         self._late_ns = rx.late_ns
-        n = len(streams)
+        n = len(rx.health)
         # rows of two blocks (lengths, velocities; t_ns, age_ns): one store each per read
         self._lv = np.zeros((2, n))
         self._times = np.zeros((2, n), dtype=np.int64)
         self.reading = EncoderReading(self._lv[0], self._lv[1], self._times[0], self._times[1],
                                       np.zeros(n, dtype=bool))
-        self._audit = _Audit(rx, streams[0].codec, (li, vi))
+        if streams is None:  # a compiled receiver: its rows hold the streams
+            self._rows = _RowReader(rx, (li, vi), self._lv, self._times, self.reading.valid)
+        else:
+            self._rows = None
+            self._audit = _Audit(rx, streams[0].codec, (li, vi))
 
     def read(self, now_ns: int) -> EncoderReading:
         r = self.reading
+        if self._rows is not None:
+            self._rows.read(now_ns)
+            return r
         li, vi = self._li, self._vi
         streams = self._streams
         vals = [s.values for s in streams]
@@ -382,18 +429,26 @@ class StrutEncoder:
 class StrutForceSensor:
     """Axial force of the six cylinder nodes of one leg bus (the load cell in each strut)."""
 
-    def __init__(self, rx: _BusRx, streams: list[RxStream], fi: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, fi: int) -> None:
         self._streams = streams
         self._fi = fi
         self._late_ns = rx.late_ns
-        n = len(streams)
+        n = len(rx.health)
+        self._f = np.zeros((1, n))
         self._times = np.zeros((2, n), dtype=np.int64)  # rows t_ns, age_ns: one store per read
-        self.reading = ForceReading(np.zeros(n), self._times[0], self._times[1],
+        self.reading = ForceReading(self._f[0], self._times[0], self._times[1],
                                     np.zeros(n, dtype=bool))
-        self._audit = _Audit(rx, streams[0].codec, (fi,))
+        if streams is None:  # a compiled receiver: its rows hold the streams
+            self._rows = _RowReader(rx, (fi,), self._f, self._times, self.reading.valid)
+        else:
+            self._rows = None
+            self._audit = _Audit(rx, streams[0].codec, (fi,))
 
     def read(self, now_ns: int) -> ForceReading:
         r = self.reading
+        if self._rows is not None:
+            self._rows.read(now_ns)
+            return r
         fi = self._fi
         streams = self._streams
         fs = [s.values[fi] for s in streams]
@@ -409,23 +464,179 @@ class StrutForceSensor:
         return r
 
 
+_BUFFER_FRAMES = 32  # TPDOs a compiled poll checks per kernel call (more in a poll: more calls)
+
+
 class LegBusRx(_BusRx):
-    """Receiver of one leg bus (leg0..leg3): six cylinder nodes, their TPDOs, heartbeats, EMCYs."""
+    """Receiver of one leg bus (leg0..leg3): six cylinder nodes, their TPDOs, heartbeats, EMCYs.
+
+    `compiled` (default): the TPDOs' checks, the end-of-poll accounting and the readings run as
+    compiled kernels over per-node state rows (hal/rx_kernels.py; the nodes' health is a
+    `NodeHealthRow` on them). `compiled=False`: the `RxStream` path, their reference.
+    """
 
     def __init__(
-        self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "leg0"
+        self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "leg0",
+        *, compiled: bool = True,
     ) -> None:
         super().__init__(protocol, config, period_ns, bus_name)
-        streams = []
-        for node in protocol.cylinders:
-            h = self._add_node(node)
-            streams.append(self._add_stream(h, "TPDO", node, config.timeout_cycles))
+        self.compiled = compiled
+        nodes = protocol.cylinders
+        codecs = [protocol.node_message(n, "TPDO") for n in nodes]
+        self.tpdo_codec = c0 = codecs[0]
+        names = c0.payload_names
+        li, vi = names.index("strut_length"), names.index("strut_velocity")
+        fi = names.index("strut_force")
+        if not compiled:
+            streams = []
+            for node in nodes:
+                h = self._add_node(node)
+                streams.append(self._add_stream(h, "TPDO", node, config.timeout_cycles))
+            self._finish("leg")
+            self.encoder = StrutEncoder(self, streams, li, vi)
+            self.force_sensor = StrutForceSensor(self, streams, fi)
+            return
+        self._check_layout(codecs)
+        n, pay = len(nodes), c0.payload_specs
+        self.rows = np.zeros((n, ST_N), dtype=np.int64)  # the streams (hal/rx_kernels.py)
+        self.rows[:, ST_LAST] = -1  # waiting for first data
+        self.values = np.zeros((n, len(pay)))  # the last accepted payload per node
+        self._hst = np.zeros((n, len(COL_NAMES)), dtype=np.int64)
+        self._tpdo_rows: dict[int, int] = {}
+        for i, (node, c) in enumerate(zip(nodes, codecs, strict=True)):
+            self._add_node(node, self._hst[i])
+            self._hst[i, COL_NAMES.index("last_reject")] = -1
+            self._tpdo_rows[c.frame_id] = i
+            self._routes[c.frame_id] = self._tpdo_message
         self._finish("leg")
-        names = streams[0].codec.payload_names
-        self.encoder = StrutEncoder(
-            self, streams, names.index("strut_length"), names.index("strut_velocity")
+        sigi, sigf = signal_layout(pay, [config.rate_limit(x) for x in names])
+        par = np.zeros(P_N, dtype=np.int64)
+        par[P_DLC], par[P_CRC_BYTE], par[P_CTR_SHIFT] = c0.dlc, c0.crc_byte, c0.counter_shift
+        par[P_MAX_DELTA], par[P_LATE_NS] = config.max_counter_delta, self.late_ns
+        par[P_TIMEOUT], par[P_HB_TIMEOUT] = config.timeout_cycles, self._hb_timeout_ns
+        par[P_MODULO] = COUNTER_MODULO
+        seeds = np.array([c.seed for c in codecs], dtype=np.int64)
+        self._ts = np.zeros(_BUFFER_FRAMES)
+        self._raw = np.zeros(_BUFFER_FRAMES, dtype=np.uint64)
+        self._meta = np.zeros(_BUFFER_FRAMES, dtype=np.int64)
+        self._state = (self.rows, self._hst, self.values, sigi, sigf, seeds,
+                       np.array(CRC8_TABLE, dtype=np.int64), par)
+        self.encoder = StrutEncoder(self, None, li, vi)
+        self.force_sensor = StrutForceSensor(self, None, fi)
+        _warm_up(self)
+
+    @staticmethod
+    def _check_layout(codecs: list[MessageCodec]) -> None:
+        c0 = codecs[0]
+        layout = [(s.start, s.length, s.signed, s.scale, s.offset, s.raw_min, s.raw_max)
+                  for s in c0.payload_specs]
+        for c in codecs:
+            same = [(s.start, s.length, s.signed, s.scale, s.offset, s.raw_min, s.raw_max)
+                    for s in c.payload_specs]
+            if not c.e2e or (c.dlc, c.crc_byte, c.counter_shift, same) != (
+                    c0.dlc, c0.crc_byte, c0.counter_shift, layout):
+                raise ProtocolError(f"compiled leg receiver: {c.name} is not an E2E TPDO laid "
+                                    f"out as {c0.name}")
+            if any(s.length > 62 for s in c.payload_specs):
+                raise ProtocolError(f"compiled leg receiver: {c.name} has a signal over 62 bits")
+
+    def _tpdo_message(self, msg: can.Message, now_ns: int) -> None:
+        """A TPDO as a `can.Message` (a non-lockstep bus, or a lockstep bus's odd frame):
+        checked alone (the frames before it in the poll are checked first)."""
+        self._flush(now_ns)
+        data = msg.data
+        n = len(data) if msg.dlc == len(data) else 255  # a DLC that disagrees: a length error
+        self._buffer(msg.timestamp, data, self._tpdo_rows[msg.arbitration_id], n)
+
+    def _buffer(self, ts: float, data: bytes, row: int, n: int) -> None:
+        k = self._k
+        self._ts[k] = ts
+        self._raw[k] = int.from_bytes(data, "little") if n == self.tpdo_codec.dlc else 0
+        self._meta[k] = row << 8 | n
+        self._k = k + 1
+
+    def _flush(self, now_ns: int) -> None:
+        if self._k:
+            accept_rows(self._k, self._ts, self._raw, self._meta, now_ns, False, False,
+                        *self._state)
+            self._k = 0
+
+    _k = 0  # frames buffered and not yet checked
+
+    def poll(self, bus: can.BusABC, now_ns: int) -> int:
+        if not self.compiled:
+            return super().poll(bus, now_ns)
+        drain = getattr(bus, "drain_frames", None)
+        if drain is None:  # python-can frames: each routed (TPDOs buffered by _tpdo_message)
+            n = self._poll_messages(bus, now_ns)
+        else:
+            rows, routes, bh = self._tpdo_rows, self._routes, self.bus_health
+            ts_b, raw_b, meta_b = self._ts, self._raw, self._meta
+            dlc = self.tpdo_codec.dlc
+            n = 0
+            for msg in drain():
+                n += 1
+                if msg.__class__ is tuple:
+                    ts, fid, data = msg
+                    row = rows.get(fid)
+                    if row is not None:  # _buffer, inlined: the frame a cycle is made of
+                        k = self._k
+                        ts_b[k] = ts
+                        ln = len(data)
+                        raw_b[k] = int.from_bytes(data, "little") if ln == dlc else 0
+                        meta_b[k] = row << 8 | ln
+                        self._k = k = k + 1
+                        if k == _BUFFER_FRAMES:
+                            self._flush(now_ns)
+                        continue
+                    route = routes.get(fid)
+                    if route is None:
+                        bh.unknown_id += 1
+                    else:
+                        route(frame_message(msg, bus.channel_id), now_ns)
+                    continue
+                self._route_message(msg, now_ns)
+        bus_ok = self._bus_state(bus.state)
+        self._healthy = bool(accept_rows(self._k, self._ts, self._raw, self._meta, now_ns, True,
+                                         bus_ok, *self._state))
+        self._k = 0
+        return n
+
+    def _poll_messages(self, bus: can.BusABC, now_ns: int) -> int:
+        n = 0
+        for msg in iter(partial(bus.recv, 0), None):
+            n += 1
+            self._route_message(msg, now_ns)
+        return n
+
+    def _route_message(self, msg: can.Message, now_ns: int) -> None:
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
+            return
+        route = (
+            None if (msg.is_remote_frame or msg.is_extended_id)
+            else self._routes.get(msg.arbitration_id)
         )
-        self.force_sensor = StrutForceSensor(self, streams, names.index("strut_force"))
+        if route is None:
+            self.bus_health.unknown_id += 1
+            return
+        route(msg, now_ns)
+
+
+_warm = False
+
+
+def _warm_up(rx: LegBusRx) -> None:
+    """Load (or compile) the kernels at construction, not in the first poll (once a process;
+    the argument types a poll passes, on scratch copies of the state)."""
+    global _warm
+    if not _warm:
+        state = tuple(a.copy() for a in rx._state)
+        accept_rows(0, rx._ts, rx._raw, rx._meta, 0, True, True, *state)
+        rx.encoder._rows.read(0)
+        rx.force_sensor._rows.read(0)
+        rx.served_invalid = 0
+        _warm = True
 
 
 class Imu:

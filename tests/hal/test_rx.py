@@ -231,3 +231,111 @@ def test_imu_is_valid_only_while_both_its_frames_are():
     finally:
         fw.shutdown()
         dev.shutdown()
+
+
+class _Queue:
+    """A bus holding a poll's frames: lockstep-style plain tuples (`drain_frames`) or
+    python-can messages (`recv`), with a settable controller state."""
+
+    def __init__(self, plain):
+        self.frames, self.state, self.channel_id = [], can.BusState.ACTIVE, "leg0"
+        if plain:
+            self.drain_frames = self._drain
+
+    def _drain(self):
+        out, self.frames = self.frames, []
+        return out
+
+    def recv(self, timeout=None):
+        return self.frames.pop(0) if self.frames else None
+
+
+def _corpus_cycle(rng, k, counters, silent, now):
+    """One poll's frames of a random cycle: mostly good TPDOs, each kind of bad frame now and
+    then, heartbeats / EMCYs / foreign identifiers; returns [(t_ns, id, data)]."""
+    out = []
+    mid = [(1.0, 0.0, 0.0)] * 6
+    for i, c in enumerate(TPDO):
+        if i in silent or rng.random() < 0.04:  # a missing frame
+            continue
+        x = list(mid[i])
+        x[0] += 0.002 * np.sin(0.1 * k + i) + (0.5 if rng.random() < 0.03 else 0.0)  # implausible
+        x[1] = float(rng.uniform(-0.5, 0.5))
+        x[2] = float(rng.uniform(-1500.0, 1500.0))
+        if rng.random() < 0.03:
+            x[2] = 1e5  # beyond the DBC range
+        kind = rng.random()
+        ctr = counters[i]
+        counters[i] = (ctr + 1) % 15
+        if kind < 0.03:
+            ctr = (ctr + 14) % 15  # repeated
+        elif kind < 0.06:
+            ctr = (ctr + 3) % 15  # skipped
+        data = c.encode(x, ctr)
+        t = now - 400_000
+        if kind > 0.97:
+            data = _with_counter(c, data, 15)
+        elif kind > 0.94:
+            data = bytes([data[0] ^ (1 << int(rng.integers(8)))]) + data[1:]  # crc
+        elif kind > 0.92:
+            data = data[: int(rng.integers(0, 8))]  # length
+        elif kind > 0.90:
+            t = now + 1  # early
+        elif kind > 0.88:
+            t = now - 4_000_000  # late
+        elif kind > 0.86:
+            t = now - CFG.late_age_cycles * PERIOD - int(rng.integers(2))  # the late boundary
+        out.append((t, c.frame_id, data))
+        if rng.random() < 0.02:  # a duplicate of the frame
+            out.append((t, c.frame_id, data))
+    for node in PROTO.cylinders:
+        if rng.random() < 0.05:
+            hb = PROTO.node_message(node, "HB")
+            state = 5 if rng.random() < 0.8 else int(rng.choice([4, 127, 200]))
+            out.append((now - 300_000, hb.frame_id, hb.encode((state,))))
+        if rng.random() < 0.01:
+            em = PROTO.node_message(node, "EMCY")
+            code = int(rng.choice([0, 0x2310]))
+            out.append((now - 300_000, em.frame_id, em.encode((code, 1, 0))))
+    if rng.random() < 0.02:
+        out.append((now - 300_000, 0x7FF, b"\x01"))
+    rng.shuffle(out) if rng.random() < 0.2 else None  # now and then out of arbitration order
+    return out
+
+
+@pytest.mark.parametrize("plain", [True, False], ids=["lockstep-tuples", "python-can"])
+def test_the_compiled_leg_receiver_equals_the_reference_on_a_seeded_corpus(plain):
+    rng = np.random.default_rng(5)
+    fast, ref = LegBusRx(PROTO, CFG, PERIOD), LegBusRx(PROTO, CFG, PERIOD, compiled=False)
+    buses = _Queue(plain), _Queue(plain)
+    counters, silent = [0] * 6, set()
+    seen = set()
+    for k in range(1500):
+        now = k * PERIOD + 500_000
+        if rng.random() < 0.01:  # a node falls silent for a few cycles (timeout, resync)
+            silent = {int(rng.integers(6))} if not silent else set()
+        state = can.BusState.ACTIVE
+        if rng.random() < 0.01:
+            state = can.BusState.ERROR if rng.random() < 0.5 else can.BusState.PASSIVE
+        frames = _corpus_cycle(rng, k, counters, silent, now)
+        for b in buses:
+            b.state = state
+            b.frames = [(t / 1e9, fid, d) if plain else can.Message(
+                arbitration_id=fid, data=d, dlc=len(d), is_extended_id=False, timestamp=t / 1e9)
+                for t, fid, d in frames]
+        assert fast.poll(buses[0], now) == ref.poll(buses[1], now)
+        late = CFG.late_age_cycles * PERIOD  # a read may find the data stale (or just not)
+        at = now + int(rng.choice([0, 100_000, late - 400_000, late - 399_999, 3_500_000]))
+        for a, b in ((fast.encoder.read(at), ref.encoder.read(at)),
+                     (fast.force_sensor.read(at), ref.force_sensor.read(at))):
+            for name in a.__dataclass_fields__:
+                assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        assert fast.healthy == ref.healthy and fast.faults() == ref.faults(), k
+        assert fast.as_dict() == ref.as_dict() and fast.nodes_ok == ref.nodes_ok, k
+        assert fast.served_invalid == ref.served_invalid == 0
+        seen.update(r for h in ref.health.values() for r in (h.last_reject,) if r)
+        seen.update("timeout" for h in ref.health.values() if h.timed_out)
+        seen.update("hb_lost" for h in ref.health.values() if h.hb_lost)
+    # every kind of bad frame and state occurred in the corpus
+    assert seen >= {"length", "crc", "out_of_range", "repeated", "skipped", "late", "early",
+                    "implausible", "timeout"}, seen
