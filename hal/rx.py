@@ -65,6 +65,7 @@ from hal.rx_kernels import (
     ST_LAST,
     ST_N,
     accept_rows,
+    pack_constants,
     read_rows,
     signal_layout,
 )
@@ -516,11 +517,11 @@ class LegBusRx(_BusRx):
         par[P_TIMEOUT], par[P_HB_TIMEOUT] = config.timeout_cycles, self._hb_timeout_ns
         par[P_MODULO] = COUNTER_MODULO
         seeds = np.array([c.seed for c in codecs], dtype=np.int64)
-        self._ts = np.zeros(_BUFFER_FRAMES)
-        self._raw = np.zeros(_BUFFER_FRAMES, dtype=np.uint64)
-        self._meta = np.zeros(_BUFFER_FRAMES, dtype=np.int64)
-        self._state = (self.rows, self._hst, self.values, sigi, sigf, seeds,
-                       np.array(CRC8_TABLE, dtype=np.int64), par)
+        self._ts = np.zeros(_BUFFER_FRAMES)  # the buffered frames: stamps (s)
+        self._fr = np.zeros((2, _BUFFER_FRAMES), dtype=np.int64)  # payload, row << 8 | length
+        self._raw, self._meta = self._fr
+        self._state = (self.rows, self._hst, self.values,
+                       pack_constants(par, seeds, sigi, CRC8_TABLE), sigf)
         self.encoder = StrutEncoder(self, None, li, vi)
         self.force_sensor = StrutForceSensor(self, None, fi)
         _warm_up(self)
@@ -551,14 +552,14 @@ class LegBusRx(_BusRx):
     def _buffer(self, ts: float, data: bytes, row: int, n: int) -> None:
         k = self._k
         self._ts[k] = ts
-        self._raw[k] = int.from_bytes(data, "little") if n == self.tpdo_codec.dlc else 0
+        ok = n == self.tpdo_codec.dlc
+        self._raw[k] = int.from_bytes(data, "little", signed=True) if ok else 0
         self._meta[k] = row << 8 | n
         self._k = k + 1
 
     def _flush(self, now_ns: int) -> None:
         if self._k:
-            accept_rows(self._k, self._ts, self._raw, self._meta, now_ns, False, False,
-                        *self._state)
+            accept_rows(self._k, self._ts, self._fr, now_ns, 0, *self._state)
             self._k = 0
 
     _k = 0  # frames buffered and not yet checked
@@ -583,7 +584,7 @@ class LegBusRx(_BusRx):
                         k = self._k
                         ts_b[k] = ts
                         ln = len(data)
-                        raw_b[k] = int.from_bytes(data, "little") if ln == dlc else 0
+                        raw_b[k] = int.from_bytes(data, "little", signed=True) if ln == dlc else 0
                         meta_b[k] = row << 8 | ln
                         self._k = k = k + 1
                         if k == _BUFFER_FRAMES:
@@ -597,8 +598,8 @@ class LegBusRx(_BusRx):
                     continue
                 self._route_message(msg, now_ns)
         bus_ok = self._bus_state(bus.state)
-        self._healthy = bool(accept_rows(self._k, self._ts, self._raw, self._meta, now_ns, True,
-                                         bus_ok, *self._state))
+        self._healthy = bool(accept_rows(self._k, self._ts, self._fr, now_ns, 3 if bus_ok else 1,
+                                         *self._state))
         self._k = 0
         return n
 
@@ -632,7 +633,7 @@ def _warm_up(rx: LegBusRx) -> None:
     global _warm
     if not _warm:
         state = tuple(a.copy() for a in rx._state)
-        accept_rows(0, rx._ts, rx._raw, rx._meta, 0, True, True, *state)
+        accept_rows(0, rx._ts, rx._fr, 0, 3, *state)
         rx.encoder._rows.read(0)
         rx.force_sensor._rows.read(0)
         rx.served_invalid = 0

@@ -12,8 +12,10 @@ Layouts (columns):
 - `st` int64 (nodes, ST_N): the stream of each node (its counter reference, stamp, flags);
 - `hst` int64 (nodes, len(COL_NAMES)): the health fields of each node (`hal.health.NodeHealthRow`);
 - `vals` float64 (nodes, signals): the last accepted payload (zeros before the first);
-- `sigi` int64 (signals, 6): start, mask, sign bit, modulus, raw min, raw max;
+- `ic` int64 (R_SIG + signals, 256): the constants (`pack_constants`), among them per signal
+  `sigi`: start, mask, sign bit, modulus, raw min, raw max;
 - `sigf` float64 (signals, 3): scale, offset, rate limit (units/s; NaN = none).
+The arguments are few and packed: numba's dispatch costs ~0.2 µs per argument.
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ COL_NAMES = (
 (P_DLC, P_CRC_BYTE, P_CTR_SHIFT, P_MAX_DELTA, P_LATE_NS, P_TIMEOUT, P_HB_TIMEOUT,
  P_MODULO) = range(8)
 P_N = 8
+# rows of the constants `ic` (int64, 256 wide): the CRC table, `par`, the nodes' CRC seeds,
+# then one row per payload signal (`sigi`'s columns)
+R_TABLE, R_PAR, R_SEEDS, R_SIG = range(4)
 
 
 def signal_layout(specs: Sequence, rates: Sequence[float | None]) -> tuple[np.ndarray, np.ndarray]:
@@ -59,6 +64,17 @@ def signal_layout(specs: Sequence, rates: Sequence[float | None]) -> tuple[np.nd
     return sigi, sigf
 
 
+def pack_constants(par: np.ndarray, seeds: np.ndarray, sigi: np.ndarray,
+                   table: Sequence[int]) -> np.ndarray:
+    """`ic` from the parameters `par` (P_* entries), per-node CRC seeds, `sigi`, the CRC table."""
+    ic = np.zeros((R_SIG + sigi.shape[0], 256), dtype=np.int64)
+    ic[R_TABLE, : len(table)] = table
+    ic[R_PAR, : len(par)] = par
+    ic[R_SEEDS, : len(seeds)] = seeds
+    ic[R_SIG:, : sigi.shape[1]] = sigi
+    return ic
+
+
 @kernel
 def _reject(hst, st, row, reason):
     hst[row, reason] += 1
@@ -67,22 +83,23 @@ def _reject(hst, st, row, reason):
 
 
 @kernel
-def accept_rows(n, ts, raw, meta, now_ns, end, bus_ok, st, hst, vals, sigi, sigf, seeds, table,
-                par):
-    """Check frames 0..n-1 (stamp `ts` s, payload integer `raw`, `meta` = node row << 8 |
-    length); with `end`, then account the poll at `now_ns` (`bus_ok`: the controller is
-    neither bus-off nor error-passive). Returns 1 if the bus is healthy after the poll (only
-    meaningful with `end`)."""
+def accept_rows(n, ts, fr, now_ns, flags, st, hst, vals, ic, sigf):
+    """Check frames 0..n-1 (stamp `ts` s; `fr` rows: the payload as a little-endian integer
+    (int64 bits), node row << 8 | length); with `flags` bit 0, then account the poll at
+    `now_ns` (bit 1: the controller is neither bus-off nor error-passive). Returns 1 if the bus
+    is healthy after the poll (only meaningful with bit 0)."""
+    table, par, seeds, sigi = ic[R_TABLE], ic[R_PAR], ic[R_SEEDS], ic[R_SIG:]
     dlc = par[P_DLC]
     crc_byte = par[P_CRC_BYTE]
     late_ns = par[P_LATE_NS]
-    nsig = sigi.shape[0]
+    nsig = sigf.shape[0]
     for k in range(n):
-        row = meta[k] >> 8
-        if (meta[k] & 255) != dlc:
+        meta = fr[1, k]
+        row = meta >> 8
+        if (meta & 255) != dlc:
             _reject(hst, st, row, C_LENGTH)
             continue
-        v = raw[k]
+        v = np.uint64(fr[0, k])
         crc = seeds[row]
         for b in range(dlc):
             if b != crc_byte:
@@ -141,9 +158,9 @@ def accept_rows(n, ts, raw, meta, now_ns, end, bus_ok, st, hst, vals, sigi, sigf
         st[row, ST_OK] = 1
         st[row, ST_FRESH] = 1
         hst[row, C_FRAMES_OK] += 1
-    if not end:
+    if not flags & 1:
         return 0
-    healthy = bus_ok
+    healthy = (flags & 2) != 0
     for row in range(st.shape[0]):
         if st[row, ST_FRESH]:
             st[row, ST_FRESH] = 0
