@@ -360,6 +360,9 @@ class Executive:
         # allows it)
         self._task_msgs = [{"task": name, "exec_ns": 0, "overruns": 0} for name in self._names]
         self._fault_msgs = [{"task": name, "count": 0} for name in self._names]
+        # run_phase's accounting state, looked up once a phase
+        self._acc = (self._count, self._last, self._sum, self._max, self._budgets, self._ring,
+                     self._ring_pos, ring, self._task_msgs)
         self._msg = {
             "tick": 0,
             "tasks": self._task_msgs,
@@ -401,11 +404,18 @@ class Executive:
         clock = self._clock
         tick = self._tick
         now = clock.now_ns()
-        if p == 0 and self._t0_ns is None:
-            self._t0_ns = now - tick * self.period_ns
+        if p == 0:
+            if self._t0_ns is None:
+                self._t0_ns = now - tick * self.period_ns
+            # a task not run this tick reports 0; reset here, not in end_tick: the last tick's
+            # message stays as published until the tick is over (firmware/telemetry.py)
+            for m in self._task_msgs:
+                m["exec_ns"] = 0
         perf = clock.perf_ns
         fns = self._fns
         enabled = self._enabled
+        # `_account`, inlined for the common case (a run within budget): one call less per task
+        count, last, total, mx, budgets, rings, ring_pos, ring_len, msgs = self._acc
         phase_start = perf()
         for i in self._due[p][tick % self._hyper]:
             if not enabled[i]:
@@ -419,7 +429,19 @@ class Executive:
                 if self._reraise:
                     raise
                 continue
-            self._account(i, perf() - t0)
+            dt = perf() - t0
+            if dt > budgets[i]:
+                self._account(i, dt)
+                continue
+            count[i] += 1
+            last[i] = dt
+            total[i] += dt
+            if dt > mx[i]:
+                mx[i] = dt
+            pos = ring_pos[i]
+            rings[i][pos] = dt
+            ring_pos[i] = pos + 1 if pos + 1 < ring_len else 0
+            msgs[i]["exec_ns"] = dt
         self._cycle_acc += perf() - phase_start
         self._next_phase = p + 1
 
@@ -450,8 +472,6 @@ class Executive:
             msg["cycle_overruns"] = self.cycle_overruns
             msg["deadline_misses"] = self.deadline_misses
             self._telemetry.publish(TOPIC, now, msg)
-        for m in self._task_msgs:
-            m["exec_ns"] = 0
         self._cycle_acc = 0
         self._next_phase = 0
         self._tick = tick + 1
