@@ -80,3 +80,50 @@ class FastWriter(Writer):
         )
         if rw.count > self._limit:
             self._Writer__maybe_finalize_chunk()
+
+    def append_many(
+        self, channel_ids: list[int], log_times: list[int], datas: list[bytes],
+        sequences: list[int],
+    ) -> None:
+        """`append` of each message k in order, in one call: the records of a run of messages
+        are packed and written as one buffer (the chunk still closes where `append` closes it),
+        so the file's bytes are those of the `append` loop."""
+        if not self.fast:
+            for k in range(len(datas)):
+                self.add_message(channel_ids[k], log_times[k], datas[k], log_times[k],
+                                 sequences[k])
+            return
+        st, cb = self._stats, self._cb
+        counts, indices = st.channel_message_counts, cb.message_indices
+        pack, op, limit = _MSG_HEAD.pack, Opcode.MESSAGE, self._limit
+        rw = cb.record_writer
+        count = rw.count
+        pieces: list[bytes] = []
+        for cid, t, data, seq in zip(channel_ids, log_times, datas, sequences, strict=True):
+            if st.message_count == 0 or t < st.message_start_time:
+                st.message_start_time = t
+            if t > st.message_end_time:
+                st.message_end_time = t
+            counts[cid] += 1
+            st.message_count += 1
+            if cb.num_messages == 0 or t < cb.message_start_time:
+                cb.message_start_time = t
+            if t > cb.message_end_time:
+                cb.message_end_time = t
+            index = indices.get(cid)
+            if index is None:
+                index = indices[cid] = FastMessageIndex(cid, [])
+            index.records.append((t, count))
+            cb.num_messages += 1
+            n = _MSG_FIXED + len(data)
+            pieces.append(pack(op, n, cid, seq, t, t))
+            pieces.append(data)
+            count += n + 9  # opcode (1) + record length (8) + record
+            if count > limit:  # where `append` would close the chunk: write what we have first
+                rw.write(b"".join(pieces))
+                pieces.clear()
+                self._Writer__maybe_finalize_chunk()
+                cb, rw = self._cb, self._Writer__chunk_builder.record_writer
+                indices, count = cb.message_indices, rw.count
+        if pieces:
+            rw.write(b"".join(pieces))

@@ -40,9 +40,9 @@ class FrameLog:
         return tap
 
     def flush(self) -> None:
-        rec, tx = self._rec, self._tx
-        for bus, t_ns, can_id, data in self._pending:
-            rec.frame(bus, t_ns, can_id, data, "tx" if can_id in tx else "rx")
+        tx = self._tx
+        self._rec.frames([(bus, t_ns, can_id, data, "tx" if can_id in tx else "rx")
+                          for bus, t_ns, can_id, data in self._pending])
         self._pending.clear()
 
 

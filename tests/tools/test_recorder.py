@@ -207,3 +207,56 @@ def test_taps_observers_and_binary_channels(tmp_path):
         assert log.sim_epoch_ns() == 1_000
     assert got["/a"] == (1_005, {"x": 1.5})
     assert got["/log"][1]["message"] == "hello" and got["/log"][0] == 1_007
+
+
+def _frame_stream(seed: int, cycles: int) -> list[list[tuple[str, int, int, bytes, str]]]:
+    """Per cycle, a burst of frames on several buses in time order (what a lockstep tick taps)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(cycles):
+        t0 = k * 3_000_000
+        burst = []
+        for j in range(int(rng.integers(0, 20))):
+            bus = ("leg0", "leg1", "body")[int(rng.integers(0, 3))]
+            data = rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8).tobytes()
+            burst.append((bus, t0 + 1000 * j, int(rng.integers(0, 0x800)), data,
+                          ("tx", "rx")[int(rng.integers(0, 2))]))
+        out.append(burst)
+    return out
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_frames_batch_writes_the_bytes_of_the_frame_loop(tmp_path, fast):
+    # small chunks and a flush period of 4 cycles: chunk closes and cadence flushes fall inside
+    # batches; the library path (fast off) must give the same file too
+    blobs = []
+    for batched in (True, False):
+        path = tmp_path / f"{batched}.mcap"
+        with Recorder(path, metadata=META, chunk_size=2048, flush_period_ns=12_000_000) as rec:
+            rec._writer.fast = fast and rec._writer.fast
+            cid = rec.channel("/a", object_schema({"x": number("m")}))
+            for k, burst in enumerate(_frame_stream(5, 60)):
+                rec.write(cid, k * 3_000_000, {"x": k})
+                if batched:
+                    rec.frames(burst)
+                else:
+                    for f in burst:
+                        rec.frame(*f)
+            n = rec.messages
+        blobs.append(path.read_bytes())
+        assert n == 60 + sum(len(b) for b in _frame_stream(5, 60))
+    assert blobs[0] == blobs[1]
+
+
+def test_frames_batch_refuses_what_frame_refuses(tmp_path):
+    rec = Recorder(tmp_path / "e.mcap", metadata={})
+    rec.frame("leg0", 10, 0x10, b"", "tx")
+    with pytest.raises(RecorderError, match="direction"):
+        rec.frames([("leg0", 20, 0x10, b"", "both")])
+    with pytest.raises(RecorderError, match="out of range"):
+        rec.frames([("leg0", 20, 0x2000_0000, b"", "tx")])
+    with pytest.raises(RecorderError, match="before the previous"):
+        rec.frames([("leg0", 30, 0x10, b"", "tx"), ("leg0", 5, 0x10, b"", "tx")])
+    rec.close()
+    with pytest.raises(RecorderError, match="closed"):
+        rec.frames([("leg0", 40, 0x10, b"", "tx")])
