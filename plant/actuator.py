@@ -117,7 +117,7 @@ class ActuatorBank:
         self._dmu = act.static_friction_coeff - act.dynamic_friction_coeff
         self._inv_vs2 = -1.0 / act.stribeck_velocity_mps**2
         self._eps2 = act.friction_reg_velocity_mps**2
-        self._target = np.zeros(shape)  # what the current loop tracks: the command, 0 when braked
+        self.target_n = np.zeros(shape)  # what the current loop tracks: the command, 0 braked
         self._deadline_ns = 2**62  # no driven strut: nothing can time out
         self._alpha, self._alpha_dt = 1.0, -1.0
         self._queue: list[tuple[int, int, int, int, float, int]] = []
@@ -135,6 +135,26 @@ class ActuatorBank:
         """At the start of the substep at t_ns: apply due commands, brake timed-out drives, advance
         the lag.
         """
+        self.apply_due(t_ns, dt_s, lengths_m)
+        if self.compiled:
+            lag_into(self.motor_force_n, self.target_n, self._alpha)
+        else:
+            self.motor_force_n += self._alpha * (self.target_n - self.motor_force_n)
+
+    @property
+    def alpha(self) -> float:
+        """The current loop's step factor `1 - exp(-dt/tau)` of the last `apply_due`'s dt."""
+        return self._alpha
+
+    def next_event_ns(self) -> int:
+        """The earliest substep start at which `apply_due` has work (a queued command falls due
+        or a driven strut can time out); before it, a substep only advances the lag."""
+        head = self._queue[0][0] if self._queue else 2**62
+        return min(head, self._deadline_ns + 1)
+
+    def apply_due(self, t_ns: int, dt_s: float, lengths_m: np.ndarray) -> None:
+        """`update` without the lag step: the events of the substep at t_ns (commands due,
+        time-outs) and the lag factor of dt_s."""
         q = self._queue
         if q and q[0][0] <= t_ns:
             legs, struts, forces, modes = [], [], [], []
@@ -147,7 +167,7 @@ class ActuatorBank:
                 modes.append(mode)
             apply = apply_commands if self.compiled else apply_commands_reference
             driven, oldest = apply(
-                self.mode, self.hold_m, self._target, self.force_cmd_n, self.last_cmd_ns,
+                self.mode, self.hold_m, self.target_n, self.force_cmd_n, self.last_cmd_ns,
                 lengths_m, np.array(legs, np.int64), np.array(struts, np.int64),
                 np.array(forces, np.float64), np.array(modes, np.int64), t_ns,
                 float(self.p.force_limit_n),
@@ -160,16 +180,12 @@ class ActuatorBank:
             )
             self.hold_m[stale] = lengths_m[stale]
             self.mode[stale] = MODE_BRAKE
-            self._target[stale] = 0.0
+            self.target_n[stale] = 0.0
             self._update_deadline()
         if dt_s != self._alpha_dt:
             tau = self.p.current_loop_tau_s
             self._alpha = 1.0 if tau == 0.0 else -math.expm1(-dt_s / tau)
             self._alpha_dt = dt_s
-        if self.compiled:
-            lag_into(self.motor_force_n, self._target, self._alpha)
-        else:
-            self.motor_force_n += self._alpha * (self._target - self.motor_force_n)
 
     def _update_deadline(self) -> None:
         driven = self.mode == MODE_FORCE

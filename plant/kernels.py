@@ -6,9 +6,11 @@ here rather than by pymunk: a compiled kernel cannot call pymunk, and the terrai
 polyline whose segments are cached once), the tyre (plant/tyre.py's law), the linearly implicit
 plate/wheel solve (7x7 Cholesky per leg: the matrix `M + dt sum c G^T G` is symmetric positive
 definite), the body's Newton-Euler step and the position/orientation update. The drive command
-queue, time-outs and the current-loop lag stay in Python (`ActuatorBank.update`): they are events,
-not arithmetic. Every formula, with its equation number, is documented once in the reference
-modules; tests/plant/test_kernels.py checks this twin against them on seeded random and edge states.
+queue and time-outs stay in Python (`ActuatorBank.apply_due`): they are events, not arithmetic;
+`substeps` runs the substeps between two events (with the current loop's lag and the strut
+sensors' length history) in one call. Every formula, with its equation number, is documented once
+in the reference modules; tests/plant/test_kernels.py checks this twin against them on seeded
+random and edge states, tests/plant/test_robot.py the loop against one `step` per substep.
 
 Numba `@njit(cache=True)`, no fastmath (IEEE semantics, so a run is reproducible bit for bit).
 """
@@ -20,6 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
+from plant.actuator import lag_into
 from plant.geometry import SMALL_ANGLE_T2
 
 # Layout of the constants vector `k` (built by `constants`): one index per parameter.
@@ -427,6 +430,25 @@ def substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides,
             pos[n, c] += dt * body[0, c]
         _rotate(rot[n], body[1, 0], body[1, 1], body[1, 2], dt, small)
     kinematics(fixed_base, a_body, b, pos, rot, nu, body, gt, bias, lengths, rates)
+
+
+@njit(cache=True)
+def substeps(n_steps, alpha, target, ring, ring_at, dt, k, fixed_base, a_body, b, seg, count,
+             ceiling, sides, pos, rot, nu, body, theta, gt, bias, lengths, rates, tyre_z, omega,
+             mode, hold, motor, f_strut, wout, work):
+    """`n_steps` substeps without drive events, in place: each advances the current loop's lag
+    (`actuator.lag_into`, factor `alpha` toward `target`), runs `substep` and records the strut
+    lengths in ring row `ring_at` (then the next row, cyclically: the strut sensors' history).
+    The plant's substep loop in one call; returns the next ring row."""
+    rows = ring.shape[0]
+    for _ in range(n_steps):
+        lag_into(motor, target, alpha)
+        substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides, pos, rot, nu, body,
+                theta, gt, bias, lengths, rates, tyre_z, omega, mode, hold, motor, f_strut, wout,
+                work)
+        ring[ring_at] = lengths
+        ring_at = (ring_at + 1) % rows
+    return ring_at
 
 
 @njit(cache=True)

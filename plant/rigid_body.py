@@ -228,16 +228,55 @@ class Mechanism:
             self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, act.mode, act.hold_m,
             act.motor_force_n, self._f_strut_k, wout, self._work,
         )
-        self.omega_ref = float(om[1])
+        self._adopt_outputs(1)
+
+    def advance(
+        self, t_ns: int, n_max: int, substep_ns: int, ring: np.ndarray, ring_at: int
+    ) -> tuple[int, int]:
+        """Up to `n_max` substeps of `substep_ns` from t_ns in one compiled call (`step`'s, in a
+        loop), stopping before the next drive event or re-orthonormalisation; each substep's
+        lengths go into `ring` from row `ring_at` (the strut sensors' history).
+
+        Returns (substeps done >= 1, the next ring row). The same arithmetic as `step` per substep,
+        so the same state bit for bit."""
+        dt = substep_ns * 1e-9
+        act = self.act
+        act.apply_due(t_ns, dt, self.lengths)
+        quiet = -(-(act.next_event_ns() - t_ns) // substep_ns)  # substeps before the next event
+        n = max(1, min(n_max, quiet, REORTHO_EVERY - self._steps % REORTHO_EVERY))
+        self._dt = dt
+        body = self._body
+        if self.vb is not self._body_views[0]:
+            body[0], body[1], body[2] = self.vb, self.wb, self.ab
+        if self.lengths is not self._lengths_k:
+            self._lengths_k[:] = self.lengths
+            self._rates_k[:] = self.rates
+        if self.nu.dtype != np.float64 or not self.nu.flags.c_contiguous:
+            self.nu = np.ascontiguousarray(self.nu, dtype=float)
+        om = self._omega
+        om[0], om[1] = self.omega_target, self.omega_ref
+        ring_at = kernels.substeps(
+            n, act.alpha, act.target_n, ring, ring_at, dt, self._k, self.fixed_base,
+            self._a_body, self._b_c, self._seg, self._count, self._ceiling, self._sides, self.P,
+            self.R, self.nu, body, self.theta, self._GT, self._bias, self._lengths_k,
+            self._rates_k, self.tyre_z, om, act.mode, act.hold_m, act.motor_force_n,
+            self._f_strut_k, self._wout, self._work,
+        )
+        self._adopt_outputs(n)
+        return n, ring_at
+
+    def _adopt_outputs(self, n: int) -> None:
+        """After n compiled substeps: the state views, the step count, the re-orthonormalisation."""
+        self.omega_ref = float(self._omega[1])
         self.vb, self.wb, self.ab = self._body_views
         self.lengths, self.rates, self.f_strut = self._lengths_k, self._rates_k, self._f_strut_k
         if self.contacts is not None:
             self.fn, self.ft, self.support, self.wheel_x = self._wout_views
-        self._steps += 1
+        self._steps += n
         if self._steps % REORTHO_EVERY == 0:
             self.R[:] = orthonormalize(self.R)
             kernels.kinematics(
-                self.fixed_base, self._a_body, self._b_c, self.P, self.R, self.nu, body,
+                self.fixed_base, self._a_body, self._b_c, self.P, self.R, self.nu, self._body,
                 self._GT, self._bias, self._lengths_k, self._rates_k,
             )
 

@@ -64,13 +64,20 @@ class _Plant:
             )
         if t_ns < self.t_ns:
             raise CommandError(f"advance_to({t_ns}): the plant is already at {self.t_ns} ns")
-        mech, dt = self.mech, self._dt
+        mech, dt, sub = self.mech, self._dt, self.substep_ns
+        if self.listener is not None or not mech.compiled:  # substep by substep
+            while self.t_ns < t_ns:
+                mech.step(self.t_ns, dt)
+                self.t_ns += sub
+                self.strut_sensors.push(mech.lengths)
+                if self.listener is not None:
+                    self.listener(self.ground_truth())
+            return
+        sensors = self.strut_sensors  # the compiled loop records their length history itself
         while self.t_ns < t_ns:
-            mech.step(self.t_ns, dt)
-            self.t_ns += self.substep_ns
-            self.strut_sensors.push(mech.lengths)
-            if self.listener is not None:
-                self.listener(self.ground_truth())
+            n, sensors.head = mech.advance(self.t_ns, (t_ns - self.t_ns) // sub, sub,
+                                           sensors.ring, sensors.head)
+            self.t_ns += n * sub
 
     def command_strut(
         self, leg: int, strut: int, force_n: float, mode: int, t_apply_ns: int

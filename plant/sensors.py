@@ -34,14 +34,15 @@ class StrutSensors:
         self.noise_n = p.load_cell_noise_n
         self.rng = rng
         self.bias_n = rng.uniform(-p.load_cell_bias_n, p.load_cell_bias_n, size=lengths0.shape)
-        self._ring = np.repeat(lengths0[None].astype(float), self.window + 1, axis=0)
-        self._i = 0
+        # the true lengths of the last `window` + 1 substeps; row `head` is the next one written
+        self.ring = np.repeat(lengths0[None].astype(float), self.window + 1, axis=0)
+        self.head = 0
         self._now_old = np.empty((2, lengths0.shape[-1]))  # a leg's lengths now and `window` ago
 
     def push(self, lengths_m: np.ndarray) -> None:
         """Record the true lengths at the end of a substep (the ring keeps `window` + 1)."""
-        self._ring[self._i] = lengths_m
-        self._i = (self._i + 1) % (self.window + 1)
+        self.ring[self.head] = lengths_m
+        self.head = (self.head + 1) % (self.window + 1)
 
     def sample(
         self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray
@@ -53,7 +54,7 @@ class StrutSensors:
         # about to be overwritten holds the length `window` substeps ago
         both = self._now_old
         both[0] = lengths_m
-        both[1] = self._ring[self._i, leg]
+        both[1] = self.ring[self.head, leg]
         q = np.rint(both / self.res) * self.res
         q_now = q[0]
         vel = (q_now - q[1]) / self.window_s

@@ -81,17 +81,13 @@ class FastWriter(Writer):
         if rw.count > self._limit:
             self._Writer__maybe_finalize_chunk()
 
-    def append_many(
-        self, channel_ids: list[int], log_times: list[int], datas: list[bytes],
-        sequences: list[int],
-    ) -> None:
-        """`append` of each message k in order, in one call: the records of a run of messages
-        are packed and written as one buffer (the chunk still closes where `append` closes it),
-        so the file's bytes are those of the `append` loop."""
+    def append_many(self, messages: list[tuple[int, int, bytes, int]]) -> None:
+        """`append(channel_id, log_time, data, sequence)` of each message in order, in one call:
+        the records are packed and written as one buffer (the chunk still closes where `append`
+        closes it), so the file's bytes are those of the `append` loop."""
         if not self.fast:
-            for k in range(len(datas)):
-                self.add_message(channel_ids[k], log_times[k], datas[k], log_times[k],
-                                 sequences[k])
+            for cid, t, data, seq in messages:
+                self.add_message(cid, t, data, t, seq)
             return
         st, cb = self._stats, self._cb
         counts, indices = st.channel_message_counts, cb.message_indices
@@ -99,7 +95,7 @@ class FastWriter(Writer):
         rw = cb.record_writer
         count = rw.count
         pieces: list[bytes] = []
-        for cid, t, data, seq in zip(channel_ids, log_times, datas, sequences, strict=True):
+        for cid, t, data, seq in messages:
             if st.message_count == 0 or t < st.message_start_time:
                 st.message_start_time = t
             if t > st.message_end_time:
@@ -123,7 +119,6 @@ class FastWriter(Writer):
                 rw.write(b"".join(pieces))
                 pieces.clear()
                 self._Writer__maybe_finalize_chunk()
-                cb, rw = self._cb, self._Writer__chunk_builder.record_writer
-                indices, count = cb.message_indices, rw.count
+                count = rw.count
         if pieces:
             rw.write(b"".join(pieces))

@@ -255,51 +255,30 @@ class Recorder:
 
     def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
         """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call (the
-        lockstep harness writes a tick's frames at once): the same checks, records and bytes."""
-        if frames:
-            self._open_writer()  # a closed recorder says so
-        heads, last, seqs = self._frame_head, self._last, self._seq
-        cids: list[int] = []
-        times: list[int] = []
-        datas: list[bytes] = []
-        seq_out: list[int] = []
-        epoch = self.sim_epoch_ns
+        lockstep harness writes a tick's frames at once): the same checks, records and bytes.
+        A frame that is new, unusual or wrong (a new bus, a flush due, a tap, a bad field) goes
+        through `frame`, after the ones before it."""
+        w = self._open_writer()
+        heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
+        batch: list[tuple[int, int, bytes, int]] = []
         for bus, t_ns, can_id, data, direction in frames:
-            if t_ns >= self._next_flush or bus not in heads or self._taps:
-                # a cadence flush, a new channel or a tap: what we have so far, then the plain path
-                self._append_many(cids, times, datas, seq_out)
+            head = heads.get(bus)
+            d = _DIRECTIONS.get(direction)
+            if (head is None or d is None or self._taps or t_ns >= self._next_flush
+                    or not 0 <= can_id <= 0x1FFFFFFF or t_ns < last[head[0]]):
+                self.messages += len(batch)
+                w.append_many(batch)
+                batch.clear()
                 self.frame(bus, t_ns, can_id, data, direction)
                 continue
-            cid, head = heads[bus]
-            d = _DIRECTIONS.get(direction)
-            if d is None:
-                raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
-            if not 0 <= can_id <= 0x1FFFFFFF:
-                raise RecorderError(f"CAN id {can_id:#x} out of range")
-            if t_ns < last[cid]:
-                self._append_many(cids, times, datas, seq_out)
-                raise RecorderError(f"topic {self._topic_of[cid]}: log_time {t_ns} ns is before "
-                                    f"the previous {last[cid]} ns")
+            cid = head[0]
             last[cid] = t_ns
             seq = seqs[cid]
             seqs[cid] = seq + 1
-            cids.append(cid)
-            times.append(t_ns + epoch)
-            datas.append(_FRAME % (head, can_id, len(data), data.hex().encode(), d, t_ns))
-            seq_out.append(seq)
-        self._append_many(cids, times, datas, seq_out)
-
-    def _append_many(
-        self, cids: list[int], times: list[int], datas: list[bytes], seqs: list[int]
-    ) -> None:
-        """Hand the messages gathered by `frames` to the writer and empty the lists."""
-        if cids:
-            self.messages += len(cids)
-            self._open_writer().append_many(cids, times, datas, seqs)
-            cids.clear()
-            times.clear()
-            datas.clear()
-            seqs.clear()
+            batch.append((cid, t_ns + epoch, _FRAME % (head[1], can_id, len(data),
+                                                       data.hex().encode(), d, t_ns), seq))
+        self.messages += len(batch)
+        w.append_many(batch)
 
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the

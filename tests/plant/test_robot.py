@@ -231,3 +231,54 @@ def test_contract_violations_are_refused(params):
         rig.command_strut(0, 0, 0.0, 2, 0)
     with pytest.raises(PlantError, match="not finite"):
         rig.command_strut(0, 0, float("nan"), MODE_FORCE, 0)
+
+
+def _drive_both(robot_a, robot_b, rng, p) -> set[int]:
+    """The same random commands (forces, brakes, silences longer than the drive time-out) and
+    the same irregular advance_to calls on both plants; the drive modes seen after the calls."""
+    seen: set[int] = set()
+    sub = p.substep_ns
+    t = 0
+    silence = p.actuator.silence_timeout_ns
+    for _ in range(60):
+        if rng.random() < 0.8:
+            for _ in range(int(rng.integers(1, 14))):
+                leg, strut = int(rng.integers(0, robot_a.n_legs)), int(rng.integers(0, 6))
+                mode = MODE_FORCE if rng.random() < 0.85 else MODE_BRAKE
+                force = float(rng.normal(0.0, 300.0))
+                t_apply = t + int(rng.integers(0, 14)) * sub + int(rng.integers(0, 2)) * 7
+                for r in (robot_a, robot_b):
+                    r.command_strut(leg, strut, force, mode, t_apply)
+        t += (int(rng.integers(1, 25)) if rng.random() < 0.9 else silence // sub + 3) * sub
+        for r in (robot_a, robot_b):
+            r.advance_to(t)
+        seen.update(robot_a.actuators.mode.ravel().tolist())
+    return seen
+
+
+@pytest.mark.parametrize("which", ["robot", "rig"])
+def test_compiled_substep_loop_is_the_substep_by_substep_loop_bit_for_bit(params, bump, which):
+    # reference: a listener makes advance_to run one `Mechanism.step` per substep
+    make = (lambda: make_robot(params, bump, seed=4)) if which == "robot" else (
+        lambda: make_rig(params, seed=4))
+    fast, ref = make(), make()
+    if which == "robot":
+        for r in (fast, ref):
+            r.set_drive_speed(0.5)
+    seen = []
+    ref.listener = lambda gt: seen.append(gt.t_ns)
+    modes = _drive_both(fast, ref, np.random.default_rng(11), params)
+    assert fast.t_ns == ref.t_ns and len(seen) == ref.t_ns // params.substep_ns
+    assert fast.mech._steps > 2 * 256  # the re-orthonormalisation ran inside the loop's runs
+    assert (fast.actuators.mode != ref.actuators.mode).sum() == 0
+    assert modes == {MODE_BRAKE, MODE_FORCE}
+    for name in ("P", "R", "nu", "theta", "tyre_z", "lengths", "rates", "f_strut", "ab"):
+        np.testing.assert_array_equal(getattr(fast.mech, name), getattr(ref.mech, name), name)
+    for name in ("hold_m", "motor_force_n", "target_n", "last_cmd_ns"):
+        np.testing.assert_array_equal(getattr(fast.actuators, name),
+                                      getattr(ref.actuators, name), name)
+    np.testing.assert_array_equal(fast.strut_sensors.ring, ref.strut_sensors.ring)
+    assert fast.strut_sensors.head == ref.strut_sensors.head
+    for leg in range(fast.n_legs):
+        for a, b in zip(fast.sample_struts(leg), ref.sample_struts(leg), strict=True):
+            np.testing.assert_array_equal(a, b)
