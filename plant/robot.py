@@ -22,7 +22,7 @@ from plant import geometry
 from plant.actuator import MODE_BRAKE, MODE_FORCE, ActuatorBank
 from plant.contact import WheelContacts
 from plant.errors import CommandError
-from plant.ground_truth import GroundTruth
+from plant.ground_truth import GroundTruth, poses_into
 from plant.params import RobotParams
 from plant.rigid_body import Mechanism
 from plant.sensors import Imu, StrutSensors
@@ -35,7 +35,9 @@ RIG_BASE_HEIGHT_M = 2.0  # height of the rig's base frame A in the world (no gro
 class _Plant:
     """Shared machinery: time keeping, command checks, sensors, ground truth."""
 
-    def __init__(self, params: RobotParams, mech: Mechanism, seed: int) -> None:
+    def __init__(
+        self, params: RobotParams, mech: Mechanism, seed: int, leg_offsets: np.ndarray
+    ) -> None:
         self.params = params
         self.mech = mech
         self.n_legs = mech.n_legs
@@ -50,7 +52,8 @@ class _Plant:
         self._imu_rng = np.random.default_rng(ss_imu)
         self._x0 = float(mech.pb[0])
         self._dt = params.substep_ns * 1e-9
-        self._rot = np.empty((1 + mech.n_legs, 3, 3))  # ground_truth's rotations, reused
+        # origin of each leg's frame A in the body frame (the rig: A is the fixed base itself)
+        self._offsets_body = np.ascontiguousarray(leg_offsets, dtype=float)
 
     @property
     def actuators(self) -> ActuatorBank:
@@ -111,18 +114,15 @@ class _Plant:
 
     def ground_truth(self) -> GroundTruth:
         m = self.mech
-        rot = self._rot  # body in W, then each plate in its A: one euler_zyx call for all
-        rot[0] = m.Rb
-        rot[1:] = np.einsum("ij,njk->nik", m.Rb.T, m.Rp)
-        angles = geometry.euler_zyx(rot)
-        p_ab = (m.pp - (m.pb + self._leg_offsets_world())) @ m.Rb  # rows: R_b^T (p_p - origin of A)
+        body_pose, plate_poses = np.empty(6), np.empty((self.n_legs, 6))
+        poses_into(m.P, m.R, self._offsets_body, body_pose, plate_poses)
         return GroundTruth(
             t_ns=int(self.t_ns),
-            body_pose=np.concatenate([m.pb, angles[0]]),
+            body_pose=body_pose,
             body_twist=np.concatenate([m.vb, m.wb]),
             body_accel_z=float(m.ab[2]),
-            plate_poses=np.concatenate([p_ab, angles[1:]], axis=1),
-            plate_twists=np.concatenate([m.vp, m.wp], axis=1),
+            plate_poses=plate_poses,
+            plate_twists=m.nu[:, :6].copy(),
             strut_lengths=m.lengths.copy(),
             strut_forces=m.f_strut.copy(),
             drive_modes=m.act.mode.astype(np.int64),
@@ -133,9 +133,6 @@ class _Plant:
             distance_m=float(m.pb[0] - self._x0),
         )
 
-    def _leg_offsets_world(self) -> np.ndarray:
-        raise NotImplementedError
-
 
 class Robot(_Plant):
     """The whole robot on a terrain."""
@@ -144,7 +141,7 @@ class Robot(_Plant):
         self.terrain = terrain
         self._offsets = params.body.leg_offsets()
         mech = _standing_robot(params, terrain, self._offsets)
-        super().__init__(params, mech, seed)
+        super().__init__(params, mech, seed, self._offsets)
         self.imu = Imu(params.sensors, self._imu_rng)
 
     def sample_imu(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -159,16 +156,13 @@ class Robot(_Plant):
         """
         self.mech.omega_target = float(v_mps) / self.params.wheel.radius_m
 
-    def _leg_offsets_world(self) -> np.ndarray:
-        return self._offsets @ self.mech.Rb.T
-
 
 class Rig(_Plant):
     """One leg, base fixed in the world (A = world axes), plate hanging free."""
 
     def __init__(self, params: RobotParams, seed: int) -> None:
         mech = _hanging_rig(params)
-        super().__init__(params, mech, seed)
+        super().__init__(params, mech, seed, np.zeros((1, 3)))
 
     def sample_imu(self) -> None:
         return None
@@ -176,8 +170,6 @@ class Rig(_Plant):
     def set_drive_speed(self, v_mps: float) -> None:
         """No wheel drive on the rig: ignored."""
 
-    def _leg_offsets_world(self) -> np.ndarray:
-        return np.zeros((1, 3))
 
 
 def make_robot(params: RobotParams, terrain: Terrain, seed: int) -> Robot:

@@ -282,3 +282,41 @@ def test_compiled_substep_loop_is_the_substep_by_substep_loop_bit_for_bit(params
     for leg in range(fast.n_legs):
         for a, b in zip(fast.sample_struts(leg), ref.sample_struts(leg), strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def _random_rotations(rng, n):
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+
+
+@pytest.mark.parametrize("n_legs", [1, 4])
+def test_compiled_snapshot_poses_match_their_numpy_reference(n_legs):
+    from plant.ground_truth import poses_into, poses_reference
+
+    rng = np.random.default_rng(21)
+    cases = []
+    for _ in range(200):  # random states
+        cases.append((rng.normal(size=(n_legs + 1, 3)), _random_rotations(rng, n_legs + 1),
+                      rng.normal(size=(n_legs, 3))))
+    pitch90 = rot_zyx(0.3, np.pi / 2, -0.2)  # gimbal lock: r20 = -1 (and a hair beyond)
+    beyond = pitch90.copy()
+    beyond[2, 0] = -1.0 - 1e-15
+    for r in (np.eye(3), pitch90, beyond, rot_zyx(np.pi, 0.0, -np.pi)):
+        cases.append((np.zeros((n_legs + 1, 3)), np.repeat(r[None], n_legs + 1, 0),
+                      np.zeros((n_legs, 3))))
+        cases.append((rng.normal(size=(n_legs + 1, 3)),
+                      np.concatenate([np.repeat(r[None], n_legs, 0), np.eye(3)[None]]),
+                      rng.normal(size=(n_legs, 3))))
+    for pos, rot, off in cases:
+        body, plates = np.empty(6), np.empty((n_legs, 6))
+        poses_into(pos, rot, off, body, plates)
+        want_body, want_plates = poses_reference(pos, rot, off)
+        assert np.all(np.isfinite(body)) and np.all(np.isfinite(plates))
+        np.testing.assert_allclose(body, want_body, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(plates, want_plates, rtol=0, atol=1e-12)
