@@ -45,6 +45,9 @@ class _Plant:
         self.imu_period_ns = params.sensors.imu_period_ns
         self.t_ns = 0
         self.listener: Callable[[GroundTruth], None] | None = None
+        # the substeps between drive events in one compiled call (False: one `Mechanism.step`
+        # per substep from Python, the loop it is tested against; a listener needs that too)
+        self.compiled_loop = True
         ss_cells, ss_imu = np.random.SeedSequence(seed).spawn(2)
         self.strut_sensors = StrutSensors(
             params.sensors, params.substep_ns, np.random.default_rng(ss_cells), mech.lengths
@@ -68,7 +71,7 @@ class _Plant:
         if t_ns < self.t_ns:
             raise CommandError(f"advance_to({t_ns}): the plant is already at {self.t_ns} ns")
         mech, dt, sub = self.mech, self._dt, self.substep_ns
-        if self.listener is not None or not mech.compiled:  # substep by substep
+        if self.listener is not None or not (mech.compiled and self.compiled_loop):
             while self.t_ns < t_ns:
                 mech.step(self.t_ns, dt)
                 self.t_ns += sub

@@ -258,17 +258,15 @@ def _drive_both(robot_a, robot_b, rng, p) -> set[int]:
 
 @pytest.mark.parametrize("which", ["robot", "rig"])
 def test_compiled_substep_loop_is_the_substep_by_substep_loop_bit_for_bit(params, bump, which):
-    # reference: a listener makes advance_to run one `Mechanism.step` per substep
     make = (lambda: make_robot(params, bump, seed=4)) if which == "robot" else (
         lambda: make_rig(params, seed=4))
     fast, ref = make(), make()
+    ref.compiled_loop = False  # the reference: one `Mechanism.step` per substep
     if which == "robot":
         for r in (fast, ref):
             r.set_drive_speed(0.5)
-    seen = []
-    ref.listener = lambda gt: seen.append(gt.t_ns)
     modes = _drive_both(fast, ref, np.random.default_rng(11), params)
-    assert fast.t_ns == ref.t_ns and len(seen) == ref.t_ns // params.substep_ns
+    assert fast.t_ns == ref.t_ns
     assert fast.mech._steps > 2 * 256  # the re-orthonormalisation ran inside the loop's runs
     assert (fast.actuators.mode != ref.actuators.mode).sum() == 0
     assert modes == {MODE_BRAKE, MODE_FORCE}

@@ -7,6 +7,12 @@ Cases (all with the packaged plant/robot.toml, 250 us substeps, drives braked):
   Each of the three is timed compiled (plant/kernels.py) and on the numpy reference
   (`Mechanism.step_reference`, `*_reference`) in the same run; `reference_ratio` = reference /
   compiled median.
+- `robot_tick`, `rig_tick`: one 3 ms control cycle of the plant (12 substeps, a command to every
+  drive each cycle as the firmware sends them): the compiled substep loop (`substeps`, one call
+  between drive events) against one `Mechanism.step` call per substep (`*_per_substep`),
+  interleaved in the same run; `ratio` = per-substep / loop median.
+- `ground_truth_poses`: the snapshot's poses compiled (`poses_into`) against the numpy reference
+  (`poses_reference`), interleaved; `ground_truth` the whole snapshot.
 - `rtf_flat`, `rtf_speed_bumps`: the plant alone advanced in 3 ms cycles at 0.5 m/s; figures per
   cycle, `rtf` = simulated time / wall time (speed-bumps covers both bumps: 25 s, quick 8 s).
 """
@@ -17,10 +23,12 @@ import time
 
 import numpy as np
 
+from plant.actuator import MODE_FORCE
+from plant.ground_truth import poses_into, poses_reference
 from plant.params import load_robot
 from plant.robot import make_rig, make_robot
 from plant.terrain import load_terrain
-from tools.benchmarks.timing import measure, summarize_ns
+from tools.benchmarks.timing import measure, measure_ab, summarize_ns
 
 NAME = "plant"
 HELP = "plant substep cost (robot, rig) and real-time factor on flat ground and the speed bumps"
@@ -45,6 +53,40 @@ def _both(out: dict[str, dict], name: str, plant) -> None:
     out[f"{name}_reference"] = _substep(plant)
     plant.mech.compiled = True
     out[name]["reference_ratio"] = out[f"{name}_reference"]["median_us"] / out[name]["median_us"]
+
+
+def _ticker(plant, latency_ns: int):
+    """One control cycle of `plant`: every drive commanded (its force now) `latency_ns` into the
+    cycle, as the drives apply the firmware's RPDOs, then advanced to the cycle's end."""
+
+    def tick() -> None:
+        t = plant.t_ns
+        f = plant.mech.f_strut
+        for leg in range(plant.n_legs):
+            for strut in range(6):
+                plant.command_strut(leg, strut, float(f[leg, strut]), MODE_FORCE, t + latency_ns)
+        plant.advance_to(t + CYCLE_NS)
+
+    return tick
+
+
+def _ticks(out: dict[str, dict], name: str, make) -> None:
+    """The compiled loop against one step per substep, each on its own plant from one state."""
+    loop, per_substep = make(), make()
+    per_substep.compiled_loop = False
+    out[name], out[f"{name}_per_substep"] = measure_ab(
+        _ticker(loop, 400_000), _ticker(per_substep, 400_000), repeat=400, blocks=8
+    )
+
+
+def _poses(out: dict[str, dict], robot) -> None:
+    m = robot.mech
+    off = robot._offsets_body
+    body, plates = np.empty(6), np.empty((robot.n_legs, 6))
+    out["ground_truth_poses"], out["ground_truth_poses_reference"] = measure_ab(
+        lambda: poses_into(m.P, m.R, off, body, plates), lambda: poses_reference(m.P, m.R, off)
+    )
+    out["ground_truth"] = measure(robot.ground_truth, repeat=2000)
 
 
 def _rtf(terrain: str, seconds: float) -> dict[str, float]:
@@ -78,6 +120,9 @@ def run(quick: bool) -> dict[str, dict]:
     _both(out, "robot_substep_flat", robot)
     _both(out, "robot_substep_bump", _on_bump())
     _both(out, "rig_substep", make_rig(load_robot(), seed=0))
+    _ticks(out, "robot_tick", lambda: _rolling("flat"))
+    _ticks(out, "rig_tick", lambda: make_rig(load_robot(), seed=0))
+    _poses(out, robot)
     out["rtf_flat"] = _rtf("flat", 2.0 if quick else 10.0)
     out["rtf_speed_bumps"] = _rtf("speed-bumps", 8.0 if quick else 25.0)
     return out

@@ -43,3 +43,31 @@ def measure(fn: Callable[[], Any], *, repeat: int = 2000, warmup: int = 50) -> d
         if gc_was:
             gc.enable()
     return summarize_ns(samples)
+
+
+def measure_ab(
+    fn_a: Callable[[], Any], fn_b: Callable[[], Any], *, repeat: int = 2000, blocks: int = 10,
+    warmup: int = 20,
+) -> tuple[dict[str, float], dict[str, float]]:
+    """`measure` of two callables interleaved in `blocks` alternating blocks (a machine's load
+    then weighs on both alike); the summaries of a and of b, b's with `ratio` = b / a median."""
+    for _ in range(warmup):
+        fn_a()
+        fn_b()
+    per = max(1, repeat // blocks)
+    samples: tuple[list[int], list[int]] = ([], [])
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(blocks):
+            for fn, out in ((fn_a, samples[0]), (fn_b, samples[1])):
+                for _ in range(per):
+                    t0 = time.perf_counter_ns()
+                    fn()
+                    out.append(time.perf_counter_ns() - t0)
+    finally:
+        if gc_was:
+            gc.enable()
+    a, b = summarize_ns(samples[0]), summarize_ns(samples[1])
+    b["ratio"] = b["median_us"] / a["median_us"]
+    return a, b
