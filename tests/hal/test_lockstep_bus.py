@@ -191,3 +191,52 @@ def test_a_plain_frame_read_with_recv_is_the_message_virtual_would_give(wire):
     assert (got.dlc, got.is_fd, got.bitrate_switch, got.error_state_indicator) == (
         2, False, False, False)
     assert b.drain()[0].equals(got, timestamp_delta=None)
+
+
+def _burst():
+    """Six plain frames (an immutable `bytes` payload, as the drivers set it after construction:
+    `can.Message` itself stores a bytearray)."""
+    out = []
+    for k in range(6):
+        m = _msg(fid=0x181 + k, t=0.001 * (k + 1))
+        m.data = bytes([k] * 8)
+        m.dlc = 8
+        out.append(m)
+    return out
+
+
+@pytest.mark.parametrize("own", [False, True])
+def test_send_batch_delivers_what_the_send_loop_delivers(wire, own):
+    a_batch, a_loop = wire(receive_own_messages=own), wire(receive_own_messages=own)
+    rx = wire()
+    a_batch.send_batch(_burst())
+    got_batch = [(m.arbitration_id, m.data, m.timestamp, m.is_rx) for m in rx.drain()]
+    echo_batch = [(m.arbitration_id, m.data) for m in a_batch.drain()] if own else []
+    a_loop.drain()
+    for m in _burst():
+        a_loop.send(m)
+    got_loop = [(m.arbitration_id, m.data, m.timestamp, m.is_rx) for m in rx.drain()]
+    echo_loop = [(m.arbitration_id, m.data) for m in a_loop.drain()] if own else []
+    assert got_batch == got_loop and len(got_batch) == 6
+    assert echo_batch == echo_loop and len(echo_batch) == (6 if own else 0)
+    assert a_batch.sent == a_loop.sent == 6
+    # a frame that is not plain (a bytearray payload) is sent by the plain path, copied
+    odd = [_msg(), _msg(fid=0x182, data=bytearray(b"\x05"))]
+    a_batch.send_batch(odd)
+    out = rx.drain()
+    assert [(m.arbitration_id, bytes(m.data)) for m in out] == [(0x181, b"\x01\x02"),
+                                                               (0x182, b"\x05")]
+    assert all(type(m.data) is bytes for m in _burst())  # the batch above was the plain path
+    assert type(out[1].data) is bytearray and out[1].data is not odd[1].data
+
+
+def test_send_batch_when_bus_off_sends_nothing_and_raises(wire):
+    a, rx = wire(), wire()
+    a.state = can.BusState.ERROR
+    with pytest.raises(can.CanOperationError, match="bus-off"):
+        a.send_batch(_burst())
+    assert rx.drain() == [] and a.sent == 0
+    a.state = can.BusState.ACTIVE
+    rx.state = can.BusState.ERROR  # a bus-off receiver drops the burst and counts it
+    a.send_batch(_burst())
+    assert rx.dropped == 6 and a.sent == 6

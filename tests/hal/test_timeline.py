@@ -57,3 +57,50 @@ def test_slower_bitrate_rounds_up_to_whole_ns():
     tl = BusTimeline(800_000)  # 1.25 us per bit
     assert tl.bits_ns(135) == 168_750
     assert BusTimeline(3_000_000).bits_ns(1) == 334
+
+
+class _OneByOne(can.BusABC):
+    """A bus without `send_batch`: the timeline sends frame by frame to it."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        super().__init__(channel=None)
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg)
+
+    def _recv_internal(self, timeout):
+        return None, False
+
+
+def _burst(k):
+    """Six frames out of order, with `bytes` payloads as the drivers set them (plain frames)."""
+    ids = (0x186, 0x181, 0x183, 0x185, 0x182, 0x184)
+    msgs = [can.Message(arbitration_id=i, dlc=8, is_extended_id=False) for i in ids]
+    for j, m in enumerate(msgs):
+        m.data = bytes([k, j] * 4)
+    return msgs
+
+
+def test_a_bus_with_send_batch_gets_the_stamps_taps_and_counters_of_frame_by_frame():
+    outcomes = []
+    for batched in (True, False):
+        fw, rx = open_sim_pair(f"timeline-batch-{batched}", "leg0")
+        try:
+            tl = BusTimeline(1_000_000)
+            tapped = []
+            tl.tap = lambda m, t, seen=tapped: seen.append((m.arbitration_id, bytes(m.data), t))
+            bus = fw if batched else _OneByOne(fw)
+            stamps = [tl.stamp_and_send(bus, _burst(k), 1_000_000 * k) for k in range(3)]
+            got = [(m.arbitration_id, bytes(m.data), timestamp_ns(m)) for m in rx.drain()]
+            fw.state = can.BusState.ERROR  # refused: no wire time, no tap, counted per frame
+            refused = tl.stamp_and_send(bus, _burst(9), 5_000_000)
+            outcomes.append((stamps, got, tapped, refused, tl.frames, tl.bits, tl.send_errors,
+                             tl.busy_until_ns))
+        finally:
+            for b in {bus, fw, rx}:
+                b.shutdown()
+    assert outcomes[0] == outcomes[1]
+    stamps, got, tapped, refused, frames, _, errors, _ = outcomes[0]
+    assert refused == [-1] * 6 and errors == 6 and frames == 18
+    assert got == tapped and [g[0] for g in got[:6]] == sorted(g[0] for g in got[:6])
