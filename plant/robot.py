@@ -56,7 +56,7 @@ class _Plant:
         self._x0 = float(mech.pb[0])
         self._dt = params.substep_ns * 1e-9
         # origin of each leg's frame A in the body frame (the rig: A is the fixed base itself)
-        self._offsets_body = np.ascontiguousarray(leg_offsets, dtype=float)
+        self.leg_origins = np.ascontiguousarray(leg_offsets, dtype=float)
 
     @property
     def actuators(self) -> ActuatorBank:
@@ -118,7 +118,7 @@ class _Plant:
     def ground_truth(self) -> GroundTruth:
         m = self.mech
         body_pose, plate_poses = np.empty(6), np.empty((self.n_legs, 6))
-        poses_into(m.P, m.R, self._offsets_body, body_pose, plate_poses)
+        poses_into(m.P, m.R, self.leg_origins, body_pose, plate_poses)
         return GroundTruth(
             t_ns=int(self.t_ns),
             body_pose=body_pose,

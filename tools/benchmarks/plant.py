@@ -81,7 +81,7 @@ def _ticks(out: dict[str, dict], name: str, make) -> None:
 
 def _poses(out: dict[str, dict], robot) -> None:
     m = robot.mech
-    off = robot._offsets_body
+    off = robot.leg_origins
     body, plates = np.empty(6), np.empty((robot.n_legs, 6))
     out["ground_truth_poses"], out["ground_truth_poses_reference"] = measure_ab(
         lambda: poses_into(m.P, m.R, off, body, plates), lambda: poses_reference(m.P, m.R, off)
