@@ -12,8 +12,7 @@ needs speed and a realistic controller state, never in what a receiver reads:
   `can.Message` is built per frame per receiver unless a reader asks for one (`recv`, `drain`).
   Anything else travels as a shallow copy (a `bytearray` payload copied). `drain_frames()` hands the
   pending entries over as they are (tuples and messages, oldest first): the lockstep drivers'
-  one call per cycle; `send_batch` is `send` of a node's burst in one call (what
-  `hal.timeline.BusTimeline.stamp_and_send` uses when the bus has it);
+  one call per cycle;
 - the time stamp the sender set is always kept (`virtual`'s `preserve_timestamps=True`): in
   lockstep a frame's `timestamp` is sim time (`hal.timeline.BusTimeline` sets it);
 - each endpoint has a controller state (`state`, python-can's `BusState`) that can be set, as a
@@ -34,7 +33,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Hashable, Sequence
+from collections.abc import Hashable
 from typing import Any
 
 import can
@@ -115,40 +114,6 @@ class LockstepBus(can.BusABC):
                 with peer._cv:
                     peer._cv.notify_all()
         self.sent += 1
-
-    def send_batch(self, messages: Sequence[Message]) -> None:
-        """`send` of each message in order, in one call (a node's burst: the bus timeline's
-        batch). All are sent, or none when the endpoint is bus-off or shut down (raised as by
-        `send`, before anything is delivered)."""
-        if self._is_shutdown:
-            raise CanOperationError(f"{self.channel_info}: bus is shut down")
-        if self._state is _BUS_OFF:
-            raise CanOperationError(f"{self.channel_info}: bus-off, cannot transmit")
-        frames = []
-        for msg in messages:
-            data = msg.data
-            if not (type(data) is bytes and msg.dlc == len(data) and not (
-                    msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd
-                    or msg.bitrate_switch or msg.error_state_indicator)):
-                frames = None
-                break
-            frames.append((msg.timestamp, msg.arbitration_id, data))
-        if frames is None or self.receive_own_messages:  # copies to make: one by one
-            for msg in messages:
-                self.send(msg)
-            return
-        if not frames:
-            return
-        self._last_timestamp = frames[-1][0]
-        for peer in self._targets:
-            if peer._state is _BUS_OFF:
-                peer.dropped += len(frames)
-                continue
-            peer._queue.extend(frames)
-            if peer._waiters:
-                with peer._cv:
-                    peer._cv.notify_all()
-        self.sent += len(frames)
 
     def recv(self, timeout: float | None = None) -> Message | None:
         """The next frame, or None; `timeout=0` (the lockstep case) never waits."""

@@ -87,11 +87,6 @@ class BusTimeline:
         else:
             ids = [m.arbitration_id for m in messages]
             order = range(n) if ids == sorted(ids) else sorted(range(n), key=ids.__getitem__)
-        send_batch = getattr(bus, "send_batch", None)
-        if send_batch is not None and n > 1:
-            stamps = self._stamp_batch(send_batch, messages, order, earliest_ns)
-            if stamps is not None:
-                return stamps
         dur_of, ifs, bits_of, tap = self._dur, self._ifs, self._bits, self.tap
         stamps = [0] * n
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
@@ -123,44 +118,4 @@ class BusTimeline:
         self.bits += bits_total
         if n:  # a batch the bus refused entirely leaves the wire as it was
             self.busy_until_ns = t
-        return stamps
-
-    def _stamp_batch(
-        self, send_batch: Callable[[list[can.Message]], None], messages: Sequence[can.Message],
-        order: Sequence[int], earliest_ns: int,
-    ) -> list[int] | None:
-        """`stamp_and_send` through a bus's `send_batch` (all or none sent): the same stamps,
-        taps and counters; None, with nothing changed but the time stamps, if the bus refused."""
-        dur_of, ifs, bits_of = self._dur, self._ifs, self._bits
-        stamps = [0] * len(messages)
-        t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
-        bits_total = 0
-        wire: list[can.Message] = []
-        ends: list[int] = []
-        for i in order:
-            msg = messages[i]
-            if msg.is_extended_id:
-                bits = frame_bits(msg.dlc, True)
-                dur = self.bits_ns(bits)
-            else:
-                bits = bits_of[msg.dlc]
-                dur = dur_of[msg.dlc]
-            end = t + dur - ifs
-            msg.timestamp = end / 1e9
-            stamps[i] = end
-            t = end + ifs
-            bits_total += bits
-            wire.append(msg)
-            ends.append(end)
-        try:
-            send_batch(wire)
-        except can.CanError:
-            return None  # frame by frame: each refusal counted as `stamp_and_send` counts it
-        tap = self.tap
-        if tap is not None:
-            for msg, end in zip(wire, ends, strict=True):
-                tap(msg, end)
-        self.frames += len(wire)
-        self.bits += bits_total
-        self.busy_until_ns = t
         return stamps
