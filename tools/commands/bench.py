@@ -11,7 +11,7 @@ from tools.errors import UsageError
 from tools.output import print_json
 
 NAME = "bench"
-HELP = "run benchmarks (median/p99 µs) for kinematics, plant, can, mpc, log, cycle"
+HELP = "run benchmarks (median/p99 µs) for kinematics, plant, can, mpc, log, cycle, startup, ..."
 
 
 def _groups() -> dict[str, object]:
