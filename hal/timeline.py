@@ -18,7 +18,7 @@ the same stamps, which keeps runs deterministic and cheap.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import can
 
@@ -119,3 +119,57 @@ class BusTimeline:
         if n:  # a batch the bus refused entirely leaves the wire as it was
             self.busy_until_ns = t
         return stamps
+
+
+class TxQueue:
+    """A node's transmit queue in front of a `BusTimeline`: what a send is on an MCU, a driver
+    enqueue. `stamp_and_send` only keeps the batch (its frames' payloads as they are now, since
+    the drivers reuse their messages); `flush` puts every kept batch on the wire in the order it
+    was queued, through the timeline's own `stamp_and_send` (same stamps, arbitration and
+    serialisation time as an immediate send, same taps). The lockstep harness flushes after each
+    firmware phase, so the simulated wire's bookkeeping is not counted in the firmware's time.
+
+    The timeline is looked up in `timelines` at each flush (a fault may replace a bus's timeline
+    before the run starts). A frame the bus refuses is counted by the timeline when it is
+    flushed: `send_errors` / `last_send_error` are the timeline's.
+    """
+
+    def __init__(self, timelines: Mapping[str, BusTimeline], name: str) -> None:
+        self._timelines = timelines
+        self.name = name
+        self._pending: list[tuple[can.BusABC, Sequence[can.Message], tuple, int]] = []
+
+    @property
+    def timeline(self) -> BusTimeline:
+        return self._timelines[self.name]
+
+    @property
+    def send_errors(self) -> int:
+        return self._timelines[self.name].send_errors
+
+    @property
+    def last_send_error(self) -> str:
+        return self._timelines[self.name].last_send_error
+
+    @property
+    def pending(self) -> int:
+        """Batches queued and not yet on the wire."""
+        return len(self._pending)
+
+    def stamp_and_send(
+        self, bus: can.BusABC, messages: Sequence[can.Message], earliest_ns: int
+    ) -> list[int]:
+        """Queue a batch ready at `earliest_ns`; returns [] (the stamps are set by `flush`)."""
+        self._pending.append((bus, messages, tuple(m.data for m in messages), earliest_ns))
+        return []
+
+    def flush(self) -> None:
+        """Put every queued batch on the wire, oldest first."""
+        if not self._pending:
+            return
+        tl = self._timelines[self.name]
+        for bus, messages, payloads, earliest_ns in self._pending:
+            for m, data in zip(messages, payloads, strict=True):
+                m.data = data
+            tl.stamp_and_send(bus, messages, earliest_ns)
+        self._pending.clear()

@@ -14,7 +14,9 @@ Between a bus and its ends sits the `bus_wrapper` hook of `BusNetwork.open` (fau
 
 One tick k (t_k = k·T, integer ns), in this order:
 
-1. clock := t_k; firmware phase "sync": SYNC on every bus.
+1. clock := t_k; firmware phase "sync": SYNC on every bus. The firmware's sends only enqueue
+   (`BusNetwork.tx_queues`, as a send on the MCU is a driver enqueue); after each phase the
+   harness puts them on the wire (stamps, delivery, the recorder's tap), outside the phase's time.
 2. plant devices service the buses at t_k: each cylinder node samples the true state and answers
    SYNC; frames are stamped in arbitration order with their serialisation time.
 3. clock := t_k + sensor window; firmware phase "compute": HAL receive, estimate, control.
@@ -41,7 +43,7 @@ import can
 from firmware.clock import SimClock
 from hal.bus import open_sim_pair
 from hal.hal_config import load_hal_config
-from hal.timeline import BusTimeline
+from hal.timeline import BusTimeline, TxQueue
 from plant.devices import PlantGateway
 from tools.profiles import Profile
 
@@ -76,7 +78,9 @@ class BusNetwork:
     `BusTimeline` both ends stamp with (a frame cannot start while another is on the wire).
 
     `raw` keeps the endpoints as opened (what `shutdown` closes); `firmware` / `plant` are what
-    each end is handed, i.e. the endpoints after `bus_wrapper`.
+    each end is handed, i.e. the endpoints after `bus_wrapper`. `tx_queues` are the firmware's
+    transmit queues (`hal.timeline.TxQueue`, what the firmware is given as its timelines): its
+    sends are put on the wire by `flush_tx`, which `Lockstep.step` calls after each phase.
     """
 
     names: tuple[str, ...]
@@ -85,6 +89,7 @@ class BusNetwork:
     firmware: dict[str, can.BusABC] = field(default_factory=dict)
     plant: dict[str, can.BusABC] = field(default_factory=dict)
     raw: list[can.BusABC] = field(default_factory=list)
+    tx_queues: dict[str, TxQueue] = field(default_factory=dict)
 
     @classmethod
     def open(
@@ -111,10 +116,16 @@ class BusNetwork:
                     fw_end = bus_wrapper(name, FIRMWARE_END, fw_end, tl)
                     plant_end = bus_wrapper(name, PLANT_END, plant_end, tl)
                 net.firmware[name], net.plant[name] = fw_end, plant_end
+                net.tx_queues[name] = TxQueue(net.timelines, name)
         except BaseException:
             net.shutdown()
             raise
         return net
+
+    def flush_tx(self) -> None:
+        """Put the firmware's queued frames on the wire (stamped, delivered, tapped)."""
+        for q in self.tx_queues.values():
+            q.flush()
 
     def shutdown(self) -> None:
         """Shut down the wrapped ends, then the endpoints as opened (each safe twice)."""
@@ -150,6 +161,11 @@ class Lockstep:
         self.timing = RunTiming()
         event_period = getattr(plant, "imu_period_ns", 0) or profile.period_ns
         self._event_period_ns = event_period
+        self._queues = tuple(network.tx_queues.values())
+
+    def _flush_tx(self) -> None:
+        for q in self._queues:
+            q.flush()
 
     @property
     def t_ns(self) -> int:
@@ -160,12 +176,16 @@ class Lockstep:
         p = self.profile
         t_k = self.t_ns
         self.clock.set(t_k)
+        flush = self._flush_tx
         self.fw.run_phase("sync")
+        flush()
         self.gateway.service(t_k)
         self.clock.set(t_k + p.sensor_window_ns)
         self.fw.run_phase("compute")
+        flush()
         self.clock.set(t_k + p.sensor_window_ns + p.compute_latency_ns)
         self.fw.run_phase("write")
+        flush()
         self.fw.end_tick()
         self.gateway.service(t_k + p.sensor_window_ns + p.compute_latency_ns)
         t_next = t_k + p.period_ns

@@ -104,7 +104,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         tel = Tee(recorder, capture)
         clock = SimClock(0)
         fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, tel,
-                      plan.firmware_config(), timelines)
+                      plan.firmware_config(), net.tx_queues)
         transitions: list[Transition] = []
         fw.on_transition(transitions.append)
         injector.bind(clock.now_ns, tel)

@@ -6,7 +6,7 @@ import can
 import pytest
 
 from hal.bus import open_sim_pair, timestamp_ns
-from hal.timeline import BusTimeline, frame_bits
+from hal.timeline import BusTimeline, TxQueue, frame_bits
 
 
 def test_frame_bits_match_the_hand_calculation():
@@ -57,3 +57,41 @@ def test_slower_bitrate_rounds_up_to_whole_ns():
     tl = BusTimeline(800_000)  # 1.25 us per bit
     assert tl.bits_ns(135) == 168_750
     assert BusTimeline(3_000_000).bits_ns(1) == 334
+
+
+def test_a_tx_queue_puts_its_batches_on_the_wire_only_at_flush_as_an_immediate_send_would():
+    def batches(data):
+        return [
+            ([can.Message(arbitration_id=i, data=data, is_extended_id=False)
+              for i in (0x183, 0x181)], 1_000_000),
+            ([can.Message(arbitration_id=0x80, dlc=0, is_extended_id=False)], 0),
+        ]
+
+    wires = []
+    for queued in (False, True):
+        fw, rx = open_sim_pair(f"txqueue-test-{queued}", "leg0")
+        try:
+            tl = BusTimeline(1_000_000)
+            tapped = []
+            tl.tap = lambda m, t, tapped=tapped: tapped.append((m.arbitration_id, bytes(m.data), t))
+            q = TxQueue({"leg0": tl}, "leg0")
+            sender = q if queued else tl
+            for msgs, ready in batches(bytes(8)):
+                sender.stamp_and_send(fw, msgs, ready)
+                for m in msgs:  # the driver reuses its messages: the wire has what was queued
+                    m.data = bytes([0xFF] * m.dlc)
+            if queued:
+                assert q.pending == 2 and tl.frames == 0 and not tapped
+                assert rx.recv(timeout=0) is None
+                q.flush()
+                assert q.pending == 0
+            got = [(m.arbitration_id, bytes(m.data), timestamp_ns(m))
+                   for m in iter(lambda rx=rx: rx.recv(timeout=0), None)]
+            assert got == tapped
+            wires.append((got, tl.busy_until_ns, tl.frames, tl.bits))
+        finally:
+            fw.shutdown()
+            rx.shutdown()
+    assert wires[0] == wires[1]
+    assert [c for c, _, _ in wires[0][0]] == [0x181, 0x183, 0x80]
+    assert all(d == bytes(8) for c, d, _ in wires[0][0] if c != 0x80)

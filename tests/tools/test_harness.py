@@ -81,3 +81,29 @@ def test_the_default_backend_is_hal_toml_s():
         assert type(net.raw[0]).__name__ == "LockstepBus"
     finally:
         net.shutdown()
+
+
+def test_no_frame_is_put_on_the_wire_inside_a_firmware_phase(tmp_path, monkeypatch):
+    # the firmware's sends only enqueue; the harness stamps them after the phase
+    from firmware.app import Firmware
+    from hal.timeline import BusTimeline
+
+    in_phase, inside, outside = [False], [], []
+    run_phase, stamp = Firmware.run_phase, BusTimeline.stamp_and_send
+
+    def timed_phase(self, *a, **k):
+        in_phase[0] = True
+        try:
+            return run_phase(self, *a, **k)
+        finally:
+            in_phase[0] = False
+
+    def watched_stamp(self, bus, messages, earliest_ns):
+        (inside if in_phase[0] else outside).extend(m.arbitration_id for m in messages)
+        return stamp(self, bus, messages, earliest_ns)
+
+    monkeypatch.setattr(Firmware, "run_phase", timed_phase)
+    monkeypatch.setattr(BusTimeline, "stamp_and_send", watched_stamp)
+    run_scenario(RunRequest(scenario="speed-bumps", duration_s=0.03, out=tmp_path / "a.mcap"))
+    assert inside == []
+    assert 0x80 in outside and len(outside) > 100  # the firmware's SYNCs did reach the wire

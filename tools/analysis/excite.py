@@ -162,7 +162,7 @@ def excite_run(plan: RunPlan, seed: int, channels: Sequence[Channel], signal: Mu
     try:
         clock = SimClock(0)
         fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, NullTelemetry(),
-                      plan.firmware_config(), timelines)
+                      plan.firmware_config(), net.tx_queues)
         lock = Lockstep(plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
                         profile=plan.profile, on_tick=on_tick)
         lock.run(start_tick)
