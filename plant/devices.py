@@ -118,6 +118,9 @@ class _LegDevices:
             self._rpdo[c.frame_id] = (n.strut, s)
         self._rpdo_by_node = [s for _, s in self._rpdo.values()]  # in node order, as self.nodes
         self._known = {c.frame_id for c in protocol.bus_messages("leg")}
+        # a plain RPDO frame's whole path in one lookup: (strut, its stream's accept_frame, stream)
+        self._plain = {fid: (strut, s.accept_frame, s) for fid, (strut, s) in self._rpdo.items()
+                       if fid in self._known}
         self.syncs_since_cmd = [0] * len(self.nodes)
         self.missed_command_syncs = config.missed_command_syncs
         self.braked_on_timeout = [False] * len(self.nodes)
@@ -128,12 +131,22 @@ class _LegDevices:
     ) -> bool:
         """Act on the frames received, in order; True if one was a SYNC (answered)."""
         answered = False
-        bh, known, sync_id, rpdo = self.bus_health, self._known, self._sync_id, self._rpdo
+        bh, known, sync_id, plain_rpdo = self.bus_health, self._known, self._sync_id, self._plain
         since, braked, leg = self.syncs_since_cmd, self.braked_on_timeout, self.leg
         command = plant.command_strut
         for msg in frames:
-            if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus)
+            if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus): the cycle's case
                 ts, fid, data = msg
+                entry = plain_rpdo.get(fid)
+                if entry is not None:
+                    strut, accept, stream = entry
+                    t = round(ts * 1e9)  # = hal.bus.timestamp_ns
+                    if accept(ts, data, t) and not stream.bad:
+                        mode, force = stream.values
+                        since[strut] = 0
+                        braked[strut] = False
+                        command(leg, strut, float(force), int(mode), t)
+                    continue  # else a bad frame or an out-of-range mode or force: counted, ignored
                 plain = True
             else:
                 fid = msg.arbitration_id
@@ -147,7 +160,7 @@ class _LegDevices:
             if fid not in known:
                 bh.unknown_id += 1
                 continue
-            entry = rpdo.get(fid)
+            entry = self._rpdo.get(fid)
             if entry is None:
                 if fid == sync_id:
                     self._answer_sync(plant, bus, timeline, round(ts * 1e9))
@@ -156,10 +169,10 @@ class _LegDevices:
                     bh.not_for_us += 1
                 continue
             strut, stream = entry
-            t = round(ts * 1e9)  # = hal.bus.timestamp_ns
+            t = round(ts * 1e9)
             ok = stream.accept_frame(ts, data, t) if plain else stream.accept(msg, t)
             if not ok or stream.bad:
-                continue  # a bad frame or an out-of-range mode or force: counted, ignored
+                continue
             mode, force = stream.values
             since[strut] = 0
             braked[strut] = False
@@ -176,10 +189,12 @@ class _LegDevices:
         for msg, data in zip(msgs, batch.encode(), strict=True):
             msg.data = data
         timeline.stamp_and_send(bus, msgs, t_sync)
-        since, braked = self.syncs_since_cmd, self.braked_on_timeout
-        limit = self.missed_command_syncs
+        since = self.syncs_since_cmd
+        since[:] = [n + 1 for n in since]
+        if max(since) < self.missed_command_syncs:
+            return  # the cycle's case: every drive was commanded within its window
+        braked, limit = self.braked_on_timeout, self.missed_command_syncs
         for i in range(len(since)):
-            since[i] += 1
             if since[i] >= limit and not braked[i]:
                 braked[i] = True
                 self.health[self.nodes[i].node_id].timeouts += 1
