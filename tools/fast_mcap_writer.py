@@ -89,36 +89,44 @@ class FastWriter(Writer):
             for cid, t, data, seq in messages:
                 self.add_message(cid, t, data, t, seq)
             return
-        st, cb = self._stats, self._cb
-        counts, indices = st.channel_message_counts, cb.message_indices
+        cb = self._cb
+        counts, indices = self._stats.channel_message_counts, cb.message_indices
         pack, op, limit = _MSG_HEAD.pack, Opcode.MESSAGE, self._limit
         rw = cb.record_writer
         count = rw.count
         pieces: list[bytes] = []
-        for cid, t, data, seq in messages:
-            if st.message_count == 0 or t < st.message_start_time:
-                st.message_start_time = t
-            if t > st.message_end_time:
-                st.message_end_time = t
+        first = 0  # the first message of the chunk in progress
+        for k, (cid, t, data, seq) in enumerate(messages):
             counts[cid] += 1
-            st.message_count += 1
-            if cb.num_messages == 0 or t < cb.message_start_time:
-                cb.message_start_time = t
-            if t > cb.message_end_time:
-                cb.message_end_time = t
             index = indices.get(cid)
             if index is None:
                 index = indices[cid] = FastMessageIndex(cid, [])
             index.records.append((t, count))
-            cb.num_messages += 1
             n = _MSG_FIXED + len(data)
             pieces.append(pack(op, n, cid, seq, t, t))
             pieces.append(data)
             count += n + 9  # opcode (1) + record length (8) + record
             if count > limit:  # where `append` would close the chunk: write what we have first
+                self._count_times(messages, first, k + 1)
+                first = k + 1
                 rw.write(b"".join(pieces))
                 pieces.clear()
                 self._Writer__maybe_finalize_chunk()
                 count = rw.count
         if pieces:
+            self._count_times(messages, first, len(messages))
             rw.write(b"".join(pieces))
+
+    def _count_times(self, messages: list[tuple[int, int, bytes, int]], a: int, b: int) -> None:
+        """The statistics' and the chunk's message count and time range after `messages[a:b]`
+        (the min/max `append` keeps message by message, once per chunk)."""
+        if a >= b:
+            return
+        ts = [m[1] for m in messages[a:b]]
+        lo, hi = min(ts), max(ts)
+        for rec, n_attr in ((self._stats, "message_count"), (self._cb, "num_messages")):
+            if getattr(rec, n_attr) == 0 or lo < rec.message_start_time:
+                rec.message_start_time = lo
+            if hi > rec.message_end_time:
+                rec.message_end_time = hi
+            setattr(rec, n_attr, getattr(rec, n_attr) + b - a)

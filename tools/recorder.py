@@ -260,23 +260,25 @@ class Recorder:
         through `frame`, after the ones before it."""
         w = self._open_writer()
         heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
+        dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
         batch: list[tuple[int, int, bytes, int]] = []
         for bus, t_ns, can_id, data, direction in frames:
             head = heads.get(bus)
-            d = _DIRECTIONS.get(direction)
-            if (head is None or d is None or self._taps or t_ns >= self._next_flush
+            d = dirs.get(direction)
+            if (head is None or d is None or t_ns >= next_flush
                     or not 0 <= can_id <= 0x1FFFFFFF or t_ns < last[head[0]]):
                 self.messages += len(batch)
                 w.append_many(batch)
                 batch.clear()
                 self.frame(bus, t_ns, can_id, data, direction)
+                next_flush = -1 if self._taps else self._next_flush  # frame() may have flushed
                 continue
             cid = head[0]
             last[cid] = t_ns
             seq = seqs[cid]
             seqs[cid] = seq + 1
-            batch.append((cid, t_ns + epoch, _FRAME % (head[1], can_id, len(data),
-                                                       data.hex().encode(), d, t_ns), seq))
+            batch.append((cid, t_ns + epoch,
+                          fmt % (head[1], can_id, len(data), data.hex().encode(), d, t_ns), seq))
         self.messages += len(batch)
         w.append_many(batch)
 

@@ -260,3 +260,32 @@ def test_frames_batch_refuses_what_frame_refuses(tmp_path):
     rec.close()
     with pytest.raises(RecorderError, match="closed"):
         rec.frames([("leg0", 40, 0x10, b"", "tx")])
+
+
+def test_append_many_writes_the_bytes_of_the_append_loop_with_times_out_of_order(tmp_path):
+    # a tick's frames come bus after bus, each bus's stamps from the tick start: a batch's
+    # log times go back and forth, and small chunks close inside the batches
+    from tools.fast_mcap_writer import FastWriter
+
+    rng = np.random.default_rng(11)
+    batches = [[(int(c), 3_000_000 * k + int(rng.integers(0, 2_000_000)), rng.bytes(40), k)
+                for c in rng.integers(1, 4, size=int(rng.integers(1, 40)))] for k in range(60)]
+    blobs = []
+    for many in (True, False):
+        path = tmp_path / f"{many}.mcap"
+        with path.open("wb") as fh:
+            w = FastWriter(fh, chunk_size=1500)
+            assert w.fast
+            w.start("", "test")
+            sid = w.register_schema("s", "jsonschema", b"{}")
+            for c in (1, 2, 3):
+                assert w.register_channel(f"/c{c}", "json", sid) == c
+            for b in batches:
+                if many:
+                    w.append_many(b)
+                else:
+                    for m in b:
+                        w.append(*m)
+            w.finish()
+        blobs.append(path.read_bytes())
+    assert blobs[0] == blobs[1]
