@@ -29,20 +29,20 @@ class FrameLog:
     def __init__(self, recorder: Recorder, tx_ids: set[int]) -> None:
         self._rec = recorder
         self._tx = tx_ids
-        self._pending: list[tuple[str, int, int, bytes]] = []
+        # as `Recorder.frames` takes them: (bus, t_ns, can_id, data, "tx" | "rx")
+        self._pending: list[tuple[str, int, int, bytes, str]] = []
 
     def tap(self, bus: str) -> Callable[[Any, int], None]:
-        pending = self._pending
+        pending, tx = self._pending, self._tx
 
         def tap(msg, t_ns: int) -> None:
-            pending.append((bus, t_ns, msg.arbitration_id, bytes(msg.data)))
+            can_id = msg.arbitration_id
+            pending.append((bus, t_ns, can_id, bytes(msg.data), "tx" if can_id in tx else "rx"))
 
         return tap
 
     def flush(self) -> None:
-        tx = self._tx
-        self._rec.frames([(bus, t_ns, can_id, data, "tx" if can_id in tx else "rx")
-                          for bus, t_ns, can_id, data in self._pending])
+        self._rec.frames(self._pending)
         self._pending.clear()
 
 
