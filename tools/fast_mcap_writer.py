@@ -80,3 +80,53 @@ class FastWriter(Writer):
         )
         if rw.count > self._limit:
             self._Writer__maybe_finalize_chunk()
+
+    def append_many(self, messages: list[tuple[int, int, bytes, int]]) -> None:
+        """`append(channel_id, log_time, data, sequence)` of each message in order, in one call:
+        the records are packed and written as one buffer (the chunk still closes where `append`
+        closes it), so the file's bytes are those of the `append` loop."""
+        if not self.fast:
+            for cid, t, data, seq in messages:
+                self.add_message(cid, t, data, t, seq)
+            return
+        cb = self._cb
+        counts, indices = self._stats.channel_message_counts, cb.message_indices
+        pack, op, limit = _MSG_HEAD.pack, Opcode.MESSAGE, self._limit
+        rw = cb.record_writer
+        count = rw.count
+        pieces: list[bytes] = []
+        first = 0  # the first message of the chunk in progress
+        for k, (cid, t, data, seq) in enumerate(messages):
+            counts[cid] += 1
+            index = indices.get(cid)
+            if index is None:
+                index = indices[cid] = FastMessageIndex(cid, [])
+            index.records.append((t, count))
+            n = _MSG_FIXED + len(data)
+            pieces.append(pack(op, n, cid, seq, t, t))
+            pieces.append(data)
+            count += n + 9  # opcode (1) + record length (8) + record
+            if count > limit:  # where `append` would close the chunk: write what we have first
+                self._count_times(messages, first, k + 1)
+                first = k + 1
+                rw.write(b"".join(pieces))
+                pieces.clear()
+                self._Writer__maybe_finalize_chunk()
+                count = rw.count
+        if pieces:
+            self._count_times(messages, first, len(messages))
+            rw.write(b"".join(pieces))
+
+    def _count_times(self, messages: list[tuple[int, int, bytes, int]], a: int, b: int) -> None:
+        """The statistics' and the chunk's message count and time range after `messages[a:b]`
+        (the min/max `append` keeps message by message, once per chunk)."""
+        if a >= b:
+            return
+        ts = [m[1] for m in messages[a:b]]
+        lo, hi = min(ts), max(ts)
+        for rec, n_attr in ((self._stats, "message_count"), (self._cb, "num_messages")):
+            if getattr(rec, n_attr) == 0 or lo < rec.message_start_time:
+                rec.message_start_time = lo
+            if hi > rec.message_end_time:
+                rec.message_end_time = hi
+            setattr(rec, n_attr, getattr(rec, n_attr) + b - a)

@@ -105,7 +105,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         held = BufferedTelemetry(tel)  # logged after each tick, not in the firmware's phases
         clock = SimClock(0)
         fw = Firmware(plan.params, plan.protocol, plan.hal, net.firmware, clock, held,
-                      plan.firmware_config(), timelines)
+                      plan.firmware_config(), net.tx_queues)
         transitions: list[Transition] = []
         fw.on_transition(transitions.append)
         injector.bind(clock.now_ns, held)

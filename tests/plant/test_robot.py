@@ -231,3 +231,90 @@ def test_contract_violations_are_refused(params):
         rig.command_strut(0, 0, 0.0, 2, 0)
     with pytest.raises(PlantError, match="not finite"):
         rig.command_strut(0, 0, float("nan"), MODE_FORCE, 0)
+
+
+def _drive_both(robot_a, robot_b, rng, p) -> set[int]:
+    """The same random commands (forces, brakes, silences longer than the drive time-out) and
+    the same irregular advance_to calls on both plants; the drive modes seen after the calls."""
+    seen: set[int] = set()
+    sub = p.substep_ns
+    t = 0
+    silence = p.actuator.silence_timeout_ns
+    for _ in range(60):
+        if rng.random() < 0.8:
+            for _ in range(int(rng.integers(1, 14))):
+                leg, strut = int(rng.integers(0, robot_a.n_legs)), int(rng.integers(0, 6))
+                mode = MODE_FORCE if rng.random() < 0.85 else MODE_BRAKE
+                force = float(rng.normal(0.0, 300.0))
+                t_apply = t + int(rng.integers(0, 14)) * sub + int(rng.integers(0, 2)) * 7
+                for r in (robot_a, robot_b):
+                    r.command_strut(leg, strut, force, mode, t_apply)
+        t += (int(rng.integers(1, 25)) if rng.random() < 0.9 else silence // sub + 3) * sub
+        for r in (robot_a, robot_b):
+            r.advance_to(t)
+        seen.update(robot_a.actuators.mode.ravel().tolist())
+    return seen
+
+
+@pytest.mark.parametrize("which", ["robot", "rig"])
+def test_compiled_substep_loop_is_the_substep_by_substep_loop_bit_for_bit(params, bump, which):
+    make = (lambda: make_robot(params, bump, seed=4)) if which == "robot" else (
+        lambda: make_rig(params, seed=4))
+    fast, ref = make(), make()
+    ref.compiled_loop = False  # the reference: one `Mechanism.step` per substep
+    if which == "robot":
+        for r in (fast, ref):
+            r.set_drive_speed(0.5)
+    modes = _drive_both(fast, ref, np.random.default_rng(11), params)
+    assert fast.t_ns == ref.t_ns
+    assert fast.mech._steps > 2 * 256  # the re-orthonormalisation ran inside the loop's runs
+    assert (fast.actuators.mode != ref.actuators.mode).sum() == 0
+    assert modes == {MODE_BRAKE, MODE_FORCE}
+    for name in ("P", "R", "nu", "theta", "tyre_z", "lengths", "rates", "f_strut", "ab"):
+        np.testing.assert_array_equal(getattr(fast.mech, name), getattr(ref.mech, name), name)
+    for name in ("hold_m", "motor_force_n", "target_n", "last_cmd_ns"):
+        np.testing.assert_array_equal(getattr(fast.actuators, name),
+                                      getattr(ref.actuators, name), name)
+    np.testing.assert_array_equal(fast.strut_sensors.ring, ref.strut_sensors.ring)
+    assert fast.strut_sensors.head == ref.strut_sensors.head
+    for leg in range(fast.n_legs):
+        for a, b in zip(fast.sample_struts(leg), ref.sample_struts(leg), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def _random_rotations(rng, n):
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+
+
+@pytest.mark.parametrize("n_legs", [1, 4])
+def test_compiled_snapshot_poses_match_their_numpy_reference(n_legs):
+    from plant.ground_truth import poses_into, poses_reference
+
+    rng = np.random.default_rng(21)
+    cases = []
+    for _ in range(200):  # random states
+        cases.append((rng.normal(size=(n_legs + 1, 3)), _random_rotations(rng, n_legs + 1),
+                      rng.normal(size=(n_legs, 3))))
+    pitch90 = rot_zyx(0.3, np.pi / 2, -0.2)  # gimbal lock: r20 = -1 (and a hair beyond)
+    beyond = pitch90.copy()
+    beyond[2, 0] = -1.0 - 1e-15
+    for r in (np.eye(3), pitch90, beyond, rot_zyx(np.pi, 0.0, -np.pi)):
+        cases.append((np.zeros((n_legs + 1, 3)), np.repeat(r[None], n_legs + 1, 0),
+                      np.zeros((n_legs, 3))))
+        cases.append((rng.normal(size=(n_legs + 1, 3)),
+                      np.concatenate([np.repeat(r[None], n_legs, 0), np.eye(3)[None]]),
+                      rng.normal(size=(n_legs, 3))))
+    for pos, rot, off in cases:
+        body, plates = np.empty(6), np.empty((n_legs, 6))
+        poses_into(pos, rot, off, body, plates)
+        want_body, want_plates = poses_reference(pos, rot, off)
+        assert np.all(np.isfinite(body)) and np.all(np.isfinite(plates))
+        np.testing.assert_allclose(body, want_body, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(plates, want_plates, rtol=0, atol=1e-12)
