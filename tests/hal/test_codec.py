@@ -98,11 +98,13 @@ def test_data_id_separates_messages_with_the_same_payload():
 def test_out_of_range_values_are_flagged_per_signal():
     c = PROTO.message("CYL1_TPDO")
     # 2.05 m is representable in 21 bits but beyond the plausible 2.0 m; force saturates the field
-    frame = c.encode((2.05, 0.0, 5000.0), 0)
+    force = c.spec.signal("strut_force")
+    frame = c.encode((2.05, 0.0, 2 * force.maximum), 0)
     values, bad = c.decode_payload(frame)
     assert bad == 0b101
-    assert values[2] == pytest.approx(1638.35)  # saturated at the bit field, not wrapped
-    _, bad = c.decode_payload(c.encode((1.0, 0.0, 1600.0), 0))
+    # saturated at the bit field (raw 2^15 - 1), not wrapped
+    assert values[2] == pytest.approx((2 ** (force.length - 1) - 1) * force.scale)
+    _, bad = c.decode_payload(c.encode((1.0, 0.0, force.maximum), 0))
     assert bad == 0
 
 

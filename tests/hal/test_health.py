@@ -301,6 +301,7 @@ def test_under_injected_garbage_no_invalid_reading_is_handed_out_as_valid(buses)
     previous = [None] * 6  # the bytes each node sent last (a "repeat" replays them)
     last_valid = [None] * 6  # (t_ns, length) of the last reading handed out as valid
     lim = CFG.rate_limit("strut_length")
+    f_top = TPDO[0].spec.signal("strut_force").maximum + 35.0  # beyond the DBC's plausible range
     served_valid = checked = 0
     for k in range(1500):
         t = k * PERIOD + 100_000 + 13_500
@@ -318,7 +319,7 @@ def test_under_injected_garbage_no_invalid_reading_is_handed_out_as_valid(buses)
                 continue
             if kind == "range":
                 j = rng.randrange(3)
-                vals[j] = rng.choice([(0.1, 2.06), (3.25, -3.25), (1635.0, -1635.0)][j])
+                vals[j] = rng.choice([(0.1, 2.06), (3.25, -3.25), (f_top, -f_top)][j])
             if kind == "spike":
                 vals[0] += rng.choice([-1, 1]) * rng.uniform(0.05, 0.3)  # > 2 m/s over 4 periods
             data = bytearray(c.encode(vals, counters[i]))

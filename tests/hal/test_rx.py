@@ -64,7 +64,9 @@ def test_good_frames_give_valid_quantised_readings_with_age(buses):
     assert enc.velocities_mps == pytest.approx(np.full(6, 0.1234), abs=1e-12)  # 0.2 mm/s quantum
     assert (enc.t_ns == t).all() and (enc.age_ns == 700_000 - t).all()
     frc = rx.force_sensor.read(700_000)
-    assert frc.valid.all() and frc.forces_n == pytest.approx(np.full(6, -12.35), abs=1e-9)
+    q = PROTO.message("CYL1_TPDO").spec.signal("strut_force").scale
+    assert frc.valid.all() and frc.forces_n == pytest.approx(np.full(6, round(-12.34 / q) * q),
+                                                              abs=1e-9)  # the DBC's quantum
     assert all(h.frames_ok == 1 and h.rejected == 0 for h in rx.health.values())
     assert rx.encoder.read(800_000) is enc  # preallocated, updated in place
 
@@ -155,7 +157,8 @@ def test_an_out_of_range_value_invalidates_the_whole_frame_and_keeps_the_last_go
     fw, dev = buses
     rx = LegBusRx(PROTO, CFG, PERIOD)
     _run_good_cycles(rx, fw, dev, 1)
-    values = [_value(i) for i in range(5)] + [(0.95, 0.005, 1630.0)]  # beyond the 1600 N range
+    top = PROTO.message("CYL6_TPDO").spec.signal("strut_force").maximum
+    values = [_value(i) for i in range(5)] + [(0.95, 0.005, top + 30.0)]  # beyond the DBC range
     _cycle(dev, 1, [1] * 6, values=values)
     rx.poll(fw, PERIOD + 500_000)
     enc, frc = rx.encoder.read(PERIOD + 500_000), rx.force_sensor.read(PERIOD + 500_000)

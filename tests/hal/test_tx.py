@@ -37,7 +37,8 @@ def test_sync_then_commands_in_arbitration_order_with_counters(buses):
     tl = BusTimeline(1_000_000)
     SyncSender(PROTO).send(fw, 0, tl)
     act = Actuator(PROTO)
-    forces = [10.0, -20.0, 30.05, -700.0, 0.0, 699.95]
+    q = PROTO.message("CYL1_RPDO").spec.signal("force_cmd").scale
+    forces = [10.0, -20.0, 30.0 + q, -700.0, 0.0, 700.0 - q]  # on the DBC's quantum grid
     act.write(fw, forces, 1, 1_000_000, tl)
     act.write(fw, forces, 0, 4_000_000, tl)
     frames = _drain(dev)
@@ -56,10 +57,12 @@ def test_sync_then_commands_in_arbitration_order_with_counters(buses):
 def test_forces_are_saturated_and_nonfinite_means_brake(buses):
     fw, dev = buses
     act = Actuator(PROTO)
-    act.write(fw, [5000.0, -5000.0, math.nan, math.inf, 1.0, 2.0], 1, 0)
+    top = PROTO.message("CYL1_RPDO").spec.signal("force_cmd").maximum
+    act.write(fw, [2 * top, -2 * top, math.nan, math.inf, 1.0, 2.0], 1, 0)
     frames = _drain(dev)
     dec = [DB.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in frames]
-    assert [d["force_cmd"] for d in dec[:4]] == [1600.0, -1600.0, 0.0, 0.0]
+    # saturated to the plausible range (DBC [min|max]), not to the bit field
+    assert [d["force_cmd"] for d in dec[:4]] == [top, -top, 0.0, 0.0]
     assert [d["drive_mode"] for d in dec] == [1, 1, 0, 0, 1, 1]
     assert act.saturated == 2 and act.nonfinite == 2
 

@@ -156,9 +156,10 @@ def test_candump_decodes_into_the_commands_the_firmware_logged(two_runs, tmp_pat
     forces = [f for mode, f in decoded if mode == 1]
     assert decoded and {m for m, _ in decoded} == {0, 1}, {m for m, _ in decoded}
     assert len(forces) > 100
-    # every force-mode command on the wire is one the firmware logged, to the DBC's 0.05 N
+    # every force-mode command on the wire is one the firmware logged, to the DBC's quantum
+    quantum = proto.node_message(proto.cylinders[0], "RPDO").spec.signal("force_cmd").scale
     tail = logged[-len(forces) :]
-    assert max(abs(f - g) for f, g in zip(forces, tail, strict=True)) <= 0.05 / 2 + 1e-9
+    assert max(abs(f - g) for f, g in zip(forces, tail, strict=True)) <= quantum / 2 + 1e-9
 
 
 @pytest.mark.slow
