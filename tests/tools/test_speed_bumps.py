@@ -179,6 +179,25 @@ def test_four_force_tracking_legs_hold_the_body_height_over_bump1(tmp_path, caps
     assert m["roll_p2p_deg"] < 0.5 and m["pitch_p2p_deg"] < 1.2, m
 
 
+def test_the_robots_strut_limit_is_its_cylinders_rating_and_the_bus_carries_it():
+    """[drives.robot] is the plant's cylinder rating (not the rig's ±700 N, not a bus-imposed
+    cut), and the DBC's force signals carry it: the command, and a pushing strut's load-cell
+    reading with the drives' static friction on top."""
+    from firmware.params import load_params
+    from hal.codec import load_protocol
+    from plant.params import load_robot
+    from tools.assembly import check_force_limit
+
+    params = load_params(hardware="robot")
+    act = load_robot().actuator
+    assert params.controllers.mpc.u_max_n == act.force_limit_n
+    proto = load_protocol()
+    check_force_limit(params, proto)  # raises if the DBC cannot carry it
+    cell = proto.node_message(proto.cylinders[0], "TPDO").spec.signal("strut_force")
+    reading = act.force_limit_n * (1.0 + act.static_friction_coeff) + act.friction_floor_n
+    assert reading <= cell.maximum, (reading, cell.maximum)
+
+
 def _error_line(capsys, argv: list[str]) -> str:
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
