@@ -432,18 +432,20 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
     assert all(f"{leg}_force_mean_n" in m for leg in ("LF", "LH", "RF", "RH"))
 
 
-# The cases not crossed yet (seed 1, robot force limit [drives.robot]; docs/scenarios.md, terrain
-# cases): the braked robot loses a wheel's support or a load cell reads beyond the bus's ±1600 N;
-# the pose-holding robot's legs, no longer yielding, hold the front wheels at the far edge of the
-# double pothole, whose drives cannot climb it. The force-tracking modes cross every case.
-_CELL = "a load cell beyond the bus's ±1600 N range (node timeout)"
+# The cases not crossed yet (seed 1, 8 s, the robot's struts within their 2 kN rating; numbers in
+# docs/scenarios.md, terrain cases). A stiff chassis (pose-holding legs at 2 kN hold like braked
+# struts) rocks at an edge: at the double pothole's far edge the deceleration of a CoM 1.4 m high
+# on a 1.0 m wheelbase unloads the hind wheels, whose drives are then missing from the push the
+# climb needs; on the one-sided kerb it stands on a diagonal, the climbing wheel carrying twice its
+# load. With the right legs holding pose, a force-tracking front leg on the double kerb extends to
+# its stroke as the pose-holding front wheel lifts: the attitude feedback leaves pitch to the
+# pose-holding side, which no longer fixes it.
 NOT_ACROSS = {
-    ("off", "pothole_both"): "stuck at the far edge: the held legs do not yield, the drives cannot "
-                             "climb it",
-    ("rigid", "pothole_right"): "braked robot: support lost",
-    ("rigid", "pothole_both"): _CELL,
-    ("rigid", "kerb_right"): _CELL,
-    ("rigid", "kerb_both"): _CELL,
+    ("off", "pothole_both"): "nose-dive rocking at the far edge: the hind wheels unload, the front "
+                             "drives alone cannot climb it",
+    ("off", "kerb_right"): "diagonal stance on the kerb: crosses at ~10 s, not within 8 s",
+    ("adaptive", "kerb_both"): "pitch runaway: the front-left leg extends to its stroke while the "
+                               "pose-holding front-right wheel is off the ground",
 }
 
 
