@@ -59,7 +59,8 @@ class FakeLeg:
         self.heartbeat = [PROTOCOL.node_message(n, "HB") for n in PROTOCOL.cylinders]
         hb = self.heartbeat[0]
         self.nmt_state = hb.spec.signal(hb.payload_names[0]).choice("operational")  # all nodes'
-        self.dither_n = 0.05  # a live load cell's noise: one DBC quantum, alternating
+        # a live load cell's noise: one DBC quantum, alternating
+        self.dither_n = self.codecs[0].spec.signal("strut_force").scale
         self._k = 0
 
     def answer(self, t_sync_ns: int) -> None:

@@ -138,7 +138,7 @@ def _z_force(dz: float = 0.0, v: float = 0.0, overrides=(), first: bool = False)
 def test_z_force_law_stiffness(k_z):
     # (J_p u)_z = m_p g - F_d,  F_d = F_r + k_z (z - z_ref) + b_z (z_dot - e_dot)
     over = [f"control.z_stiffness_n_per_m={k_z}"]
-    d = 0.002
+    d = 0.004  # 2 x 10 N at 2500 N/m: well above the load cells' 0.1 N quanta (six struts)
     slope = (_z_force(+d, overrides=over) - _z_force(-d, overrides=over)) / (2 * d)
     assert slope == pytest.approx(-k_z, rel=0.03)
 
