@@ -173,3 +173,76 @@ def test_points_subset_parses_ranges_and_refuses_indices_outside_the_plan():
     for bad in ("3-1", "10", "a", "-1"):
         with pytest.raises(UsageError):
             parse_points(bad, 10)
+
+
+OFAT = """
+scenario = "speed-bumps"
+seed = 7
+run_seeds = [1]
+duration_s = 0.5
+[grid]
+legs = ["left", "all"]
+[one_at_a_time]
+mass = { values = [0.8, 1.2], apply = "scale", keys = ["plant.body.total_mass_kg"] }
+"plant.body.com_lateral_m" = { values = [0.05], apply = "offset" }
+speed = { values = [0.3], keys = ["speed_mps"] }
+seed = [2, 3]
+"""
+
+
+def test_one_at_a_time_is_the_nominal_then_each_axis_alone_then_the_seeds(tmp_path):
+    pts = plan(load_spec(_spec(tmp_path, OFAT)))
+    assert len(pts) == 2 * (1 + 2 + 1 + 1 + 2)
+    robot = _robot()
+    mass, lat = robot["body"]["total_mass_kg"], robot["body"]["com_lateral_m"]
+    left = [p for p in pts if p.axes["legs"] == "left"]
+    assert [p.axes["factor"] for p in left] == [
+        "nominal", "mass=0.8", "mass=1.2", "plant.body.com_lateral_m=0.05", "speed=0.3",
+        "seed=2", "seed=3",
+    ]
+    for p in left:
+        over = dict(o.split("=", 1) for o in p.run.overrides)
+        moved = set(over) - {"scenario.legs"}
+        f = p.axes["factor"]
+        if f.startswith("mass="):
+            assert moved == {"plant.body.total_mass_kg"}
+            assert float(over["plant.body.total_mass_kg"]) == mass * p.axes["mass"]
+            assert p.axes["plant.body.com_lateral_m"] == 0.0 and p.axes["speed"] is None
+        elif f.startswith("plant.body.com_lateral_m"):
+            assert moved == {"plant.body.com_lateral_m"}
+            assert float(over["plant.body.com_lateral_m"]) == lat + 0.05
+            assert p.axes["mass"] == 1.0
+        elif f == "speed=0.3":
+            assert moved == {"scenario.speed_mps"} and float(over["scenario.speed_mps"]) == 0.3
+        else:
+            assert moved == set()  # the nominal robot: no key of any axis is set
+        assert p.seed == (int(f.split("=")[1]) if f.startswith("seed=") else 1)
+    assert len({p.point_id for p in pts}) == len(pts)
+
+
+def test_one_at_a_time_levels_share_the_noise_of_the_nominal(tmp_path):
+    text = OFAT.replace("run_seeds = [1]\n", "").replace("seed = [2, 3]\n", "")
+    pts = plan(load_spec(_spec(tmp_path, text)))
+    assert len({p.seed for p in pts}) == 1
+
+
+def test_one_at_a_time_spec_errors(tmp_path):
+    base = 'scenario = "speed-bumps"\nseed = 1\n'
+    cases = {
+        base + "[one_at_a_time]\n": "at least one axis",
+        base + '[one_at_a_time]\nm = { values = [1.0, 1.2], apply = "scale", '
+        'keys = ["plant.body.total_mass_kg"] }\n': "lists the nominal",
+        base + '[one_at_a_time]\n"plant.body.com_lateral_m" = { values = [0.0], '
+        'apply = "offset" }\n': "lists the nominal",
+        base + "seeds = 2\n[one_at_a_time]\nseed = [2]\n": "one run seed per point",
+        base + "[one_at_a_time]\nseed = [2, 2]\n": "distinct",
+        base + 'samples = 2\n[random]\nm = { dist = "uniform", low = 0.9, high = 1.1 }\n'
+        '[one_at_a_time]\nseed = [2]\n': "either [random] or [one_at_a_time]",
+        base + '[one_at_a_time]\ncontroller = ["pi"]\n': "run option",
+        base + '[one_at_a_time]\n"plant.body.mass_kg" = [1.0]\n': "unknown key 'body.mass_kg'",
+    }
+    from hal.errors import WheellegError
+
+    for text, expected in cases.items():
+        with pytest.raises(WheellegError, match=re.escape(expected)):
+            plan(load_spec(_spec(tmp_path, text)))

@@ -184,16 +184,19 @@ def _resumed(table: Path, points: list[Point]) -> dict[str, dict[str, Any]]:
 
 
 def _meta(spec: SweepSpec, criteria: tuple[Criterion, ...]) -> dict[str, Any]:
-    grid = [ax.name for ax in spec.grid] + (["terrain"] if spec.terrains else [])
+    factor = ["factor"] if spec.ofat or spec.ofat_seeds else []
+    grid = [ax.name for ax in spec.grid] + (["terrain"] if spec.terrains else []) + factor
     random = [ax.name for ax in spec.random]
+    ofat = [ax.name for ax in spec.ofat]
     return {
         "name": spec.name,
         "spec": str(spec.path),
         "scenario": spec.scenario,
         "grid": grid,
         "random": random,
-        "axes": [*grid, *random, *(["sample"] if random else []), "replicate"],
-        "apply": {ax.name: ax.apply for ax in (*spec.grid, *spec.random)},
+        "one_at_a_time": ofat,
+        "axes": [*grid, *random, *ofat, *(["sample"] if random else []), "replicate"],
+        "apply": {ax.name: ax.apply for ax in (*spec.grid, *spec.random, *spec.ofat)},
         "criteria": [str(c) for c in criteria],
         "metrics": [],
         "figures": [],

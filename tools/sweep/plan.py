@@ -1,6 +1,9 @@
 """A sweep file expanded into points: one deterministic `wheelleg run` each, all validated first.
 
-Points are the product grid x random samples x terrains x replicates, in that nesting order.
+Points are the product grid x random samples (or one-at-a-time levels) x terrains x replicates,
+in that nesting order. One at a time: the nominal point first, then each axis alone at each of its
+values (the other axes' columns at their neutral 1 / 0, empty for a value axis), then the seed
+factor; every level shares the run seeds of sample 0, so a factor meets the nominal's noise.
 Random axes draw `samples` values each from their own generator, seeded from the sweep's seed and
 the axis name (adding an axis leaves the others' draws unchanged). A replicate's run seed is
 derived from the sweep's seed, the sample, the terrain and the replicate index — not from the grid
@@ -33,7 +36,7 @@ from tools.assembly import SECTIONS, plan_run, route_overrides
 from tools.lockstep_runner import RunRequest
 from tools.scenarios import get_scenario
 from tools.set_text import assignment
-from tools.sweep.sweep_spec import Axis, SweepSpec
+from tools.sweep.sweep_spec import NEUTRAL, Axis, SweepSpec
 
 SEED_DOMAIN = 0x5EED  # separates the run-seed stream from the axes' draw streams
 
@@ -76,13 +79,13 @@ def plan(spec: SweepSpec) -> list[Point]:
     """Every point of the sweep, validated; raises one `ConfigError` line for the first bad one."""
     scen = get_scenario(spec.scenario)
     nominal = _Nominal(scen)
-    draws = {ax.name: draw(ax, spec.seed, spec.samples) for ax in spec.random}
     grid = list(itertools.product(*[ax.values for ax in spec.grid])) if spec.grid else [()]
     terrains = list(spec.terrains) or [None]
     n_rep = len(spec.seeds) if isinstance(spec.seeds, tuple) else spec.seeds
+    cases = _cases(spec, nominal)
     points: list[Point] = []
     for g in grid:
-        for s in range(spec.samples):
+        for case in cases:
             for ter in terrains:
                 for r in range(n_rep):
                     axes: dict[str, Any] = {}
@@ -94,20 +97,19 @@ def plan(spec: SweepSpec) -> list[Point]:
                             controller = str(v)
                         else:
                             over += _settings(ax, v, nominal, spec)
-                    for ax in spec.random:
-                        v = draws[ax.name][s]
-                        axes[ax.name] = v
-                        over += _settings(ax, v, nominal, spec)
+                    axes.update(case.axes)
+                    over += case.over
                     if spec.random:
-                        axes["sample"] = s
+                        axes["sample"] = case.sample
                     if ter is not None:
                         axes["terrain"] = ter.label
                     axes["replicate"] = r
-                    seed = (
-                        spec.seeds[r]
-                        if isinstance(spec.seeds, tuple)
-                        else run_seed(spec.seed, s, ter.label if ter else "", r)
-                    )
+                    if case.seed is not None:
+                        seed = case.seed
+                    elif isinstance(spec.seeds, tuple):
+                        seed = spec.seeds[r]
+                    else:
+                        seed = run_seed(spec.seed, case.sample, ter.label if ter else "", r)
                     pid = _point_id(spec, controller, over, ter.label if ter else None, seed)
                     path = ter.path if ter else None
                     extra = (assignment("terrain", path),) if path is not None else ()
@@ -117,6 +119,39 @@ def plan(spec: SweepSpec) -> list[Point]:
     for p in points:
         validate(spec, p)
     return points
+
+
+@dataclass(frozen=True)
+class _Case:
+    """One drawn robot (a random sample) or one factor's level (one at a time)."""
+
+    sample: int  # the run seeds' stream: one at a time shares sample 0 (common random numbers)
+    axes: dict[str, Any]
+    over: list[str]
+    seed: int | None = None  # the seed factor's run seed
+
+
+def _cases(spec: SweepSpec, nominal: _Nominal) -> list[_Case]:
+    """The random draws, or the one-at-a-time levels (nominal first), or the one plain case."""
+    if spec.random:
+        draws = {ax.name: draw(ax, spec.seed, spec.samples) for ax in spec.random}
+        return [
+            _Case(s, {ax.name: draws[ax.name][s] for ax in spec.random},
+                  [o for ax in spec.random
+                   for o in _settings(ax, draws[ax.name][s], nominal, spec)])
+            for s in range(spec.samples)
+        ]
+    if not (spec.ofat or spec.ofat_seeds):
+        return [_Case(0, {}, [])]
+    neutral = {ax.name: NEUTRAL.get(ax.apply) for ax in spec.ofat}
+    cases = [_Case(0, {**neutral, "factor": "nominal"}, [])]
+    for ax in spec.ofat:
+        for v in ax.values:
+            level = {**neutral, ax.name: v, "factor": f"{ax.name}={_short(v)}"}
+            cases.append(_Case(0, level, _settings(ax, v, nominal, spec)))
+    for sd in spec.ofat_seeds:
+        cases.append(_Case(0, {**neutral, "factor": f"seed={sd}"}, [], seed=sd))
+    return cases
 
 
 def validate(spec: SweepSpec, p: Point) -> None:

@@ -29,6 +29,17 @@ keys = ["plant.actuator.static_friction_coeff", "plant.actuator.dynamic_friction
 files = ["../tests/data/bump1_near.csv"]   # or: folder = "../tests/data" (every *.csv in it)
 ```
 
+One factor at a time (instead of [random]): the nominal point, then each axis alone at each of
+its listed values with every other axis nominal (no override: the files' own values);
+`seed = [...]` in it is the noise as one factor (the nominal robot at those run seeds).
+
+```toml
+[one_at_a_time]
+body_mass = { values = [0.8, 1.2], apply = "scale", keys = ["plant.body.total_mass_kg"] }
+"plant.body.com_lateral_m" = { values = [-0.05, 0.05], apply = "offset" }
+seed = [2, 3]
+```
+
 `apply`: "value" (the key is set to the axis value), "scale" (nominal x value) or "offset"
 (nominal + value); the nominal is the key's value in the file it routes to (after the scenario's
 own firmware overrides), so the sweep never copies a parameter. `keys` lets one axis move several
@@ -46,10 +57,12 @@ from hal.errors import ConfigError
 from tools.assembly import CONTROLLERS
 
 APPLY = ("value", "scale", "offset")
+OFAT = "one_at_a_time"
+NEUTRAL = {"scale": 1.0, "offset": 0.0}  # an axis value that leaves its key at the nominal
 DISTS = ("uniform", "normal", "log-uniform")
 RESERVED = (
     "point", "point_id", "status", "error", "final_mode", "wall_s", "seed", "replicate",
-    "sample", "terrain", "command", "log",
+    "sample", "terrain", "command", "log", "factor",
 )  # bookkeeping columns of the results table: no axis may take these names
 RUN_FIELDS = ("controller",)  # axis names that set a RunRequest field instead of a --set key
 
@@ -89,6 +102,8 @@ class SweepSpec:
     grid: tuple[Axis, ...]
     random: tuple[Axis, ...]
     terrains: tuple[Terrain, ...]
+    ofat: tuple[Axis, ...] = ()  # [one_at_a_time] axes: each alone at each of its values
+    ofat_seeds: tuple[int, ...] = ()  # the noise as one factor: the nominal robot at these seeds
 
 
 def load_spec(path: str | Path) -> SweepSpec:
@@ -120,12 +135,18 @@ def load_spec(path: str | Path) -> SweepSpec:
         raise t.error("samples", "needs a [random] table")
     else:
         samples = 1
+    ofat, ofat_seeds = _one_at_a_time(src, t, doc) if t.has(OFAT) else ((), ())
+    if t.has(OFAT) and random:
+        raise t.error(OFAT, "give either [random] or [one_at_a_time]")
+    n_rep = len(seeds) if isinstance(seeds, tuple) else seeds
+    if ofat_seeds and n_rep != 1:
+        raise t.error(OFAT, "'seed' as a factor needs one run seed per point (seeds = 1)")
     terrains = _terrains(t.table("terrain"), p.parent) if t.has("terrain") else ()
     t.done()
-    _check_axes(src, [*grid, *random], fixed, bool(terrains))
+    _check_axes(src, [*grid, *random, *ofat], fixed, bool(terrains))
     return SweepSpec(
         p, name, scenario, controller, duration, seed, seeds, fixed, criteria, samples, grid,
-        random, terrains,
+        random, terrains, ofat, ofat_seeds,
     )
 
 
@@ -201,6 +222,32 @@ def _grid_axis(src: str, gt: Table, name: str, raw: Any) -> Axis:
     if fields and (apply != "value" or len(keys) > 1):
         raise ConfigError(f"{src}: '{dotted}': '{fields[0]}' takes listed values only")
     return Axis(name, keys, apply, values=tuple(values))
+
+
+def _one_at_a_time(
+    src: str, t: Table, doc: dict[str, Any]
+) -> tuple[tuple[Axis, ...], tuple[int, ...]]:
+    """The [one_at_a_time] axes (grid-axis form: the off-nominal values) and the seed factor."""
+    axes: list[Axis] = []
+    seeds: tuple[int, ...] = ()
+    for st, n, raw in _section(t, doc, OFAT):
+        if n == "seed":
+            listed = st.floats("seed", "-", nonneg=True)
+            if not listed or any(v != int(v) for v in listed) or len(set(listed)) != len(listed):
+                raise st.error("seed", "must be distinct non-negative integers")
+            seeds = tuple(int(v) for v in listed)
+            continue
+        ax = _grid_axis(src, st, n, raw)
+        if any(k in RUN_FIELDS for k in ax.keys):
+            raise ConfigError(
+                f"{src}: '{st.key(n)}': a run option is a [grid] axis, not one at a time"
+            )
+        if NEUTRAL.get(ax.apply) in ax.values:
+            raise ConfigError(f"{src}: '{st.key(n)}' lists the nominal ({NEUTRAL[ax.apply]})")
+        axes.append(ax)
+    if not axes and not seeds:
+        raise t.error(OFAT, "must list at least one axis")
+    return tuple(axes), seeds
 
 
 def _random_axis(src: str, rt: Table, name: str, raw: Any) -> Axis:
