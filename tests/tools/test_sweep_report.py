@@ -55,6 +55,12 @@ def test_report_writes_a_png_per_metric_a_heat_map_and_a_page(tmp_path):
     # 1.0, 1.2, ..., 2.4 < 2.0 for points 0-4; the failed point counts as not passing
     assert (rep.passed, rep.n) == (5, 9) and f"{5 / 9:.1%}" in page
     assert "`wheelleg run speed-bumps --seed 7`" in page  # worst point of pitch_p2p_deg
+    # every finished point that does not pass, with why: points 5, 6 miss, 7 also FAULTed
+    why = page.split("## Points that do not pass", 1)[1].split("##", 1)[0]
+    assert [ln.split("|")[1].strip() for ln in why.splitlines() if ln.startswith("| ") and
+            ln.split("|")[1].strip().isdigit()] == ["5", "6", "7"]
+    assert "| 6 | constant | 5 | 0.9 | 0 | pitch_p2p_deg = 2.2 |" in why
+    assert "FAULT: -; pitch_p2p_deg = 2.4" in why
 
 
 def test_report_cli_pass_fraction_sets_the_exit_status(tmp_path, capsys):

@@ -77,6 +77,20 @@ def passes(row: dict[str, Any], criteria: Sequence[Criterion]) -> bool:
     return all(c.holds(row.get(c.metric)) for c in criteria)
 
 
+def misses(row: dict[str, Any], criteria: Sequence[Criterion]) -> list[str]:
+    """Why a point does not pass: its error, its stopped mission, each criterion it misses."""
+    if row.get("status") != "ok":
+        return [f"failed: {row.get('error')}"]
+    out = []
+    if row.get("final_mode") in TERMINAL_MODES or row.get("final_reason"):
+        out.append(f"{row.get('final_mode')}: {row.get('final_reason') or '-'}")
+    for c in criteria:
+        if not c.holds(row.get(c.metric)):
+            v = row.get(c.metric)
+            out.append(f"{c.metric} = {v:.4g}" if isinstance(v, float) else f"{c.metric} = {v}")
+    return out
+
+
 def pass_fraction(rows: Sequence[dict[str, Any]], criteria: Sequence[Criterion]) -> float:
     if not rows:
         return math.nan

@@ -4,7 +4,8 @@ Per metric one PNG: a box plot with the points strewn over it for every grid axi
 included), and the metric against every random axis (scatter); points whose run ended in a
 terminal mode (FAULT, SAFE) are drawn in red. With exactly two grid axes, a heat map of the
 metric's median per grid cell. `report.md` lists the counts, the pass criteria and fraction, the
-per-metric summary with each worst point's command, the failed points, and the images.
+per-metric summary with each worst point's command, every point that does not pass with why (its
+stopped mission, each missed criterion and its value), the failed points, and the images.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from tools.errors import UsageError
 from tools.sweep.criteria import (
     TERMINAL_MODES,
     Criterion,
+    misses,
     parse_criterion,
     pass_fraction,
     passes,
@@ -232,6 +234,18 @@ def _page(
                 f"{s.worst:.4g} (point {s.worst_point}) | `{s.worst_command}` |"
             )
         lines.append("")
+    if crit:
+        axes = [a for a in meta["axes"] if a != "replicate"]
+        bad = [(r, misses(r, crit)) for r in rows if r["status"] == "ok"]
+        bad = [(r, why) for r, why in bad if why]
+        if bad:
+            lines += ["## Points that do not pass", "",
+                      "| point | " + " | ".join(axes) + " | why |",
+                      "|---|" + "---|" * len(axes) + "---|"]
+            for r, why in sorted(bad, key=lambda b: b[0]["point"]):
+                cells = " | ".join(_label(r.get(a)) for a in axes)
+                lines.append(f"| {r['point']} | {cells} | {'; '.join(why)} |")
+            lines.append("")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         lines += ["## Failed points", ""]
