@@ -234,18 +234,7 @@ def _page(
                 f"{s.worst:.4g} (point {s.worst_point}) | `{s.worst_command}` |"
             )
         lines.append("")
-    if crit:
-        axes = [a for a in meta["axes"] if a != "replicate"]
-        bad = [(r, misses(r, crit)) for r in rows if r["status"] == "ok"]
-        bad = [(r, why) for r, why in bad if why]
-        if bad:
-            lines += ["## Points that do not pass", "",
-                      "| point | " + " | ".join(axes) + " | why |",
-                      "|---|" + "---|" * len(axes) + "---|"]
-            for r, why in sorted(bad, key=lambda b: b[0]["point"]):
-                cells = " | ".join(_label(r.get(a)) for a in axes)
-                lines.append(f"| {r['point']} | {cells} | {'; '.join(why)} |")
-            lines.append("")
+    lines += _not_passing(rows, meta, crit)
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         lines += ["## Failed points", ""]
@@ -255,3 +244,19 @@ def _page(
     for p in rep.pngs:
         lines += [f"![{p.stem}]({p.relative_to(out).as_posix()})", ""]
     return "\n".join(lines)
+
+
+def _not_passing(rows: list[dict[str, Any]], meta: dict[str, Any], crit: list[Criterion]
+                 ) -> list[str]:
+    """The page's table of finished points that do not pass, with why."""
+    bad = [(r, misses(r, crit)) for r in rows if r["status"] == "ok"] if crit else []
+    bad = [(r, why) for r, why in bad if why]
+    if not bad:
+        return []
+    axes = [a for a in meta["axes"] if a != "replicate"]
+    lines = ["## Points that do not pass", "", "| point | " + " | ".join(axes) + " | why |",
+             "|---|" + "---|" * len(axes) + "---|"]
+    for r, why in sorted(bad, key=lambda b: b[0]["point"]):
+        cells = " | ".join(_label(r.get(a)) for a in axes)
+        lines.append(f"| {r['point']} | {cells} | {'; '.join(why)} |")
+    return [*lines, ""]
