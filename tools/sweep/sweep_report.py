@@ -253,7 +253,8 @@ def _not_passing(rows: list[dict[str, Any]], meta: dict[str, Any], crit: list[Cr
     bad = [(r, why) for r, why in bad if why]
     if not bad:
         return []
-    axes = [a for a in meta["axes"] if a != "replicate"]
+    skip = {"replicate", *meta.get("one_at_a_time", [])}  # one at a time: `factor` names it
+    axes = [a for a in meta["axes"] if a not in skip]
     lines = ["## Points that do not pass", "", "| point | " + " | ".join(axes) + " | why |",
              "|---|" + "---|" * len(axes) + "---|"]
     for r, why in sorted(bad, key=lambda b: b[0]["point"]):
