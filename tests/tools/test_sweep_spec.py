@@ -246,3 +246,15 @@ def test_one_at_a_time_spec_errors(tmp_path):
     for text, expected in cases.items():
         with pytest.raises(WheellegError, match=re.escape(expected)):
             plan(load_spec(_spec(tmp_path, text)))
+
+
+@pytest.mark.parametrize("name", ["envelope.toml", "envelope-ofat.toml", "robustness.toml"])
+def test_the_shipped_sweeps_plan_and_validate(name):
+    from pathlib import Path
+
+    spec = load_spec(Path(__file__).parents[2] / "sweeps" / name)
+    pts = plan(spec)  # every point through the run path's own validation
+    assert len({p.point_id for p in pts}) == len(pts)
+    if spec.ofat:
+        assert [p.axes["factor"] for p in pts[:1]] == ["nominal"]
+        assert not [o for o in pts[0].run.overrides if not o.startswith("scenario.legs")]
