@@ -58,6 +58,7 @@ from firmware.executive import TOPIC as EXECUTIVE_TOPIC
 from firmware.executive import Executive, ExecutiveStats, Task, validate_schedule
 from firmware.kernels.warmup import warm_up
 from firmware.leg_controller import LegController, LegInputs
+from firmware.load_transfer import LoadTransfer
 from firmware.modes import TOPIC as MODE_TOPIC
 from firmware.modes import Mode, ModeMachine, Transition
 from firmware.params import FirmwareParams
@@ -133,6 +134,11 @@ class Firmware:
         self.attitude_feedback = (
             AttitudeFeedback(params.attitude, n, holding) if config.use_imu else None)
         geom, plate = params.geometry, params.plate
+        mp = params.controllers.mpc
+        self.load_transfer = (
+            LoadTransfer(params.controllers.control.load_transfer, mp.body_mass_kg,
+                         mp.body_base_z_m, geom.neutral_height_m, plate.mass_kg, n)
+            if config.use_imu else None)
         self.estimators = [LegEstimator(geom, plate, params.estimator) for _ in range(n)]
         # no pose-holding leg: the light body tilts about its CoM with the plates' lateral
         # forces, so the MPC's X, Y force of the force-tracking legs is scaled down
@@ -293,6 +299,7 @@ class Firmware:
             # STANDBY: braked struts, drives off, so the gyro reads its bias
             self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
                                  at_rest=self.modes.mode is Mode.STANDBY and not self._degraded)
+            self.load_transfer.update(imu.accel_mps2, self._dt)
         if self.modes.mode is Mode.ACTIVE:
             # the legs' plate Z of the last cycle (heave hold; one period late is nothing
             # against its ~1 Hz)
@@ -376,7 +383,7 @@ class Firmware:
             fb = self.attitude_feedback
             if fb is not None:
                 if ctrl.impedance is not None:
-                    inputs.f_correction = float(fb.corrections[i])
+                    inputs.f_correction = float(fb.corrections[i] + self.load_transfer.delta[i])
                 inputs.f_xy[:] = fb.yaw_forces[i]
             self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick),
                                          inputs)
@@ -429,6 +436,7 @@ class Firmware:
             self.robot_checks.reset()
         if self.attitude_feedback is not None:
             self.attitude_feedback.reset(self.attitude, self._plate_z()[0])
+            self.load_transfer.reset()
         self._fallback_run[:] = 0
 
     def _plate_z(self) -> tuple[np.ndarray, np.ndarray]:

@@ -77,6 +77,7 @@ from firmware.impedance import (
 from firmware.kernels import model as km
 from firmware.kernels.linalg import solve_into
 from firmware.kinematics import jacobian
+from firmware.load_transfer import LoadTransferParams
 from firmware.model import (
     BaseBody,
     DiscreteModel,
@@ -133,6 +134,8 @@ class ControlParams:
     scale of a force-tracking leg's MPC X, Y plate force when no leg holds pose (set by the
     caller as `LegController.xy_gain`; see the module doc). windup_fraction (-): a strut command
     beyond this fraction of the force limit holds the outer loops' integrals (module doc).
+    load_transfer: `[control.load_transfer]`, the force targets' load transfer
+    (firmware/load_transfer.py).
     """
 
     actuator_lag_s: float = 0.0015
@@ -145,6 +148,7 @@ class ControlParams:
     z_damping_n_s_per_m: float = 0.0
     free_tilt_xy_gain: float = 1.0
     windup_fraction: float = 0.98
+    load_transfer: LoadTransferParams = field(default_factory=LoadTransferParams)
 
     @classmethod
     def from_table(cls, t: Table) -> ControlParams:
@@ -159,6 +163,7 @@ class ControlParams:
             z_damping_n_s_per_m=t.float("z_damping_n_s_per_m", "N s/m", nonneg=True, max=1.0e4),
             free_tilt_xy_gain=t.float("free_tilt_xy_gain", "", positive=True, max=1.0),
             windup_fraction=t.float("windup_fraction", "-", positive=True, max=1.0),
+            load_transfer=LoadTransferParams.from_table(t.table("load_transfer")),
         )
         if p.lag_model and p.actuator_lag_s == 0.0:
             raise t.error("lag_model", "needs actuator_lag_s > 0 (or set lag_model = false)")
