@@ -135,10 +135,12 @@ class Firmware:
             AttitudeFeedback(params.attitude, n, holding) if config.use_imu else None)
         geom, plate = params.geometry, params.plate
         mp = params.controllers.mpc
+        fb = self.attitude_feedback
         self.load_transfer = (
             LoadTransfer(params.controllers.control.load_transfer, mp.body_mass_kg,
-                         mp.body_base_z_m, geom.neutral_height_m, plate.mass_kg, n)
-            if config.use_imu else None)
+                         mp.body_base_z_m, geom.neutral_height_m, plate.mass_kg, n,
+                         pitch_free=fb.pitch_free, roll_free=fb.roll_free)
+            if fb is not None else None)
         self.estimators = [LegEstimator(geom, plate, params.estimator) for _ in range(n)]
         # no pose-holding leg: the light body tilts about its CoM with the plates' lateral
         # forces, so the MPC's X, Y force of the force-tracking legs is scaled down
@@ -383,7 +385,8 @@ class Firmware:
             fb = self.attitude_feedback
             if fb is not None:
                 if ctrl.impedance is not None:
-                    inputs.f_correction = float(fb.corrections[i] + self.load_transfer.delta[i])
+                    inputs.f_correction = float(fb.corrections[i])
+                    ctrl.f_target = self.load_transfer.target(i)
                 inputs.f_xy[:] = fb.yaw_forces[i]
             self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick),
                                          inputs)
@@ -436,7 +439,7 @@ class Firmware:
             self.robot_checks.reset()
         if self.attitude_feedback is not None:
             self.attitude_feedback.reset(self.attitude, self._plate_z()[0])
-            self.load_transfer.reset()
+            self.load_transfer.reset(np.array([c.f_target for c in self.controllers]))
         self._fallback_run[:] = 0
 
     def _plate_z(self) -> tuple[np.ndarray, np.ndarray]:

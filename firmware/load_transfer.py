@@ -17,6 +17,12 @@ and the wheel hop stay out of the targets) minus its low-passed value at enable 
 stance's tilt are then no load transfer). A tilted body's gravity along its x, y enters f the
 same way: the support split the tilt asks for.
 
+An axis that pose-holding legs fix (firmware/attitude.py `AttitudeFeedback.pitch_free`,
+`roll_free`: two holding legs on one side fix pitch, two at one end roll) gets no transfer: the
+holding legs take it, and the tracking legs keep their targets as the paper's do. With the right
+legs holding (`--legs left`), roll stays free: the body tips about the right wheel line, so the
+left legs alone carry its moment, -M h f_y / W in all, which is the same per-leg term.
+
 Geometry: wheels at (sx L/2, sy W/2) in the body's horizontal plane about the wheelbase centre;
 heights from the body's CoM down: -mpc.body_base_z_m to the leg bases, geometry.neutral_height
 to the plates, `wheel_below_plate_m` to the ground. Masses: mpc.body_mass_kg, plate.mass_kg.
@@ -73,10 +79,12 @@ def transfer_matrix(x_m: np.ndarray, y_m: np.ndarray, mass_height_kgm: float) ->
 
 
 class LoadTransfer:
-    """ΔF_i (N) per leg: `update` with every valid IMU reading, `reset` at enable."""
+    """ΔF_i (N) per leg: `update` with every valid IMU reading, `reset` at enable with the
+    targets measured then; `target(i)` is leg i's support-force target now (N)."""
 
     def __init__(self, p: LoadTransferParams, body_mass_kg: float, body_base_z_m: float,
-                 neutral_height_m: float, plate_mass_kg: float, n_legs: int = 4) -> None:
+                 neutral_height_m: float, plate_mass_kg: float, n_legs: int = 4, *,
+                 pitch_free: bool = True, roll_free: bool = True) -> None:
         self.p = p
         self.n_legs = n_legs
         plate_h = p.wheel_below_plate_m
@@ -84,8 +92,9 @@ class LoadTransfer:
         mh = body_mass_kg * body_h + 4 * plate_mass_kg * plate_h
         x = np.array([s * p.wheelbase_m / 2 for s in _SX])
         y = np.array([s * p.track_m / 2 for s in _SY])
-        self.matrix = transfer_matrix(x, y, mh)[:n_legs]
+        self.matrix = transfer_matrix(x, y, mh)[:n_legs] * [float(pitch_free), float(roll_free)]
         self.delta = np.zeros(n_legs)
+        self.base = np.zeros(n_legs)
         self._f = np.zeros(2)
         self._f_ref = np.zeros(2)
         self._started = False
@@ -93,11 +102,17 @@ class LoadTransfer:
         self._alpha_dt = -1.0
         self._alpha = 0.0
 
-    def reset(self) -> None:
-        """Enable: the low-passed specific force now is the reference (ΔF = 0)."""
+    def reset(self, targets_n: np.ndarray) -> None:
+        """Enable: `targets_n` (N per leg, the support forces measured now) are the base targets,
+        the low-passed specific force now is the reference (ΔF = 0)."""
+        self.base[:] = targets_n
         self._f_ref[:] = self._f
         self.delta[:] = 0.0
         self._active = self.p.enabled
+
+    def target(self, i: int) -> float:
+        """Leg i's support-force target (N): its base target plus its load transfer."""
+        return float(self.base[i] + self.delta[i])
 
     def update(self, accel_mps2: np.ndarray, dt_s: float) -> np.ndarray:
         """Low-pass the accelerometer's x, y (m/s², body frame) over `dt_s` (s); ΔF (N) per leg."""

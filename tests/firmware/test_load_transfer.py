@@ -12,6 +12,7 @@ from hal.errors import ConfigError
 G = 9.81
 DT = 0.003
 REST = np.array([0.03, -0.02, G])  # at rest, with an accelerometer bias on x and y
+TARGETS = np.array([636.1, 604.3, 633.7, 601.9])  # support forces at enable, N
 
 
 def _built(enabled: bool = True, cutoff_hz: float | None = None) -> LoadTransfer:
@@ -41,15 +42,16 @@ def _settle(lt: LoadTransfer, accel: np.ndarray, seconds: float = 3.0) -> np.nda
 def test_zero_at_enable_despite_the_accelerometer_bias():
     lt = _built()
     _settle(lt, REST)
-    lt.reset()
+    lt.reset(TARGETS)
     assert np.all(lt.delta == 0.0)
     assert np.allclose(_settle(lt, REST), 0.0, atol=1e-9)
+    assert [lt.target(i) for i in range(4)] == pytest.approx(TARGETS, abs=1e-9)
 
 
 def test_a_constant_forward_specific_force_loads_the_hind_legs_by_m_h_f_over_l():
     lt = _built()
     _settle(lt, REST)
-    lt.reset()
+    lt.reset(TARGETS)
     fx = 1.0  # the drive ramp, m/s²
     d = _settle(lt, REST + np.array([fx, 0.0, 0.0]))
     wheelbase = load_params(hardware="robot").controllers.control.load_transfer.wheelbase_m
@@ -58,12 +60,13 @@ def test_a_constant_forward_specific_force_loads_the_hind_legs_by_m_h_f_over_l()
     # LF, LH, RF, RH: the front ones unload, the hind ones load
     np.testing.assert_allclose(d, [-per_leg, per_leg, -per_leg, per_leg], rtol=1e-6)
     assert abs(d.sum()) < 1e-9
+    assert lt.target(1) == pytest.approx(TARGETS[1] + per_leg)
 
 
 def test_a_constant_left_specific_force_loads_the_right_legs_by_m_h_f_over_w():
     lt = _built()
     _settle(lt, REST)
-    lt.reset()
+    lt.reset(TARGETS)
     fy = 0.5
     d = _settle(lt, REST + np.array([0.0, fy, 0.0]))
     track = load_params(hardware="robot").controllers.control.load_transfer.track_m
@@ -86,7 +89,7 @@ def test_least_norm_split_balances_force_and_moments_for_any_wheel_layout():
 def test_the_low_pass_keeps_wheel_hop_vibration_out_of_the_targets():
     lt = _built()
     _settle(lt, REST)
-    lt.reset()
+    lt.reset(TARGETS)
     t = np.arange(int(2.0 / DT)) * DT
     peak = 0.0
     for tk in t:  # 3 m/s² of 30 Hz fore-aft vibration, no mean; judged after its onset
@@ -100,9 +103,10 @@ def test_the_low_pass_keeps_wheel_hop_vibration_out_of_the_targets():
 def test_off_switch_gives_the_old_targets_exactly():
     lt = _built(enabled=False)
     _settle(lt, REST)
-    lt.reset()
+    lt.reset(TARGETS)
     d = _settle(lt, REST + np.array([1.0, 0.5, 0.0]))
     assert np.all(d == 0.0)
+    assert [lt.target(i) for i in range(4)] == list(TARGETS)  # bit for bit
 
 
 def test_the_table_is_validated():
@@ -110,3 +114,15 @@ def test_the_table_is_validated():
         load_params(overrides=["control.load_transfer.cutoff_hz=0.0"])
     with pytest.raises(ConfigError, match=r"control\.load_transfer\.typo"):
         load_params(overrides=["control.load_transfer.typo=1.0"])
+
+
+def test_an_axis_the_pose_holding_legs_fix_gets_no_transfer():
+    fw = load_params(hardware="robot")
+    mp = fw.controllers.mpc
+    lt = LoadTransfer(fw.controllers.control.load_transfer, mp.body_mass_kg, mp.body_base_z_m,
+                      fw.geometry.neutral_height_m, fw.plate.mass_kg, pitch_free=False)
+    _settle(lt, REST)
+    lt.reset(TARGETS)
+    assert np.all(_settle(lt, REST + np.array([1.0, 0.0, 0.0])) == 0.0)
+    d = _settle(lt, REST + np.array([0.0, 0.5, 0.0]))
+    assert d[0] < -50.0 and d[3] > 50.0  # the left legs unload, the right ones load
