@@ -46,12 +46,14 @@ _SY = (1.0, 1.0, -1.0, -1.0)
 class LoadTransferParams:
     """`[control.load_transfer]` in firmware/params.toml.
 
-    enabled: add the load transfer to the force targets. cutoff_hz: first-order low-pass of the
+    enabled: add the load transfer to the force targets. lateral: include the f_y (roll) term.
+    cutoff_hz: first-order low-pass of the
     accelerometer, Hz. wheelbase_m, track_m: wheel spacing, m. wheel_below_plate_m: ground below
     the plate joint plane at the neutral pose (wheel axle offset + radius), m.
     """
 
     enabled: bool = False
+    lateral: bool = False
     cutoff_hz: float = 2.0
     wheelbase_m: float = 1.0
     track_m: float = 0.9
@@ -61,6 +63,7 @@ class LoadTransferParams:
     def from_table(cls, t: Table) -> LoadTransferParams:
         p = cls(
             enabled=t.bool("enabled"),
+            lateral=t.bool("lateral"),
             cutoff_hz=t.float("cutoff_hz", "Hz", positive=True, max=50.0),
             wheelbase_m=t.float("wheelbase_m", "m", positive=True, max=10.0),
             track_m=t.float("track_m", "m", positive=True, max=10.0),
@@ -92,7 +95,8 @@ class LoadTransfer:
         mh = body_mass_kg * body_h + 4 * plate_mass_kg * plate_h
         x = np.array([s * p.wheelbase_m / 2 for s in _SX])
         y = np.array([s * p.track_m / 2 for s in _SY])
-        self.matrix = transfer_matrix(x, y, mh)[:n_legs] * [float(pitch_free), float(roll_free)]
+        axes = [float(pitch_free), float(roll_free and p.lateral)]
+        self.matrix = transfer_matrix(x, y, mh)[:n_legs] * axes
         self.delta = np.zeros(n_legs)
         self.base = np.zeros(n_legs)
         self._f = np.zeros(2)

@@ -18,7 +18,7 @@ TARGETS = np.array([636.1, 604.3, 633.7, 601.9])  # support forces at enable, N
 def _built(enabled: bool = True, cutoff_hz: float | None = None) -> LoadTransfer:
     fw = load_params(hardware="robot")
     lt = fw.controllers.control.load_transfer
-    lt = replace(lt, enabled=enabled, cutoff_hz=cutoff_hz or lt.cutoff_hz)
+    lt = replace(lt, enabled=enabled, lateral=True, cutoff_hz=cutoff_hz or lt.cutoff_hz)
     mp = fw.controllers.mpc
     return LoadTransfer(lt, mp.body_mass_kg, mp.body_base_z_m, fw.geometry.neutral_height_m,
                         fw.plate.mass_kg)
@@ -119,10 +119,23 @@ def test_the_table_is_validated():
 def test_an_axis_the_pose_holding_legs_fix_gets_no_transfer():
     fw = load_params(hardware="robot")
     mp = fw.controllers.mpc
-    lt = LoadTransfer(fw.controllers.control.load_transfer, mp.body_mass_kg, mp.body_base_z_m,
+    lt = LoadTransfer(replace(fw.controllers.control.load_transfer, lateral=True),
+                      mp.body_mass_kg, mp.body_base_z_m,
                       fw.geometry.neutral_height_m, fw.plate.mass_kg, pitch_free=False)
     _settle(lt, REST)
     lt.reset(TARGETS)
     assert np.all(_settle(lt, REST + np.array([1.0, 0.0, 0.0])) == 0.0)
     d = _settle(lt, REST + np.array([0.0, 0.5, 0.0]))
     assert d[0] < -50.0 and d[3] > 50.0  # the left legs unload, the right ones load
+
+
+def test_the_lateral_switch_drops_the_roll_term_only():
+    fw = load_params(hardware="robot")
+    mp = fw.controllers.mpc
+    lt = LoadTransfer(replace(fw.controllers.control.load_transfer, lateral=False),
+                      mp.body_mass_kg, mp.body_base_z_m, fw.geometry.neutral_height_m,
+                      fw.plate.mass_kg)
+    _settle(lt, REST)
+    lt.reset(TARGETS)
+    assert np.all(_settle(lt, REST + np.array([0.0, 0.5, 0.0])) == 0.0)
+    assert _settle(lt, REST + np.array([1.0, 0.5, 0.0]))[1] > 100.0
