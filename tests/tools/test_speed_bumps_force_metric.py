@@ -16,7 +16,8 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 
 def _series(cell_bias_n: float):
     """4 s rolling from 1 s: LF tracks a target that is its (biased) reading at enable, 600 N
-    true + `cell_bias_n`, with a 30 N sine error in the true support; the other legs hold pose."""
+    true + `cell_bias_n`, with a 30 N sine error in the true support; the other legs hold pose.
+    The enable tick's truth jumps (the switch to force control): not part of the offset."""
     from tools.logtools.series import LogSeries
 
     t = np.arange(0, round(4.0 / PERIOD)) * PERIOD
@@ -25,15 +26,16 @@ def _series(cell_bias_n: float):
         tn = round(tk * 1e9)
         err = 30.0 * np.sin(2 * np.pi * 2.0 * tk) if tk >= 1.0 else 0.0
         support = [600.0 + err, 600.0, 600.0, 600.0]
+        jump = [500.0 if abs(tk - 0.3) < 1e-6 else 0.0, 0.0, 0.0, 0.0]
         items.append(("/plant/truth", tn, {
             "body_pose": [0.0] * 6, "body_twist": [0.0] * 6, "body_accel_z": 0.0,
             "legs": [{"plate_pose": [0.0, 0.0, -0.9, 0.0, 0.0, 0.0]}] * 4,
-            "contact_normal_n": [600.0] * 4, "support_n": support,
+            "contact_normal_n": [600.0] * 4, "support_n": list(np.add(support, jump)),
             "wheel_x_m": [0.5, -0.5, 0.5, -0.5], "distance_m": 0.0}))
         for i in range(4):
-            items.append((f"/fw/leg{i}/estimate", tn, {"support_force": support[i] + cell_bias_n}))
             items.append((f"/fw/leg{i}/control", tn,
-                          {"command": [100.0] * 6, "f_target": 600.0 + cell_bias_n}))
+                          {"command": [100.0] * 6, "f_target": 600.0 + cell_bias_n,
+                           "f_meas": support[i] + cell_bias_n}))
     ctx = {"bumps": {"left": [], "right": []}, "dips": {"left": [], "right": []},
            "uneven": {"left": [], "right": []}, "tracking_legs": [0], "braked_legs": [],
            "enable_at_s": 0.3, "drive_start_s": 1.0, "force_limit_n": 700.0,

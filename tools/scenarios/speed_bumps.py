@@ -217,7 +217,11 @@ def _force_metrics(series: LogSeries, ctx: dict, t: np.ndarray, rolling: np.ndar
     """Per leg, over the rolling phase: a force-tracking leg's support-force error against its
     target (`_force_target_n`); a pose-holding or braked leg's variation about its own mean
     (`_force_mean_n`: it has no target). Keys `<LEG>_force_rms_n`, `_max_n`, `_rms_pct`,
-    `_max_pct` (% of the target, or of the mean)."""
+    `_max_pct` (% of the target, or of the mean).
+
+    In true newtons: a target lives in the load cells' (biased) space, so it is shifted by
+    (reading - truth) of that leg's support at enable (`_cell_offset`): a biased cell that holds
+    the true support is no error."""
     support = series.field(TRUTH, "support_n")[rolling]
     out: dict[str, float] = {}
     if not support.size:
@@ -227,12 +231,31 @@ def _force_metrics(series: LogSeries, ctx: dict, t: np.ndarray, rolling: np.ndar
         if i in tracking:
             ctl = f"/fw/leg{i}/control"
             ref = np.interp(t, series.t_s(ctl), series.field(ctl, "f_target"))[rolling]
+            ref = ref - _cell_offset(series, ctx, t, i)
             out[f"{leg}_force_target_n"] = float(np.median(ref))
         else:
             ref = np.full(support.shape[0], float(np.mean(support[:, i])))
             out[f"{leg}_force_mean_n"] = float(ref[0])
         out |= {f"{leg}_force_{k}": v for k, v in force_error(support[:, i], ref).items()}
     return out
+
+
+def _cell_offset(series: LogSeries, ctx: dict, t: np.ndarray, i: int) -> float:
+    """Leg i's support as the firmware read it (`f_meas` of its control record) minus the true
+    one (N), averaged over the second half of the stand on braked struts before enable (the
+    target is the reading at enable; the enable tick's own truth already moves with the
+    switch to force control, and one reading's noise is ~3 N). 0 for a log without the
+    reading (a synthetic one)."""
+    ctl = f"/fw/leg{i}/control"
+    if "f_meas" not in series.fields(ctl):
+        return 0.0
+    tc = series.t_s(ctl)
+    t_on = ctx.get("enable_at_s", 0.0)
+    stand = (tc >= 0.5 * t_on) & (tc < t_on)
+    if not stand.any():
+        return 0.0
+    truth = np.interp(tc[stand], t, series.field(TRUTH, "support_n")[:, i])
+    return float(np.mean(series.field(ctl, "f_meas")[stand] - truth))
 
 
 def _oscillation(series: LogSeries, ctx: dict, t: np.ndarray, active: np.ndarray,
