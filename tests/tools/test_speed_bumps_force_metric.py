@@ -26,7 +26,7 @@ def _series(cell_bias_n: float):
         tn = round(tk * 1e9)
         err = 30.0 * np.sin(2 * np.pi * 2.0 * tk) if tk >= 1.0 else 0.0
         support = [600.0 + err, 600.0, 600.0, 600.0]
-        jump = [500.0 if abs(tk - 0.3) < 1e-6 else 0.0, 0.0, 0.0, 0.0]
+        jump = [500.0 if 0.2995 <= tk < 0.31 else 0.0, 0.0, 0.0, 0.0]
         items.append(("/plant/truth", tn, {
             "body_pose": [0.0] * 6, "body_twist": [0.0] * 6, "body_accel_z": 0.0,
             "legs": [{"plate_pose": [0.0, 0.0, -0.9, 0.0, 0.0, 0.0]}] * 4,
