@@ -294,10 +294,11 @@ class Firmware:
             self.attitude.update(imu.gyro_radps, imu.accel_mps2, self._dt,
                                  at_rest=self.modes.mode is Mode.STANDBY and not self._degraded)
         if self.modes.mode is Mode.ACTIVE:
-            # the legs' plate Z of the last cycle (heave hold; one period late is nothing
-            # against its ~1 Hz)
+            # the legs' plate Z and support forces of the last cycle (heave hold, unloaded
+            # wheels; one period late is nothing against their ~1 Hz)
             fb = self.attitude_feedback
-            fb.update(self.attitude, self._dt, *(self._plate_z() if fb.heave_free else ()))
+            z, zd = self._plate_z() if fb.heave_free else (None, None)
+            fb.update(self.attitude, self._dt, z, zd, self._support_forces())
 
     def _task_estimate(self, tick: int, now: int) -> None:
         checks = self.sensor_checks
@@ -428,8 +429,15 @@ class Firmware:
         if self.robot_checks is not None:
             self.robot_checks.reset()
         if self.attitude_feedback is not None:
-            self.attitude_feedback.reset(self.attitude, self._plate_z()[0])
+            self.attitude_feedback.reset(self.attitude, self._plate_z()[0],
+                                         self._support_forces())
         self._fallback_run[:] = 0
+
+    def _support_forces(self) -> np.ndarray:
+        """Each leg's estimated support force (N, reused buffer)."""
+        for i, e in enumerate(self.estimators):
+            self._support[i] = e.est.support_force
+        return self._support
 
     def _plate_z(self) -> tuple[np.ndarray, np.ndarray]:
         """Each leg's estimated plate Z (m) and Z rate (m/s) in A (reused buffers)."""
@@ -451,11 +459,9 @@ class Firmware:
         """Whole-robot rules (firmware/supervisor.py `RobotChecks`): FAULT, or degrade to
         braked struts (ACTIVE -> STANDBY, latched) with the reason on /fw/mode."""
         rc = self.robot_checks
-        for i, e in enumerate(self.estimators):
-            self._support[i] = e.est.support_force
         g = self.body_rx.imu.reading.gyro_radps
         verdict = rc.update(self.attitude.roll, self.attitude.pitch, float(g[0]), float(g[1]),
-                            self._support, self.commands)
+                            self._support_forces(), self.commands)
         if verdict == FAULT:
             self.modes.fault(rc.reason)
         elif verdict == DEGRADE:

@@ -30,6 +30,15 @@ corrections are low-pass filtered (first order, `feedback_cutoff_hz`): the body'
 vibration (~50 Hz) on the gyro, fed back through the force loop, sustained itself (measured:
 support-force std 100 N standing without the filter, 40 N with no feedback at all).
 
+An axis is fixed by the pose-holding legs only while their wheels carry load: a pair of them
+on one side (front and hind) holds pitch, at one end (left and right) holds roll, and that axis
+gets no feedback (fighting them costs force error, and the IMU pitch carries the drive's
+acceleration). Once one of the pair's wheels is unloaded (its support force estimate below
+`unloaded_below_fraction` of its support at activation), the pair holds nothing: the axis's
+feedback is blended in over `unloaded_blend_s` and out again once that wheel has carried load for
+`unloaded_hold_s` (measured: over a 6 cm kerb under both sides the lifted front-right wheel left
+the body's pitch free, the front-left leg ran to its stroke and the robot went over backwards).
+
 Yaw damping (`yaw_damping_forces`): rolling, the body yawed at ~5 Hz on the legs' lateral
 stiffness against the tyres, which hold the wheels sideways (the MPC's lateral loop lags: negative
 damping). The pose-holding legs push their plates sideways against the yaw rate r (rad/s),
@@ -71,6 +80,9 @@ class AttitudeParams:
     yaw_legs: str = "holding"
     heave_stiffness_n_per_m: float = 0.0
     heave_damping_n_s_per_m: float = 0.0
+    unloaded_below_fraction: float = 0.0
+    unloaded_hold_s: float = 0.0
+    unloaded_blend_s: float = 0.0
 
     @classmethod
     def from_table(cls, t: Table) -> AttitudeParams:
@@ -92,6 +104,9 @@ class AttitudeParams:
             yaw_legs=t.str("yaw_legs", choices=YAW_LEGS),
             heave_stiffness_n_per_m=gain("heave_stiffness_n_per_m", "N/m"),
             heave_damping_n_s_per_m=gain("heave_damping_n_s_per_m", "N s/m"),
+            unloaded_below_fraction=t.float("unloaded_below_fraction", "1", nonneg=True, max=1.0),
+            unloaded_hold_s=t.float("unloaded_hold_s", "s", nonneg=True, max=10.0),
+            unloaded_blend_s=t.float("unloaded_blend_s", "s", nonneg=True, max=10.0),
         )
         t.done()
         return p
@@ -139,12 +154,20 @@ class AttitudeFeedback:
         self.p = p
         self.n_legs = n_legs
         self.corrections = np.zeros(n_legs)
-        # an axis the pose-holding legs already fix gets no feedback: two holding legs on one
-        # side (front and hind) fix pitch, two at one end (left and right) fix roll; fighting
-        # them costs force error, and the IMU pitch carries the drive's acceleration
+        # an axis the pose-holding legs fix while their wheels are loaded (module doc): two
+        # holding legs on one side (front and hind) fix pitch, two at one end (left and right)
+        # fix roll; `*_free`: the axis is never fixed
         hold = set(holding)
-        self.pitch_free = not ({0, 1} <= hold or {2, 3} <= hold)
-        self.roll_free = not ({0, 2} <= hold or {1, 3} <= hold)
+        self._pitch_pairs = tuple(pr for pr in ((0, 1), (2, 3)) if set(pr) <= hold)
+        self._roll_pairs = tuple(pr for pr in ((0, 2), (1, 3)) if set(pr) <= hold)
+        self.pitch_free = not self._pitch_pairs
+        self.roll_free = not self._roll_pairs
+        # the share (0..1) of each axis's feedback applied now: 1 on a free axis, blended in
+        # while a fixing pair has an unloaded wheel
+        self.pitch_weight = float(self.pitch_free)
+        self.roll_weight = float(self.roll_free)
+        self.support_ref = np.zeros(n_legs)  # each leg's support force at activation (N)
+        self._loaded_s = np.full(n_legs, math.inf)  # how long each wheel has carried load (s)
         # any pose-holding leg fixes the body's height (through its tyre); none: heave is free
         self.heave_free = not hold
         self.heave_ref = 0.0
@@ -163,9 +186,10 @@ class AttitudeFeedback:
         self._yaw_mask_f = tuple(float(m) for m in self._yaw_mask)
 
     def reset(self, att: AttitudeFilter | None = None,
-              plate_z: np.ndarray | None = None) -> None:
+              plate_z: np.ndarray | None = None, support: np.ndarray | None = None) -> None:
         """Start from zero corrections; the level reference is the attitude `att` reads now, the
-        height reference the legs' mean plate Z `plate_z` (m, in A) now.
+        height reference the legs' mean plate Z `plate_z` (m, in A) now, the wheels' load
+        reference each leg's support force estimate `support` (N) now.
 
         Like the force targets (the support forces measured at activation), the attitude to hold
         is the one the robot stands at when it is enabled: the IMU's own tilt error (accelerometer
@@ -177,15 +201,23 @@ class AttitudeFeedback:
         self.roll_ref = att.roll if att is not None else 0.0
         self.pitch_ref = att.pitch if att is not None else 0.0
         self.heave_ref = float(np.mean(plate_z)) if plate_z is not None else 0.0
+        self.support_ref[:] = support if support is not None else 0.0
+        self._loaded_s[:] = math.inf
+        self.pitch_weight = float(self.pitch_free)
+        self.roll_weight = float(self.roll_free)
 
     def update(self, att: AttitudeFilter, dt_s: float, plate_z: np.ndarray | None = None,
-               plate_z_rate: np.ndarray | None = None) -> np.ndarray:
-        """Low-passed corrections (N) from the filter `att` and, when heave is free, the legs'
-        plate Z (m) and Z rates (m/s) in A."""
+               plate_z_rate: np.ndarray | None = None,
+               support: np.ndarray | None = None) -> np.ndarray:
+        """Low-passed corrections (N) from the filter `att`; when heave is free, the legs' plate
+        Z (m) and Z rates (m/s) in A; `support`: each leg's support force estimate (N), which
+        frees an axis whose pose-holding pair has an unloaded wheel (module doc)."""
         # scalar loops over the legs: the same arithmetic as `attitude_force_corrections` and
         # `yaw_damping_forces` (their numpy form is the reference), without small-array calls
         p = self.p
-        rf, pf = float(self.roll_free), float(self.pitch_free)
+        if support is not None and (self._pitch_pairs or self._roll_pairs):
+            self._track_load(support, dt_s)
+        rf, pf = self.roll_weight, self.pitch_weight
         roll, pitch = rf * (att.roll - self.roll_ref), pf * (att.pitch - self.pitch_ref)
         mr = p.roll_stiffness_n_per_rad * roll + p.roll_damping_n_s_per_rad * (rf * att.roll_rate)
         mp = (p.pitch_stiffness_n_per_rad * pitch
@@ -211,6 +243,27 @@ class AttitudeFeedback:
             yf[i, 0] += alpha_y * (fx - yf[i, 0])
             yf[i, 1] += alpha_y * (fy - yf[i, 1])
         return c
+
+    def _track_load(self, support: np.ndarray, dt_s: float) -> None:
+        """Advance each wheel's loaded time and blend each fixed axis's weight towards 1 while a
+        wheel of its fixing pair is unloaded (or loaded for less than the hold time), else 0."""
+        p = self.p
+        if p.unloaded_below_fraction <= 0.0:
+            return
+        loaded = self._loaded_s
+        for i in range(self.n_legs):
+            if float(support[i]) < p.unloaded_below_fraction * self.support_ref[i]:
+                loaded[i] = 0.0
+            elif loaded[i] < math.inf:
+                loaded[i] += dt_s
+        step = dt_s / p.unloaded_blend_s if p.unloaded_blend_s > 0.0 else 1.0
+        hold = p.unloaded_hold_s
+        if self._pitch_pairs:
+            fixed = any(loaded[a] >= hold and loaded[b] >= hold for a, b in self._pitch_pairs)
+            self.pitch_weight = _towards(self.pitch_weight, 0.0 if fixed else 1.0, step)
+        if self._roll_pairs:
+            fixed = any(loaded[a] >= hold and loaded[b] >= hold for a, b in self._roll_pairs)
+            self.roll_weight = _towards(self.roll_weight, 0.0 if fixed else 1.0, step)
 
     def _alphas(self, dt_s: float) -> tuple[float, float]:
         """First-order low-pass factors of the corrections and the yaw forces for period dt_s
@@ -286,6 +339,11 @@ class AttitudeFilter:
         self.roll = roll_g + k * _gated(roll_acc - roll_g, self._gate)
         self.pitch = pitch_g + k * _gated(pitch_acc - pitch_g, self._gate)
         return self.roll, self.pitch
+
+
+def _towards(x: float, goal: float, step: float) -> float:
+    """x moved towards goal by at most step (a rate-limited blend weight)."""
+    return min(x + step, goal) if goal > x else max(x - step, goal)
 
 
 def _gated(delta: float, gate: float) -> float:
