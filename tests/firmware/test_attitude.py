@@ -175,3 +175,81 @@ def test_heave_is_held_only_when_no_leg_holds_pose():
     left = AttitudeFeedback(HEAVE, holding=(2, 3))
     left.reset(f, z0)
     assert np.all(left.update(f, 0.003, sunk, np.full(4, 0.01)) == 0.0)
+
+
+UNLOAD = replace(P, unloaded_below_fraction=0.3, unloaded_hold_s=0.3, unloaded_blend_s=0.06)
+DT = 0.003
+FULL_PITCH = 2000.0 * 0.1  # k_pitch * 0.1 rad: the front legs push more, the hind legs less
+
+
+def _pitched() -> AttitudeFilter:
+    f = AttitudeFilter(UNLOAD)
+    f.update(np.zeros(3), _specific_force(0.0, 0.1), DT)  # nose down 0.1 rad, level in roll
+    return f
+
+
+def _run(fb: AttitudeFeedback, f: AttitudeFilter, support, seconds: float) -> np.ndarray:
+    d = None
+    for _ in range(round(seconds / DT)):
+        d = fb.update(f, DT, support=np.asarray(support, float))
+    return d
+
+
+def test_pitch_is_fed_back_while_a_pose_holding_wheel_is_unloaded():
+    f = _pitched()
+    fb = AttitudeFeedback(UNLOAD, holding=(2, 3))  # right legs hold: pitch fixed while loaded
+    fb.reset(support=np.full(4, 600.0))
+    loaded, rf_lifted = [600.0] * 4, [600.0, 600.0, 50.0, 600.0]
+    assert np.all(_run(fb, f, loaded, 0.3) == 0.0)  # both right wheels loaded: no pitch term
+    # the front-right wheel lifts (50 N < 0.3 x 600 N): blended in, not stepped
+    first = fb.update(f, DT, support=np.asarray(rf_lifted))
+    assert 0.0 < fb.pitch_weight <= DT / UNLOAD.unloaded_blend_s + 1e-12
+    assert 0.0 < first[0] < 0.1 * FULL_PITCH
+    d = _run(fb, f, rf_lifted, 0.1)  # past the blend: the whole pitch spring, as on a free axis
+    assert fb.pitch_weight == 1.0
+    assert d == pytest.approx(attitude_force_corrections(UNLOAD, 0.0, 0.1, 0.0, 0.0))
+    assert d[0] == pytest.approx(FULL_PITCH) and d[1] == pytest.approx(-FULL_PITCH)
+    # loaded again: held on for the hold time, then blended out
+    _run(fb, f, loaded, 0.25)
+    assert fb.pitch_weight == 1.0
+    _run(fb, f, loaded, 0.05 + 0.06 + 0.01)
+    assert fb.pitch_weight == 0.0
+    assert np.abs(_run(fb, f, loaded, 0.01)).max() < 1e-9
+
+
+def test_a_bouncing_wheel_does_not_chatter_the_feedback():
+    f = _pitched()
+    fb = AttitudeFeedback(UNLOAD, holding=(2, 3))
+    fb.reset(support=np.full(4, 600.0))
+    weights = []
+    for _ in range(10):  # 0.1 s off, 0.1 s on the ground: each touchdown shorter than the hold
+        _run(fb, f, [600.0, 600.0, 600.0, 0.0], 0.1)
+        _run(fb, f, [600.0] * 4, 0.1)
+        weights.append(fb.pitch_weight)
+    assert min(weights) == 1.0
+
+
+def test_an_unloaded_wheel_frees_only_the_axis_its_pair_holds():
+    f = AttitudeFilter(UNLOAD)
+    f.update(np.zeros(3), _specific_force(0.1, 0.1), DT)
+    # hind legs hold (roll fixed, pitch free): an unloaded front wheel changes nothing ...
+    hind = AttitudeFeedback(UNLOAD, holding=(1, 3))
+    hind.reset(support=np.full(4, 600.0))
+    before = _run(hind, f, [600.0] * 4, 0.1).copy()
+    assert before == pytest.approx(attitude_force_corrections(UNLOAD, 0.0, 0.1, 0.0, 0.0))
+    assert _run(hind, f, [0.0, 600.0, 0.0, 600.0], 0.1) == pytest.approx(before)
+    # ... an unloaded hind-left wheel frees roll as well
+    d = _run(hind, f, [600.0, 0.0, 600.0, 600.0], 0.1)
+    assert d == pytest.approx(attitude_force_corrections(UNLOAD, 0.1, 0.1, 0.0, 0.0))
+
+
+def test_no_release_without_its_threshold_or_the_support_forces():
+    f = _pitched()
+    off = AttitudeFeedback(replace(UNLOAD, unloaded_below_fraction=0.0), holding=(2, 3))
+    off.reset(support=np.full(4, 600.0))
+    assert np.all(_run(off, f, [600.0, 600.0, 0.0, 0.0], 0.2) == 0.0)
+    blind = AttitudeFeedback(UNLOAD, holding=(2, 3))
+    blind.reset(support=np.full(4, 600.0))
+    for _ in range(50):
+        d = blind.update(f, DT)
+    assert np.all(d == 0.0)
