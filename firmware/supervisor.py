@@ -5,7 +5,9 @@ Two rule sets, each built once with preallocated state and `update()`d once per 
 
 `SensorChecks` (every leg, every mode once readings flow; SI units, T = control period):
 - stuck encoder: `StuckSignal` on the strut lengths, armed by the drive's own velocity signal
-  (|v| T >= `stuck_arm_quanta` DBC quanta) for `stuck_cycles` cycles -> FAULT;
+  (|v| T >= `stuck_arm_quanta` DBC quanta) for `stuck_cycles` cycles -> FAULT; only on struts
+  commanded FORCE: a braked strut stands still by design, and its velocity signal (a 1 ms
+  difference) shows the brake's vibration while the 3 ms count stays put;
 - length/velocity consistency: `LengthRateConsistency` (paper Eq. 10 gives both from one twist)
   beyond `consistency_tol_m`: the cycle's reading is not used; `consistency_cycles` in a row ->
   FAULT;
@@ -130,6 +132,8 @@ class SensorChecks:
         for i in braked_legs:
             self._commanded[6 * i:6 * i + 6] = False
         self._judged = np.zeros(n, dtype=bool)
+        self._forced = np.zeros(n)  # 1.0 on the struts commanded FORCE now, 0.0 braked
+        self._stuck_rate = np.zeros(n)  # the velocities that arm the stuck rule (m/s)
         self.suspect = np.zeros(n, dtype=bool)  # strut readings not to be used this cycle
         self.leg_suspect = np.zeros(n_legs, dtype=bool)
         self._by_leg = self.suspect.reshape(n_legs, 6)  # a view: one reduction for every leg
@@ -152,14 +156,17 @@ class SensorChecks:
         """FORCE commands start now: force tracking from the measured forces (bumpless)."""
         self.tracking.reset(self.forces)
         self._forcing = True
+        self._forced[:] = self._commanded
 
     def stop_forcing(self) -> None:
         self._forcing = False
+        self._forced[:] = 0.0
 
     def update(self) -> bool:
         """Run every rule on the loaded readings; True when one fired (`fault` names it)."""
         valid = self.valid
-        s = self.stuck.update(self.lengths, self.velocities, valid)
+        np.multiply(self.velocities, self._forced, out=self._stuck_rate)
+        s = self.stuck.update(self.lengths, self._stuck_rate, valid)
         c = self.consistency.update(self.lengths, self.velocities, valid)
         d = self.inconsistent.update(c)
         z = self.frozen_cell.update(self.forces, self._always, valid)

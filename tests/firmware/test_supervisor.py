@@ -125,6 +125,35 @@ def test_force_tracking_does_not_judge_a_braked_leg():
     assert checks.fault.startswith("leg0 strut 1: force does not follow")
 
 
+def test_the_stuck_encoder_rule_judges_only_struts_commanded_force():
+    from firmware.supervisor import SensorChecks
+
+    p = load_params()
+    q = 1e-6  # the length quantum (m)
+    checks = SensorChecks(p.supervision, 2, T, q, 0.05, p.controllers.control.actuator_lag_s,
+                          braked_legs=(1,))
+    lengths, valid = np.full(6, 0.9), np.ones(6, dtype=bool)
+    # a braked strut's velocity signal shows the brake's vibration; its count stands still
+    shaking = np.full(6, 3.0 * p.supervision.stuck_arm_quanta * q / T)
+    noise = np.random.default_rng(2)
+
+    def cycle(v_leg0):
+        for i, v in ((0, v_leg0), (1, shaking)):
+            checks.load(i, lengths, v, 100.0 + noise.normal(0, 2, 6), valid, np.full(6, 100.0))
+        return checks.update()
+
+    n = 3 * p.supervision.stuck_cycles
+    # STANDBY: every strut braked, none judged
+    assert not any(cycle(shaking) for _ in range(n))
+    checks.activate()
+    # ACTIVE: the braked leg 1 still not; leg 0, commanded FORCE, is
+    assert not any(cycle(np.zeros(6)) for _ in range(n))
+    assert any(cycle(shaking) for _ in range(n))
+    assert checks.fault == "leg0 strut 1: encoder stuck"
+    checks.stop_forcing()  # braked again: not judged
+    assert not any(cycle(shaking) for _ in range(n))
+
+
 def _sine(rc: RobotChecks, f_hz: float, amp: float, seconds: float, axis: int = 0) -> int:
     worst = NONE
     for k in range(round(seconds / T)):
