@@ -36,7 +36,8 @@ gets no feedback (fighting them costs force error, and the IMU pitch carries the
 acceleration). Once one of the pair's wheels is unloaded (its support force estimate below
 `unloaded_below_fraction` of its support at activation), the pair holds nothing: the axis's
 feedback is blended in over `unloaded_blend_s` and out again once that wheel has carried load for
-`unloaded_hold_s` (measured: over a 6 cm kerb under both sides the lifted front-right wheel left
+`unloaded_hold_s`; it gets only the share of `max_correction_n` the always-free axes leave
+(measured: over a 6 cm kerb under both sides the lifted front-right wheel left
 the body's pitch free, the front-left leg ran to its stroke and the robot went over backwards).
 
 Yaw damping (`yaw_damping_forces`): rolling, the body yawed at ~5 Hz on the legs' lateral
@@ -223,6 +224,11 @@ class AttitudeFeedback:
         mp = (p.pitch_stiffness_n_per_rad * pitch
               + p.pitch_damping_n_s_per_rad * (pf * att.pitch_rate))
         lim = p.max_correction_n
+        # a released axis (fixed while loaded) gets only the clamp's share the free axes leave
+        # (measured: on a kerb the released pitch saturated the clamp and the roll feedback of
+        # the same legs had no authority left: roll -8 deg)
+        mr_rel, mp_rel = (0.0 if self.roll_free else mr), (0.0 if self.pitch_free else mp)
+        mr, mp = mr - mr_rel, mp - mp_rel
         heave = None
         if self.heave_free and plate_z is not None and plate_z_rate is not None:
             n = len(plate_z)
@@ -235,6 +241,8 @@ class AttitudeFeedback:
         for i in range(self.n_legs):
             sx, sy = LEG_SIGN_X[i], LEG_SIGN_Y[i]
             raw = min(max(-sy * mr + sx * mp, -lim), lim)
+            rest = lim - abs(raw)
+            raw += min(max(-sy * mr_rel + sx * mp_rel, -rest), rest)
             if heave is not None:
                 raw = min(max(raw + heave, -lim), lim)
             c[i] += alpha * (raw - c[i])

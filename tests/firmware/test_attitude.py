@@ -253,3 +253,17 @@ def test_no_release_without_its_threshold_or_the_support_forces():
     for _ in range(50):
         d = blind.update(f, DT)
     assert np.all(d == 0.0)
+
+
+def test_a_released_axis_gets_only_the_clamp_the_free_axes_leave():
+    f = AttitudeFilter(UNLOAD)
+    f.update(np.zeros(3), _specific_force(0.1, 0.1), DT)  # left side up, nose down
+    tight = replace(UNLOAD, max_correction_n=150.0)
+    fb = AttitudeFeedback(tight, holding=(2, 3))
+    fb.reset(support=np.full(4, 600.0))
+    d = _run(fb, f, [600.0, 600.0, 0.0, 600.0], 0.1)  # pitch released, roll always free
+    # roll alone: -100 N on the left legs; the released pitch (+-200 N) fills the 50 N left
+    assert d[0] == pytest.approx(-100.0 + 50.0) and d[1] == pytest.approx(-100.0 - 50.0)
+    # on a robot whose pitch is always free the two share one clamp
+    free = attitude_force_corrections(tight, 0.1, 0.1, 0.0, 0.0)
+    assert free[0] == pytest.approx(100.0) and free[1] == pytest.approx(-150.0)
