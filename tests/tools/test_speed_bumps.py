@@ -437,15 +437,11 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
 # struts) rocks at an edge: at the double pothole's far edge the deceleration of a CoM 1.4 m high
 # on a 1.0 m wheelbase unloads the hind wheels, whose drives are then missing from the push the
 # climb needs; on the one-sided kerb it stands on a diagonal, the climbing wheel carrying twice its
-# load. With the right legs holding pose, a force-tracking front leg on the double kerb extends to
-# its stroke as the pose-holding front wheel lifts: the attitude feedback leaves pitch to the
-# pose-holding side, which no longer fixes it.
+# load.
 NOT_ACROSS = {
     ("off", "pothole_both"): "nose-dive rocking at the far edge: the hind wheels unload, the front "
                              "drives alone cannot climb it",
     ("off", "kerb_right"): "diagonal stance on the kerb: crosses at ~10 s, not within 8 s",
-    ("adaptive", "kerb_both"): "pitch runaway: the front-left leg extends to its stroke while the "
-                               "pose-holding front-right wheel is off the ground",
 }
 
 
