@@ -63,9 +63,10 @@ def sensor_checks_into(F: np.ndarray, N: np.ndarray, B: np.ndarray, hist: np.nda
     for k in range(n):
         valid = B[B_VALID, k]
         x_l, x_v, x_f = F[F_L, k], F[F_V, k], F[F_F, k]
-        # StuckSignal on the encoder, armed by the drive's velocity signal
+        # StuckSignal on the encoder, armed by the drive's velocity signal on a forced strut
         if s[S_S_PRIMED] != 0:
-            hit = abs(x_l - F[F_S_PREV, k]) < c[C_S_HALF_Q] and abs(x_v) >= c[C_S_ARM]
+            armed = forcing and B[B_CMD, k] and abs(x_v) >= c[C_S_ARM]
+            hit = abs(x_l - F[F_S_PREV, k]) < c[C_S_HALF_Q] and armed
             if valid:
                 N[I_S_RUN, k] = N[I_S_RUN, k] + 1 if hit else 0
             if N[I_S_RUN, k] > N[I_S_MAX, k]:

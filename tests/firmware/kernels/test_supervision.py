@@ -57,8 +57,8 @@ def _drive(pair, seed: int, cycles: int = 400):
         force = force + rng.normal(0, 2.0, n)
         cmd = cmd + rng.normal(0, 5.0, n)
         l_read, f_read = length.copy(), force.copy()
-        if 50 <= k < 80:
-            l_read[3] = 0.8  # a stuck encoder while its velocity moves
+        if 50 <= k < 80 or 100 <= k < 130:
+            l_read[3] = 0.8  # a stuck encoder while its velocity moves (judged only when forced)
         if k in (120, 121, 122, 300):
             l_read[7] += 0.01  # length jumps: the velocity disagrees
         if 150 <= k < 260:
