@@ -16,5 +16,7 @@ def test_a_launch_reports_its_first_tick_and_writes_its_log(tmp_path):
 
 @pytest.mark.slow
 def test_a_launch_that_fails_raises_with_the_runs_last_line(tmp_path):
-    with pytest.raises(RuntimeError, match="the run failed"):
-        first_tick_ns(tmp_path / "no-such-dir" / "s.mcap")
+    blocker = tmp_path / "a-file"  # the log's folder cannot be made where a file stands
+    blocker.write_text("")
+    with pytest.raises(RuntimeError, match="the run failed: .*cannot create folder"):
+        first_tick_ns(blocker / "s.mcap")
