@@ -211,7 +211,20 @@ class Mechanism:
         self._dt = dt
         self.act.update(t_ns, dt, self.lengths)
         body, wout = self._body, self._wout
-        # adopt state a reference step may have left in fresh arrays (no copy when it is ours)
+        om = self._adopt_inputs()
+        act = self.act
+        kernels.substep(
+            dt, self._k, self.fixed_base, self._a_body, self._b_c, self._seg, self._count,
+            self._ceiling, self._sides, self.P, self.R, self.nu, body, self.theta, self._GT,
+            self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, act.mode, act.hold_m,
+            act.motor_force_n, self._f_strut_k, wout, self._work,
+        )
+        self._adopt_outputs(1)
+
+    def _adopt_inputs(self) -> np.ndarray:
+        """The kernels' input arrays take the state a reference step may have left in fresh arrays
+        (no copy when it is ours); returns the wheel speeds' array (target, reference)."""
+        body = self._body
         if self.vb is not self._body_views[0]:
             body[0], body[1], body[2] = self.vb, self.wb, self.ab
         if self.lengths is not self._lengths_k:
@@ -221,14 +234,7 @@ class Mechanism:
             self.nu = np.ascontiguousarray(self.nu, dtype=float)
         om = self._omega
         om[0], om[1] = self.omega_target, self.omega_ref
-        act = self.act
-        kernels.substep(
-            dt, self._k, self.fixed_base, self._a_body, self._b_c, self._seg, self._count,
-            self._ceiling, self._sides, self.P, self.R, self.nu, body, self.theta, self._GT,
-            self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, act.mode, act.hold_m,
-            act.motor_force_n, self._f_strut_k, wout, self._work,
-        )
-        self._adopt_outputs(1)
+        return om
 
     def advance(
         self, t_ns: int, n_max: int, substep_ns: int, ring: np.ndarray, ring_at: int
@@ -246,15 +252,7 @@ class Mechanism:
         n = max(1, min(n_max, quiet, REORTHO_EVERY - self._steps % REORTHO_EVERY))
         self._dt = dt
         body = self._body
-        if self.vb is not self._body_views[0]:
-            body[0], body[1], body[2] = self.vb, self.wb, self.ab
-        if self.lengths is not self._lengths_k:
-            self._lengths_k[:] = self.lengths
-            self._rates_k[:] = self.rates
-        if self.nu.dtype != np.float64 or not self.nu.flags.c_contiguous:
-            self.nu = np.ascontiguousarray(self.nu, dtype=float)
-        om = self._omega
-        om[0], om[1] = self.omega_target, self.omega_ref
+        om = self._adopt_inputs()
         ring_at = kernels.substeps(
             n, act.alpha, act.target_n, ring, ring_at, dt, self._k, self.fixed_base,
             self._a_body, self._b_c, self._seg, self._count, self._ceiling, self._sides, self.P,
