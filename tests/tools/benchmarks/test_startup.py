@@ -18,5 +18,5 @@ def test_a_launch_reports_its_first_tick_and_writes_its_log(tmp_path):
 def test_a_launch_that_fails_raises_with_the_runs_last_line(tmp_path):
     blocker = tmp_path / "a-file"  # the log's folder cannot be made where a file stands
     blocker.write_text("")
-    with pytest.raises(RuntimeError, match="the run failed: .*cannot create folder"):
+    with pytest.raises(RuntimeError, match=r"the run failed: .*cannot create folder"):
         first_tick_ns(blocker / "s.mcap")
