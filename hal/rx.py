@@ -224,6 +224,15 @@ class _BusRx:
         if state is not None:
             self._frame_state = state
 
+    def _route_plain(self, frame: tuple, bus: can.BusABC, now_ns: int) -> None:
+        """A plain (ts, id, data) frame no fast path takes: routed as a `can.Message`, or counted
+        as an unknown identifier."""
+        route = self._routes.get(frame[1])
+        if route is None:
+            self.bus_health.unknown_id += 1
+        else:
+            route(frame_message(frame, bus.channel_id), now_ns)
+
     def poll(self, bus: can.BusABC, now_ns: int) -> int:
         """Drain every pending frame (`recv(timeout=0)`, or the lockstep bus's `drain_frames()`),
         check and count; returns frames read.
@@ -245,11 +254,7 @@ class _BusRx:
                 if accept is not None:
                     accept(ts, data, now_ns)
                     continue
-                route = routes.get(fid)
-                if route is None:
-                    bh.unknown_id += 1
-                else:
-                    route(frame_message(msg, bus.channel_id), now_ns)
+                self._route_plain(msg, bus, now_ns)
                 continue
             if msg.is_error_frame:
                 self._on_error_frame(msg)
@@ -571,7 +576,7 @@ class LegBusRx(_BusRx):
         if drain is None:  # python-can frames: each routed (TPDOs buffered by _tpdo_message)
             n = self._poll_messages(bus, now_ns)
         else:
-            rows, routes, bh = self._tpdo_rows, self._routes, self.bus_health
+            rows = self._tpdo_rows
             ts_b, raw_b, meta_b = self._ts, self._raw, self._meta
             dlc = self.tpdo_codec.dlc
             n = 0
@@ -590,11 +595,7 @@ class LegBusRx(_BusRx):
                         if k == _BUFFER_FRAMES:
                             self._flush(now_ns)
                         continue
-                    route = routes.get(fid)
-                    if route is None:
-                        bh.unknown_id += 1
-                    else:
-                        route(frame_message(msg, bus.channel_id), now_ns)
+                    self._route_plain(msg, bus, now_ns)
                     continue
                 self._route_message(msg, now_ns)
         bus_ok = self._bus_state(bus.state)
