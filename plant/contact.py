@@ -11,8 +11,10 @@ Force law (all per wheel, SI):
 - friction: the carcass in series with the friction limit mu F_n (plant/tyre.py);
 - rolling resistance: a force `C_rr F_n` opposing the rolling speed `r omega`, sign(r omega)
   regularised over `rolling_reg_velocity_mps` (a damper the integrator treats implicitly);
-- drive: speed loop `tau = clip(K (omega_ref - omega), +/- tau_max)` at the wheel (through the 1:40
-  reducer).
+- drive: PI speed loop at the wheel (through the 1:40 reducer),
+  `tau = clip(K_p e + I, +/- tau_max)`, `e = omega_ref - omega`, with its integrator `I` (N m, plant
+  state) advanced by `K_i e dt` after the torque is applied, frozen while the torque is clipped
+  (conditional integration: anti-windup) and kept within +/- tau_max.
 """
 
 from __future__ import annotations
@@ -135,7 +137,20 @@ def rolling_coefficient(fn: float, roll_speed: float, p: ContactParams) -> float
     )
 
 
-def drive_torque(omega_ref: float, omega: float, w: WheelParams) -> float:
-    """Speed-loop torque at the wheel shaft (N m), limited to motor torque x reduction ratio."""
+def drive_torque(
+    omega_ref: float, omega: float, integral: float, dt: float, w: WheelParams
+) -> tuple[float, float]:
+    """PI speed loop of a wheel drive: (torque at the wheel shaft N m, next integrator N m).
+
+    `omega_ref`, `omega`: speed reference and wheel speed relative to the plate (rad/s);
+    `integral`: the integrator's state (N m); `dt`: the substep (s). The torque is limited to the
+    motor's torque x the reduction ratio; the integrator does not wind up against that limit.
+    """
     lim = w.wheel_torque_limit_nm
-    return min(max(w.speed_gain_nm_s_per_rad * (omega_ref - omega), -lim), lim)
+    e = omega_ref - omega
+    u = w.speed_gain_nm_s_per_rad * e + integral
+    tau = min(max(u, -lim), lim)
+    # conditional integration: frozen while clipped (with |I| <= lim, clipped means e drives it on)
+    if u == tau:
+        integral = min(max(integral + w.speed_integral_gain_nm_per_rad * e * dt, -lim), lim)
+    return tau, integral

@@ -31,9 +31,9 @@ from plant.geometry import SMALL_ANGLE_T2
     K_PRE, K_KB, K_CB, K_MUD, K_DMU, K_INV_VS2, K_EPS2, K_FLOOR,
     K_LMIN, K_LMAX, K_KES, K_CES,
     K_KT, K_CT, K_MU, K_CRR, K_ROLL_EPS, K_KX, K_KY, K_CX, K_CY, K_SIGX, K_SIGY,
-    K_RAMP, K_GAIN, K_TLIM,
+    K_RAMP, K_GAIN, K_TLIM, K_IGAIN,
     K_COUNT,
-) = range(39)
+) = range(40)
 # Rows of the per-wheel output array `wout`.
 W_FN, W_FT, W_SUPPORT, W_X, W_NZ, W_TZ, W_VT, W_COUNT = range(8)
 
@@ -63,6 +63,7 @@ def constants(params) -> np.ndarray:
     k[K_SIGX], k[K_SIGY] = cp.longitudinal_relaxation_m, cp.lateral_relaxation_m
     k[K_RAMP] = wh.speed_ramp_mps2 / wh.radius_m
     k[K_GAIN], k[K_TLIM] = wh.speed_gain_nm_s_per_rad, wh.wheel_torque_limit_nm
+    k[K_IGAIN] = wh.speed_integral_gain_nm_per_rad
     return k
 
 
@@ -267,8 +268,20 @@ def kinematics(fixed_base, a_body, b, pos, rot, nu, body, gt, bias, lengths, rat
 
 
 @njit(cache=True)
-def _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega, gt, frow, crow,
-                  q, wout, sliding):
+def drive_torque(k, w_ref, spin, integral, dt):
+    """plant/contact.py `drive_torque`: the PI speed loop's (torque, next integrator), N m."""
+    lim = k[K_TLIM]
+    e = w_ref - spin
+    u = k[K_GAIN] * e + integral
+    tau = min(max(u, -lim), lim)
+    if u == tau:
+        integral = min(max(integral + k[K_IGAIN] * e * dt, -lim), lim)
+    return tau, integral
+
+
+@njit(cache=True)
+def _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega, drive_i, gt,
+                  frow, crow, q, wout, sliding):
     """`Mechanism._contact_rows`: normal force into q; tyre and rolling rows 6..8."""
     n = pos.shape[0] - 1
     r = k[K_RW]
@@ -301,7 +314,7 @@ def _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega
         sliding[i] = slide
         roll = r * spin
         c_roll = k[K_CRR] * fn / math.sqrt(roll * roll + k[K_ROLL_EPS] * k[K_ROLL_EPS])
-        tau = min(max(k[K_GAIN] * (w_ref - spin), -k[K_TLIM]), k[K_TLIM])
+        tau, drive_i[i] = drive_torque(k, w_ref, spin, drive_i[i], dt)
         q[i, 0] += fn * nx
         q[i, 2] += fn * nz
         q[i, 3] += fn * rn0
@@ -326,13 +339,14 @@ def _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega
 
 @njit(cache=True)
 def substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides,
-            pos, rot, nu, body, theta, gt, bias, lengths, rates, tyre_z, omega,
+            pos, rot, nu, body, theta, gt, bias, lengths, rates, tyre_z, omega, drive_i,
             mode, hold, motor, f_strut, wout, work):
     """`Mechanism.step_reference` after `ActuatorBank.update`: one substep, in place.
 
     State: pos (n+1, 3), rot (n+1, 3, 3), nu (n, 7), body (3, 3) = body v, omega, accel, theta (n),
     gt (n, 7, rows) and bias (n, rows) the rows, lengths/rates (n, 6), tyre_z (n, 2), omega (2) =
-    wheel speed target and ramped reference; drives mode/hold/motor (n, 6). Outputs: f_strut (n, 6),
+    wheel speed target and ramped reference, drive_i (n) the wheel drives' speed-loop integrators
+    (N m); drives mode/hold/motor (n, 6). Outputs: f_strut (n, 6),
     wout (W_COUNT, n). `work` (n, rows + 24) is scratch. seg/count/ceiling/sides: terrain
     (`segments`) and each leg's side; `count` empty = no contact (the rig).
     """
@@ -369,8 +383,8 @@ def substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides,
         q[i, 5] = -(w0 * h1 - w1 * h0)
         q[i, 6] = 0.0
     if contact:
-        _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega, gt, frow,
-                      crow, q, wout, slide)
+        _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega, drive_i, gt,
+                      frow, crow, q, wout, slide)
     nu_new = np.empty((n, 7))
     u_row = np.empty((n, rows))
     for i in range(n):
@@ -435,7 +449,7 @@ def substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides,
 @njit(cache=True)
 def substeps(n_steps, alpha, target, ring, ring_at, dt, k, fixed_base, a_body, b, seg, count,
              ceiling, sides, pos, rot, nu, body, theta, gt, bias, lengths, rates, tyre_z, omega,
-             mode, hold, motor, f_strut, wout, work):
+             drive_i, mode, hold, motor, f_strut, wout, work):
     """`n_steps` substeps without drive events, in place: each advances the current loop's lag
     (`actuator.lag_into`, factor `alpha` toward `target`), runs `substep` and records the strut
     lengths in ring row `ring_at` (then the next row, cyclically: the strut sensors' history).
@@ -444,8 +458,8 @@ def substeps(n_steps, alpha, target, ring, ring_at, dt, k, fixed_base, a_body, b
     for _ in range(n_steps):
         lag_into(motor, target, alpha)
         substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides, pos, rot, nu, body,
-                theta, gt, bias, lengths, rates, tyre_z, omega, mode, hold, motor, f_strut, wout,
-                work)
+                theta, gt, bias, lengths, rates, tyre_z, omega, drive_i, mode, hold, motor, f_strut,
+                wout, work)
         ring[ring_at] = lengths
         ring_at = (ring_at + 1) % rows
     return ring_at

@@ -66,6 +66,7 @@ class WheelParams:
     reduction_ratio: float
     motor_torque_limit_nm: float
     speed_gain_nm_s_per_rad: float
+    speed_integral_gain_nm_per_rad: float
     speed_ramp_mps2: float
 
     @property
@@ -211,6 +212,8 @@ def load_robot(path: str | Path | None = None, overrides: Iterable[str] = ()) ->
         reduction_ratio=w.float("reduction_ratio", "-", positive=True),
         motor_torque_limit_nm=w.float("motor_torque_limit_nm", "N m", nonneg=True),
         speed_gain_nm_s_per_rad=w.float("speed_gain_nm_s_per_rad", "N m s/rad", nonneg=True),
+        speed_integral_gain_nm_per_rad=w.float("speed_integral_gain_nm_per_rad", "N m/rad",
+                                               nonneg=True),
         speed_ramp_mps2=w.float("speed_ramp_mps2", "m/s^2", positive=True),
     )
     w.done()

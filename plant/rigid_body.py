@@ -83,6 +83,7 @@ class Mechanism:
         self.axle_off = params.wheel.axle_offset_m
         self.omega_target = 0.0  # wheel speed setpoint (rad/s) and its ramped value the loop tracks
         self.omega_ref = 0.0
+        self.drive_i = np.zeros(n)  # wheel drives' speed-loop integrators (N m), updated in place
         self._dt = params.substep_ns * 1e-9
         self.P = np.zeros((n + 1, 3))
         self.R = np.repeat(np.eye(3)[None], n + 1, axis=0)
@@ -216,8 +217,8 @@ class Mechanism:
         kernels.substep(
             dt, self._k, self.fixed_base, self._a_body, self._b_c, self._seg, self._count,
             self._ceiling, self._sides, self.P, self.R, self.nu, body, self.theta, self._GT,
-            self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, act.mode, act.hold_m,
-            act.motor_force_n, self._f_strut_k, wout, self._work,
+            self._bias, self._lengths_k, self._rates_k, self.tyre_z, om, self.drive_i, act.mode,
+            act.hold_m, act.motor_force_n, self._f_strut_k, wout, self._work,
         )
         self._adopt_outputs(1)
 
@@ -257,8 +258,8 @@ class Mechanism:
             n, act.alpha, act.target_n, ring, ring_at, dt, self._k, self.fixed_base,
             self._a_body, self._b_c, self._seg, self._count, self._ceiling, self._sides, self.P,
             self.R, self.nu, body, self.theta, self._GT, self._bias, self._lengths_k,
-            self._rates_k, self.tyre_z, om, act.mode, act.hold_m, act.motor_force_n,
-            self._f_strut_k, self._wout, self._work,
+            self._rates_k, self.tyre_z, om, self.drive_i, act.mode, act.hold_m,
+            act.motor_force_n, self._f_strut_k, self._wout, self._work,
         )
         self._adopt_outputs(n)
         return n, ring_at
@@ -429,7 +430,7 @@ class Mechanism:
             )
             self._tyre_in[i] = (v_t, fn, sliding)
             c_roll = ct.rolling_coefficient(fn, r * spin, cp)
-            tau = ct.drive_torque(w_ref, spin, wh)
+            tau, self.drive_i[i] = ct.drive_torque(w_ref, spin, self.drive_i[i], self._dt, wh)
             # normal force on the plate, motor reaction about the axle (Y), torque on the wheel
             q_add.append((fn * nx, 0.0, fn * nz, fn * rn[0], fn * rn[1] - tau, fn * rn[2], tau))
             g6.append((nz, 0.0, -nx, rt[0], rt[1] + r, rt[2]))

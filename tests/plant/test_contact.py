@@ -63,10 +63,19 @@ def test_force_law(params):
     assert ct.normal_force(0.003, -10.0, cp) == 0.0  # separating fast: the ground never pulls
     c_r = ct.rolling_coefficient(600.0, 0.5, cp)
     assert c_r * 0.5 == pytest.approx(cp.rolling_resistance_coeff * 600.0, rel=1e-3)
-    w = params.wheel
-    assert ct.drive_torque(10.0, 0.0, w) == w.wheel_torque_limit_nm
-    assert ct.drive_torque(10.0, 9.9, w) == pytest.approx(w.speed_gain_nm_s_per_rad * 0.1)
-    assert ct.drive_torque(0.0, 30.0, w) == -w.wheel_torque_limit_nm
+    w, dt = params.wheel, 2.5e-4
+    lim, kp = w.wheel_torque_limit_nm, w.speed_gain_nm_s_per_rad
+    ki = w.speed_integral_gain_nm_per_rad
+    assert ct.drive_torque(10.0, 0.0, 0.0, dt, w) == (lim, 0.0)  # clipped: no integration
+    tau, i_next = ct.drive_torque(10.0, 9.9, 0.0, dt, w)
+    assert tau == pytest.approx(kp * 0.1) and i_next == pytest.approx(ki * 0.1 * dt)
+    assert ct.drive_torque(10.0, 9.9, 5.0, dt, w)[0] == pytest.approx(kp * 0.1 + 5.0)
+    assert ct.drive_torque(0.0, 30.0, 0.0, dt, w) == (-lim, 0.0)
+    # at the limit with a negative error (overspeed): within the limit, the integrator unwinds
+    tau, i_next = ct.drive_torque(0.0, 1.0, lim, dt, w)
+    assert tau == lim - kp and i_next == pytest.approx(lim - ki * dt)
+    assert ct.drive_torque(1.0, 0.0, lim, dt, w) == (lim, lim)  # clipped: held, not wound up
+    assert ct.drive_torque(0.0, 1e-3, -lim, dt, w)[1] == -lim  # never beyond the limit
 
 
 def test_wheel_pushed_over_a_bump_rises_by_its_height_and_is_pushed_back(terrain, params):
@@ -94,3 +103,29 @@ def test_wheel_pushed_over_a_bump_rises_by_its_height_and_is_pushed_back(terrain
     assert fx[falling].mean() > 0.0
     flat = xs < 0.8
     np.testing.assert_allclose(fx[flat], 0.0, atol=1e-6)
+
+
+def test_speed_loop_recovers_from_a_stall_without_winding_up(params):
+    """A loaded wheel (its share of the robot on its inertia) held at standstill by an obstacle
+    for 1 s at a 0.5 m/s setpoint, then released: the torque was at its limit (the stall pushes
+    as hard as the drive can), the integrator did not wind up on the held error, and the speed
+    comes back with a PI's overshoot (20 %; an integrator only clamped at the limit: 83 %, an
+    unclamped one 140 %)."""
+    w, dt = params.wheel, 2.5e-4
+    j = w.inertia_kgm2 + 252.8 / 4 * w.radius_m**2  # wheel + its share of the body, kg m^2
+    load = 8.0  # N m: soft ground's rolling resistance
+    w_ref = 0.5 / w.radius_m
+    omega, integral, taus, speeds = 0.0, 0.0, [], []
+    for k in range(round(4.0 / dt)):
+        tau, integral = ct.drive_torque(w_ref, omega, integral, dt, w)
+        if k * dt < 1.0:
+            omega = 0.0  # stalled against the obstacle
+        else:
+            omega += dt * (tau - load) / j
+        taus.append(tau)
+        speeds.append(omega)
+    assert taus[round(0.9 / dt)] == w.wheel_torque_limit_nm  # the stall pushes at the limit
+    after = np.array(speeds[round(1.0 / dt):])
+    assert (after.max() - w_ref) / w_ref < 0.3, after.max() / w_ref
+    assert after[-1] == pytest.approx(w_ref, rel=1e-3)  # and holds it under the load
+    assert integral == pytest.approx(load, rel=1e-3)

@@ -66,6 +66,32 @@ def test_tyre_kernels_equal_the_reference_law(params):
         np.testing.assert_allclose(got_z, ref_z, rtol=1e-12, atol=1e-15)
 
 
+def test_drive_kernel_equals_the_reference_speed_loop(params):
+    from plant.contact import drive_torque
+
+    w, k = params.wheel, kernels.constants(params)
+    dt = params.substep_ns * 1e-9
+    lim = w.wheel_torque_limit_nm
+    rng = np.random.default_rng(7)
+    cases = [
+        (0.0, 0.0, 0.0),  # at rest
+        (4.0, 4.0, lim),  # no error, integrator at the limit
+        (4.0, 0.0, lim),  # stalled and clipped: the integrator holds
+        (0.0, 4.0, lim),  # at the limit, error negative: it unwinds
+        (4.0, -20.0, -lim),  # at the low limit, error positive: it unwinds
+        (0.0, 20.0, -lim),  # clipped low: it holds
+        (4.0, 4.0 + 1e-3, -lim),  # not clipped, pushed beyond the limit: clamped
+        (4.0, 4.0 - (lim - 1.0) / w.speed_gain_nm_s_per_rad, 1.0),  # exactly at the limit
+    ]
+    for _ in range(2000):
+        cases.append((rng.normal(0, 4.0), rng.normal(0, 4.0), rng.uniform(-lim, lim)))
+    for w_ref, spin, integral in cases:
+        ref = drive_torque(w_ref, spin, integral, dt, w)
+        got = kernels.drive_torque(k, w_ref, spin, integral, dt)
+        assert got == ref, (w_ref, spin, integral)
+        assert abs(ref[0]) <= lim and abs(ref[1]) <= lim
+
+
 def test_axial_kernel_equals_the_actuator_bank(params):
     robot = make_robot(params, load_terrain("flat"), seed=0)
     act = robot.mech.act
@@ -90,7 +116,8 @@ def _state(plant):
         "P": m.P.copy(), "R": m.R.copy(), "nu": m.nu.copy(), "vb": np.array(m.vb),
         "wb": np.array(m.wb), "lengths": np.array(m.lengths), "f_strut": np.array(m.f_strut),
         "fn": np.array(m.fn), "ft": np.array(m.ft), "tyre_z": m.tyre_z.copy(),
-        "rates": np.array(m.rates), "theta": m.theta.copy(),
+        "rates": np.array(m.rates), "theta": m.theta.copy(), "drive_i": m.drive_i.copy(),
+        "omega_ref": np.array(m.omega_ref),
     }
 
 
@@ -103,6 +130,9 @@ def _perturb(plant, rng):
         m.wb = m.wb + rng.normal(0, 0.05, 3)
         m.tyre_z[:] = rng.normal(0, 2e-3, m.tyre_z.shape)  # some beyond the limit: sliding
         m.omega_target = 4.0
+        m.omega_ref = 3.9
+        lim = plant.params.wheel.wheel_torque_limit_nm
+        m.drive_i[:] = rng.uniform(-lim, lim, m.drive_i.shape)  # some at the limit after a step
     drive = rng.random(m.act.mode.shape) < 0.5
     m.act.mode[drive] = MODE_FORCE
     m.act.motor_force_n[:] = rng.normal(0, 300, m.act.mode.shape)

@@ -88,10 +88,33 @@ def test_rolling_on_flat_ground_reaches_the_commanded_speed(params):
     robot = make_robot(params, load_terrain("flat"), seed=1)
     log = _roll(robot, 1_500_000_000)
     v = log[-1].body_twist[0]
-    assert v == pytest.approx(0.5, abs=0.02)  # P speed loop: a small droop from rolling resistance
-    assert v < 0.5
+    assert v == pytest.approx(0.5, abs=0.01)  # PI speed loop: rolling resistance costs no speed
     assert log[-1].distance_m == pytest.approx(sum(g.body_twist[0] for g in log) * 0.003, rel=0.02)
     assert abs(log[-1].body_pose[1]) < 1e-6 and abs(log[-1].body_pose[5]) < 1e-6  # runs straight
+
+
+@pytest.mark.parametrize("integral", [True, False])
+def test_a_loaded_wheel_holds_its_speed(integral):
+    """Rolling resistance 0.1 (soft ground: ~8 N m per wheel, 20 % of a P loop's speed at
+    0.5 m/s): the PI speed loop holds 0.5 m/s, its integrators carry the load torque r C_rr F_n;
+    without the integral action the speed droops by the load over the P gain."""
+    overrides = ["contact.rolling_resistance_coeff=0.1"]
+    if not integral:
+        overrides.append("wheel.speed_integral_gain_nm_per_rad=0.0")
+    p = load_robot(overrides=tuple(overrides))
+    robot = make_robot(p, load_terrain("flat"), seed=1)
+    log = _roll(robot, 3_000_000_000)
+    v = np.mean([g.body_twist[0] for g in log[-100:]])  # the last 0.3 s
+    w, load = p.wheel, log[-1].support_n
+    torque = w.radius_m * p.contact.rolling_resistance_coeff * load  # per wheel, N m
+    if integral:
+        assert v == pytest.approx(0.5, abs=0.005), v
+        np.testing.assert_allclose(robot.mech.drive_i, torque, rtol=0.05)
+    else:  # the droop the integrator removes: (load torque / K_p) at the wheel radius
+        droop = w.radius_m * torque.mean() / w.speed_gain_nm_s_per_rad
+        assert 0.5 - v == pytest.approx(droop, rel=0.1), (v, droop)
+        assert droop > 0.08
+        assert (robot.mech.drive_i == 0.0).all()
 
 
 def _plate_world_z(params, gt, leg):

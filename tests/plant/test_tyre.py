@@ -139,20 +139,21 @@ def test_halving_the_rolling_resistance_regularisation_moves_a_bump_crossing_und
             roll.append(gt.body_pose[3])
             load.append(gt.support_n[0])
         out.append((gt.distance_m, np.ptp(pitch), np.ptp(roll), np.ptp(load)))
-        # steady rolling on flat ground: the speed loops' droop is the rolling resistance torque
+        # steady rolling on flat ground: the speed loops' integrators carry the rolling resistance
         robot = make_robot(p, load_terrain("flat"), seed=0)
         robot.set_drive_speed(0.5)
         speed = []
         for i in range(1, 1001):
             robot.advance_to(i * 3_000_000)
             speed.append(robot.mech.vb[0])
-        out[-1] += (0.5 - np.mean(speed[-100:]),)
+        out[-1] += (0.5 - np.mean(speed[-100:]), robot.mech.drive_i.mean())
     a, b = out
     assert a[1] > math.radians(0.3)  # the body really rocked over the bump (0.37 deg)
-    w = p.wheel
-    droop = w.radius_m**2 * p.contact.rolling_resistance_coeff * 620.0 / w.speed_gain_nm_s_per_rad
-    assert a[4] == pytest.approx(droop, rel=0.05)  # the loops really carry the rolling resistance
-    np.testing.assert_allclose(b, a, rtol=0.01)
+    torque = p.wheel.radius_m * p.contact.rolling_resistance_coeff * 620.0
+    assert a[5] == pytest.approx(torque, rel=0.05)  # the loops really carry the rolling resistance
+    assert abs(a[4]) < 0.002  # and hold the speed (a P loop alone: 0.015 m/s of droop)
+    np.testing.assert_allclose(b[:4], a[:4], rtol=0.01)
+    np.testing.assert_allclose(b[5], a[5], rtol=0.01)
 
 
 def test_rolling_robot_kicked_sideways_settles(params):
