@@ -86,9 +86,11 @@ def _roll(robot, until_ns, v=0.5, log_every_ns=3_000_000):
 
 def test_rolling_on_flat_ground_reaches_the_commanded_speed(params):
     robot = make_robot(params, load_terrain("flat"), seed=1)
-    log = _roll(robot, 1_500_000_000)
+    log = _roll(robot, 2_500_000_000)
     v = log[-1].body_twist[0]
-    assert v == pytest.approx(0.5, abs=0.01)  # PI speed loop: rolling resistance costs no speed
+    # PI speed loop: rolling resistance costs no speed (its overshoot after the 0.5 s ramp,
+    # +0.06 m/s at 0.8 s, has settled by 2.5 s)
+    assert v == pytest.approx(0.5, abs=0.002)
     assert log[-1].distance_m == pytest.approx(sum(g.body_twist[0] for g in log) * 0.003, rel=0.02)
     assert abs(log[-1].body_pose[1]) < 1e-6 and abs(log[-1].body_pose[5]) < 1e-6  # runs straight
 

@@ -433,15 +433,13 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
 
 
 # The cases not crossed yet (seed 1, 8 s, the robot's struts within their 2 kN rating; numbers in
-# docs/scenarios.md, terrain cases). A stiff chassis (pose-holding legs at 2 kN hold like braked
-# struts) rocks at an edge: at the double pothole's far edge the deceleration of a CoM 1.4 m high
-# on a 1.0 m wheelbase unloads the hind wheels, whose drives are then missing from the push the
-# climb needs; on the one-sided kerb it stands on a diagonal, the climbing wheel carrying twice its
-# load.
+# docs/scenarios.md, terrain cases). With the wheel drives' PI speed loop a stalled wheel pushes at
+# its torque limit (the P loop alone gave 3/4 of it), which took the pose-holding robot over the
+# double pothole's far edge and up the one-sided kerb; the braked robot, pushed as hard into the
+# far edge of the one-sided pothole, loads a braked strut beyond the load cell signal's range.
 NOT_ACROSS = {
-    ("off", "pothole_both"): "nose-dive rocking at the far edge: the hind wheels unload, the front "
-                             "drives alone cannot climb it",
-    ("off", "kerb_right"): "diagonal stance on the kerb: crosses at ~10 s, not within 8 s",
+    ("rigid", "pothole_right"): "a braked strut carries 3.3 kN at the far edge, beyond the "
+                                "strut_force signal's +-3200 N: node timeout, SAFE",
 }
 
 
