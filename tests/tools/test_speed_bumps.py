@@ -72,9 +72,9 @@ def test_adaptive_beats_constant_beats_passive_on_attitude(three_loops):
         assert m["final_mode"] == "ACTIVE"
     for m in (a, c):
         assert m["bump1_time_s"] > 0.0  # the whole bump was crossed
-    # the pose-holding robot climbs slower (measured: 2.5 m in 7.2 s, against ~3.2 m): its hind
-    # wheel is still on the bump at the end, so it has no bump time (absent, not NaN)
-    assert "bump1_time_s" not in off
+    # the pose-holding robot climbs slower (measured: over the bump in 3.53 s, against 3.41 s; with
+    # a P-only wheel speed loop its hind wheel was still on the bump at 7.2 s)
+    assert off["bump1_time_s"] > max(a["bump1_time_s"], c["bump1_time_s"])
     assert a["roll_p2p_deg"] < c["roll_p2p_deg"] < off["roll_p2p_deg"]
     # with --legs left the pose-holding right legs set the pitch for both outer loops: equal
     # within 0.1 deg, and both far below the passive robot's
