@@ -49,7 +49,8 @@ class Mechanism:
 
     State, world frame: `P` (n+1, 3) positions and `R` (n+1, 3, 3) orientations, rows 0..n-1 the
     plates (B origin = plate CoM), row n the body (CoM); `nu` (n, 7) plate (v, omega) and wheel spin
-    rate; `vb`, `wb` the body's (v, omega).
+    rate; `vb`, `wb` the body's (v, omega); `drive_i` (n,) the wheel drives' speed-loop
+    integrators (N m, plant/contact.py `drive_torque`).
     """
 
     def __init__(
