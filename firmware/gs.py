@@ -80,6 +80,21 @@ class GsModule:
         """Zero the integral (bumpless start)."""
         self.correction[:] = 0.0
 
+    def gains(self, dt_s: float) -> np.ndarray:
+        """The integrator's gain per axis (6,) at period dt_s s (-, the mode's; reused array)."""
+        km = self._k_mask
+        if km is None:  # per_second: k = gain·T, recomputed only when T changes
+            if dt_s != self._k_dt:
+                self._k_dt = dt_s
+                self._k_per_s = (self.p.gain * dt_s) * self._mask
+            km = self._k_per_s
+        return km
+
+    def kernel_args(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(gains, clamp, -clamp, correction): `step`'s arrays for the compiled leg path
+        (firmware/kernels/control.py `gs_step_into`, which updates `correction` in place)."""
+        return self.gains(dt_s), self._clamp, self._neg_clamp, self.correction
+
     def step(self, error: np.ndarray, dt_s: float, *, freeze: bool = False) -> np.ndarray:
         """Correction (6,) m|rad to add to the MPC reference, after integrating e = y_r - y.
 
@@ -89,12 +104,7 @@ class GsModule:
         if not freeze:
             e = np.asarray(error, dtype=float)
             if np.isfinite(e).all():
-                km = self._k_mask
-                if km is None:  # per_second: k = gain·T, recomputed only when T changes
-                    if dt_s != self._k_dt:
-                        self._k_dt = dt_s
-                        self._k_per_s = (self.p.gain * dt_s) * self._mask
-                    km = self._k_per_s
+                km = self.gains(dt_s)
                 w = self._w
                 np.multiply(km, e, out=w)
                 c = self.correction

@@ -74,6 +74,7 @@ from firmware.impedance import (
     ConstantImpedance,
     ConstantImpedanceParams,
 )
+from firmware.kernels import control as kc
 from firmware.kernels import model as km
 from firmware.kernels.linalg import solve_into
 from firmware.kinematics import jacobian
@@ -98,6 +99,13 @@ HARDWARE = ("rig", "robot")
 
 def _zero_z(w: tuple[float, ...]) -> tuple[float, ...]:
     return (w[0], w[1], 0.0, *w[3:])
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """`a` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
 OUTER_LOOPS = ("adaptive", "constant", "off")
 
 
@@ -233,6 +241,9 @@ class _Linearisation:
                                  *body.consts()])
         self._zero6 = np.zeros(6)
         self.J = np.zeros((6, 6))
+        # after pose, twist, wrench, strut forces and u_prev: the buffers of leg_model_into
+        self._head = (self._base, self._plate_cols, self._inertia, self._inertia_inv,
+                      self._consts)
         self._ws = np.zeros(km.LEG_WS)
         self.model = DiscreteModel(np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx),
                                    period_s)
@@ -240,6 +251,14 @@ class _Linearisation:
         self._du = np.zeros(6)
         self._lu = np.zeros((6, 6))
         self._piv = np.zeros(6, dtype=np.int64)
+        m = self.model
+        self._tail = (self.J, m.Ad, m.Bd, m.cd, self.x0, self._ws)
+        self.w = np.zeros(6)  # the wrench edits' scratch (kernels/control.py)
+        self.edit_ws = (self.w, self._du, self._lu, self._piv)
+
+    def wrench(self, est: LegEstimate) -> np.ndarray:
+        """The external wrench the prediction uses (zeros unless `use_external_wrench`)."""
+        return est.wrench_ext if self._use_wrench else self._zero6
 
     def update(self, est: LegEstimate, u_prev: np.ndarray):
         """(model over T, x0 at t_k + delay, J_p at the estimated pose) for this cycle."""
@@ -340,6 +359,18 @@ class LegController:
         self.last_inputs = LegInputs()  # what the last step was given (telemetry)
         self.last_result = None
         self.last_ref = reference.sample(0).copy()
+        # the compiled MPC path (`_step_compiled`): its buffers and constants, set once
+        self._fused = compiled and kind == "mpc"
+        if self._fused:
+            self.mpc.use_period(period_s)
+        self._pre = np.zeros(kc.PRE_OUT)
+        self._ref_now = np.zeros(6)
+        self._fz = np.zeros(kc.EDIT_CONSTS)
+        self._fz[2] = self._delay
+        self._fz[5] = cp.z_stiffness_n_per_m
+        self._fz[6] = cp.z_damping_n_s_per_m
+        self._fz[7] = self._mg
+        self._fz[9], self._fz[10] = self._sat_lim
 
     def fill_msg(self, msg: dict, command: np.ndarray, est: LegEstimate) -> None:
         """The "/fw/leg<i>/control" message (firmware/topics.py): `command` is what the app
@@ -403,6 +434,8 @@ class LegController:
         hold = self.saturated or inp.others_saturated  # anti-windup across the loops
         if self.impedance is not None:
             self.z_offset = self.impedance.step(est.support_force, f_goal, self._dt, hold=hold)
+        if self._fused:
+            return self._step_compiled(est, t_k, f_goal, hold, inp)
         ref_now = self._reference.sample(t_k).copy()
         ref_now[2] += self.z_offset
         self.last_ref = ref_now
@@ -438,6 +471,49 @@ class LegController:
                 u = self._add_xy_force(J, u, f_xy)
         self._u_prev = u
         self.saturated = self._at_limit(u)
+        return u
+
+    def _step_compiled(self, est: LegEstimate, t_k: int, f_goal: float, hold: bool,
+                       inp: LegInputs) -> np.ndarray:
+        """The MPC path of `step` in two compiled calls around piqp (firmware/kernels/
+        control.py): the same steps and numbers as the reference path below it in `step`."""
+        ref = self._reference
+        n, dt_ns = self._np, self._dt_ns
+        t1 = t_k + self._preview_shift_ns
+        mpc = self.mpc
+        ny = mpc.ny
+        ext = ref.preview(t1, dt_ns, n) if ny == 6 else ref.preview(t1 - dt_ns, dt_ns, n + 2)
+        lin = self._lin
+        u_prev = _f64(self._u_prev)
+        pose = _f64(est.pose)
+        twist = _f64(est.twist)
+        pre = self._pre
+        ref_now = self._ref_now
+        kc.mpc_pre_into(_f64(ref.sample(t_k)), self.z_offset, hold, *self.gs.kernel_args(self._dt),
+                        _f64(ext), self._dt, ref_now, self._y_ref, *lin._head, pose, twist,
+                        _f64(lin.wrench(est)), _f64(est.strut_forces), u_prev, *lin._tail, ny,
+                        *mpc.condense_args, pre)
+        self.last_ref = ref_now
+        if pre[0] == 0.0:
+            raise KinematicsError(
+                f"Euler rates undefined at pitch = {pose[4]:.6g} rad (gimbal lock)")
+        res = mpc.solve_condensed(u_prev, pre)
+        self.last_result = res
+        u = res.u.copy()
+        fz = self._fz
+        if self.force_z:
+            fz[0] = pose[2]
+            fz[1] = twist[2]
+            fz[3] = self.impedance.state.e_dot
+            fz[4] = f_goal
+            fz[8] = ref_now[2]
+        lo, hi = self._u_lim
+        sat = kc.wrench_edits_into(u, lin.J, self.force_z, self._scale_xy, self._xy_gain,
+                                   _f64(inp.f_xy), fz, lo, hi, *lin.edit_ws)
+        if sat < 0:
+            raise np.linalg.LinAlgError("strut Jacobian is singular")
+        self._u_prev = u
+        self.saturated = sat == 1
         return u
 
     def _ref_motion(self, t_k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -506,7 +582,8 @@ class LegController:
         four wrench components unchanged: u += J_p⁻¹ ((g - 1) ∘ w_xy)."""
         w = self._w
         w[:] = 0.0
-        w[:2] = (self._xy_gain - 1.0) * (J[:2] @ u)
+        w[0] = (self._xy_gain[0] - 1.0) * (J[0] @ u)  # 1-D dots: summed first to last
+        w[1] = (self._xy_gain[1] - 1.0) * (J[1] @ u)
         return self._apply_wrench(J, u, w)
 
     def _add_xy_force(self, J: np.ndarray, u: np.ndarray, f_xy: np.ndarray) -> np.ndarray:

@@ -388,6 +388,12 @@ class Mpc:
         self._ws = np.zeros(nz + 2 * nyr * nzu + 2 * nyr)
         self._theta = self._ws[nz : nz + nyr * nzu].reshape(nyr, nzu)
         self._yfree = self._ws[nz + nyr * nzu : nz + nyr * nzu + nyr]
+        lean = self._lean
+        self._condense_args = (
+            self._sc, self._mv, self._ws, lean.P, lean.c, lean.x_l, lean.x_u,
+            lean.h_l if nr else self._empty, lean.h_u if nr else self._empty, self._full.P,
+            self._full.c, self._full.G, self._full.x_l, self._full.x_u, self._full.h_l,
+            self._full.h_u)
         for qp in (self._lean, self._full):
             qp.x_l[:nzu] = self._dumin_s
             qp.x_u[:nzu] = self._dumax_s
@@ -567,6 +573,44 @@ class Mpc:
             ok = u_prev.shape == (NU,) and self._build(model, x0, y_ref, u_prev)
         except (AttributeError, ValueError, TypeError):  # not a model, or wrong shapes
             ok = False
+        return self._solve_built(u_prev, ok)
+
+    def use_period(self, dt_s: float) -> None:
+        """R for models over `dt_s` s (`MpcParams.r_diag`), as `solve` sets it from a model's
+        `dt_s`: for callers that fill the QP themselves (`solve_condensed`)."""
+        p = self.p
+        if dt_s != self._r_dt:
+            self._r_dt = dt_s
+            self._r2 = self._r2_ref * (dt_s / p.r_period_s) ** p.r_period_exponent
+        if self._r2_set is not self._r2:
+            self._mv[5, : self._nzu] = self._r2
+            self._r2_set = self._r2
+
+    @property
+    def condense_args(self) -> tuple[np.ndarray, ...]:
+        """The QP data buffers of `kernels.condense.condense_into` after its `ny` argument (sc
+        … fhu), for a caller that condenses inside its own kernel (firmware/kernels/control.py);
+        then `solve_condensed` solves what it filled."""
+        return self._condense_args
+
+    def solve_condensed(self, u_prev: np.ndarray, pre: np.ndarray) -> MpcResult:
+        """`solve` for a QP already filled through `condense_args` (after `use_period`).
+
+        u_prev (6,) N float64, the previous command the QP was condensed with; pre: what the
+        condensing returned, [.., const, full (0|1), κ, Σ u_prev/su, s_σ] (control.PRE_OUT).
+        """
+        self.counters["solves"] += 1
+        _, const, full, kappa, ups, s_sig = pre.tolist()
+        self._const = const
+        self._use_full = full = full != 0.0
+        self._kappa = kappa
+        if full:
+            self._s_sigma = s_sig
+        return self._solve_built(u_prev, math.isfinite(kappa + const + ups))
+
+    def _solve_built(self, u_prev: np.ndarray, ok: bool) -> MpcResult:
+        """piqp on the QP of this cycle (filled, `ok` if its data are finite), the plan, or the
+        fallback (module docstring)."""
         if not ok:
             return self._fallback(u_prev, "invalid_input", 0, 0.0)
         full = self._use_full

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from firmware.kernels import condense as kc
+from firmware.kernels import control as kctl
 from firmware.kernels import estimator as ke
 from firmware.kernels import linalg as kl
 from firmware.kernels import model as km
@@ -32,6 +33,7 @@ def warm_up() -> None:
         return
     with registries_without_scipy():
         _call_every_kernel()
+        _warm_control()
     _done = True
 
 
@@ -69,3 +71,28 @@ def _call_every_kernel() -> None:
                           np.zeros((ks.B_ROWS, 6), dtype=bool), np.zeros((2, 6)),
                           np.zeros(ks.C_LEN), np.zeros(ks.S_LEN, dtype=np.int64),
                           np.zeros(1, dtype=bool))
+
+
+def _warm_control() -> None:
+    """The compiled leg path (firmware/kernels/control.py): one leg, Np = 2, Nc = 1, nx = 12."""
+    z6 = np.zeros(6)
+    base = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 5, 6)]).T.copy()
+    I3 = np.eye(3)
+    consts = np.array([1.0, 0.0, 0.0, -9.81, 1.0, 0.0, 1e-3, 1e-3, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0])
+    nx, n_p, nzu, nyr = 12, 2, 6, 12
+    J = np.zeros((6, 6))
+    lP = np.zeros((nzu, nzu), order="F")
+    fP, fG = np.zeros((nzu + 1, nzu + 1), order="F"), np.zeros((2 * nyr, nzu + 1), order="F")
+    kctl.mpc_pre_into(
+        np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), 0.0, False, z6.copy(), z6.copy(), z6.copy(),
+        z6.copy(), np.zeros((n_p, 6)), 1e-3, np.zeros(6), np.zeros((n_p, 6)), base, 0.7 * base,
+        I3.copy(), I3.copy(), consts, np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), z6.copy(),
+        z6.copy(), z6.copy(), z6.copy(), J, np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx),
+        np.zeros(nx), np.zeros(km.LEG_WS), 6, np.array([1.0, -1.0, 1.0, 1.0]),
+        np.ones((10, nyr)), np.zeros((n_p + 1) * nx * 7 + 2 * nyr * nzu + 2 * nyr), lP,
+        np.zeros(nzu), np.zeros(nzu), np.zeros(nzu), np.zeros(0), np.zeros(0), fP,
+        np.zeros(nzu + 1), fG, np.zeros(nzu + 1), np.zeros(nzu + 1), np.zeros(2 * nyr),
+        np.zeros(2 * nyr), np.zeros(kctl.PRE_OUT))
+    kctl.wrench_edits_into(z6.copy(), np.eye(6), True, True, np.ones(2), np.zeros(2),
+                           np.zeros(kctl.EDIT_CONSTS), -1.0, 1.0, z6.copy(), z6.copy(),
+                           np.zeros((6, 6)), np.zeros(6, dtype=np.int64))
