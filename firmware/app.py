@@ -162,6 +162,7 @@ class Firmware:
             )
             for m in config.missions
         ]
+        self._rx_est = tuple(zip(self.rx, self.estimators, strict=True))
         self._inputs = [LegInputs() for _ in range(n)]
         self._plate_z_now = np.zeros(n)
         self._plate_zdot_now = np.zeros(n)
@@ -311,22 +312,21 @@ class Firmware:
 
     def _task_estimate(self, tick: int, now: int) -> None:
         checks = self.sensor_checks
+        valid6, ok_all, commands = self._valid6, self._sensors_ok, self.commands
         for i, rx in enumerate(self.rx):
             enc = rx.encoder.read(now)
             frc = rx.force_sensor.read(now)
-            np.logical_and(enc.valid, frc.valid, out=self._valid6)
-            self._sensors_ok[i] = self._valid6.all()
-            checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, self._valid6,
-                        self.commands[i])
+            np.logical_and(enc.valid, frc.valid, out=valid6)
+            ok_all[i] = valid6.all()
+            checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, valid6, commands[i])
         checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
-        for i, rx in enumerate(self.rx):
-            ok = bool(self._sensors_ok[i] and not checks.leg_suspect[i])
-            self._sensors_ok[i] = ok
+        suspect, fk_fail, dt = checks.leg_suspect, self._fk_fail, self._dt
+        for i, (rx, estimator) in enumerate(self._rx_est):
+            ok = bool(ok_all[i] and not suspect[i])
+            ok_all[i] = ok
             enc, frc = rx.encoder.reading, rx.force_sensor.reading
-            est = self.estimators[i].update(
-                enc.lengths_m, enc.velocities_mps, frc.forces_n, ok, self._dt
-            )
-            self._fk_fail[i] = 0 if est.valid or not ok else self._fk_fail[i] + 1
+            est = estimator.update(enc.lengths_m, enc.velocities_mps, frc.forces_n, ok, dt)
+            fk_fail[i] = 0 if est.valid or not ok else fk_fail[i] + 1
 
     def _task_supervise(self, tick: int, now: int) -> None:
         m = self.modes
@@ -369,33 +369,45 @@ class Firmware:
             m.request(Mode.SAFE, "safe state commanded")
 
     def _control_task(self, i: int):
+        # everything the task looks up, bound once at boot (the task runs every cycle)
         ctrl = self.controllers[i]
         est = self.estimators[i]
         inputs = self._inputs[i]
         checks, rx = self.sensor_checks, self.rx[i]
+        modes, active = self.modes, Mode.ACTIVE
+        others = tuple(c for c in self.controllers if c is not ctrl)
+        sensors_ok, suspect, fallback_run = self._sensors_ok, checks.leg_suspect, self._fallback_run
+        fb, lt = self.attitude_feedback, self.load_transfer
+        tracking = fb is not None and ctrl.impedance is not None
+        command = self.commands[i]
+        step = ctrl.step
 
         def run(tick: int, now: int) -> None:
-            if self.modes.mode is not Mode.ACTIVE or self._stop_reason is not None:
+            if modes.mode is not active or self._stop_reason is not None:
                 return
-            if not (self._sensors_ok[i] and est.est.valid):
+            e = est.est
+            if not (sensors_ok[i] and e.valid):
                 return  # repeat the previous command this cycle
-            if (checks.leg_suspect[i] or not rx.encoder.reading.valid.all()
+            if (suspect[i] or not rx.encoder.reading.valid.all()
                     or not rx.force_sensor.reading.valid.all()):
                 self._used_invalid += 1  # an independent re-check: must never count
-            inputs.others_saturated = any(c.saturated for c in self.controllers if c is not ctrl)
-            fb = self.attitude_feedback
+            sat = False
+            for c in others:
+                if c.saturated:
+                    sat = True
+                    break
+            inputs.others_saturated = sat
             if fb is not None:
-                if ctrl.impedance is not None:
+                if tracking:
                     inputs.f_correction = float(fb.corrections[i])
-                    ctrl.f_target = self.load_transfer.target(i)
+                    ctrl.f_target = lt.target(i)
                 inputs.f_xy[:] = fb.yaw_forces[i]
-            self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick),
-                                         inputs)
+            command[:] = step(e, now, self.executive.tick_start_ns(tick), inputs)
             res = ctrl.last_result
             if res is not None and res.fallback:
-                self._fallback_run[i] += 1
+                fallback_run[i] += 1
             else:
-                self._fallback_run[i] = 0
+                fallback_run[i] = 0
 
         return run
 

@@ -290,11 +290,12 @@ class _DenseQp:
     def solve(self) -> tuple[str, np.ndarray, int, float]:
         """(status name, scaled solution, iterations, piqp run time s)."""
         sol = self.solver
+        # positional (P, c, A, b, G, h_l, h_u, x_l, x_u): pybind11 matches no keyword names
         if self._g_sent:
-            sol.update(P=self.P, c=self.c, h_l=self.h_l, h_u=self.h_u, x_l=self.x_l, x_u=self.x_u)
+            sol.update(self.P, self.c, None, None, None, self.h_l, self.h_u, self.x_l, self.x_u)
         else:
-            sol.update(P=self.P, c=self.c, G=self.G, h_l=self.h_l, h_u=self.h_u, x_l=self.x_l,
-                       x_u=self.x_u)
+            sol.update(self.P, self.c, None, None, self.G, self.h_l, self.h_u, self.x_l,
+                       self.x_u)
             self._g_sent = self._fixed_g
         status = sol.solve()
         r = sol.result
