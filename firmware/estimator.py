@@ -65,6 +65,8 @@ class LegEstimate:
     valid: bool = False
 
 
+_estimate_into = ke.estimate_into
+_CONVERGED = kk.FK_CONVERGED
 _FK_STATUS = {kk.FK_CONVERGED: "converged", kk.FK_NOT_CONVERGED: "not_converged",
               kk.FK_SINGULAR: "singular"}
 FK_TOL_M = 1e-10
@@ -110,6 +112,14 @@ class LegEstimator:
         self._guess = geom.neutral_pose().copy()
         self._wrench_f: np.ndarray | None = None
         self.est = LegEstimate(pose=self._guess.copy())
+        self._bind()
+
+    def _bind(self) -> None:
+        """estimate_into's arguments before and after the readings, bound once (and at reset,
+        which replaces the warm start)."""
+        self._head = (self._base, self._plate_cols, self._inertia, self._consts)
+        self._tail = (self._guess, self._pose_k, self._twist_k, self._wrench_k, self._w_g,
+                      self._flags, self._ws, self._piv)
 
     def fill_msg(self, msg: dict) -> None:
         """The "/fw/leg<i>/estimate" message of the current estimate (firmware/topics.py)."""
@@ -131,6 +141,7 @@ class LegEstimator:
         self._twist_prev = None
         self._flags[:] = 0
         self.est = LegEstimate(pose=self._guess.copy())
+        self._bind()
 
     def update(
         self,
@@ -143,8 +154,12 @@ class LegEstimator:
         """One estimate step; `est.valid` is False unless every sensor and FK succeeded."""
         if not self._compiled:
             return self._update_ref(lengths, velocities, forces, sensors_valid, dt_s)
-        est = self._take(lengths, forces, sensors_valid)
+        est = self.est
+        est.lengths = lengths
+        est.strut_forces = forces
         if not sensors_valid:
+            est.valid = False
+            est.fk_status = "sensors_invalid"
             return est
         target = np.ascontiguousarray(lengths, dtype=np.float64)
         if target.shape != (6,):
@@ -159,21 +174,23 @@ class LegEstimator:
             self._twist_k[:] = est.twist
             self._wrench_k[:] = est.wrench_ext
             est.pose, est.twist, est.wrench_ext = self._pose_k, self._twist_k, self._wrench_k
-        status, iters = ke.estimate_into(
-            self._base, self._plate_cols, self._inertia, self._consts, target,
-            np.ascontiguousarray(velocities, dtype=np.float64),
-            np.ascontiguousarray(forces, dtype=np.float64), self._guess, self._pose_k,
-            self._twist_k, self._wrench_k, self._w_g, self._flags, self._ws, self._piv)
-        if status == kk.FK_BAD_LENGTHS:
-            raise KinematicsError(
-                f"strut lengths must be finite and positive (got {target.tolist()})")
+        status, iters = _estimate_into(
+            *self._head, target, np.ascontiguousarray(velocities, dtype=np.float64),
+            np.ascontiguousarray(forces, dtype=np.float64), *self._tail)
+        if status != _CONVERGED:
+            if status == kk.FK_BAD_LENGTHS:
+                raise KinematicsError(
+                    f"strut lengths must be finite and positive (got {target.tolist()})")
+            if iters < 0:
+                raise np.linalg.LinAlgError("strut Jacobian is singular; twist undefined")
+            est.fk_iterations = iters
+            est.fk_status = _FK_STATUS[status]
+            est.valid = False
+            return est
         if iters < 0:
             raise np.linalg.LinAlgError("strut Jacobian is singular; twist undefined")
         est.fk_iterations = iters
-        est.fk_status = _FK_STATUS[status]
-        if status != kk.FK_CONVERGED:
-            est.valid = False
-            return est
+        est.fk_status = "converged"
         est.support_force = float(self._wrench_k[2])
         est.valid = True
         return est
