@@ -363,6 +363,11 @@ class LegController:
         self._fused = compiled and kind == "mpc"
         if self._fused:
             self.mpc.use_period(period_s)
+        # a constant reference (`Reference.constant`) is sampled here once, not every cycle
+        self._const_ref = bool(getattr(reference, "constant", False))
+        n_ext = self._np if self.mpc.ny == 6 else self._np + 2
+        self._ref_sample = _f64(reference.sample(0)).copy()
+        self._ref_ext = _f64(reference.preview(0, self._dt_ns, n_ext)).copy()
         self._pre = np.zeros(kc.PRE_OUT)
         self._ref_now = np.zeros(6)
         self._fz = np.zeros(kc.EDIT_CONSTS)
@@ -477,20 +482,25 @@ class LegController:
                        inp: LegInputs) -> np.ndarray:
         """The MPC path of `step` in two compiled calls around piqp (firmware/kernels/
         control.py): the same steps and numbers as the reference path below it in `step`."""
-        ref = self._reference
-        n, dt_ns = self._np, self._dt_ns
-        t1 = t_k + self._preview_shift_ns
         mpc = self.mpc
         ny = mpc.ny
-        ext = ref.preview(t1, dt_ns, n) if ny == 6 else ref.preview(t1 - dt_ns, dt_ns, n + 2)
+        if self._const_ref:
+            sample, ext = self._ref_sample, self._ref_ext
+        else:
+            ref = self._reference
+            n, dt_ns = self._np, self._dt_ns
+            t1 = t_k + self._preview_shift_ns
+            ext = _f64(ref.preview(t1, dt_ns, n) if ny == 6
+                       else ref.preview(t1 - dt_ns, dt_ns, n + 2))
+            sample = _f64(ref.sample(t_k))
         lin = self._lin
         u_prev = _f64(self._u_prev)
         pose = _f64(est.pose)
         twist = _f64(est.twist)
         pre = self._pre
         ref_now = self._ref_now
-        kc.mpc_pre_into(_f64(ref.sample(t_k)), self.z_offset, hold, *self.gs.kernel_args(self._dt),
-                        _f64(ext), self._dt, ref_now, self._y_ref, *lin._head, pose, twist,
+        kc.mpc_pre_into(sample, self.z_offset, hold, *self.gs.kernel_args(self._dt), ext,
+                        self._dt, ref_now, self._y_ref, *lin._head, pose, twist,
                         _f64(lin.wrench(est)), _f64(est.strut_forces), u_prev, *lin._tail, ny,
                         *mpc.condense_args, pre)
         self.last_ref = ref_now

@@ -40,7 +40,10 @@ NEUTRAL_POSE = (0.0, 0.0, -0.976, 0.0, 0.0, 0.0)
 
 
 class Reference(Protocol):
-    """A pose reference in frame A, a pure function of integer time."""
+    """A pose reference in frame A, a pure function of integer time.
+
+    Optional: `constant = True` declares the pose independent of time (then a caller may sample
+    it once and reuse the arrays; `Hold`)."""
 
     def sample(self, t_ns: int) -> np.ndarray:
         """Pose (6,) at `t_ns`, m and rad."""
@@ -105,6 +108,7 @@ class _Base:
 class Hold(_Base):
     """A constant pose (m, rad)."""
 
+    constant = True  # the Reference protocol's optional flag: sample once, reuse
     def __init__(self, pose: Sequence[float] = NEUTRAL_POSE) -> None:
         self.base = _base(pose)
         self.t0_ns = 0

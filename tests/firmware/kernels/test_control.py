@@ -35,19 +35,24 @@ def _pair(outer: str, xy_gain: float, overrides: tuple[str, ...], ref):
     return out
 
 
+NO_TWIST = "mpc.qv_diag=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]"
 CASES = [
-    ("adaptive", 1.0, ()),
-    ("adaptive", 0.5, ()),
-    ("constant", 1.0, ("mpc.nc=1",)),
-    ("off", 1.0, ("mpc.qv_diag=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",)),
-    ("adaptive", 0.7, ("mpc.qv_diag=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "gs.mode=\"per_second\"")),
+    ("adaptive", 1.0, (), "sine"),
+    ("adaptive", 0.5, (), "sine"),
+    ("adaptive", 1.0, (), "hold"),  # a constant reference: sampled once at construction
+    ("constant", 1.0, ("mpc.nc=1",), "sine"),
+    ("off", 1.0, (NO_TWIST,), "sine"),
+    ("off", 1.0, (NO_TWIST,), "hold"),
+    ("adaptive", 0.7, (NO_TWIST, "gs.mode=\"per_second\""), "sine"),
 ]
 
 
-@pytest.mark.parametrize(("outer", "xy_gain", "overrides"), CASES)
-def test_the_fused_path_is_the_single_kernels_bit_for_bit(outer, xy_gain, overrides):
+@pytest.mark.parametrize(("outer", "xy_gain", "overrides", "ref"), CASES)
+def test_the_fused_path_is_the_single_kernels_bit_for_bit(outer, xy_gain, overrides, ref):
     rng = np.random.default_rng(11)
-    (a, est_a), (b, est_b) = _pair(outer, xy_gain, overrides, Sine("pitch", 0.05, 2.0))
+    pose0 = np.array(NEUTRAL_POSE) + [0.002, -0.001, 0.003, 0.01, -0.02, 0.005]
+    reference = Sine("pitch", 0.05, 2.0) if ref == "sine" else Hold(pose0)
+    (a, est_a), (b, est_b) = _pair(outer, xy_gain, overrides, reference)
     for k in range(40):
         pose = np.array(NEUTRAL_POSE) + rng.normal(0, [2e-3] * 3 + [5e-3] * 3)
         twist = rng.normal(0, [0.02] * 3 + [0.1] * 3)
