@@ -48,9 +48,13 @@ outputs y_1..y_Np then refer to t_k + delay + i·T, and the reference preview is
 instants (with twist references from its differences when the MPC weights the twist). Without
 `lag_model` the lag is treated as extra dead time (kept for comparison, docs/controllers.md).
 
-Numerics: the model, both holds, the initial state, the twist preview and the condensing run as
-compiled kernels (firmware/kernels) on buffers allocated at construction; `compiled=False`
-runs the numpy reference instead (`_linearise_ref`, `_preview_ref`), which the tests compare.
+Numerics: on the MPC path one cycle is two compiled calls around piqp (firmware/kernels/
+control.py): G/s, the reference preview, the model with both holds and the initial state, and the
+condensing in `mpc_pre_into`; the Z force law, the X/Y scale, the yaw push and the saturation flag
+in `wrench_edits_into`; all on buffers allocated at construction, and bit for bit the single
+kernels with numpy between them (the path kept after `_step_compiled` in `step`, which the kernel
+tests compare). `compiled=False` runs the numpy reference instead (`_linearise_ref`,
+`_preview_ref`, general `expm`), which the tests compare to a tolerance.
 
 Time base: the reference is sampled at the SYNC instant t_k the estimate belongs to, not at the
 compute-phase time the task runs at (t_k + sensor window): reading it 1 ms late made both

@@ -50,7 +50,7 @@ CASES = [
 @pytest.mark.parametrize(("outer", "xy_gain", "overrides", "ref"), CASES)
 def test_the_fused_path_is_the_single_kernels_bit_for_bit(outer, xy_gain, overrides, ref):
     rng = np.random.default_rng(11)
-    pose0 = np.array(NEUTRAL_POSE) + [0.002, -0.001, 0.003, 0.01, -0.02, 0.005]
+    pose0 = np.add(NEUTRAL_POSE, (0.002, -0.001, 0.003, 0.01, -0.02, 0.005))
     reference = Sine("pitch", 0.05, 2.0) if ref == "sine" else Hold(pose0)
     (a, est_a), (b, est_b) = _pair(outer, xy_gain, overrides, reference)
     for k in range(40):
