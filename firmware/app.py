@@ -388,6 +388,9 @@ class Firmware:
                 if ctrl.impedance is not None:
                     inputs.f_correction = float(fb.corrections[i])
                     ctrl.f_target = self.load_transfer.target(i)
+                elif fb.levels:
+                    # a pose-holding leg: the levelling offset of its Z reference
+                    ctrl.z_offset = float(fb.z_level[i])
                 inputs.f_xy[:] = fb.yaw_forces[i]
             self.commands[i] = ctrl.step(est.est, now, self.executive.tick_start_ns(tick),
                                          inputs)

@@ -45,6 +45,27 @@ stiffness against the tyres, which hold the wheels sideways (the MPC's lateral l
 damping). The pose-holding legs push their plates sideways against the yaw rate r (rad/s),
 F_y,i = sx_i d_y r, and the tyre passes it to the body as a yaw moment (docs/controllers.md).
 
+Levelling by the pose-holding legs (`level_z_offsets`): an axis the pose-holding legs fix is
+fixed through their tyres, so a load transfer onto them (the drive ramp's M h a / L moves ~330 N
+from the front pose-holding wheel to the hind one) compresses one tyre and unloads the other, and
+the body tilts by the difference over the wheelbase (measured, `--legs left`, tyre stiffness
+×0.5: ±3.8 mm, 0.45° of pitch within 0.5 s). Nothing else levels it: the force-tracking legs get
+no feedback on that axis. Each such leg's Z reference gets an offset (m, in A; + = plate up,
+the leg shorter, that corner of the body lower):
+
+    Δz_i = −sx_i (k_l θ + d_l θ̇)   (a pair holding pitch)
+    Δz_i = +sy_i (k_l φ + d_l φ̇)   (a pair holding roll)
+
+low-passed (`level_cutoff_hz`), clamped to ±`max_level_m`. The angles are the filter's against
+the level at activation, the rates the gyro's. The tilt of that axis is the body's ~1.1 Hz mode
+on the pair's two tyres (`--legs left`: k L²/2 against its pitch inertia about the wheels), which
+the tyres hardly damp; d_l damps it, k_l stiffens it (k_l equal to the legs' half spacing, 0.5
+m/rad for a 1 m wheelbase, is a static loop gain of one: the tilt halves). Measured on the
+soft-tyre ramp (docs/tuning.md): the rate term does the work; the angle term through the low-pass
+is a lagged spring, which costs the force-tracking legs' error and at twice that gain
+oscillates at 2.6 Hz. Applied only while the pair holds its axis (weighted by 1 − the axis's
+released share) and only when some leg tracks force (the passive robot stays the baseline).
+
 Heave hold (only when no leg holds pose, `--legs all`): every leg's target then integrates
 through the adaptive law (type 2) and nothing fixes the body's height: any mismatch between the
 sum of the targets and the weight the estimators see (~10-20 N) drove a slow, growing heave
@@ -84,6 +105,10 @@ class AttitudeParams:
     unloaded_below_fraction: float = 0.0
     unloaded_hold_s: float = 0.0
     unloaded_blend_s: float = 0.0
+    level_stiffness_m_per_rad: float = 0.0
+    level_damping_m_s_per_rad: float = 0.0
+    level_cutoff_hz: float = 3.0
+    max_level_m: float = 0.0
 
     @classmethod
     def from_table(cls, t: Table) -> AttitudeParams:
@@ -108,6 +133,12 @@ class AttitudeParams:
             unloaded_below_fraction=t.float("unloaded_below_fraction", "1", nonneg=True, max=1.0),
             unloaded_hold_s=t.float("unloaded_hold_s", "s", nonneg=True, max=10.0),
             unloaded_blend_s=t.float("unloaded_blend_s", "s", nonneg=True, max=10.0),
+            level_stiffness_m_per_rad=t.float("level_stiffness_m_per_rad", "m/rad", nonneg=True,
+                                              max=10.0),
+            level_damping_m_s_per_rad=t.float("level_damping_m_s_per_rad", "m s/rad",
+                                              nonneg=True, max=10.0),
+            level_cutoff_hz=t.float("level_cutoff_hz", "Hz", positive=True, max=200.0),
+            max_level_m=t.float("max_level_m", "m", nonneg=True, max=0.1),
         )
         t.done()
         return p
@@ -131,6 +162,23 @@ def attitude_force_corrections(
     sy = np.asarray(LEG_SIGN_Y[:n_legs])
     lim = p.max_correction_n
     return np.minimum(np.maximum(-sy * mr + sx * mp, -lim), lim)
+
+
+def level_z_offsets(
+    p: AttitudeParams, roll: float, pitch: float, roll_rate: float, pitch_rate: float,
+    pitch_legs: np.ndarray | None = None, roll_legs: np.ndarray | None = None, n_legs: int = 4,
+) -> np.ndarray:
+    """Δz_i (m, in A, + = plate up) per leg from the body's roll/pitch (rad) and their rates
+    (rad/s), on the legs whose pair holds pitch (`pitch_legs`, weights 0..1) or roll
+    (`roll_legs`), before the low-pass; see the module doc."""
+    lp = p.level_stiffness_m_per_rad * pitch + p.level_damping_m_s_per_rad * pitch_rate
+    lr = p.level_stiffness_m_per_rad * roll + p.level_damping_m_s_per_rad * roll_rate
+    sx = np.asarray(LEG_SIGN_X[:n_legs])
+    sy = np.asarray(LEG_SIGN_Y[:n_legs])
+    wp = np.zeros(n_legs) if pitch_legs is None else np.asarray(pitch_legs, dtype=float)
+    wr = np.zeros(n_legs) if roll_legs is None else np.asarray(roll_legs, dtype=float)
+    lim = p.max_level_m
+    return np.minimum(np.maximum(-sx * wp * lp + sy * wr * lr, -lim), lim)
 
 
 def yaw_damping_forces(p: AttitudeParams, yaw_rate: float, n_legs: int = 4) -> np.ndarray:
@@ -185,6 +233,16 @@ class AttitudeFeedback:
                else range(n_legs))
         self._yaw_mask = np.array([float(i in sel) for i in range(n_legs)])
         self._yaw_mask_f = tuple(float(m) for m in self._yaw_mask)
+        # levelling: each leg's Z reference offset (m, in A); the legs of a pair that fixes an
+        # axis level it, only when some leg tracks force (the passive robot is the baseline)
+        self.z_level = np.zeros(n_legs)
+        self._level_pitch = tuple(
+            float(bool(tracking) and any(i in pr for pr in self._pitch_pairs))
+            for i in range(n_legs))
+        self._level_roll = tuple(
+            float(bool(tracking) and any(i in pr for pr in self._roll_pairs))
+            for i in range(n_legs))
+        self.levels = any(self._level_pitch) or any(self._level_roll)
 
     def reset(self, att: AttitudeFilter | None = None,
               plate_z: np.ndarray | None = None, support: np.ndarray | None = None) -> None:
@@ -206,13 +264,15 @@ class AttitudeFeedback:
         self._loaded_s[:] = math.inf
         self.pitch_weight = float(self.pitch_free)
         self.roll_weight = float(self.roll_free)
+        self.z_level[:] = 0.0
 
     def update(self, att: AttitudeFilter, dt_s: float, plate_z: np.ndarray | None = None,
                plate_z_rate: np.ndarray | None = None,
                support: np.ndarray | None = None) -> np.ndarray:
         """Low-passed corrections (N) from the filter `att`; when heave is free, the legs' plate
         Z (m) and Z rates (m/s) in A; `support`: each leg's support force estimate (N), which
-        frees an axis whose pose-holding pair has an unloaded wheel (module doc)."""
+        frees an axis whose pose-holding pair has an unloaded wheel (module doc). Also updates
+        the pose-holding legs' levelling offsets `z_level` (m)."""
         # scalar loops over the legs: the same arithmetic as `attitude_force_corrections` and
         # `yaw_damping_forces` (their numpy form is the reference), without small-array calls
         p = self.p
@@ -250,7 +310,38 @@ class AttitudeFeedback:
             fy = min(max(sx * p.yaw_lateral_n_s_per_rad * r, -lim), lim) * mask[i]
             yf[i, 0] += alpha_y * (fx - yf[i, 0])
             yf[i, 1] += alpha_y * (fy - yf[i, 1])
+        if self.levels:
+            self._level(att, dt_s)
         return c
+
+    def _level(self, att: AttitudeFilter, dt_s: float) -> None:
+        """The levelling offsets of the pose-holding legs (module doc; `level_z_offsets` is the
+        numpy reference of the raw offsets)."""
+        p = self.p
+        lim = p.max_level_m
+        wp, wr = 1.0 - self.pitch_weight, 1.0 - self.roll_weight
+        pitch, roll = att.pitch - self.pitch_ref, att.roll - self.roll_ref
+        lp = wp * (p.level_stiffness_m_per_rad * pitch
+                   + p.level_damping_m_s_per_rad * att.pitch_rate)
+        lr = wr * (p.level_stiffness_m_per_rad * roll
+                   + p.level_damping_m_s_per_rad * att.roll_rate)
+        alpha = self._alpha_level(dt_s)
+        z = self.z_level
+        for i in range(self.n_legs):
+            raw = (-LEG_SIGN_X[i] * self._level_pitch[i] * lp
+                   + LEG_SIGN_Y[i] * self._level_roll[i] * lr)
+            raw = min(max(raw, -lim), lim)
+            z[i] += alpha * (raw - z[i])
+
+    def _alpha_level(self, dt_s: float) -> float:
+        """First-order low-pass factor of the levelling offsets for period dt_s (cached)."""
+        if self._alpha_level_dt != dt_s:
+            self._alpha_level_v = 1.0 - math.exp(-2.0 * math.pi * self.p.level_cutoff_hz * dt_s)
+            self._alpha_level_dt = dt_s
+        return self._alpha_level_v
+
+    _alpha_level_dt: float = -1.0
+    _alpha_level_v: float = 0.0
 
     def _track_load(self, support: np.ndarray, dt_s: float) -> None:
         """Advance each wheel's loaded time and blend each fixed axis's weight towards 1 while a
