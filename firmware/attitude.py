@@ -65,6 +65,8 @@ soft-tyre ramp (docs/tuning.md): the rate term does the work; the angle term thr
 is a lagged spring, which costs the force-tracking legs' error and at twice that gain
 oscillates at 2.6 Hz. Applied only while the pair holds its axis (weighted by 1 − the axis's
 released share) and only when some leg tracks force (the passive robot stays the baseline).
+Off in params.toml (both gains 0): the pitch rate also carries the body's 2.5-4 Hz rocking on the
+pose-holding legs, which the lagged rate term pumps (measured on the envelope, docs/tuning.md).
 
 Heave hold (only when no leg holds pose, `--legs all`): every leg's target then integrates
 through the adaptive law (type 2) and nothing fixes the body's height: any mismatch between the
@@ -242,7 +244,8 @@ class AttitudeFeedback:
         self._level_roll = tuple(
             float(bool(tracking) and any(i in pr for pr in self._roll_pairs))
             for i in range(n_legs))
-        self.levels = any(self._level_pitch) or any(self._level_roll)
+        gains = p.level_stiffness_m_per_rad > 0.0 or p.level_damping_m_s_per_rad > 0.0
+        self.levels = gains and (any(self._level_pitch) or any(self._level_roll))
 
     def reset(self, att: AttitudeFilter | None = None,
               plate_z: np.ndarray | None = None, support: np.ndarray | None = None) -> None:

@@ -84,6 +84,13 @@ def test_no_levelling_on_the_passive_robot_or_without_pose_holding_legs():
         assert np.all(fb.z_level == 0.0)
 
 
+def test_no_levelling_without_its_gains():
+    fb = _feedback(p=replace(LEVEL, level_stiffness_m_per_rad=0.0, level_damping_m_s_per_rad=0.0))
+    assert not fb.levels
+    fb.update(_level_filter((0.0, -0.02, 0.0)), DT, support=np.full(4, 600.0))
+    assert np.all(fb.z_level == 0.0)
+
+
 def test_a_released_axis_is_not_levelled_by_its_pair():
     # the front-right wheel lifts: its pair holds pitch no more (the force-tracking legs get the
     # pitch feedback instead), so the pair's levelling is blended out with the same weight
