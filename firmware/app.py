@@ -401,6 +401,9 @@ class Firmware:
                 if tracking:
                     inputs.f_correction = float(fb.corrections[i])
                     ctrl.f_target = lt.target(i)
+                elif fb.levels:
+                    # a pose-holding leg: the levelling offset of its Z reference
+                    ctrl.z_offset = float(fb.z_level[i])
                 inputs.f_xy[:] = fb.yaw_forces[i]
             command[:] = step(e, now, self.executive.tick_start_ns(tick), inputs)
             res = ctrl.last_result
