@@ -115,6 +115,28 @@ class LockstepBus(can.BusABC):
                     peer._cv.notify_all()
         self.sent += 1
 
+    def send_frames(self, frames: list[Frame]) -> bool:
+        """Deliver plain data frames `(timestamp_s, arbitration_id, data)` (standard identifier,
+        `bytes` payload, no flags), in order, as `send` of each would: one call per batch. False,
+        with nothing delivered, when this endpoint cannot take the batch whole (shut down,
+        bus-off, or receiving its own messages, which get a `can.Message` copy each): then send
+        frame by frame, which raises or copies as `send` does."""
+        if self._is_shutdown or self._state is _BUS_OFF or self.receive_own_messages:
+            return False
+        if not frames:
+            return True
+        self._last_timestamp = frames[-1][0]
+        for peer in self._targets:
+            if peer._state is _BUS_OFF:
+                peer.dropped += len(frames)
+                continue
+            peer._queue.extend(frames)
+            if peer._waiters:
+                with peer._cv:
+                    peer._cv.notify_all()
+        self.sent += len(frames)
+        return True
+
     def recv(self, timeout: float | None = None) -> Message | None:
         """The next frame, or None; `timeout=0` (the lockstep case) never waits."""
         if self._filters is None and not self._is_shutdown:

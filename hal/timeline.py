@@ -22,6 +22,8 @@ from collections.abc import Callable, Mapping, Sequence
 
 import can
 
+from hal.lockstep_bus import LockstepBus
+
 STANDARD_CONTROL_BITS = 34
 EXTENDED_CONTROL_BITS = 54
 UNSTUFFED_TRAILER_BITS = 13
@@ -67,6 +69,9 @@ class BusTimeline:
         # harness records from here instead of a third bus endpoint, which would cost one more
         # deep copy of every frame in python-can's virtual bus.
         self.tap: Callable[[can.Message, int], None] | None = None
+        # the same observer for a whole batch at once: tap_frames([(t_ns, arbitration_id, data)])
+        # in wire order, after the batch is on the wire (one call instead of one per frame)
+        self.tap_frames: Callable[[list[tuple[int, int, bytes]]], None] | None = None
 
     def bits_ns(self, bits: int) -> int:
         """Time of `bits` bits on this bus, ns, rounded up."""
@@ -87,7 +92,12 @@ class BusTimeline:
         else:
             ids = [m.arbitration_id for m in messages]
             order = range(n) if ids == sorted(ids) else sorted(range(n), key=ids.__getitem__)
+        if bus.__class__ is LockstepBus:
+            stamps = self._send_plain(bus, messages, order, earliest_ns)
+            if stamps is not None:
+                return stamps
         dur_of, ifs, bits_of, tap = self._dur, self._ifs, self._bits, self.tap
+        tapped: list[tuple[int, int, bytes]] | None = [] if self.tap_frames is not None else None
         stamps = [0] * n
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
         bits_total = 0
@@ -113,11 +123,57 @@ class BusTimeline:
             t = end + ifs
             if tap is not None:
                 tap(msg, end)
+            if tapped is not None:
+                tapped.append((end, msg.arbitration_id, bytes(msg.data)))
             bits_total += bits
         self.frames += n
         self.bits += bits_total
         if n:  # a batch the bus refused entirely leaves the wire as it was
             self.busy_until_ns = t
+        if tapped:
+            self.tap_frames(tapped)  # type: ignore[misc]
+        return stamps
+
+    def _send_plain(
+        self, bus: LockstepBus, messages: Sequence[can.Message], order: Sequence[int],
+        earliest_ns: int,
+    ) -> list[int] | None:
+        """`stamp_and_send` of a batch of plain data frames (standard identifier, `bytes` payload
+        of `dlc` bytes, no flags) to a lockstep bus that takes it whole: the same stamps, the
+        same deliveries in the same order and the same taps, with one delivery call for the
+        batch. None (nothing sent, nothing stamped) when the batch is not that: the caller then
+        sends frame by frame."""
+        dur_of, ifs, bits_of = self._dur, self._ifs, self._bits
+        stamps = [0] * len(messages)
+        frames: list[tuple[float, int, bytes]] = []
+        t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
+        bits_total = 0
+        for i in order:
+            msg = messages[i]
+            data, dlc = msg.data, msg.dlc
+            if (data.__class__ is not bytes or dlc != len(data) or msg.is_extended_id
+                    or msg.is_remote_frame or msg.is_error_frame or msg.is_fd
+                    or msg.bitrate_switch or msg.error_state_indicator):
+                return None
+            end = t + dur_of[dlc] - ifs
+            stamps[i] = end
+            frames.append((end / 1e9, msg.arbitration_id, data))
+            t = end + ifs
+            bits_total += bits_of[dlc]
+        if not bus.send_frames(frames):
+            return None
+        for i in order:
+            messages[i].timestamp = stamps[i] / 1e9
+        self.frames += len(frames)
+        self.bits += bits_total
+        if frames:
+            self.busy_until_ns = t
+        tap, tap_frames = self.tap, self.tap_frames
+        if tap is not None:
+            for i in order:
+                tap(messages[i], stamps[i])
+        if tap_frames is not None and frames:
+            tap_frames([(stamps[i], messages[i].arbitration_id, messages[i].data) for i in order])
         return stamps
 
 

@@ -93,6 +93,7 @@ class SyncSender:
         self._msg = can.Message(
             arbitration_id=c.frame_id, is_extended_id=False, dlc=c.dlc, data=b""
         )
+        self._msg.data = b""  # immutable bytes (python-can makes a bytearray): a plain frame
         self._batch = [self._msg]
         self.sent = 0
         self.send_errors = 0  # SYNCs the bus refused (e.g. bus-off)

@@ -117,16 +117,50 @@ class FastWriter(Writer):
             self._count_times(messages, first, len(messages))
             rw.write(b"".join(pieces))
 
+    @property
+    def chunk_bytes(self) -> int:
+        """Bytes of records in the chunk in progress (where the next record starts)."""
+        return self._cb.record_writer.count
+
+    def append_records(self, data: bytes, spans: list[tuple[int, int]], index: list[int]) -> bool:
+        """Add message records already packed into `data`, as `append` of each would: same bytes,
+        indexes and statistics. `spans` = (channel id, records) runs in order; `index` = the
+        records' (log time, offset in the chunk) pairs, flat. Only when `data` starts where the
+        chunk in progress ends and fits in it (`append` would not close it in between): else
+        False and nothing is added."""
+        if not self.fast or not spans:
+            return False
+        rw = self._cb.record_writer
+        if len(data) + rw.count > self._limit or (index and index[1] != rw.count):
+            return False
+        counts, indices = self._stats.channel_message_counts, self._cb.message_indices
+        a = 0
+        for cid, k in spans:
+            counts[cid] += k
+            ix = indices.get(cid)
+            if ix is None:
+                ix = indices[cid] = FastMessageIndex(cid, [])
+            b = a + 2 * k
+            ix.records.extend(zip(index[a:b:2], index[a + 1:b:2], strict=True))
+            a = b
+        times = index[0::2]
+        self._count_range(min(times), max(times), len(times))
+        rw.write(data)
+        return True
+
     def _count_times(self, messages: list[tuple[int, int, bytes, int]], a: int, b: int) -> None:
         """The statistics' and the chunk's message count and time range after `messages[a:b]`
         (the min/max `append` keeps message by message, once per chunk)."""
         if a >= b:
             return
         ts = [m[1] for m in messages[a:b]]
-        lo, hi = min(ts), max(ts)
+        self._count_range(min(ts), max(ts), b - a)
+
+    def _count_range(self, lo: int, hi: int, n: int) -> None:
+        """`n` more messages with log times in [lo, hi] in the statistics and the chunk."""
         for rec, n_attr in ((self._stats, "message_count"), (self._cb, "num_messages")):
             if getattr(rec, n_attr) == 0 or lo < rec.message_start_time:
                 rec.message_start_time = lo
             if hi > rec.message_end_time:
                 rec.message_end_time = hi
-            setattr(rec, n_attr, getattr(rec, n_attr) + b - a)
+            setattr(rec, n_attr, getattr(rec, n_attr) + n)

@@ -24,26 +24,44 @@ def firmware_ids(protocol: Protocol) -> set[int]:
 
 
 class FrameLog:
-    """Frames seen by the bus timelines' taps, written to the recorder once per tick."""
+    """Frames seen by the bus timelines' taps, written to the recorder once per tick.
 
-    def __init__(self, recorder: Recorder, tx_ids: set[int]) -> None:
+    `compiled=False` writes them through `Recorder.frames` frame by frame (the reference of the
+    compiled `Recorder.frame_batches`)."""
+
+    def __init__(self, recorder: Recorder, tx_ids: set[int], compiled: bool = True) -> None:
         self._rec = recorder
-        self._tx = tx_ids
-        # as `Recorder.frames` takes them: (bus, t_ns, can_id, data, "tx" | "rx")
-        self._pending: list[tuple[str, int, int, bytes, str]] = []
+        self._tx = frozenset(tx_ids)
+        self.compiled = compiled
+        # as `Recorder.frame_batches` takes them: every frame (t_ns, can_id, data) in tap order,
+        # and the runs of one bus (bus, frames)
+        self._frames: list[tuple[int, int, bytes]] = []
+        self._spans: list[tuple[str, int]] = []
+
+    def tap_frames(self, bus: str) -> Callable[[list[tuple[int, int, bytes]]], None]:
+        """A `BusTimeline.tap_frames` for bus `bus`."""
+        frames, spans = self._frames, self._spans
+
+        def tap_frames(batch: list[tuple[int, int, bytes]]) -> None:
+            frames.extend(batch)
+            spans.append((bus, len(batch)))
+
+        return tap_frames
 
     def tap(self, bus: str) -> Callable[[Any, int], None]:
-        pending, tx = self._pending, self._tx
+        """A per-frame `BusTimeline.tap` for bus `bus` (same records as `tap_frames`)."""
+        frames, spans = self._frames, self._spans
 
         def tap(msg, t_ns: int) -> None:
-            can_id = msg.arbitration_id
-            pending.append((bus, t_ns, can_id, bytes(msg.data), "tx" if can_id in tx else "rx"))
+            frames.append((t_ns, msg.arbitration_id, bytes(msg.data)))
+            spans.append((bus, 1))
 
         return tap
 
     def flush(self) -> None:
-        self._rec.frames(self._pending)
-        self._pending.clear()
+        self._rec.frame_batches(self._frames, self._spans, self._tx, compiled=self.compiled)
+        self._frames.clear()
+        self._spans.clear()
 
 
 class Capture:

@@ -112,7 +112,7 @@ def run_scenario(req: RunRequest) -> RunResult:
         tel.declare(TRUTH_TOPIC, truth_schema(plant.n_legs))
         frames = FrameLog(recorder, firmware_ids(plan.protocol))
         for bus_name, timeline in timelines.items():
-            timeline.tap = frames.tap(bus_name)
+            timeline.tap_frames = frames.tap_frames(bus_name)
         lock = Lockstep(plant=plant, network=net, gateway=gateway, firmware=fw, clock=clock,
                         profile=plan.profile, on_tick=_on_tick(plan, plant, frames, tel, held))
         if live is not None:

@@ -22,12 +22,15 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, Sequence, Set
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hal.errors import WheellegError
+from tools import frame_records
 from tools.errors import LogFileError
 from tools.fast_mcap_writer import FastWriter
 from tools.logtools.log_format import (
@@ -133,6 +136,16 @@ class Recorder:
         self._observers: dict[str, list[Any]] = {}
         self._taps: list[Any] = []
         self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
+        # the compiled frame path (`frame_batches`): bus -> slot; per slot its channel id and a
+        # row of the heads table (channel id, then the JSON prefix's bytes)
+        self._frame_slot: dict[str, int] = {}
+        self._frame_cids: list[int] = []
+        self._frame_rows = np.zeros((0, 1), dtype=np.int64)
+        self._frame_head_len = np.zeros(0, dtype=np.int64)
+        self._tx_ids: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
+        self._out = np.zeros(0, dtype=np.uint8)
+        self._index = np.zeros((0, 2), dtype=np.int64)
+        frame_records.warm_up()
         self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
@@ -245,6 +258,7 @@ class Recorder:
                 raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
             cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
             head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
+            self._add_frame_slot(bus, *head)
         d = _DIRECTIONS.get(direction)
         if d is None:
             raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
@@ -281,6 +295,86 @@ class Recorder:
                           fmt % (head[1], can_id, len(data), data.hex().encode(), d, t_ns), seq))
         self.messages += len(batch)
         w.append_many(batch)
+
+    def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
+                      spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
+                      compiled: bool = True) -> None:
+        """`frames` of `frames` = [(t_ns, can_id, data), ...] in order, the first `spans[0][1]`
+        on bus `spans[0][0]` and so on, direction "tx" for the ids in `tx_ids`: the same records
+        and bytes. Encoded in one compiled call (tools/frame_records.py) unless `compiled=False`
+        (the reference: `frames`) or a frame needs `frames`' care (a new bus, a bad field, a
+        flush due, a tap, a chunk that closes within the batch)."""
+        if compiled and not self._taps and self._frames_compiled(frames, spans, tx_ids):
+            return
+        buses = [bus for bus, k in spans for _ in range(k)]
+        self.frames([(bus, t, cid, data, "tx" if cid in tx_ids else "rx")
+                     for bus, (t, cid, data) in zip(buses, frames, strict=True)])
+
+    def _frames_compiled(self, frames: Sequence[tuple[int, int, bytes]],
+                         spans: Sequence[tuple[str, int]], tx_ids: Set[int]) -> bool:
+        """`frame_batches` by the kernel; False (nothing written) where `frames` must do it."""
+        n = len(frames)
+        if n == 0:
+            return True
+        w = self._open_writer()
+        slot_of = self._frame_slot
+        try:
+            slots = [slot_of[bus] for bus, _ in spans]
+        except KeyError:
+            return False  # a new bus: `frame` registers its channel
+        ts, ids, datas = zip(*frames, strict=True)
+        if max(ts) >= self._next_flush or not w.fast:
+            return False
+        if self._out.shape[0] < n * frame_records.MAX_RECORD_BYTES:
+            self._out = np.zeros(2 * n * frame_records.MAX_RECORD_BYTES, dtype=np.uint8)
+            self._index = np.zeros((2 * n, 2), dtype=np.int64)
+        if self._tx_ids[0] is not tx_ids:
+            self._tx_ids = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
+        cids, seqs, last = self._frame_cids, self._seq, self._last
+        seq = np.array([seqs[c] for c in cids], dtype=np.int64)
+        per_slot = np.zeros(len(cids), dtype=np.int64)
+        last_t = np.array([last[c] for c in cids], dtype=np.int64)
+        try:
+            payload = np.frombuffer(b"".join(datas), dtype=np.uint8)
+            t_arr = np.array(ts, dtype=np.int64)
+            id_arr = np.array(ids, dtype=np.int64)
+        except (TypeError, ValueError, OverflowError):
+            return False
+        dlc = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        if dlc.max() > 8:
+            return False
+        r = frame_records.encode_frames(
+            t_arr, id_arr, dlc, payload,
+            np.repeat(np.array(slots, dtype=np.int64), [k for _, k in spans]),
+            self._frame_rows, self._frame_head_len, self._tx_ids[1], seq, last_t,
+            self.sim_epoch_ns, w.chunk_bytes, frame_records.LITERALS, self._out, self._index,
+            per_slot)
+        if r < 0 or not w.append_records(
+            self._out[:r].tobytes(),
+            [(c, k) for c, k in zip(cids, per_slot.tolist(), strict=True) if k],
+            self._index[:n].ravel().tolist(),
+        ):
+            return False
+        for k, c in enumerate(cids):
+            seqs[c] = int(seq[k])
+            last[c] = int(last_t[k])
+        self.messages += n
+        return True
+
+    def _add_frame_slot(self, bus: str, cid: int, head: bytes) -> None:
+        """A frame channel's row for the compiled frame path (a bus name too long for its record
+        bound stays on the Python path)."""
+        if len(head) > frame_records.MAX_HEAD_BYTES:
+            return
+        self._frame_slot[bus] = len(self._frame_cids)
+        self._frame_cids.append(cid)
+        width = max(self._frame_rows.shape[1], len(head) + 1)
+        rows = np.zeros((len(self._frame_cids), width), dtype=np.int64)
+        rows[:-1, : self._frame_rows.shape[1]] = self._frame_rows
+        rows[-1, 0] = cid
+        rows[-1, 1 : len(head) + 1] = np.frombuffer(head, dtype=np.uint8)
+        self._frame_rows = rows
+        self._frame_head_len = np.append(self._frame_head_len, len(head))
 
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the

@@ -191,3 +191,23 @@ def test_a_plain_frame_read_with_recv_is_the_message_virtual_would_give(wire):
     assert (got.dlc, got.is_fd, got.bitrate_switch, got.error_state_indicator) == (
         2, False, False, False)
     assert b.drain()[0].equals(got, timestamp_delta=None)
+
+
+def test_send_frames_delivers_a_batch_as_sends_would_or_refuses_it_whole(wire):
+    a, b, c = wire(), wire(), wire()
+    frames = [(0.001, 0x181, b"\x01"), (0.002, 0x182, b"")]
+    assert a.send_frames(frames)
+    for ts, fid, data in frames:
+        msg = can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=False, dlc=len(data))
+        msg.data = data  # immutable bytes: a plain frame
+        a.send(msg)
+    for rx in (b, c):
+        assert rx.drain_frames() == frames + frames  # one shared tuple per frame, in order
+    assert a.sent == 4
+    c.set_state(can.BusState.ERROR, 0.003)
+    assert a.send_frames(frames) and b.drain_frames() == frames
+    assert c.dropped == 2 and len(c.drain_frames()) == 1  # only its bus-off error frame
+    a.set_state(can.BusState.ERROR, 0.004)
+    assert not a.send_frames(frames) and not b.drain_frames()  # bus-off: nothing, send raises
+    echo = wire(receive_own_messages=True)
+    assert not echo.send_frames(frames)  # its own copy is a message: frame by frame

@@ -289,3 +289,68 @@ def test_append_many_writes_the_bytes_of_the_append_loop_with_times_out_of_order
             w.finish()
         blobs.append(path.read_bytes())
     assert blobs[0] == blobs[1]
+
+
+def _frame_batches(seed: int, cycles: range, buses: tuple[str, ...]):
+    """Per cycle, frames in bus runs as the lockstep taps hand them over: (frames, spans), each
+    frame (t_ns, id, data); stamps grow along each bus, ids of every size, 0..8 data bytes."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in cycles:
+        t0 = k * 3_000_000
+        frames, spans = [], []
+        for _ in range(int(rng.integers(0, 8))):
+            bus = buses[int(rng.integers(0, len(buses)))]
+            n = int(rng.integers(1, 8))
+            for j in range(n):
+                fid = int(rng.choice([0, 0x80, 0x181, 0x201, 0x7FF, 0x1FFFFFFF,
+                                      int(rng.integers(0, 0x800))]))
+                data = rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8).tobytes()
+                frames.append((t0 + 1000 * len(frames) + j, fid, data))
+            spans.append((bus, n))
+        out.append((frames, spans))
+    return out
+
+
+@pytest.mark.parametrize(("chunk_size", "period_ns"), [(1 << 20, 1_000_000_000),
+                                                       (2048, 12_000_000)])
+def test_compiled_frame_batches_write_the_bytes_of_the_reference(tmp_path, monkeypatch,
+                                                                  chunk_size, period_ns):
+    # the kernel's records against `frames` (the reference): every field, chunk closes and
+    # cadence flushes inside a tick, a bus appearing late, a bus name too long for the kernel
+    from tools import frame_records
+
+    calls = []
+    kernel = frame_records.encode_frames
+    monkeypatch.setattr(frame_records, "encode_frames",
+                        lambda *a: calls.append(1) or kernel(*a))
+    long_bus = "b" * 60
+    stream = _frame_batches(3, range(80), ("leg0", "leg1", "body"))
+    stream += _frame_batches(4, range(80, 120), ("leg0", "leg2", long_bus))
+    tx = frozenset({0x80, 0x201})
+    blobs = []
+    for compiled in (True, False):
+        path = tmp_path / f"{compiled}.mcap"
+        with Recorder(path, metadata=META, chunk_size=chunk_size, flush_period_ns=period_ns,
+                      sim_epoch_ns=1_700_000_000_000_000_000) as rec:
+            cid = rec.channel("/a", object_schema({"x": number("m")}))
+            for k, (frames, spans) in enumerate(stream):
+                t = k * 3_000_000
+                rec.write(cid, t, {"x": k})
+                rec.frame_batches(frames, spans, tx, compiled=compiled)
+            n = rec.messages
+        blobs.append(path.read_bytes())
+        assert n == len(stream) + sum(len(f) for f, _ in stream)
+    assert blobs[0] == blobs[1]
+    assert len(calls) > len(stream) // 3  # the kernel did write most ticks
+
+
+def test_compiled_frame_batches_refuse_what_frame_refuses(tmp_path):
+    rec = Recorder(tmp_path / "e.mcap", metadata={})
+    rec.frame("leg0", 10, 0x10, b"", "tx")
+    with pytest.raises(RecorderError, match="out of range"):
+        rec.frame_batches([(20, 0x2000_0000, b"")], [("leg0", 1)], {0x10})
+    with pytest.raises(RecorderError, match="before the previous"):
+        rec.frame_batches([(30, 0x10, b""), (5, 0x10, b"")], [("leg0", 2)], {0x10})
+    assert rec.messages == 2  # the kernel wrote nothing of a refused tick; the reference one
+    rec.close()

@@ -1,0 +1,160 @@
+"""A tick's CAN frames as MCAP message records in one compiled call (`Recorder.frame_batches`).
+
+Each frame becomes the record `Recorder.frame` writes, byte for byte (the Python path stays the
+reference, and a test holds the two to the same file bytes): the MCAP message header (opcode 0x05,
+record length, channel id, sequence, log time, publish time = log time, little-endian) and the
+JSON text
+
+    {"bus":"<bus>","id":<id>,"dlc":<n>,"data":"<hex>","dir":"tx|rx","t_ns":<t>}
+
+with decimal integers and lower-case hex. The recorder's per-message Python work (formatting,
+packing, one append per record) is what a whole-robot tick's ~55 frames paid for: here it is one
+kernel call, then one write and one index extension per batch of a bus.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hal.jit import kernel, registries_without_scipy
+
+MESSAGE_OPCODE = 0x05
+HEADER_BYTES = 31  # opcode (1) + record length (8) + channel (2) + sequence (4) + 2 times (8 + 8)
+MAX_HEAD_BYTES = 64  # the JSON head `{"bus":"<bus>","id":` of a bus on this path
+MAX_RECORD_BYTES = 192  # header + the longest frame JSON (64-byte head, 8 data bytes, 20 digits)
+MAX_CAN_ID = 0x1FFFFFFF
+
+_DLC = np.frombuffer(b',"dlc":', dtype=np.uint8)
+_DATA = np.frombuffer(b',"data":"', dtype=np.uint8)
+_DIR = np.frombuffer(b'","dir":"', dtype=np.uint8)
+_TNS = np.frombuffer(b'","t_ns":', dtype=np.uint8)
+_HEX = np.frombuffer(b"0123456789abcdef", dtype=np.uint8)
+LITERALS = np.zeros((5, 16), dtype=np.uint8)
+"""Rows: the fixed JSON pieces `,"dlc":`, `,"data":"`, `","dir":"`, `","t_ns":` and the hex
+digits (lengths 7, 9, 9, 9, 16)."""
+for _row, _lit in enumerate((_DLC, _DATA, _DIR, _TNS, _HEX)):
+    LITERALS[_row, : _lit.size] = _lit
+_LIT_LEN = (7, 9, 9, 9)
+
+
+@kernel
+def _put_le(out, p, value, nbytes):
+    for k in range(nbytes):
+        out[p + k] = (value >> (8 * k)) & 255
+    return p + nbytes
+
+
+@kernel
+def _put_dec(out, p, value):
+    """Decimal digits of `value` >= 0 at `out[p]`; returns the position after them."""
+    n = 1
+    v = value // 10
+    while v > 0:
+        n += 1
+        v //= 10
+    v = value
+    for k in range(n - 1, -1, -1):
+        out[p + k] = 48 + v % 10
+        v //= 10
+    return p + n
+
+
+@kernel
+def _put_lit(out, p, lit, row, n):
+    for k in range(n):
+        out[p + k] = lit[row, k]
+    return p + n
+
+
+@kernel
+def encode_frames(t, ids, dlc, payload, slot, heads, head_len, tx_ids, seq, last, epoch, base,
+                  lit, out, index, per_slot):
+    """Records of frames i = 0..n-1 into `out` (uint8); returns the bytes written, or -1 - i for
+    the first frame i the recorder refuses (t < 0, t before its channel's last log time, id out
+    of 0..0x1FFFFFFF), with nothing written and `seq`/`last` unchanged.
+
+    `index` gets each record's message index entry (log time `t[i] + epoch`, `base` + its byte
+    offset in `out`), grouped by slot (slot 0's in frame order, then slot 1's, ...), and
+    `per_slot[s]` the number of records of slot s.
+
+    Frame i: sim time `t[i]` (ns), CAN id `ids[i]`, `dlc[i]` payload bytes taken in order from
+    `payload`, its channel's local slot `slot[i]` (row of `heads`: channel id in column 0, the
+    JSON head `{"bus":"<bus>","id":` from column 1, `head_len` bytes); direction tx when its id
+    is in `tx_ids`. `seq[slot]`, `last[slot]`: next sequence number and last log time (advanced).
+    """
+    n = t.shape[0]
+    prev = np.empty(max(n, last.shape[0]), dtype=np.int64)
+    prev[: last.shape[0]] = last  # the checks first: a refused batch changes nothing
+    for i in range(n):
+        s = slot[i]
+        if t[i] < 0 or t[i] < prev[s] or ids[i] < 0 or ids[i] > MAX_CAN_ID:
+            return -1 - i
+        prev[s] = t[i]
+    p = 0
+    q = 0  # position in payload
+    for i in range(n):
+        s = slot[i]
+        body = p + HEADER_BYTES
+        for k in range(head_len[s]):
+            out[body + k] = heads[s, 1 + k]
+        e = body + head_len[s]
+        e = _put_dec(out, e, ids[i])
+        e = _put_lit(out, e, lit, 0, 7)
+        e = _put_dec(out, e, dlc[i])
+        e = _put_lit(out, e, lit, 1, 9)
+        for k in range(dlc[i]):
+            b = payload[q + k]
+            out[e] = lit[4, b >> 4]
+            out[e + 1] = lit[4, b & 15]
+            e += 2
+        q += dlc[i]
+        e = _put_lit(out, e, lit, 2, 9)
+        tx = False
+        for j in range(tx_ids.shape[0]):
+            if tx_ids[j] == ids[i]:
+                tx = True
+                break
+        out[e] = 116 if tx else 114  # t / r
+        out[e + 1] = 120  # x
+        e = _put_lit(out, e + 2, lit, 3, 9)
+        e = _put_dec(out, e, t[i])
+        out[e] = 125  # }
+        e += 1
+        h = _put_le(out, p, MESSAGE_OPCODE, 1)
+        h = _put_le(out, h, e - p - 9, 8)
+        h = _put_le(out, h, heads[s, 0], 2)
+        h = _put_le(out, h, seq[s], 4)
+        h = _put_le(out, h, t[i] + epoch, 8)
+        _put_le(out, h, t[i] + epoch, 8)
+        seq[s] += 1
+        last[s] = t[i]
+        prev[i] = p  # the record's offset, for the index
+        p = e
+    per_slot[:] = 0
+    for i in range(n):
+        per_slot[slot[i]] += 1
+    first = np.zeros(per_slot.shape[0], dtype=np.int64)
+    for s in range(1, per_slot.shape[0]):
+        first[s] = first[s - 1] + per_slot[s - 1]
+    for i in range(n):
+        k = first[slot[i]]
+        first[slot[i]] = k + 1
+        index[k, 0] = t[i] + epoch
+        index[k, 1] = base + prev[i]
+    return p
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernel at the recorder's construction, not in the first tick."""
+    global _warm
+    if not _warm:
+        z = np.zeros(1, dtype=np.int64)
+        heads = np.zeros((1, 65), dtype=np.int64)
+        with registries_without_scipy():
+            encode_frames(z, z, z, np.zeros(1, dtype=np.uint8), z, heads, z, z, z.copy(),
+                          z.copy(), 0, 0, LITERALS, np.zeros(MAX_RECORD_BYTES, dtype=np.uint8),
+                          np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=np.int64))
+        _warm = True
