@@ -354,3 +354,23 @@ def test_compiled_frame_batches_refuse_what_frame_refuses(tmp_path):
         rec.frame_batches([(30, 0x10, b""), (5, 0x10, b"")], [("leg0", 2)], {0x10})
     assert rec.messages == 2  # the kernel wrote nothing of a refused tick; the reference one
     rec.close()
+
+
+def test_chunks_are_compressed_at_the_writers_zstd_level(tmp_path):
+    import mcap.writer
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from tools.fast_mcap_writer import ZSTD_LEVEL
+
+    path = tmp_path / "z.mcap"
+    _record(path, cycles=40, chunk_size=4096)
+    with path.open("rb") as fh:
+        chunks = [r for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 2 and all(c.compression == "zstd" for c in chunks)
+    level = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+    for c in chunks:
+        raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+        assert level.compress(raw) == c.data
+    assert mcap.writer.zstandard is zstandard  # the library's own module is back after each
