@@ -19,14 +19,33 @@ from __future__ import annotations
 
 import numpy as np
 
+from hal.jit import kernel, registries_without_scipy
 from plant.params import SensorParams
+
+
+@kernel
+def strut_sample(now_m, then_m, res_m, window_s, forces_n, bias_n, noise_n, normal):
+    """One leg's drive readings (Eqs. of docs/plant.md "Sensors"), fresh arrays (6,):
+    q = rint(L / res) * res (m, ties to even), v = (q_now - q_then) / window (m/s),
+    f = (F + bias) + sigma n (N), with `normal` the generator's six standard normals.
+    `StrutSensors.sample_reference` is the numpy form, bit for bit."""
+    n = now_m.shape[0]
+    q = np.empty(n)
+    v = np.empty(n)
+    f = np.empty(n)
+    for i in range(n):
+        q[i] = np.rint(now_m[i] / res_m) * res_m
+        v[i] = (q[i] - np.rint(then_m[i] / res_m) * res_m) / window_s
+        f[i] = (forces_n[i] + bias_n[i]) + noise_n * normal[i]
+    return q, v, f
 
 
 class StrutSensors:
     """Encoders and load cells of n_legs x 6 struts; `push` records each substep's true lengths."""
 
     def __init__(
-        self, p: SensorParams, substep_ns: int, rng: np.random.Generator, lengths0: np.ndarray
+        self, p: SensorParams, substep_ns: int, rng: np.random.Generator, lengths0: np.ndarray,
+        compiled: bool = True,
     ) -> None:
         self.res = p.encoder_resolution_m
         self.window = max(1, round(p.velocity_window_s * 1e9 / substep_ns))
@@ -38,6 +57,11 @@ class StrutSensors:
         self.ring = np.repeat(lengths0[None].astype(float), self.window + 1, axis=0)
         self.head = 0
         self._now_old = np.empty((2, lengths0.shape[-1]))  # a leg's lengths now and `window` ago
+        self.compiled = compiled
+        if compiled:
+            z = np.zeros(lengths0.shape[-1])
+            with registries_without_scipy():  # load (or compile) it now, not in the first tick
+                strut_sample(z, z, 1.0, 1.0, z, z, 0.0, z)
 
     def push(self, lengths_m: np.ndarray) -> None:
         """Record the true lengths at the end of a substep (the ring keeps `window` + 1)."""
@@ -48,8 +72,19 @@ class StrutSensors:
         self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(lengths m, velocities m/s, forces N), each (6,), for `leg` given its true lengths and
-        forces now.
+        forces now (fresh arrays; `strut_sample` compiled, `sample_reference` with `compiled`
+        off).
         """
+        if not self.compiled:
+            return self.sample_reference(leg, lengths_m, forces_n)
+        # the slot about to be overwritten holds the length `window` substeps ago
+        return strut_sample(lengths_m, self.ring[self.head, leg], self.res, self.window_s,
+                            forces_n, self.bias_n[leg], self.noise_n, self.rng.standard_normal(6))
+
+    def sample_reference(
+        self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`sample` in numpy: the reference of `strut_sample`."""
         # both quantised in one pass (np.rint is what np.round does for 0 decimals); the slot
         # about to be overwritten holds the length `window` substeps ago
         both = self._now_old

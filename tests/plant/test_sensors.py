@@ -125,3 +125,29 @@ def test_rig_sensors_follow_a_moving_strut(frictionless):
         np.abs(forces).max()
         < 6 * frictionless.sensors.load_cell_noise_n + frictionless.sensors.load_cell_bias_n
     )
+
+
+def test_compiled_strut_sample_is_the_reference_bit_for_bit(params):
+    """`strut_sample` against `sample_reference` on seeded histories, exact ties, a window
+    reaching back before the first push, forces of every size; same draws from the generator."""
+    p = params.sensors
+    res = p.encoder_resolution_m
+    rng = np.random.default_rng(21)
+    start = 1.0 + rng.uniform(-0.05, 0.05, (4, 6))
+    pair = [StrutSensors(p, 250_000, np.random.default_rng(9), start, compiled=c)
+            for c in (True, False)]
+    assert pair[0].compiled and not pair[1].compiled
+    for step in range(40):
+        lengths = start + rng.uniform(-1e-3, 1e-3, (4, 6))
+        if step % 7 == 3:
+            lengths[step % 4, :3] = (np.arange(3) + 0.5 + 812_000) * res  # ties: to even
+        forces = rng.choice([0.0, -0.0, 1e-9, 2e3, -7e2]) * rng.uniform(-1, 1, (4, 6))
+        for s in pair:
+            if step % 3:  # some samples before any push of this step, some after
+                s.push(lengths)
+        for leg in range(4):
+            got, ref = (s.sample(leg, lengths[leg], forces[leg]) for s in pair)
+            for a, b in zip(got, ref, strict=True):
+                assert a.tobytes() == b.tobytes()
+            assert got[0] is not ref[0]
+    assert pair[0].rng.standard_normal() == pair[1].rng.standard_normal()
