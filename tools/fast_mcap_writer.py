@@ -12,36 +12,19 @@ from __future__ import annotations
 
 import itertools
 import struct
-import threading
+import zlib
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
-import mcap.writer
 import zstandard
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
+from mcap.records import Chunk, ChunkIndex, MessageIndex
+from mcap.writer import CompressionType, IndexType, Writer
 
 ZSTD_LEVEL = 1
 """zstd level of the chunks. On a whole-robot chunk (1 MiB of JSON frames and telemetry) level 1
 takes 1.9 ms where the library's default 3 takes 3.4 ms, and compresses it better (6.8:1 against
 6.4:1); the zstd frame format is the same, every reader decompresses either."""
-
-_LIBRARY_ZSTD = getattr(mcap.writer, "zstandard", None)  # what the library compresses with
-_ZSTD_LOCK = threading.Lock()
-
-
-class _LevelledZstd:
-    """The library's `zstandard` module as its chunk close sees it: `compress` at `level`."""
-
-    def __init__(self, level: int) -> None:
-        self._compress = zstandard.ZstdCompressor(level=level).compress
-
-    def compress(self, data: bytes) -> bytes:
-        return self._compress(data)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(zstandard, name)
-
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
@@ -60,9 +43,10 @@ class FastMessageIndex(MessageIndex):
 
 
 class FastWriter(Writer):
-    """A zstd-chunked `Writer` with `append` (see the module docstring)."""
+    """A zstd-chunked `Writer` with `append` (see the module docstring); `background=False`
+    compresses every chunk in the calling thread."""
 
-    def __init__(self, stream: Any, *, chunk_size: int) -> None:
+    def __init__(self, stream: Any, *, chunk_size: int, background: bool = True) -> None:
         super().__init__(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._limit = chunk_size
         cb = getattr(self, "_Writer__chunk_builder", None)
@@ -74,19 +58,102 @@ class FastWriter(Writer):
             and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
         )
         self._cb, self._stats = cb, stats
-        self._zstd = _LevelledZstd(ZSTD_LEVEL) if _LIBRARY_ZSTD is zstandard else None
+        # the chunk close is ours (level, background compression) when the internals it uses
+        # are there; else the library's own
+        self._own_chunks = cb is not None and stats is not None and all(
+            hasattr(self, "_Writer__" + a)
+            for a in ("record_builder", "stream", "index_types", "chunk_indices", "enable_crcs",
+                      "flush"))
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self.background = background and self._own_chunks
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: tuple[Future, int, int, dict] | None = None
+        self._sync = False  # in flush/finish: every chunk on the stream before they return
+
+    # -- chunk closes ------------------------------------------------------------------------
+    def _compress(self, data: bytes) -> tuple[bytes, int, int]:
+        crc = zlib.crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
+        return self._compressor.compress(data), crc, len(data)
 
     def _Writer__finalize_chunk(self) -> None:
-        """The library's chunk close, compressing at `ZSTD_LEVEL` (its default is level 3)."""
-        if self._zstd is None:
+        """The library's chunk close at `ZSTD_LEVEL`; with `background` a chunk closed by size is
+        compressed in a worker thread and written at the next chunk close, flush or finish (the
+        same bytes in the same order: nothing else reaches the stream in between)."""
+        if not self._own_chunks:
             Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
             return
-        with _ZSTD_LOCK:  # the library reads its module global: one chunk close at a time
-            mcap.writer.zstandard = self._zstd
-            try:
-                Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
-            finally:
-                mcap.writer.zstandard = _LIBRARY_ZSTD
+        self._write_pending()
+        cb = self._cb
+        if cb.num_messages == 0:
+            return
+        self._stats.chunk_count += 1
+        data = cb.end()
+        start, end, indices = cb.message_start_time, cb.message_end_time, dict(cb.message_indices)
+        cb.reset()
+        if self.background and not self._sync:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-zstd")
+            self._pending = (self._pool.submit(self._compress, data), start, end, indices)
+        else:
+            self._write_chunk(self._compress(data), start, end, indices)
+
+    def _write_pending(self) -> None:
+        if self._pending is not None:
+            future, start, end, indices = self._pending
+            self._pending = None
+            self._write_chunk(future.result(), start, end, indices)
+
+    def _write_chunk(self, packed: tuple[bytes, int, int], start: int, end: int,
+                     indices: dict) -> None:
+        """The chunk record, its message indexes and its chunk index, as the library writes
+        them."""
+        data, crc, size = packed
+        rb, stream = self._Writer__record_builder, self._Writer__stream  # type: ignore[attr-defined]
+        flush = self._Writer__flush  # type: ignore[attr-defined]
+        chunk = Chunk(compression="zstd", data=data, message_start_time=start,
+                      message_end_time=end, uncompressed_crc=crc, uncompressed_size=size)
+        flush()
+        chunk_start = stream.tell()
+        chunk.write(rb)
+        index = ChunkIndex(message_start_time=start, message_end_time=end,
+                           chunk_start_offset=chunk_start, chunk_length=rb.count,
+                           message_index_offsets={}, message_index_length=0,
+                           compression="zstd", compressed_size=len(data),
+                           uncompressed_size=size)
+        flush()
+        index_start = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            for cid, mi in indices.items():
+                index.message_index_offsets[cid] = index_start + rb.count
+                mi.write(rb)
+        index.message_index_length = rb.count
+        flush()
+        self._Writer__chunk_indices.append(index)  # type: ignore[attr-defined]
+
+    def flush(self) -> None:
+        self._sync = True
+        try:
+            super().flush()
+        finally:
+            self._sync = False
+
+    def finish(self) -> None:
+        self._sync = True
+        try:
+            super().finish()
+        finally:
+            self._sync = False
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
+
+    def add_attachment(self, *args: Any, **kw: Any) -> None:
+        self._write_pending()
+        super().add_attachment(*args, **kw)
+
+    def add_metadata(self, *args: Any, **kw: Any) -> None:
+        self._write_pending()
+        super().add_metadata(*args, **kw)
 
     def append(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
         """Add one message record (log_time = publish_time); same bytes as `add_message`."""

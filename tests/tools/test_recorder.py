@@ -374,3 +374,32 @@ def test_chunks_are_compressed_at_the_writers_zstd_level(tmp_path):
         raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
         assert level.compress(raw) == c.data
     assert mcap.writer.zstandard is zstandard  # the library's own module is back after each
+
+
+def test_background_chunk_compression_writes_the_bytes_of_the_calling_thread(tmp_path):
+    # chunks closed by size compress in a worker and reach the file at the next chunk close,
+    # flush or finish: the same file as compressing each at once, and a flush leaves nothing out
+    from tools import fast_mcap_writer
+
+    blobs = []
+    for background in (True, False):
+        path = tmp_path / f"{background}.mcap"
+        with path.open("wb") as fh:
+            w = fast_mcap_writer.FastWriter(fh, chunk_size=700, background=background)
+            assert w.background is background
+            w.start("", "test")
+            sid = w.register_schema("s", "jsonschema", b"{}")
+            cid = w.register_channel("/a", "json", sid)
+            for k in range(300):
+                w.append(cid, k, b'{"k":%d,"pad":"%s"}' % (k, b"x" * (k % 50)), k)
+                if k % 97 == 96:
+                    w.flush()
+                    on_disk = path.stat().st_size
+                    assert on_disk == fh.tell()  # every chunk closed so far is in the file
+                if k == 150:
+                    w.add_metadata("late", {"k": "150"})
+            w.finish()
+        blobs.append(path.read_bytes())
+    assert blobs[0] == blobs[1]
+    with (tmp_path / "True.mcap").open("rb") as fh:
+        assert sum(1 for _ in make_reader(fh).iter_messages()) == 300
