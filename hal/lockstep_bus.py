@@ -12,7 +12,8 @@ needs speed and a realistic controller state, never in what a receiver reads:
   `can.Message` is built per frame per receiver unless a reader asks for one (`recv`, `drain`).
   Anything else travels as a shallow copy (a `bytearray` payload copied). `drain_frames()` hands the
   pending entries over as they are (tuples and messages, oldest first): the lockstep drivers'
-  one call per cycle;
+  one call per cycle; `send_frames(frames)` is `send` of a batch of plain frames in one call
+  (what `hal.timeline.BusTimeline` uses for an unwrapped lockstep endpoint);
 - the time stamp the sender set is always kept (`virtual`'s `preserve_timestamps=True`): in
   lockstep a frame's `timestamp` is sim time (`hal.timeline.BusTimeline` sets it);
 - each endpoint has a controller state (`state`, python-can's `BusState`) that can be set, as a

@@ -146,6 +146,7 @@ class BusTimeline:
         dur_of, ifs, bits_of = self._dur, self._ifs, self._bits
         stamps = [0] * len(messages)
         frames: list[tuple[float, int, bytes]] = []
+        tapped: list[tuple[int, int, bytes]] = []
         t = self.busy_until_ns if self.busy_until_ns > earliest_ns else earliest_ns
         bits_total = 0
         for i in order:
@@ -154,16 +155,17 @@ class BusTimeline:
             if (data.__class__ is not bytes or dlc != len(data) or msg.is_extended_id
                     or msg.is_remote_frame or msg.is_error_frame or msg.is_fd
                     or msg.bitrate_switch or msg.error_state_indicator):
-                return None
+                return None  # the time stamps set so far are set again frame by frame
             end = t + dur_of[dlc] - ifs
             stamps[i] = end
-            frames.append((end / 1e9, msg.arbitration_id, data))
+            msg.timestamp = ts = end / 1e9
+            fid = msg.arbitration_id
+            frames.append((ts, fid, data))
+            tapped.append((end, fid, data))
             t = end + ifs
             bits_total += bits_of[dlc]
         if not bus.send_frames(frames):
             return None
-        for i in order:
-            messages[i].timestamp = stamps[i] / 1e9
         self.frames += len(frames)
         self.bits += bits_total
         if frames:
@@ -172,8 +174,8 @@ class BusTimeline:
         if tap is not None:
             for i in order:
                 tap(messages[i], stamps[i])
-        if tap_frames is not None and frames:
-            tap_frames([(stamps[i], messages[i].arbitration_id, messages[i].data) for i in order])
+        if tap_frames is not None and tapped:
+            tap_frames(tapped)
         return stamps
 
 

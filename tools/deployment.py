@@ -19,6 +19,7 @@ from typing import Any
 from firmware.app import Firmware
 from firmware.clock import MonotonicClock
 from firmware.kernels.warmup import warm_up
+from firmware.telemetry import BufferedTelemetry
 from tools.assembly import RunPlan
 from tools.bus_config import BusSpec, open_buses
 from tools.cycle_record import CycleRecorder, RecordingClock
@@ -68,9 +69,10 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
             if live is not None:  # fed from the recorder, written in the runner's slack
                 live.attach(recorder)
         log = DeferredLog(recorder, epoch_offset)
+        held = BufferedTelemetry(log)  # encoded after the cycle, in the runner's slack
         buses = {n: RtBus(n, b, clock, log=log.frame) for n, b in raw.items()}
         fw_clock = RecordingClock(clock)  # its readings, per cycle on /rt/cycle: replayable
-        fw = CycleRecorder(Firmware(plan.params, plan.protocol, plan.hal, buses, fw_clock, log,
+        fw = CycleRecorder(Firmware(plan.params, plan.protocol, plan.hal, buses, fw_clock, held,
                                     plan.firmware_config()), fw_clock, log)
         for name, ids in expected_tpdo_ids(plan.protocol, fw.expected_nodes).items():
             buses[name].expected = frozenset(ids)
@@ -80,7 +82,8 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
                 f"{sent} frames sent")
             return None, {"dry_run": True, "frames_sent": sent,
                           "buses": {n: s.describe() for n, s in specs.items()}}
-        outcome, notes = _run(plan, fw, buses, clock, log, opts, say)
+        outcome, notes = _run(plan, fw, buses, clock, log, opts, say, held)
+        held.drain()
         log.drain()
         summary = _summary(outcome, notes, opts.out)
         logged = summary_message(summary)
@@ -96,12 +99,12 @@ def deploy(plan: RunPlan, specs: Mapping[str, BusSpec], opts: DeployOptions,
     return outcome, summary
 
 
-def _run(plan, fw, buses, clock, log, opts: DeployOptions, say):
+def _run(plan, fw, buses, clock, log, opts: DeployOptions, say, held=None):
     rt_opts = RtOptions(
         period_ns=plan.profile.period_ns, sensor_window_ns=plan.profile.sensor_window_ns,
         duration_ns=round(plan.duration_s * 1e9), safe_cycles=opts.safe_cycles,
         bus_error_cycles=plan.hal.timeout_cycles + BUS_ERROR_MARGIN_CYCLES)
-    runner = RealtimeRunner(fw, buses, clock, log, rt_opts, say=say)
+    runner = RealtimeRunner(fw, buses, clock, log, rt_opts, say=say, telemetry=held)
     cpu = None if opts.priority is None else (opts.cpu if opts.cpu is not None else default_cpu())
     with RtScheduling(opts.priority, cpu) as rt:
         for note in rt.notes:

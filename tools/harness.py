@@ -4,8 +4,9 @@ The firmware and the plant meet only through CAN frames on in-process python-can
 channel per bus name and run, so parallel runs never cross-talk): `lockstep` (hal/lockstep_bus.py)
 or python-can's `virtual`, chosen by hal.toml `[bus] interface`; both give the same message
 stream. Both ends of a bus stamp their frames through one shared `hal.timeline.BusTimeline`
-(`BusNetwork.timelines`), whose `tap` is the recorder's view of the wire: every frame either side
-sends, with its bus timestamp (a third bus endpoint would cost one more copy of every frame).
+(`BusNetwork.timelines`), whose `tap_frames` is the recorder's view of the wire: every batch
+either side sends, its frames with their bus timestamps (a third bus endpoint would cost one more
+copy of every frame).
 
 Between a bus and its ends sits the `bus_wrapper` hook of `BusNetwork.open` (fault injection):
 

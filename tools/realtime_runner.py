@@ -43,6 +43,7 @@ import numpy as np
 
 from firmware.clock import DEFAULT_SPIN_NS, MonotonicClock
 from firmware.modes import Mode
+from firmware.telemetry import BufferedTelemetry
 from tools.realtime_bus import RtBus
 from tools.realtime_log import JITTER_TOPIC, DeferredLog, jitter_schema
 
@@ -103,8 +104,10 @@ class RealtimeRunner:
         *,
         on_sync: Callable[[int], None] | None = None,
         say: Callable[[str], None] = print,
+        telemetry: BufferedTelemetry | None = None,
     ) -> None:
         self.fw = firmware
+        self._held = telemetry  # the firmware's telemetry held through its cycle: drained in slack
         self.buses = dict(buses)
         self.legs = [b for b in self.buses.values() if b.expected]
         self.clock = clock
@@ -177,6 +180,8 @@ class RealtimeRunner:
             if gc_was:
                 gc.enable()
             gc.unfreeze()
+            if self._held is not None:
+                self._held.drain()
             self._flush_lines()
         return self._outcome(confirmed >= o.safe_cycles)
 
@@ -257,6 +262,8 @@ class RealtimeRunner:
 
     def _slack(self, due: int) -> None:
         clock, o = self.clock, self.opts
+        if self._held is not None:
+            self._held.drain()  # the last cycle's messages, before the next cycle reuses them
         if self.cycles % o.jitter_every == 0:
             self._publish_jitter()
         log = self.log
