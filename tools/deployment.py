@@ -127,8 +127,10 @@ def _recorder(plan: RunPlan, specs, out: Path, epoch_offset: int) -> Recorder:
             "log_time": "firmware monotonic clock (ns since boot) + epoch_offset_ns",
         },
     )
+    # chunks compressed in the slack of the writing thread: a worker thread would inherit the
+    # runner's real-time priority and CPU and could hold that CPU into the next cycle
     return Recorder(out, metadata=meta, attachments=plan.attachments(with_plant=False),
-                    chunk_size=RT_CHUNK_BYTES)
+                    chunk_size=RT_CHUNK_BYTES, background_compression=False)
 
 
 def _summary(outcome: RtOutcome, notes, out: Path) -> dict[str, Any]:

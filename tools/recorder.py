@@ -93,6 +93,7 @@ class Recorder:
         flush_period_ns: int = 1_000_000_000,
         chunk_size: int = 1 << 20,
         sim_epoch_ns: int = 0,
+        background_compression: bool = True,
     ) -> None:
         bad = [k for k, v in metadata.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
@@ -117,7 +118,8 @@ class Recorder:
             self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         except OSError as e:
             raise LogFileError(f"{self.path}: cannot create log: {e.strerror}") from e
-        self._writer: FastWriter | None = FastWriter(self._fh, chunk_size=chunk_size)
+        self._writer: FastWriter | None = FastWriter(self._fh, chunk_size=chunk_size,
+                                                     background=background_compression)
         self._writer.start(profile="", library=f"wheelleg/{package_version('wheelleg')}")
         self._writer.add_metadata(RUN_METADATA, dict(metadata))
         for name, data, media_type in attachments:

@@ -403,3 +403,9 @@ def test_background_chunk_compression_writes_the_bytes_of_the_calling_thread(tmp
     assert blobs[0] == blobs[1]
     with (tmp_path / "True.mcap").open("rb") as fh:
         assert sum(1 for _ in make_reader(fh).iter_messages()) == 300
+
+
+def test_background_compression_is_a_recorder_option(tmp_path):
+    for on in (True, False):
+        with Recorder(tmp_path / f"{on}.mcap", metadata={}, background_compression=on) as rec:
+            assert rec._writer.background is on
