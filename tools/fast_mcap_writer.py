@@ -46,6 +46,9 @@ class FastWriter(Writer):
     """A zstd-chunked `Writer` with `append` (see the module docstring); `background=False`
     compresses every chunk in the calling thread."""
 
+    # the library's own chunk close, for a library whose internals differ from those ours uses
+    _library_finalize_chunk = Writer.__dict__.get("_Writer__finalize_chunk")
+
     def __init__(self, stream: Any, *, chunk_size: int, background: bool = True) -> None:
         super().__init__(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._limit = chunk_size
@@ -80,7 +83,7 @@ class FastWriter(Writer):
         compressed in a worker thread and written at the next chunk close, flush or finish (the
         same bytes in the same order: nothing else reaches the stream in between)."""
         if not self._own_chunks:
-            Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
+            self._library_finalize_chunk()
             return
         self._write_pending()
         cb = self._cb

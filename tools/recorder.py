@@ -8,7 +8,7 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
 - one JSON-encoded channel per topic (`tools.logtools.log_format`) with a JSON Schema (draft
   2020-12) named after the topic and its nondeterministic fields in the channel metadata;
 - zstd chunks, closed at every multiple of ``flush_period_ns`` of *log* time (sim time) and the file
-  object flushed then, so a killed run loses at most the chunk in progress (one flush period);
+  object flushed then, so a killed run loses at most what came after (one flush period);
 - the summary (schemas, channels, statistics, chunk/attachment/metadata indexes) on `close()`.
 
 ``log_time == publish_time ==`` sim time + ``sim_epoch_ns`` (the run's start on the calendar,
@@ -27,35 +27,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hal.errors import WheellegError
-from tools import frame_records
 from tools.errors import LogFileError
 from tools.fast_mcap_writer import FastWriter
+from tools.frame_records import CAN_FRAME_SCHEMA, FrameEncoder
 from tools.logtools.log_format import (
     NONDETERMINISTIC_KEY,
     RUN_METADATA,
     encode_message,
     schema_name,
 )
-from tools.logtools.schema import DIALECT, integer, object_schema, string
+from tools.logtools.schema import DIALECT
 from tools.logtools.timebase import EPOCH_KEY
 from tools.run_metadata import package_version
 
 __all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
-
-CAN_FRAME_SCHEMA = object_schema(
-    {
-        "bus": string("bus name: leg0..leg3, body", pattern=r"^[A-Za-z0-9_]+$"),
-        "id": integer("", "CAN identifier (> 0x7FF means extended)", minimum=0),
-        "dlc": integer("bytes", "payload length", minimum=0),
-        "data": string("payload, lower-case hex", pattern=r"^([0-9a-f]{2})*$"),
-        "dir": string("tx = sent by the firmware, rx = received by it", enum=("tx", "rx")),
-        "t_ns": integer("ns", "bus timestamp (sim time) = log_time"),
-    },
-    title="CAN frame",
-)
 
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
 _FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
@@ -138,16 +124,7 @@ class Recorder:
         self._observers: dict[str, list[Any]] = {}
         self._taps: list[Any] = []
         self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
-        # the compiled frame path (`frame_batches`): bus -> slot; per slot its channel id and a
-        # row of the heads table (channel id, then the JSON prefix's bytes)
-        self._frame_slot: dict[str, int] = {}
-        self._frame_cids: list[int] = []
-        self._frame_rows = np.zeros((0, 1), dtype=np.int64)
-        self._frame_head_len = np.zeros(0, dtype=np.int64)
-        self._tx_ids: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
-        self._out = np.zeros(0, dtype=np.uint8)
-        self._index = np.zeros((0, 2), dtype=np.int64)
-        frame_records.warm_up()
+        self._frame_encoder = FrameEncoder()  # the compiled path of `frame_batches`
         self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
@@ -260,7 +237,7 @@ class Recorder:
                 raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
             cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
             head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
-            self._add_frame_slot(bus, *head)
+            self._frame_encoder.add_channel(bus, *head)
         d = _DIRECTIONS.get(direction)
         if d is None:
             raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
@@ -270,10 +247,8 @@ class Recorder:
                                               t_ns))
 
     def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
-        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call (the
-        lockstep harness writes a tick's frames at once): the same checks, records and bytes.
-        A frame that is new, unusual or wrong (a new bus, a flush due, a tap, a bad field) goes
-        through `frame`, after the ones before it."""
+        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call: the
+        same checks, records and bytes (a new bus, a flush due, a tap, a bad field: `frame`)."""
         w = self._open_writer()
         heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
         dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
@@ -301,86 +276,19 @@ class Recorder:
     def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
                       spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
                       compiled: bool = True) -> None:
-        """`frames` of `frames` = [(t_ns, can_id, data), ...] in order, the first `spans[0][1]`
-        on bus `spans[0][0]` and so on, direction "tx" for the ids in `tx_ids`: the same records
-        and bytes. Encoded in one compiled call (tools/frame_records.py) unless `compiled=False`
-        (the reference: `frames`) or a frame needs `frames`' care (a new bus, a bad field, a
-        flush due, a tap, a chunk that closes within the batch)."""
-        if compiled and not self._taps and self._frames_compiled(frames, spans, tx_ids):
+        """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
+        n = -1 if not compiled or self._taps else self._frame_encoder.write(
+            self._open_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
+            self._next_flush)
+        if n >= 0:
+            self.messages += n
             return
         buses = [bus for bus, k in spans for _ in range(k)]
         self.frames([(bus, t, cid, data, "tx" if cid in tx_ids else "rx")
                      for bus, (t, cid, data) in zip(buses, frames, strict=True)])
 
-    def _frames_compiled(self, frames: Sequence[tuple[int, int, bytes]],
-                         spans: Sequence[tuple[str, int]], tx_ids: Set[int]) -> bool:
-        """`frame_batches` by the kernel; False (nothing written) where `frames` must do it."""
-        n = len(frames)
-        if n == 0:
-            return True
-        w = self._open_writer()
-        slot_of = self._frame_slot
-        try:
-            slots = [slot_of[bus] for bus, _ in spans]
-        except KeyError:
-            return False  # a new bus: `frame` registers its channel
-        ts, ids, datas = zip(*frames, strict=True)
-        if max(ts) >= self._next_flush or not w.fast:
-            return False
-        if self._out.shape[0] < n * frame_records.MAX_RECORD_BYTES:
-            self._out = np.zeros(2 * n * frame_records.MAX_RECORD_BYTES, dtype=np.uint8)
-            self._index = np.zeros((2 * n, 2), dtype=np.int64)
-        if self._tx_ids[0] is not tx_ids:
-            self._tx_ids = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
-        cids, seqs, last = self._frame_cids, self._seq, self._last
-        seq = np.array([seqs[c] for c in cids], dtype=np.int64)
-        per_slot = np.zeros(len(cids), dtype=np.int64)
-        last_t = np.array([last[c] for c in cids], dtype=np.int64)
-        try:
-            payload = np.frombuffer(b"".join(datas), dtype=np.uint8)
-            t_arr = np.array(ts, dtype=np.int64)
-            id_arr = np.array(ids, dtype=np.int64)
-        except (TypeError, ValueError, OverflowError):
-            return False
-        dlc = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-        if dlc.max() > 8:
-            return False
-        r = frame_records.encode_frames(
-            t_arr, id_arr, dlc, payload,
-            np.repeat(np.array(slots, dtype=np.int64), [k for _, k in spans]),
-            self._frame_rows, self._frame_head_len, self._tx_ids[1], seq, last_t,
-            self.sim_epoch_ns, w.chunk_bytes, frame_records.LITERALS, self._out, self._index,
-            per_slot)
-        if r < 0 or not w.append_records(
-            self._out[:r].tobytes(),
-            [(c, k) for c, k in zip(cids, per_slot.tolist(), strict=True) if k],
-            self._index[:n].ravel().tolist(),
-        ):
-            return False
-        for k, c in enumerate(cids):
-            seqs[c] = int(seq[k])
-            last[c] = int(last_t[k])
-        self.messages += n
-        return True
-
-    def _add_frame_slot(self, bus: str, cid: int, head: bytes) -> None:
-        """A frame channel's row for the compiled frame path (a bus name too long for its record
-        bound stays on the Python path)."""
-        if len(head) > frame_records.MAX_HEAD_BYTES:
-            return
-        self._frame_slot[bus] = len(self._frame_cids)
-        self._frame_cids.append(cid)
-        width = max(self._frame_rows.shape[1], len(head) + 1)
-        rows = np.zeros((len(self._frame_cids), width), dtype=np.int64)
-        rows[:-1, : self._frame_rows.shape[1]] = self._frame_rows
-        rows[-1, 0] = cid
-        rows[-1, 1 : len(head) + 1] = np.frombuffer(head, dtype=np.uint8)
-        self._frame_rows = rows
-        self._frame_head_len = np.append(self._frame_head_len, len(head))
-
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
-        """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the
-        real-time runner's cycle and written later in its slack."""
+        """Write an already JSON-encoded message (`encode_message`), e.g. the real-time log's."""
         self._append(channel_id, log_time_ns, data)
 
     def _append(self, cid: int, t_ns: int, data: bytes) -> None:
