@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import tempfile
 import time
+from itertools import groupby
 from pathlib import Path
 from typing import Any
 
-from tools.benchmarks.timing import measure, summarize_ns
+from tools.benchmarks.timing import measure, measure_ab, summarize_ns
 from tools.logtools.log_format import encode_message
 from tools.logtools.synthetic import SyntheticRobot, record_cycles, schemas
 from tools.recorder import Recorder
@@ -53,6 +54,45 @@ def _cycle_runner(sink: Any, pool: list[tuple[list, list]]) -> Any:
     return one_cycle
 
 
+def _tick_runner(rec: Recorder, pool: list[tuple[list, list]], compiled: bool) -> Any:
+    """A cycle as the lockstep harness hands it over: the frames in one `frame_batches` call
+    (bus runs; `compiled=False` is its Python reference), then the telemetry."""
+    tx = frozenset(cid for frames, _ in pool for _, _, cid, _, d in frames if d == "tx")
+    ticks = [([(t, cid, data) for _, t, cid, data, _ in frames],
+              [(bus, len(list(run))) for bus, run in groupby(f[0] for f in frames)], msgs)
+             for frames, msgs in pool]
+    state = {"k": 0}
+    span = len(pool) * PERIOD_NS
+
+    def one_tick() -> None:
+        k = state["k"]
+        state["k"] = k + 1
+        shift = (k // len(pool)) * span
+        frames, spans, msgs = ticks[k % len(pool)]
+        rec.frame_batches([(t + shift, cid, data) for t, cid, data in frames], spans, tx,
+                          compiled=compiled)
+        for topic, t, msg in msgs:
+            rec.publish(topic, t + shift, msg)
+
+    return one_tick
+
+
+def _tick_cases(d: str, pool: list[tuple[list, list]], repeat: int) -> dict[str, dict]:
+    """The lockstep path, compiled and reference, interleaved in one run."""
+    recs = [Recorder(Path(d) / f"tick{c}.mcap", metadata={}) for c in (True, False)]
+    try:
+        for rec in recs:
+            for topic, (schema, nondet) in schemas().items():
+                rec.declare(topic, schema, nondet)
+        ref, comp = measure_ab(_tick_runner(recs[1], pool, False),
+                               _tick_runner(recs[0], pool, True), repeat=repeat)
+    finally:
+        for rec in recs:
+            rec.close()
+    comp["reference_median_us"] = ref["median_us"]
+    return {"cycle, recorder, lockstep hand-over (frame_batches, compiled)": comp}
+
+
 def run(quick: bool = False) -> dict[str, dict[str, float]]:
     repeat = 300 if quick else 3000
     pool = _pool(POOL)
@@ -79,6 +119,7 @@ def run(quick: bool = False) -> dict[str, dict[str, float]]:
         res["messages_per_cycle"] = msgs_per_cycle
         res["frames_per_cycle"] = frames_per_cycle
         out["cycle, recorder (53 frames + telemetry)"] = res
+        out.update(_tick_cases(d, pool, repeat))
 
         # where the time goes: JSON encoding of one cycle's non-frame messages
         msgs = pool[1][1]
