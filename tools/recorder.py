@@ -8,7 +8,7 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
 - one JSON-encoded channel per topic (`tools.logtools.log_format`) with a JSON Schema (draft
   2020-12) named after the topic and its nondeterministic fields in the channel metadata;
 - zstd chunks, closed at every multiple of ``flush_period_ns`` of *log* time (sim time) and the file
-  object flushed then, so a killed run loses at most the chunk in progress (one flush period);
+  object flushed then, so a killed run loses at most what came after (one flush period);
 - the summary (schemas, channels, statistics, chunk/attachment/metadata indexes) on `close()`.
 
 ``log_time == publish_time ==`` sim time + ``sim_epoch_ns`` (the run's start on the calendar,
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, Sequence, Set
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,29 +30,18 @@ from typing import Any
 from hal.errors import WheellegError
 from tools.errors import LogFileError
 from tools.fast_mcap_writer import FastWriter
+from tools.frame_records import CAN_FRAME_SCHEMA, FrameEncoder
 from tools.logtools.log_format import (
     NONDETERMINISTIC_KEY,
     RUN_METADATA,
     encode_message,
     schema_name,
 )
-from tools.logtools.schema import DIALECT, integer, object_schema, string
+from tools.logtools.schema import DIALECT
 from tools.logtools.timebase import EPOCH_KEY
 from tools.run_metadata import package_version
 
 __all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
-
-CAN_FRAME_SCHEMA = object_schema(
-    {
-        "bus": string("bus name: leg0..leg3, body", pattern=r"^[A-Za-z0-9_]+$"),
-        "id": integer("", "CAN identifier (> 0x7FF means extended)", minimum=0),
-        "dlc": integer("bytes", "payload length", minimum=0),
-        "data": string("payload, lower-case hex", pattern=r"^([0-9a-f]{2})*$"),
-        "dir": string("tx = sent by the firmware, rx = received by it", enum=("tx", "rx")),
-        "t_ns": integer("ns", "bus timestamp (sim time) = log_time"),
-    },
-    title="CAN frame",
-)
 
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
 _FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
@@ -90,6 +79,7 @@ class Recorder:
         flush_period_ns: int = 1_000_000_000,
         chunk_size: int = 1 << 20,
         sim_epoch_ns: int = 0,
+        background_compression: bool = True,
     ) -> None:
         bad = [k for k, v in metadata.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
@@ -114,7 +104,8 @@ class Recorder:
             self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         except OSError as e:
             raise LogFileError(f"{self.path}: cannot create log: {e.strerror}") from e
-        self._writer: FastWriter | None = FastWriter(self._fh, chunk_size=chunk_size)
+        self._writer: FastWriter | None = FastWriter(self._fh, chunk_size=chunk_size,
+                                                     background=background_compression)
         self._writer.start(profile="", library=f"wheelleg/{package_version('wheelleg')}")
         self._writer.add_metadata(RUN_METADATA, dict(metadata))
         for name, data, media_type in attachments:
@@ -133,6 +124,7 @@ class Recorder:
         self._observers: dict[str, list[Any]] = {}
         self._taps: list[Any] = []
         self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
+        self._frame_encoder = FrameEncoder()  # the compiled path of `frame_batches`
         self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
@@ -245,6 +237,7 @@ class Recorder:
                 raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
             cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
             head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
+            self._frame_encoder.add_channel(bus, *head)
         d = _DIRECTIONS.get(direction)
         if d is None:
             raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
@@ -254,10 +247,8 @@ class Recorder:
                                               t_ns))
 
     def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
-        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call (the
-        lockstep harness writes a tick's frames at once): the same checks, records and bytes.
-        A frame that is new, unusual or wrong (a new bus, a flush due, a tap, a bad field) goes
-        through `frame`, after the ones before it."""
+        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call: the
+        same checks, records and bytes (a new bus, a flush due, a tap, a bad field: `frame`)."""
         w = self._open_writer()
         heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
         dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
@@ -282,9 +273,22 @@ class Recorder:
         self.messages += len(batch)
         w.append_many(batch)
 
+    def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
+                      spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
+                      compiled: bool = True) -> None:
+        """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
+        n = -1 if not compiled or self._taps else self._frame_encoder.write(
+            self._open_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
+            self._next_flush)
+        if n >= 0:
+            self.messages += n
+            return
+        buses = [bus for bus, k in spans for _ in range(k)]
+        self.frames([(bus, t, cid, data, "tx" if cid in tx_ids else "rx")
+                     for bus, (t, cid, data) in zip(buses, frames, strict=True)])
+
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
-        """Write an already JSON-encoded message (`encode_message`), e.g. one encoded in the
-        real-time runner's cycle and written later in its slack."""
+        """Write an already JSON-encoded message (`encode_message`), e.g. the real-time log's."""
         self._append(channel_id, log_time_ns, data)
 
     def _append(self, cid: int, t_ns: int, data: bytes) -> None:
