@@ -36,6 +36,7 @@ from tools.logtools.plot import plot_log
 from tools.logtools.report import SUMMARY_TOPIC, summary_message, summary_schema
 from tools.logtools.timebase import default_start_ns
 from tools.output import to_jsonable
+from tools.precompile import load_kernels
 from tools.recorder import Recorder
 from tools.run_metadata import run_metadata
 from tools.truth import TRUTH_TOPIC, truth_message, truth_schema
@@ -82,6 +83,7 @@ def run_scenario(req: RunRequest) -> RunResult:
                     req.extra_scenario_options)
     log_path = Path(req.out) if req.out is not None else default_log_path(req.scenario, req.seed)
     check_writable(log_path)
+    load_kernels()  # before the ticks: a fresh installation compiles here, in two processes
     plant = make_plant(plan, req.seed)
     names, bitrate = plan.buses, plan.hal.bitrate_bps
     fault_specs = [*plan.options_doc.get("faults", ()), *req.faults]

@@ -13,6 +13,9 @@ BLAS (`hal.jit.registries_without_scipy`, why there).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import numpy as np
 
 from firmware.kernels import condense as kc
@@ -22,36 +25,66 @@ from firmware.kernels import model as km
 from firmware.kernels import supervision as ks
 from hal.jit import registries_without_scipy
 
-_done = False
-
 
 def warm_up() -> None:
     """Call every kernel the firmware dispatches once, on small valid inputs (once a process)."""
-    global _done
-    if _done:
-        return
-    with registries_without_scipy():
-        _call_every_kernel()
-    _done = True
+    for part in PARTS:
+        part()
 
 
-def _call_every_kernel() -> None:
-    z6, e6, I3 = np.zeros(6), np.eye(6), np.eye(3)
+def _once(part: Callable[[], None]) -> Callable[[], None]:
+    """A part of the warm-up that runs once a process, dispatching without SciPy's BLAS."""
+    done = False
+
+    @functools.wraps(part)
+    def run() -> None:
+        nonlocal done
+        if not done:
+            with registries_without_scipy():
+                part()
+            done = True
+
+    return run
+
+
+def _leg() -> tuple[np.ndarray, ...]:
+    """Fresh small inputs: zeros (6,), eye(6), eye(3), base and plate points (3, 6), a pose."""
     base = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 5, 6)]).T.copy()
-    plate = 0.7 * base
     q = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    return np.zeros(6), np.eye(6), np.eye(3), base, 0.7 * base, q
+
+
+@_once
+def warm_up_estimator() -> None:
+    """The estimator's kernels (and the forward kinematics, the LU solve they call)."""
+    z6, e6, I3, base, plate, q = _leg()
     piv = np.zeros(6, dtype=np.int64)
-    J = np.zeros((6, 6))
     ke.estimate_into(base, plate, I3.copy(), np.array([1e-10, 30.0, 1e8, 1.0, 1e-3, 0.5]),
                      np.ones(6), z6.copy(), z6.copy(), q.copy(), np.zeros(6), np.zeros(6),
                      np.zeros(6), z6.copy(), np.zeros(2, dtype=np.int64), np.zeros(ke.EST_WS),
                      piv)
     kl.solve_into(e6, z6, np.zeros(6), np.zeros((6, 6)), piv)
+
+
+@_once
+def warm_up_model() -> None:
+    """The leg model's kernels (linearisation, discretisation) and the twist preview."""
+    z6, _, I3, base, plate, q = _leg()
+    J = np.zeros((6, 6))
     consts = np.array([1.0, 0.0, 0.0, -9.81, 1.0, 0.0, 1e-3, 1e-3, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0])
     for nx in (12, 18):
         Ad, Bd, cd = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx)
         km.leg_model_into(base, plate, I3.copy(), I3.copy(), consts, q, z6.copy(), z6.copy(),
                           z6.copy(), z6.copy(), J, Ad, Bd, cd, np.zeros(nx), np.zeros(km.LEG_WS))
+    km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
+
+
+@_once
+def warm_up_qp() -> None:
+    """The MPC's condensing and QP kernels and the sensor checks."""
+    z6 = np.zeros(6)
+    for nx in (12, 18):
+        Ad, Bd, cd = np.zeros((nx, nx)), np.zeros((nx, 6)), np.zeros(nx)
         for nr, nzu in ((0, 6), (6, 12)):  # Nc = 1 (no input rows) and Nc > 1
             mv = np.ones((10, 12))
             P, G = np.zeros((nzu + 1, nzu + 1), order="F"), np.zeros((nr + 24, nzu + 1), order="F")
@@ -62,10 +95,15 @@ def _call_every_kernel() -> None:
                              np.zeros(nzu), np.zeros(nzu), np.zeros(nr), np.zeros(nr), P,
                              np.zeros(nzu + 1), G, np.zeros(nzu + 1), np.zeros(nzu + 1),
                              np.zeros(nr + 24), np.zeros(nr + 24))
-    km.twist_preview_into(np.zeros((7, 6)), 1e-3, 0.0, z6, np.zeros((5, 12)))
     kc.finish_into(np.zeros(7), np.zeros((7, 7), order="F"), np.zeros(7), 1.0, z6, -np.ones(6),
                    np.ones(6), np.zeros((1, 6)))
     ks.sensor_checks_into(np.zeros((ks.F_ROWS, 6)), np.zeros((ks.I_ROWS, 6), dtype=np.int64),
                           np.zeros((ks.B_ROWS, 6), dtype=bool), np.zeros((2, 6)),
                           np.zeros(ks.C_LEN), np.zeros(ks.S_LEN, dtype=np.int64),
                           np.zeros(1, dtype=bool))
+
+
+PARTS = (warm_up_model, warm_up_estimator, warm_up_qp)
+"""The warm-up in parts a cold installation compiles in separate processes (`hal.jit.
+load_or_compile`); a new kernel call goes into the part whose kernels it shares callees with
+(a callee shared by two parts compiles in both)."""

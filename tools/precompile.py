@@ -1,0 +1,38 @@
+"""Every compiled kernel loaded before a run, compiled side by side on a fresh installation.
+
+A run dispatches kernels of the firmware (`firmware/kernels/`), the HAL and the plant; each
+package has warm-ups that call its kernels with the run's types (`hal.jit`, why). `load_kernels`
+runs them all through `hal.jit.load_or_compile`: on a warm cache they load (the cost the run's
+own first calls would pay anyway), on a cold one they compile in two lanes at once, this
+process and one child, each filling numba's cache.
+
+The lanes are balanced by the warm-ups' measured cold compile times (CPU s on the 2-core
+reference machine): the plant (12.7) with the MPC's condensing and QP kernels (5.7) in one, the
+leg model (7.9), the estimator (6.7, sharing the kinematics with the model) and the HAL (3.4) in
+the other. Each process also pays numba's own first compile (about 3 s: its registries and the
+message of a failed slice assignment), so two lanes is the split for two cores.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from hal.jit import load_or_compile
+
+LANES = (
+    ("plant.warmup:warm_up", "firmware.kernels.warmup:warm_up_qp"),
+    ("firmware.kernels.warmup:warm_up_model", "firmware.kernels.warmup:warm_up_estimator",
+     "hal.warmup:warm_up"),
+)
+"""The warm-ups ("module:function") in compile lanes: the first in this process."""
+
+
+def load_kernels() -> list[str]:
+    """Load every kernel of a run (compile the missing ones first); returns the cold warm-ups."""
+    return load_or_compile(LANES, on_cold=_tell)
+
+
+def _tell(n_cold: int, n_proc: int) -> None:
+    print(f"wheelleg: compiling the numeric kernels for this installation ({n_cold} groups in "
+          f"{n_proc} processes; once, then cached next to the sources)", file=sys.stderr,
+          flush=True)
