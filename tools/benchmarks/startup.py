@@ -26,7 +26,10 @@ MARK = "first-tick-ns "
 _CHILD = f"""
 import sys, time
 t0 = int(sys.argv[1])
+from hal import jit
 from tools import harness
+if sys.argv[3] == "serial":  # a cold cache compiled in this one process (the comparison)
+    jit.parallel_workers = lambda: 1
 step = harness.Lockstep.step
 def first(self):
     if self.tick == 0:
@@ -38,13 +41,16 @@ sys.exit(main(["run", "speed-bumps", "--duration", "0.003", "--no-plot", "--out"
 """
 
 
-def first_tick_ns(out: Path) -> int:
-    """One launch: ns from just before the launch to the first tick."""
+def first_tick_ns(out: Path, cache: Path | None = None, *, serial: bool = False) -> int:
+    """One launch: ns from just before the launch to the first tick. `cache`: numba's cache
+    folder (default: next to the sources); `serial`: a cold cache compiles in one process."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache)
     t0 = time.time_ns()
     done = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(t0), str(out)], capture_output=True, text=True,
-        env=env, check=False,
+        [sys.executable, "-c", _CHILD, str(t0), str(out), "serial" if serial else "lanes"],
+        capture_output=True, text=True, env=env, check=False,
     )
     lines = [ln for ln in done.stdout.splitlines() if ln.startswith(MARK)]
     if done.returncode != 0 or not lines:
