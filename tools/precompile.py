@@ -6,11 +6,12 @@ runs them all through `hal.jit.load_or_compile`: on a warm cache they load (the 
 own first calls would pay anyway), on a cold one they compile in two lanes at once, this
 process and one child, each filling numba's cache.
 
-The lanes are balanced by the warm-ups' measured cold compile times (CPU s on the 2-core
-reference machine): the plant (12.7) with the MPC's condensing and QP kernels (5.7) in one, the
-leg model (7.9), the estimator (6.7, sharing the kinematics with the model) and the HAL (3.4) in
-the other. Each process also pays numba's own first compile (about 3 s: its registries and the
-message of a failed slice assignment), so two lanes is the split for two cores.
+The lanes are balanced by the warm-ups' measured cold compile times (CPU s, each alone in a
+fresh process on the 2-core reference machine): the plant (12.7) and the HAL (3.4) here, the
+firmware's leg model (7.9), estimator (6.7; the two share the kinematics) and QP kernels (5.7) in
+the child. Each process also pays numba's own first compile (its registries and the message of
+a failed slice assignment, about 3 s), so two lanes is the split for two cores; with the plant
+and the MPC's QP kernels in one lane instead, that lane took 20-25 % longer than the other.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ import sys
 from hal.jit import load_or_compile
 
 LANES = (
-    ("plant.warmup:warm_up", "firmware.kernels.warmup:warm_up_qp"),
+    ("plant.warmup:warm_up", "hal.warmup:warm_up"),
     ("firmware.kernels.warmup:warm_up_model", "firmware.kernels.warmup:warm_up_estimator",
-     "hal.warmup:warm_up"),
+     "firmware.kernels.warmup:warm_up_qp"),
 )
 """The warm-ups ("module:function") in compile lanes: the first in this process."""
 
