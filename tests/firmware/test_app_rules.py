@@ -15,7 +15,7 @@ import pytest
 from firmware.kinematics import jacobian
 from firmware.modes import Mode
 from firmware.rotation import rotation_matrix
-from tests.firmware.app_harness import Harness
+from tests.firmware.app_harness import PROTOCOL, Harness
 
 BRAKE, FORCE = 0, 1
 UNREACHABLE = [0.35, 1.9, 0.35, 1.9, 0.35, 1.9]  # m: no plate pose has these strut lengths
@@ -138,18 +138,20 @@ def _z_force(dz: float = 0.0, v: float = 0.0, overrides=(), first: bool = False)
 def test_z_force_law_stiffness(k_z):
     # (J_p u)_z = m_p g - F_d,  F_d = F_r + k_z (z - z_ref) + b_z (z_dot - e_dot)
     over = [f"control.z_stiffness_n_per_m={k_z}"]
-    d = 0.004  # 2 x 10 N at 2500 N/m: well above the load cells' 0.1 N quanta (six struts)
+    d = 0.004  # 2 x 10 N at 2500 N/m: well above the load cells' DBC quanta (six struts)
     slope = (_z_force(+d, overrides=over) - _z_force(-d, overrides=over)) / (2 * d)
     assert slope == pytest.approx(-k_z, rel=0.03)
 
 
 def test_z_force_law_damping():
-    v = 0.01
+    v = 0.04  # b v = 16 N: well above the commands' DBC quanta (six struts, two runs)
     b = 400.0
     with_b = _z_force(v=v, overrides=[f"control.z_damping_n_s_per_m={b}"], first=True)
     without = _z_force(v=v, overrides=["control.z_damping_n_s_per_m=0.0"], first=True)
-    # 5 %: the strut rates travel quantised (0.2 mm/s) and the outer loop's e_dot is not exactly 0
-    assert (with_b - without) / v == pytest.approx(-b, rel=0.05)
+    # 5 %: the strut rates travel quantised (0.2 mm/s) and the outer loop's e_dot is not exactly 0;
+    # plus the wire's rounding: six commands to q/2 in each run, each strut's |z| share <= 1
+    q = PROTOCOL.node_message(PROTOCOL.cylinders[0], "RPDO").spec.signal("force_cmd").scale
+    assert abs((with_b - without) + b * v) <= 0.05 * b * v + 2 * 6 * q / 2
 
 
 def test_a_pose_holding_leg_has_no_z_force_law():

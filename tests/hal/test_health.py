@@ -106,7 +106,8 @@ def test_a_single_spike_costs_one_frame_and_the_value_never_reaches_the_reading(
     enc, frc = rx.encoder.read(now), rx.force_sensor.read(now)
     assert enc.valid.tolist() == [True, False, True, True, True, True]
     assert enc.lengths_m[1] == pytest.approx(0.91) and rx.health[2].implausible == 1
-    assert frc.forces_n[0] == pytest.approx(spike[0][2], abs=0.05)  # within the limit: accepted
+    half_q = 0.5 * TPDO[0].spec.signal("strut_force").scale  # to the DBC's quantum
+    assert frc.forces_n[0] == pytest.approx(spike[0][2], abs=half_q)  # within the limit: accepted
     now = _cycle(rx, fw, dev, 3)  # back to normal: compared with the last accepted frame
     assert rx.encoder.read(now).valid.all() and rx.health[2].implausible == 1
 

@@ -17,10 +17,12 @@ import pytest
 
 from firmware.params import load_params
 from firmware.supervisor import SensorChecks
+from hal.codec import load_protocol
 
 T = 0.003
 LEGS = 2
-QL, QF = 1e-6, 0.05  # DBC quanta, m and N
+_TPDO = load_protocol().message("CYL1_TPDO").spec
+QL, QF = _TPDO.signal("strut_length").scale, _TPDO.signal("strut_force").scale  # m, N
 
 
 def _pair(**kw):
