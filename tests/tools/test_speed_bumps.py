@@ -433,14 +433,10 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
 
 
 # The cases not crossed yet (seed 1, 8 s, the robot's struts within their 2 kN rating; numbers in
-# docs/scenarios.md, terrain cases). With the wheel drives' PI speed loop a stalled wheel pushes at
-# its torque limit (the P loop alone gave 3/4 of it), which took the pose-holding robot over the
-# double pothole's far edge and up the one-sided kerb; the braked robot, pushed as hard into the
-# far edge of the one-sided pothole, loads a braked strut beyond the load cell signal's range.
-NOT_ACROSS = {
-    ("rigid", "pothole_right"): "a braked strut carries 3.3 kN at the far edge, beyond the "
-                                "strut_force signal's +-3200 N: node timeout, SAFE",
-}
+# docs/scenarios.md, terrain cases): none. The braked robot, pushed by the PI wheel drives into the
+# one-sided pothole's far edge, loads a braked strut with 3.3 kN, which the DBC's force signals
+# carry since their 0.2 N quanta (+-6500 N).
+NOT_ACROSS: dict[tuple[str, str], str] = {}
 
 
 @pytest.mark.slow
