@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from firmware.params import DEFAULT_PATH as FIRMWARE_PARAMS
+from hal.codec import load_protocol
 from hal.errors import ConfigError
 from tools.assembly import plan_run, route_overrides
 from tools.errors import UsageError
@@ -89,8 +90,10 @@ def test_the_run_takes_the_force_limit_of_its_scenarios_hardware():
         assert plan.params.hardware == hw
         assert (plan.params.controllers.mpc.u_min_n, plan.params.controllers.mpc.u_max_n) == \
             (-lim, lim)
-    # a limit the bus cannot carry is refused before the run, in one line
-    with pytest.raises(UsageError, match=r"drives.robot.force_limit_n = 5000 N is beyond the "
-                                         r"bus's force_cmd range") as info:
-        plan_run("speed-bumps", overrides=["drives.robot.force_limit_n=5000"])
+    # a limit the bus cannot carry (twice the DBC's force_cmd range) is refused before the run
+    proto = load_protocol()
+    beyond = 2 * proto.node_message(proto.cylinders[0], "RPDO").spec.signal("force_cmd").maximum
+    with pytest.raises(UsageError, match=rf"drives.robot.force_limit_n = {beyond:g} N is beyond "
+                                         r"the bus's force_cmd range") as info:
+        plan_run("speed-bumps", overrides=[f"drives.robot.force_limit_n={beyond}"])
     assert "\n" not in str(info.value)

@@ -461,3 +461,25 @@ def test_terrain_cases_are_crossed_upright(tmp_path, capsys, terrain, mode):
         assert not crossed, f"{mode} on {terrain} now crosses: remove it from NOT_ACROSS"
         pytest.xfail(NOT_ACROSS[mode, terrain])
     assert crossed, (rc, m["final_mode"], across)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain", ["pothole_right", "kerb_right"])
+def test_the_load_cells_carry_the_braked_robots_impacts_at_1_mps(tmp_path, capsys, terrain):
+    """At 1.0 m/s a braked RF strut carries 4.0 / 4.8 kN at the one-sided pothole's far edge /
+    at the kerb (docs/scenarios.md): the firmware reads it as a valid value within the DBC's
+    strut_force range, and the braked robot crosses, still ACTIVE."""
+    from hal.codec import load_protocol
+
+    proto = load_protocol()
+    cell = proto.node_message(proto.cylinders[0], "TPDO").spec.signal("strut_force")
+    argv = ["run", "speed-bumps", "--duration", "8", "--out", str(tmp_path / "t.mcap"),
+            "--no-plot", "--json", "--terrain", str(DATA / f"{terrain}.csv"),
+            "--impedance", "rigid", "--speed", "1.0"]
+    rc = main(argv)
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and m["final_mode"] == "ACTIVE", (rc, m["final_mode"])
+    s = load_series(m["log"], ["/fw/leg2/estimate"])
+    valid = s.field("/fw/leg2/estimate", "valid").astype(bool)
+    peak = np.abs(s.field("/fw/leg2/estimate", "strut_forces")[valid]).max()
+    assert 3500.0 < peak <= cell.maximum, (peak, cell.maximum)  # an impact, read as valid
