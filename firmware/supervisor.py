@@ -12,7 +12,7 @@ Two rule sets, each built once with preallocated state and `update()`d once per 
   beyond `consistency_tol_m`: the cycle's reading is not used; `consistency_cycles` in a row ->
   FAULT;
 - frozen load cell: a force reading that repeats to within half a DBC quantum for
-  `loadcell_frozen_cycles` cycles (a live cell's noise, ~40 quanta, never does) -> FAULT;
+  `loadcell_frozen_cycles` cycles (a live cell's noise, ~10 quanta, never does) -> FAULT;
 - force tracking: `ForceTracking` of each load cell against the command sent (through
   `control.actuator_lag_s` and `force_delay_cycles`), tolerance `force_tol_n` +
   `force_tol_rel`·|f̂| for `force_cycles` cycles, only while FORCE is commanded and not for

@@ -433,14 +433,10 @@ def test_rigid_robot_brakes_every_strut_while_active(tmp_path, capsys):
 
 
 # The cases not crossed yet (seed 1, 8 s, the robot's struts within their 2 kN rating; numbers in
-# docs/scenarios.md, terrain cases). With the wheel drives' PI speed loop a stalled wheel pushes at
-# its torque limit (the P loop alone gave 3/4 of it), which took the pose-holding robot over the
-# double pothole's far edge and up the one-sided kerb; the braked robot, pushed as hard into the
-# far edge of the one-sided pothole, loads a braked strut beyond the load cell signal's range.
-NOT_ACROSS = {
-    ("rigid", "pothole_right"): "a braked strut carries 3.3 kN at the far edge, beyond the "
-                                "strut_force signal's +-3200 N: node timeout, SAFE",
-}
+# docs/scenarios.md, terrain cases): none. The braked robot, pushed by the PI wheel drives into the
+# one-sided pothole's far edge, loads a braked strut with 3.3 kN, which the DBC's force signals
+# carry since their 0.2 N quanta (+-6500 N).
+NOT_ACROSS: dict[tuple[str, str], str] = {}
 
 
 @pytest.mark.slow
@@ -465,3 +461,25 @@ def test_terrain_cases_are_crossed_upright(tmp_path, capsys, terrain, mode):
         assert not crossed, f"{mode} on {terrain} now crosses: remove it from NOT_ACROSS"
         pytest.xfail(NOT_ACROSS[mode, terrain])
     assert crossed, (rc, m["final_mode"], across)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain", ["pothole_right", "kerb_right"])
+def test_the_load_cells_carry_the_braked_robots_impacts_at_1_mps(tmp_path, capsys, terrain):
+    """At 1.0 m/s a braked RF strut carries 4.0 / 4.8 kN at the one-sided pothole's far edge /
+    at the kerb (docs/scenarios.md): the firmware reads it as a valid value within the DBC's
+    strut_force range, and the braked robot crosses, still ACTIVE."""
+    from hal.codec import load_protocol
+
+    proto = load_protocol()
+    cell = proto.node_message(proto.cylinders[0], "TPDO").spec.signal("strut_force")
+    argv = ["run", "speed-bumps", "--duration", "8", "--out", str(tmp_path / "t.mcap"),
+            "--no-plot", "--json", "--terrain", str(DATA / f"{terrain}.csv"),
+            "--impedance", "rigid", "--speed", "1.0"]
+    rc = main(argv)
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and m["final_mode"] == "ACTIVE", (rc, m["final_mode"])
+    s = load_series(m["log"], ["/fw/leg2/estimate"])
+    valid = s.field("/fw/leg2/estimate", "valid").astype(bool)
+    peak = np.abs(s.field("/fw/leg2/estimate", "strut_forces")[valid]).max()
+    assert 3500.0 < peak <= cell.maximum, (peak, cell.maximum)  # an impact, read as valid
