@@ -417,7 +417,8 @@ class AttitudeFilter:
             self._bias_sum += gyro
             self._bias_n += 1
             self.gyro_bias = self._bias_sum / self._bias_n
-        gyro = gyro - self.gyro_bias
+        # scalar bias removal: the same IEEE subtraction as the array form, no temporary array
+        b = self.gyro_bias
         ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
         roll_acc = math.atan2(ay, az)
         pitch_acc = math.atan2(-ax, math.hypot(ay, az))
@@ -425,10 +426,13 @@ class AttitudeFilter:
             self.roll, self.pitch = roll_acc, pitch_acc
             self._started = True
             return self.roll, self.pitch
-        p, q, r = float(gyro[0]), float(gyro[1]), float(gyro[2])
-        sr, cr = math.sin(self.roll), math.cos(self.roll)
-        cp = math.cos(self.pitch)
-        tp = math.tan(self.pitch)
+        p = float(gyro[0]) - float(b[0])
+        q = float(gyro[1]) - float(b[1])
+        r = float(gyro[2]) - float(b[2])
+        roll, pitch = self.roll, self.pitch
+        sr, cr = math.sin(roll), math.cos(roll)
+        cp = math.cos(pitch)
+        tp = math.tan(pitch)
         roll_dot = p + (q * sr + r * cr) * tp
         pitch_dot = q * cr - r * sr
         if abs(cp) < 1e-6:  # gimbal lock: hold the accelerometer's answer
@@ -436,11 +440,16 @@ class AttitudeFilter:
         self.roll_rate, self.pitch_rate = roll_dot, pitch_dot
         self.yaw_rate = r  # body-frame z rate; = the yaw rate for a near-level body
         k = dt_s / (self._tau + dt_s)  # the accelerometer's share, 1 - a
-        roll_g = self.roll + roll_dot * dt_s
-        pitch_g = self.pitch + pitch_dot * dt_s
-        self.roll = roll_g + k * _gated(roll_acc - roll_g, self._gate)
-        self.pitch = pitch_g + k * _gated(pitch_acc - pitch_g, self._gate)
-        return self.roll, self.pitch
+        roll_g = roll + roll_dot * dt_s
+        pitch_g = pitch + pitch_dot * dt_s
+        gate = self._gate
+        # `_gated` inline (one call per axis less): delta / (1 + (delta/gate)²)
+        d = roll_acc - roll_g
+        roll = roll_g + k * (d / (1.0 + (d / gate) ** 2))
+        d = pitch_acc - pitch_g
+        pitch = pitch_g + k * (d / (1.0 + (d / gate) ** 2))
+        self.roll, self.pitch = roll, pitch
+        return roll, pitch
 
 
 def _towards(x: float, goal: float, step: float) -> float:

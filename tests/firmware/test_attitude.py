@@ -267,3 +267,40 @@ def test_a_released_axis_gets_only_the_clamp_the_free_axes_leave():
     # on a robot whose pitch is always free the two share one clamp
     free = attitude_force_corrections(tight, 0.1, 0.1, 0.0, 0.0)
     assert free[0] == pytest.approx(100.0) and free[1] == pytest.approx(-150.0)
+
+
+def _reference_filter_step(st: dict, gyro: np.ndarray, accel: np.ndarray, dt_s: float,
+                           tau_s: float, gate: float) -> None:
+    """The filter step in its array form (module doc), the reference of the scalar code."""
+    from firmware.attitude import _gated
+
+    w = gyro - st["bias"]
+    roll_acc = math.atan2(accel[1], accel[2])
+    pitch_acc = math.atan2(-accel[0], math.hypot(accel[1], accel[2]))
+    sr, cr, tp = math.sin(st["roll"]), math.cos(st["roll"]), math.tan(st["pitch"])
+    roll_dot = w[0] + (w[1] * sr + w[2] * cr) * tp
+    pitch_dot = w[1] * cr - w[2] * sr
+    k = dt_s / (tau_s + dt_s)
+    roll_g, pitch_g = st["roll"] + roll_dot * dt_s, st["pitch"] + pitch_dot * dt_s
+    st["roll"] = roll_g + k * _gated(roll_acc - roll_g, gate)
+    st["pitch"] = pitch_g + k * _gated(pitch_acc - pitch_g, gate)
+    st["rates"] = (roll_dot, pitch_dot, w[2])
+
+
+def test_filter_step_is_bit_identical_to_its_array_form():
+    rng = np.random.default_rng(7)
+    p = replace(P, accel_gate_rad=0.05)
+    f = AttitudeFilter(p)
+    bias = np.array([0.01, -0.02, 0.005])
+    f.update(bias, _specific_force(0.1, -0.05), 0.001, at_rest=True)  # learns the bias
+    st = {"bias": f.gyro_bias.copy(), "roll": f.roll, "pitch": f.pitch}
+    for n in range(500):
+        gyro = rng.normal(0.0, 0.5, 3)
+        accel = _specific_force(*rng.normal(0.0, 0.2, 2)) + rng.normal(0.0, 2.0, 3)
+        if n == 250:  # edge cases: a large innovation, an exactly level reading
+            accel = np.array([0.0, 0.0, G])
+        f.update(gyro, accel, 0.001)
+        _reference_filter_step(st, gyro, accel, 0.001, p.tau_s, p.accel_gate_rad)
+        assert (f.roll, f.pitch) == (st["roll"], st["pitch"])
+        assert (f.roll_rate, f.pitch_rate, f.yaw_rate) == st["rates"]
+
