@@ -235,6 +235,12 @@ class AttitudeFeedback:
                else range(n_legs))
         self._yaw_mask = np.array([float(i in sel) for i in range(n_legs)])
         self._yaw_mask_f = tuple(float(m) for m in self._yaw_mask)
+        # per leg, bound once: the signs, the yaw gains with their sign ((-sy) d_x, sx d_y: the
+        # same products `update` formed each cycle) and the yaw mask
+        self._leg_consts = tuple(
+            (LEG_SIGN_X[i], LEG_SIGN_Y[i], -LEG_SIGN_Y[i] * p.yaw_longitudinal_n_s_per_rad,
+             LEG_SIGN_X[i] * p.yaw_lateral_n_s_per_rad, self._yaw_mask_f[i])
+            for i in range(n_legs))
         # levelling: each leg's Z reference offset (m, in A); the legs of a pair that fixes an
         # axis level it, only when some leg tracks force (the passive robot is the baseline)
         self.z_level = np.zeros(n_legs)
@@ -299,20 +305,24 @@ class AttitudeFeedback:
             heave = (p.heave_stiffness_n_per_m * dz
                      + p.heave_damping_n_s_per_m * (sum(float(v) for v in plate_z_rate) / n))
         alpha, alpha_y = self._alphas(dt_s)
-        c, yf, mask = self.corrections, self.yaw_forces, self._yaw_mask_f
+        c, yf = self.corrections, self.yaw_forces
+        # the filter states as Python floats, written back once (no numpy scalar per element)
+        cl, yl = c.tolist(), yf.tolist()
         r = att.yaw_rate
-        for i in range(self.n_legs):
-            sx, sy = LEG_SIGN_X[i], LEG_SIGN_Y[i]
+        for i, (sx, sy, kx, ky, m) in enumerate(self._leg_consts):
             raw = min(max(-sy * mr + sx * mp, -lim), lim)
             rest = lim - abs(raw)
             raw += min(max(-sy * mr_rel + sx * mp_rel, -rest), rest)
             if heave is not None:
                 raw = min(max(raw + heave, -lim), lim)
-            c[i] += alpha * (raw - c[i])
-            fx = min(max(-sy * p.yaw_longitudinal_n_s_per_rad * r, -lim), lim) * mask[i]
-            fy = min(max(sx * p.yaw_lateral_n_s_per_rad * r, -lim), lim) * mask[i]
-            yf[i, 0] += alpha_y * (fx - yf[i, 0])
-            yf[i, 1] += alpha_y * (fy - yf[i, 1])
+            cl[i] += alpha * (raw - cl[i])
+            fx = min(max(kx * r, -lim), lim) * m
+            fy = min(max(ky * r, -lim), lim) * m
+            yi = yl[i]
+            yi[0] += alpha_y * (fx - yi[0])
+            yi[1] += alpha_y * (fy - yi[1])
+        c[:] = cl
+        yf[:] = yl
         if self.levels:
             self._level(att, dt_s)
         return c

@@ -304,3 +304,27 @@ def test_filter_step_is_bit_identical_to_its_array_form():
         assert (f.roll, f.pitch) == (st["roll"], st["pitch"])
         assert (f.roll_rate, f.pitch_rate, f.yaw_rate) == st["rates"]
 
+
+def test_feedback_update_is_bit_identical_to_its_array_form():
+    # every leg tracks force (all axes free, yaw on every leg): `update` low-passes exactly
+    # `attitude_force_corrections` and `yaw_damping_forces`
+    rng = np.random.default_rng(3)
+    p = replace(YAW, roll_stiffness_n_per_rad=1000.0, pitch_stiffness_n_per_rad=2000.0,
+                roll_damping_n_s_per_rad=200.0, pitch_damping_n_s_per_rad=300.0,
+                feedback_cutoff_hz=3.0, yaw_cutoff_hz=15.0)
+    fb = AttitudeFeedback(p, holding=())
+    dt = 0.001
+    a = 1.0 - math.exp(-2.0 * math.pi * p.feedback_cutoff_hz * dt)
+    a_y = 1.0 - math.exp(-2.0 * math.pi * p.yaw_cutoff_hz * dt)
+    c, yf = np.zeros(4), np.zeros((4, 2))
+    att = AttitudeFilter(p)
+    for n in range(400):
+        scale = 5.0 if n % 50 == 0 else 0.1  # now and then beyond the clamp
+        att.roll, att.pitch, att.roll_rate, att.pitch_rate, att.yaw_rate = rng.normal(
+            0.0, scale, 5)
+        fb.update(att, dt)
+        c = c + a * (attitude_force_corrections(p, att.roll, att.pitch, att.roll_rate,
+                                                att.pitch_rate) - c)
+        yf = yf + a_y * (yaw_damping_forces(p, att.yaw_rate) - yf)
+        assert fb.corrections.tobytes() == c.tobytes()
+        assert fb.yaw_forces.tobytes() == yf.tobytes()
