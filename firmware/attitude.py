@@ -362,12 +362,17 @@ class AttitudeFeedback:
         p = self.p
         if p.unloaded_below_fraction <= 0.0:
             return
-        loaded = self._loaded_s
+        # as Python floats, written back once (no numpy scalar per leg and comparison)
+        loaded = self._loaded_s.tolist()
+        ref = self.support_ref.tolist()
+        sup = np.asarray(support, dtype=float).tolist()
+        frac = p.unloaded_below_fraction
         for i in range(self.n_legs):
-            if float(support[i]) < p.unloaded_below_fraction * self.support_ref[i]:
+            if sup[i] < frac * ref[i]:
                 loaded[i] = 0.0
             elif loaded[i] < math.inf:
                 loaded[i] += dt_s
+        self._loaded_s[:] = loaded
         step = dt_s / p.unloaded_blend_s if p.unloaded_blend_s > 0.0 else 1.0
         hold = p.unloaded_hold_s
         if self._pitch_pairs:
