@@ -358,10 +358,11 @@ class Firmware:
             hal = self._hal_fault()
             if hal or rule:
                 m.fault(hal or rule)
-            elif self._fk_fail.max() >= sp.fk_fault_cycles:
+            # builtin max over a list: a numpy reduction costs ~5x as much on 4 counters
+            elif max(self._fk_fail.tolist()) >= sp.fk_fault_cycles:
                 m.fault(f"forward kinematics failed {sp.fk_fault_cycles} cycles on leg "
                         f"{int(np.argmax(self._fk_fail >= sp.fk_fault_cycles))}")
-            elif self._fallback_run.max() >= sp.fallback_fault_cycles:
+            elif max(self._fallback_run.tolist()) >= sp.fallback_fault_cycles:
                 m.fault(f"MPC fallback {sp.fallback_fault_cycles} cycles in a row")
             elif self.robot_checks is not None:
                 self._robot_rules()
