@@ -317,7 +317,7 @@ class Firmware:
             enc = rx.encoder.read(now)
             frc = rx.force_sensor.read(now)
             np.logical_and(enc.valid, frc.valid, out=valid6)
-            ok_all[i] = valid6.all()
+            ok_all[i] = all(valid6.tolist())  # ~8x cheaper than ndarray.all on six flags
             checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, valid6, commands[i])
         checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
         suspect, fk_fail, dt = checks.leg_suspect, self._fk_fail, self._dt
@@ -375,6 +375,8 @@ class Firmware:
         est = self.estimators[i]
         inputs = self._inputs[i]
         checks, rx = self.sensor_checks, self.rx[i]
+        # the readings' flag arrays are preallocated by the HAL and updated in place
+        enc_valid, frc_valid = rx.encoder.reading.valid, rx.force_sensor.reading.valid
         modes, active = self.modes, Mode.ACTIVE
         others = tuple(c for c in self.controllers if c is not ctrl)
         sensors_ok, suspect, fallback_run = self._sensors_ok, checks.leg_suspect, self._fallback_run
@@ -389,8 +391,9 @@ class Firmware:
             e = est.est
             if not (sensors_ok[i] and e.valid):
                 return  # repeat the previous command this cycle
-            if (suspect[i] or not rx.encoder.reading.valid.all()
-                    or not rx.force_sensor.reading.valid.all()):
+            # builtin all over a list: ndarray.all costs ~8x as much on six flags
+            if (suspect[i] or not all(enc_valid.tolist())
+                    or not all(frc_valid.tolist())):
                 self._used_invalid += 1  # an independent re-check: must never count
             sat = False
             for c in others:

@@ -182,3 +182,16 @@ def test_no_invalid_reading_reaches_a_controller():
             h.leg.bad_crc.add((k + 1) % 6)
         h.tick()
     assert h.fw.mode is Mode.ACTIVE and h.fw.invalid_readings_used == 0
+
+
+def test_the_control_tasks_recheck_sees_the_readings_of_this_cycle():
+    # the control task binds the readings' flag arrays at boot: the HAL must update them in place
+    h = Harness()
+    bound = [(rx.encoder.reading.valid, rx.force_sensor.reading.valid) for rx in h.fw.rx]
+    h.run_until_active()
+    for _ in range(3):
+        h.tick()
+    for rx, (enc, frc) in zip(h.fw.rx, bound, strict=True):
+        assert rx.encoder.reading.valid is enc and rx.force_sensor.reading.valid is frc
+        assert enc.all() and frc.all()
+    assert h.fw.invalid_readings_used == 0
