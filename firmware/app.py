@@ -127,6 +127,9 @@ class Firmware:
         self.sync = SyncSender(protocol)
         self.rx = [LegBusRx(protocol, hal, config.period_ns, name) for name in self.leg_names]
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
+        # the write task's per-leg (actuator, bus, timeline), bound once (it runs every cycle)
+        self._tx_legs = tuple((self.actuators[i], buses[name], self._timelines.get(name))
+                              for i, name in enumerate(self.leg_names))
         self.body_rx = BodyBusRx(protocol, hal, config.period_ns) if config.use_imu else None
         self.attitude = AttitudeFilter(params.attitude) if config.use_imu else None
         holding = tuple(i for i, m in enumerate(config.missions) if m.outer in ("off", "rigid"))
@@ -423,13 +426,13 @@ class Firmware:
         mode = MODE_FORCE if force else MODE_BRAKE
         if not force:
             self.sensor_checks.stop_forcing()  # a braked strut is not judged against a command
-        for i, name in enumerate(self.leg_names):
-            leg_mode = MODE_BRAKE if self._braked[i] else mode
-            forces = self.commands[i] if leg_mode == MODE_FORCE else self._zero6
-            self._brake_sent[i] = False
-            self.actuators[i].write(self.buses[name], forces, leg_mode, now,
-                                    self._timelines.get(name))
-            self._brake_sent[i] = leg_mode == MODE_BRAKE
+        braked, commands, brake_sent = self._braked, self.commands, self._brake_sent
+        for i, (actuator, bus, timeline) in enumerate(self._tx_legs):
+            leg_mode = MODE_BRAKE if braked[i] else mode
+            forces = commands[i] if leg_mode == MODE_FORCE else self._zero6
+            brake_sent[i] = False
+            actuator.write(bus, forces, leg_mode, now, timeline)
+            brake_sent[i] = leg_mode == MODE_BRAKE
 
     _zero6 = np.zeros(6)
 
