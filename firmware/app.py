@@ -127,6 +127,9 @@ class Firmware:
         self.sync = SyncSender(protocol)
         self.rx = [LegBusRx(protocol, hal, config.period_ns, name) for name in self.leg_names]
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
+        # the write task's per-leg (actuator, bus, timeline), bound once (it runs every cycle)
+        self._tx_legs = tuple((self.actuators[i], buses[name], self._timelines.get(name))
+                              for i, name in enumerate(self.leg_names))
         self.body_rx = BodyBusRx(protocol, hal, config.period_ns) if config.use_imu else None
         self.attitude = AttitudeFilter(params.attitude) if config.use_imu else None
         holding = tuple(i for i, m in enumerate(config.missions) if m.outer in ("off", "rigid"))
@@ -317,7 +320,7 @@ class Firmware:
             enc = rx.encoder.read(now)
             frc = rx.force_sensor.read(now)
             np.logical_and(enc.valid, frc.valid, out=valid6)
-            ok_all[i] = valid6.all()
+            ok_all[i] = all(valid6.tolist())  # ~8x cheaper than ndarray.all on six flags
             checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, valid6, commands[i])
         checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
         suspect, fk_fail, dt = checks.leg_suspect, self._fk_fail, self._dt
@@ -358,10 +361,11 @@ class Firmware:
             hal = self._hal_fault()
             if hal or rule:
                 m.fault(hal or rule)
-            elif self._fk_fail.max() >= sp.fk_fault_cycles:
+            # builtin max over a list: a numpy reduction costs ~5x as much on 4 counters
+            elif max(self._fk_fail.tolist()) >= sp.fk_fault_cycles:
                 m.fault(f"forward kinematics failed {sp.fk_fault_cycles} cycles on leg "
                         f"{int(np.argmax(self._fk_fail >= sp.fk_fault_cycles))}")
-            elif self._fallback_run.max() >= sp.fallback_fault_cycles:
+            elif max(self._fallback_run.tolist()) >= sp.fallback_fault_cycles:
                 m.fault(f"MPC fallback {sp.fallback_fault_cycles} cycles in a row")
             elif self.robot_checks is not None:
                 self._robot_rules()
@@ -374,6 +378,8 @@ class Firmware:
         est = self.estimators[i]
         inputs = self._inputs[i]
         checks, rx = self.sensor_checks, self.rx[i]
+        # the readings' flag arrays are preallocated by the HAL and updated in place
+        enc_valid, frc_valid = rx.encoder.reading.valid, rx.force_sensor.reading.valid
         modes, active = self.modes, Mode.ACTIVE
         others = tuple(c for c in self.controllers if c is not ctrl)
         sensors_ok, suspect, fallback_run = self._sensors_ok, checks.leg_suspect, self._fallback_run
@@ -388,8 +394,9 @@ class Firmware:
             e = est.est
             if not (sensors_ok[i] and e.valid):
                 return  # repeat the previous command this cycle
-            if (suspect[i] or not rx.encoder.reading.valid.all()
-                    or not rx.force_sensor.reading.valid.all()):
+            # builtin all over a list: ndarray.all costs ~8x as much on six flags
+            if (suspect[i] or not all(enc_valid.tolist())
+                    or not all(frc_valid.tolist())):
                 self._used_invalid += 1  # an independent re-check: must never count
             sat = False
             for c in others:
@@ -419,13 +426,13 @@ class Firmware:
         mode = MODE_FORCE if force else MODE_BRAKE
         if not force:
             self.sensor_checks.stop_forcing()  # a braked strut is not judged against a command
-        for i, name in enumerate(self.leg_names):
-            leg_mode = MODE_BRAKE if self._braked[i] else mode
-            forces = self.commands[i] if leg_mode == MODE_FORCE else self._zero6
-            self._brake_sent[i] = False
-            self.actuators[i].write(self.buses[name], forces, leg_mode, now,
-                                    self._timelines.get(name))
-            self._brake_sent[i] = leg_mode == MODE_BRAKE
+        braked, commands, brake_sent = self._braked, self.commands, self._brake_sent
+        for i, (actuator, bus, timeline) in enumerate(self._tx_legs):
+            leg_mode = MODE_BRAKE if braked[i] else mode
+            forces = commands[i] if leg_mode == MODE_FORCE else self._zero6
+            brake_sent[i] = False
+            actuator.write(bus, forces, leg_mode, now, timeline)
+            brake_sent[i] = leg_mode == MODE_BRAKE
 
     _zero6 = np.zeros(6)
 

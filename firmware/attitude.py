@@ -235,6 +235,12 @@ class AttitudeFeedback:
                else range(n_legs))
         self._yaw_mask = np.array([float(i in sel) for i in range(n_legs)])
         self._yaw_mask_f = tuple(float(m) for m in self._yaw_mask)
+        # per leg, bound once: the signs, the yaw gains with their sign ((-sy) d_x, sx d_y: the
+        # same products `update` formed each cycle) and the yaw mask
+        self._leg_consts = tuple(
+            (LEG_SIGN_X[i], LEG_SIGN_Y[i], -LEG_SIGN_Y[i] * p.yaw_longitudinal_n_s_per_rad,
+             LEG_SIGN_X[i] * p.yaw_lateral_n_s_per_rad, self._yaw_mask_f[i])
+            for i in range(n_legs))
         # levelling: each leg's Z reference offset (m, in A); the legs of a pair that fixes an
         # axis level it, only when some leg tracks force (the passive robot is the baseline)
         self.z_level = np.zeros(n_legs)
@@ -299,20 +305,24 @@ class AttitudeFeedback:
             heave = (p.heave_stiffness_n_per_m * dz
                      + p.heave_damping_n_s_per_m * (sum(float(v) for v in plate_z_rate) / n))
         alpha, alpha_y = self._alphas(dt_s)
-        c, yf, mask = self.corrections, self.yaw_forces, self._yaw_mask_f
+        c, yf = self.corrections, self.yaw_forces
+        # the filter states as Python floats, written back once (no numpy scalar per element)
+        cl, yl = c.tolist(), yf.tolist()
         r = att.yaw_rate
-        for i in range(self.n_legs):
-            sx, sy = LEG_SIGN_X[i], LEG_SIGN_Y[i]
+        for i, (sx, sy, kx, ky, m) in enumerate(self._leg_consts):
             raw = min(max(-sy * mr + sx * mp, -lim), lim)
             rest = lim - abs(raw)
             raw += min(max(-sy * mr_rel + sx * mp_rel, -rest), rest)
             if heave is not None:
                 raw = min(max(raw + heave, -lim), lim)
-            c[i] += alpha * (raw - c[i])
-            fx = min(max(-sy * p.yaw_longitudinal_n_s_per_rad * r, -lim), lim) * mask[i]
-            fy = min(max(sx * p.yaw_lateral_n_s_per_rad * r, -lim), lim) * mask[i]
-            yf[i, 0] += alpha_y * (fx - yf[i, 0])
-            yf[i, 1] += alpha_y * (fy - yf[i, 1])
+            cl[i] += alpha * (raw - cl[i])
+            fx = min(max(kx * r, -lim), lim) * m
+            fy = min(max(ky * r, -lim), lim) * m
+            yi = yl[i]
+            yi[0] += alpha_y * (fx - yi[0])
+            yi[1] += alpha_y * (fy - yi[1])
+        c[:] = cl
+        yf[:] = yl
         if self.levels:
             self._level(att, dt_s)
         return c
@@ -352,12 +362,17 @@ class AttitudeFeedback:
         p = self.p
         if p.unloaded_below_fraction <= 0.0:
             return
-        loaded = self._loaded_s
+        # as Python floats, written back once (no numpy scalar per leg and comparison)
+        loaded = self._loaded_s.tolist()
+        ref = self.support_ref.tolist()
+        sup = np.asarray(support, dtype=float).tolist()
+        frac = p.unloaded_below_fraction
         for i in range(self.n_legs):
-            if float(support[i]) < p.unloaded_below_fraction * self.support_ref[i]:
+            if sup[i] < frac * ref[i]:
                 loaded[i] = 0.0
             elif loaded[i] < math.inf:
                 loaded[i] += dt_s
+        self._loaded_s[:] = loaded
         step = dt_s / p.unloaded_blend_s if p.unloaded_blend_s > 0.0 else 1.0
         hold = p.unloaded_hold_s
         if self._pitch_pairs:
@@ -417,7 +432,8 @@ class AttitudeFilter:
             self._bias_sum += gyro
             self._bias_n += 1
             self.gyro_bias = self._bias_sum / self._bias_n
-        gyro = gyro - self.gyro_bias
+        # scalar bias removal: the same IEEE subtraction as the array form, no temporary array
+        b = self.gyro_bias
         ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
         roll_acc = math.atan2(ay, az)
         pitch_acc = math.atan2(-ax, math.hypot(ay, az))
@@ -425,10 +441,13 @@ class AttitudeFilter:
             self.roll, self.pitch = roll_acc, pitch_acc
             self._started = True
             return self.roll, self.pitch
-        p, q, r = float(gyro[0]), float(gyro[1]), float(gyro[2])
-        sr, cr = math.sin(self.roll), math.cos(self.roll)
-        cp = math.cos(self.pitch)
-        tp = math.tan(self.pitch)
+        p = float(gyro[0]) - float(b[0])
+        q = float(gyro[1]) - float(b[1])
+        r = float(gyro[2]) - float(b[2])
+        roll, pitch = self.roll, self.pitch
+        sr, cr = math.sin(roll), math.cos(roll)
+        cp = math.cos(pitch)
+        tp = math.tan(pitch)
         roll_dot = p + (q * sr + r * cr) * tp
         pitch_dot = q * cr - r * sr
         if abs(cp) < 1e-6:  # gimbal lock: hold the accelerometer's answer
@@ -436,11 +455,16 @@ class AttitudeFilter:
         self.roll_rate, self.pitch_rate = roll_dot, pitch_dot
         self.yaw_rate = r  # body-frame z rate; = the yaw rate for a near-level body
         k = dt_s / (self._tau + dt_s)  # the accelerometer's share, 1 - a
-        roll_g = self.roll + roll_dot * dt_s
-        pitch_g = self.pitch + pitch_dot * dt_s
-        self.roll = roll_g + k * _gated(roll_acc - roll_g, self._gate)
-        self.pitch = pitch_g + k * _gated(pitch_acc - pitch_g, self._gate)
-        return self.roll, self.pitch
+        roll_g = roll + roll_dot * dt_s
+        pitch_g = pitch + pitch_dot * dt_s
+        gate = self._gate
+        # `_gated` inline (one call per axis less): delta / (1 + (delta/gate)²)
+        d = roll_acc - roll_g
+        roll = roll_g + k * (d / (1.0 + (d / gate) ** 2))
+        d = pitch_acc - pitch_g
+        pitch = pitch_g + k * (d / (1.0 + (d / gate) ** 2))
+        self.roll, self.pitch = roll, pitch
+        return roll, pitch
 
 
 def _towards(x: float, goal: float, step: float) -> float:
