@@ -188,7 +188,9 @@ def warm_up() -> None:
         z = np.zeros(1, dtype=np.int64)
         heads = np.zeros((1, 65), dtype=np.int64)
         with registries_without_scipy():
-            encode_frames(z, z, z, np.zeros(1, dtype=np.uint8), z, heads, z, z, z.copy(),
+            # the payload as the recorder passes it: a read-only view of the joined bytes
+            payload = np.frombuffer(bytes(1), dtype=np.uint8)
+            encode_frames(z, z, z, payload, z, heads, z, z, z.copy(),
                           z.copy(), 0, 0, LITERALS, np.zeros(MAX_RECORD_BYTES, dtype=np.uint8),
                           np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=np.int64))
         _warm = True

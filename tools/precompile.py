@@ -7,11 +7,11 @@ own first calls would pay anyway), on a cold one they compile in two lanes at on
 process and one child, each filling numba's cache.
 
 The lanes are balanced by the warm-ups' measured cold compile times (CPU s, each alone in a
-fresh process on the 2-core reference machine): the plant (12.7), the HAL (3.4) and the
-estimator (6.7) here, the firmware's leg model (7.9), QP kernels (5.7) and the fused leg path
-(about 6; it calls the model's and the QP's kernels, so it shares their lane) in the child. Each
-process also pays numba's own first compile (its registries and the message of a failed slice
-assignment, about 3 s), so two lanes is the split for two cores.
+fresh process on the 2-core reference machine): the plant (12.7), the HAL (3.4), the estimator
+(6.7) and the recorder's frame records here, the firmware's leg model (7.9), QP kernels (5.7)
+and the fused leg path (about 6; it calls the model's and the QP's kernels, so it shares their
+lane) in the child. Each process also pays numba's own first compile (its registries and the
+message of a failed slice assignment, about 3 s), so two lanes is the split for two cores.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import sys
 from hal.jit import load_or_compile
 
 LANES = (
-    ("plant.warmup:warm_up", "hal.warmup:warm_up", "firmware.kernels.warmup:warm_up_estimator"),
+    ("plant.warmup:warm_up", "hal.warmup:warm_up", "firmware.kernels.warmup:warm_up_estimator",
+     "tools.frame_records:warm_up"),
     ("firmware.kernels.warmup:warm_up_model", "firmware.kernels.warmup:warm_up_qp",
      "firmware.kernels.warmup:warm_up_control"),
 )
