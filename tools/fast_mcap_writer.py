@@ -13,7 +13,9 @@ from __future__ import annotations
 import itertools
 import struct
 import zlib
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from typing import Any
 
 import zstandard
@@ -133,19 +135,24 @@ class FastWriter(Writer):
         flush()
         self._Writer__chunk_indices.append(index)  # type: ignore[attr-defined]
 
-    def flush(self) -> None:
+    @contextmanager
+    def _synchronous(self) -> Iterator[None]:
+        """Every chunk closed inside is on the stream before the block ends."""
         self._sync = True
         try:
-            super().flush()
+            yield
         finally:
             self._sync = False
 
+    def flush(self) -> None:
+        with self._synchronous():
+            super().flush()
+
     def finish(self) -> None:
-        self._sync = True
         try:
-            super().finish()
+            with self._synchronous():
+                super().finish()
         finally:
-            self._sync = False
             if self._pool is not None:
                 self._pool.shutdown()
                 self._pool = None

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import tempfile
 import time
-from itertools import groupby
+from itertools import count, groupby
 from pathlib import Path
 from typing import Any
 
@@ -37,15 +37,19 @@ def _pool(n: int) -> list[tuple[list, list]]:
     return list(SyntheticRobot(seed=0).cycles(n))
 
 
+def _replayed(items: list) -> Any:
+    """An endless replay of `items`, one cycle each: (item, time shift ns), each pass later by
+    the pool's span so log times keep rising."""
+    span = len(items) * PERIOD_NS
+    for k in count():
+        yield items[k % len(items)], (k // len(items)) * span
+
+
 def _cycle_runner(sink: Any, pool: list[tuple[list, list]]) -> Any:
-    state = {"k": 0}
-    span = len(pool) * PERIOD_NS
+    replay = _replayed(pool)
 
     def one_cycle() -> None:
-        k = state["k"]
-        state["k"] = k + 1
-        shift = (k // len(pool)) * span
-        frames, msgs = pool[k % len(pool)]
+        (frames, msgs), shift = next(replay)
         for bus, t, cid, data, d in frames:
             sink.frame(bus, t + shift, cid, data, d)
         for topic, t, msg in msgs:
@@ -61,14 +65,10 @@ def _tick_runner(rec: Recorder, pool: list[tuple[list, list]], compiled: bool) -
     ticks = [([(t, cid, data) for _, t, cid, data, _ in frames],
               [(bus, len(list(run))) for bus, run in groupby(f[0] for f in frames)], msgs)
              for frames, msgs in pool]
-    state = {"k": 0}
-    span = len(pool) * PERIOD_NS
+    replay = _replayed(ticks)
 
     def one_tick() -> None:
-        k = state["k"]
-        state["k"] = k + 1
-        shift = (k // len(pool)) * span
-        frames, spans, msgs = ticks[k % len(pool)]
+        (frames, spans, msgs), shift = next(replay)
         rec.frame_batches([(t + shift, cid, data) for t, cid, data in frames], spans, tx,
                           compiled=compiled)
         for topic, t, msg in msgs:
