@@ -42,8 +42,11 @@ the body's pitch free, the front-left leg ran to its stroke and the robot went o
 
 Yaw damping (`yaw_damping_forces`): rolling, the body yawed at ~5 Hz on the legs' lateral
 stiffness against the tyres, which hold the wheels sideways (the MPC's lateral loop lags: negative
-damping). The pose-holding legs push their plates sideways against the yaw rate r (rad/s),
-F_y,i = sx_i d_y r, and the tyre passes it to the body as a yaw moment (docs/controllers.md).
+damping). Every leg (`yaw_legs = "all"`; "holding": only the pose-holding ones) pushes its plate
+sideways against the yaw rate r (rad/s), F_y,i = sx_i d_y r, and the tyre passes it to the body
+as a yaw moment (docs/controllers.md). The two pose-holding legs' share alone was too small on
+the envelope: kicked by a one-sided bump, the mode then cycled to the end of the run
+(docs/tuning.md).
 
 Levelling by the pose-holding legs (`level_z_offsets`): an axis the pose-holding legs fix is
 fixed through their tyres, so a load transfer onto them (the drive ramp's M h a / L moves ~330 N
@@ -65,8 +68,9 @@ soft-tyre ramp (docs/tuning.md): the rate term does the work; the angle term thr
 is a lagged spring, which costs the force-tracking legs' error and at twice that gain
 oscillates at 2.6 Hz. Applied only while the pair holds its axis (weighted by 1 − the axis's
 released share) and only when some leg tracks force (the passive robot stays the baseline).
-Off in params.toml (both gains 0): the pitch rate also carries the body's 2.5-4 Hz rocking on the
-pose-holding legs, which the lagged rate term pumps (measured on the envelope, docs/tuning.md).
+In params.toml the rate term only (d_l = 0.1 m s/rad, k_l = 0). It needs every leg's yaw
+damping beside it: the pitch rate also carries the rolling yaw mode's ~4 Hz roll-pitch part, which
+the lagged rate term pumped while only the pose-holding legs damped yaw (docs/tuning.md).
 
 Heave hold (only when no leg holds pose, `--legs all`): every leg's target then integrates
 through the adaptive law (type 2) and nothing fixes the body's height: any mismatch between the
@@ -229,7 +233,7 @@ class AttitudeFeedback:
         self.yaw_forces = np.zeros((n_legs, 2))
         # the yaw mode is damped only when some leg tracks force (the passive robot, every leg
         # holding pose, is the baseline); "holding": the pose-holding legs, or every leg when all
-        # of them track force (measured: on force-tracking legs the lateral push costs force error)
+        # of them track force; "all": every leg (measured: two legs' share let the mode cycle)
         tracking = set(range(n_legs)) - hold
         sel = (() if not tracking else hold if p.yaw_legs == "holding" and hold
                else range(n_legs))

@@ -179,6 +179,56 @@ def test_four_force_tracking_legs_hold_the_body_height_over_bump1(tmp_path, caps
     assert m["roll_p2p_deg"] < 0.5 and m["pitch_p2p_deg"] < 1.2, m
 
 
+
+# A joint envelope draw (sweeps/envelope.toml, random sample 1): 7 % heavier, CoM 5.5 cm forward
+# and 3 cm right, stiff tyres and carcass, slow drives, sticky struts, biased IMU, 0.86 m/s.
+HEAVY_STIFF = {
+    "plant.body.total_mass_kg": 271.7, "plant.body.com_forward_m": 0.0554,
+    "plant.body.com_lateral_m": -0.0306, "plant.contact.tire_stiffness_n_per_m": 246400.0,
+    "plant.contact.tire_damping_n_s_per_m": 1155.0,
+    "plant.contact.lateral_stiffness_n_per_m": 169800.0,
+    "plant.contact.longitudinal_stiffness_n_per_m": 254700.0,
+    "plant.actuator.current_loop_tau_s": 0.00202, "plant.sensors.load_cell_bias_n": 19.2,
+    "plant.sensors.load_cell_noise_n": 2.85, "plant.sensors.gyro_bias_radps": 0.00138,
+    "plant.sensors.accel_bias_mps2": 0.1835, "plant.actuator.static_friction_coeff": 0.168,
+    "plant.actuator.dynamic_friction_coeff": 0.084, "plant.actuator.friction_floor_n": 3.36,
+    "scenario.speed_mps": 0.862,
+}
+
+
+def _sets(values: dict) -> list[str]:
+    return [a for k, v in values.items() for a in ("--set", f"{k}={v!r}")]
+
+
+@pytest.mark.slow
+def test_the_rolling_yaw_mode_stays_damped_on_a_heavy_stiff_envelope_point(tmp_path, capsys):
+    # With only the two pose-holding legs damping yaw, bump 2 kicked this point's ~4 Hz rolling
+    # yaw mode into a cycle that lasted to the end (yaw rate std 0.1-0.2 rad/s from 11 s, LF / LH
+    # force RMS 13-18 %); every leg damping it: 0.002-0.004 rad/s (docs/tuning.md).
+    argv = ["run", "speed-bumps", "--duration", "14", "--out", str(tmp_path / "y.mcap"),
+            "--no-plot", "--json", "--seed", "1745253743", "--legs", "left", *_sets(HEAVY_STIFF)]
+    assert main(argv) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["final_mode"] == "ACTIVE"
+    s = load_series(m["log"], ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    yaw_rate = s.field("/plant/truth", "body_twist")[t > 11.5, 5]
+    assert yaw_rate.std() < 0.03, yaw_rate.std()
+
+
+@pytest.mark.slow
+def test_the_soft_tyres_ramp_pitch_is_levelled_by_the_pose_holding_legs(tmp_path, capsys):
+    # --legs left, tyre stiffness x0.5: the drive ramp's load transfer onto the right pair swung
+    # the body's ~1.1 Hz pitch mode on those two tyres (worst 1 s pitch-rate window 0.023-0.027
+    # rad/s); the pair's levelling damps it (measured ~0.011 over the ramp).
+    argv = ["run", "speed-bumps", "--duration", "4", "--out", str(tmp_path / "p.mcap"),
+            "--no-plot", "--json", "--legs", "left",
+            "--set", "plant.contact.tire_stiffness_n_per_m=100000.0"]
+    assert main(argv) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["final_mode"] == "ACTIVE"
+    assert m["pitch_rate_worst_std_radps"] < 0.02, m["pitch_rate_worst_std_radps"]
+
 def test_the_robots_strut_limit_is_its_cylinders_rating_and_the_bus_carries_it():
     """[drives.robot] is the plant's cylinder rating (not the rig's ±700 N, not a bus-imposed
     cut), and the DBC's force signals carry it: the command, and a pushing strut's load-cell
