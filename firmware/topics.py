@@ -96,7 +96,8 @@ def schemas(n_legs: int, use_imu: bool) -> dict[str, dict]:
             mpc_cost=number("QP objective"),
             mpc_slack=number("output-limit slack sigma [m|rad]"),
             fallback=boolean("the fallback command was used this cycle"),
-            z_offset=number("impedance Z offset of the reference [m]"),
+            z_offset=number("Z offset of the reference [m]: impedance (force-tracking leg) or "
+                             "levelling (pose-holding leg)"),
             f_target=number("support force target [N]"),
             f_correction=number("body-attitude correction added to the target (IMU) [N]"),
             f_xy=array_of(number(), 2, "yaw-damping X, Y force added on the plate (IMU) [N]"),
