@@ -7,6 +7,7 @@ import os
 import pytest
 
 from tools.cli import main
+from tools.errors import UsageError
 from tools.lockstep_runner import run_scenario
 from tools.sweep.execute import SweepOptions, run_sweep
 from tools.sweep.table import read_table, write_table
@@ -123,3 +124,27 @@ def test_cli_sweep_on_an_existing_cluster_keeps_logs_and_report_exit_follows_pas
     assert main(["sweep", "report", str(out), "--pass", "overshoot_pct < -1"]) == 1
     assert "0 of 1 points" in capsys.readouterr().out
     assert main(["sweep", str(spec), "--out", str(out)]) == 2  # exists, no --resume
+
+
+
+@pytest.mark.slow
+def test_seed_option_draws_the_same_plan_afresh_and_is_recorded(tmp_path):
+    spec = _spec(tmp_path)
+    axis = "plant.plate.mass_kg"
+
+    def sweep(name, seed=None):
+        res = run_sweep(spec, SweepOptions(out=tmp_path / name, workers=1, seed=seed))
+        assert all(r["status"] == "ok" for r in res.rows), res.rows[0]["error"]
+        return [(r["mpc.nc"], r[axis], r["seed"]) for r in res.rows]
+
+    base, again, fresh = sweep("a.parquet"), sweep("b.parquet", 11), sweep("c.parquet", 12)
+    assert again == base  # the file's own seed
+    assert [nc for nc, _, _ in fresh] == [nc for nc, _, _ in base]  # the same plan
+    assert all(f[1] != b[1] and f[2] != b[2] for f, b in zip(fresh, base, strict=True))
+    assert read_table(tmp_path / "c.parquet")[1]["seed"] == 12
+    assert read_table(tmp_path / "a.parquet")[1]["seed"] == 11
+
+def test_a_negative_seed_option_is_refused_before_any_run(tmp_path):
+    with pytest.raises(UsageError, match="--seed -1"):
+        run_sweep(_spec(tmp_path), SweepOptions(out=tmp_path / "a.parquet", seed=-1))
+    assert not (tmp_path / "a.parquet").exists()

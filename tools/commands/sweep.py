@@ -13,7 +13,7 @@ HELP = "run a sweep / Monte Carlo of runs on Dask (SPEC.toml), or `sweep report 
 
 DESCRIPTION = """\
 wheelleg sweep SPEC.toml [--out R.parquet] [--resume] [--csv] [--keep-logs DIR] [--points 0-3]
-                         [--scheduler ADDRESS | --workers N]
+                         [--seed N] [--scheduler ADDRESS | --workers N]
 wheelleg sweep report RESULTS.parquet [-o DIR] [--pass "METRIC < X" ...] [--min-pass F]
 
 Exit status: sweep 0 when every point finished, 1 when some failed (recorded in the table);
@@ -35,6 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="keep every point's MCAP log in DIR (off: logs are deleted)")
     g.add_argument("--points", default=None, metavar="LIST",
                    help="run only these points of the plan, e.g. 0-3,17 (resumable)")
+    g.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="the sweep's own seed instead of the file's (new random draws and run "
+                        "seeds of the same plan)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="an existing Dask scheduler (default: a LocalCluster, one worker per core)")
     g.add_argument("--workers", type=int, default=None, metavar="N",

@@ -12,7 +12,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +82,7 @@ class SweepOptions:
     resume: bool = False  # run only the points not finished in `out`
     progress: bool = False  # a progress bar on a terminal
     points: str | None = None  # "0-3,17": only these points (same ids: a later resume keeps them)
+    seed: int | None = None  # the sweep's own seed instead of the file's: fresh draws, same plan
 
 
 def run_sweep(
@@ -91,6 +92,10 @@ def run_sweep(
 ) -> SweepOutcome:
     """Run the sweep; every input mistake is raised before the first point starts."""
     spec = load_spec(spec_path)
+    if opts.seed is not None:
+        if opts.seed < 0:
+            raise UsageError(f"--seed {opts.seed}: must be a non-negative integer")
+        spec = replace(spec, seed=opts.seed)
     criteria = tuple(parse_criterion(c) for c in spec.criteria)
     points = plan(spec)
     table = opts.out or default_table(spec)
@@ -192,6 +197,7 @@ def _meta(spec: SweepSpec, criteria: tuple[Criterion, ...]) -> dict[str, Any]:
         "name": spec.name,
         "spec": str(spec.path),
         "scenario": spec.scenario,
+        "seed": spec.seed,
         "grid": grid,
         "random": random,
         "one_at_a_time": ofat,
