@@ -53,7 +53,7 @@ import numpy as np
 
 from firmware.attitude import AttitudeFeedback, AttitudeFilter
 from firmware.clock import Clock
-from firmware.estimator import LegEstimator
+from firmware.estimator import EstimatorBank, LegEstimator
 from firmware.executive import TOPIC as EXECUTIVE_TOPIC
 from firmware.executive import Executive, ExecutiveStats, Task, validate_schedule
 from firmware.kernels.warmup import warm_up
@@ -125,7 +125,10 @@ class Firmware:
         self._timelines = timelines or {}
         self._dt = config.period_ns * 1e-9
         self.sync = SyncSender(protocol)
-        self.rx = [LegBusRx(protocol, hal, config.period_ns, name) for name in self.leg_names]
+        # every leg's readings in one stacked buffer: the estimates run in one kernel call
+        self._readings = np.zeros((n, 3, len(protocol.cylinders)))
+        self.rx = [LegBusRx(protocol, hal, config.period_ns, name, readings=self._readings[i])
+                   for i, name in enumerate(self.leg_names)]
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
         # the write task's per-leg (actuator, bus, timeline), bound once (it runs every cycle)
         self._tx_legs = tuple((self.actuators[i], buses[name], self._timelines.get(name))
@@ -145,6 +148,7 @@ class Firmware:
                          pitch_free=fb.pitch_free, roll_free=fb.roll_free)
             if fb is not None else None)
         self.estimators = [LegEstimator(geom, plate, params.estimator) for _ in range(n)]
+        self._estimate_all = EstimatorBank(self.estimators, self._readings).update
         # no pose-holding leg: the light body tilts about its CoM with the plates' lateral
         # forces, so the MPC's X, Y force of the force-tracking legs is scaled down
         # (firmware/leg_controller.py; the rig has no IMU)
@@ -165,12 +169,12 @@ class Firmware:
             )
             for m in config.missions
         ]
-        self._rx_est = tuple(zip(self.rx, self.estimators, strict=True))
         self._inputs = [LegInputs() for _ in range(n)]
         self._plate_z_now = np.zeros(n)
         self._plate_zdot_now = np.zeros(n)
         self.commands = np.zeros((n, 6))
         self._sensors_ok = np.zeros(n, dtype=bool)
+        self._unflagged = np.zeros(n, dtype=bool)  # legs no plausibility rule flags
         self._fk_fail = np.zeros(n, dtype=int)
         self._fallback_run = np.zeros(n, dtype=int)
         self._brake_sent = np.zeros(n, dtype=bool)
@@ -323,13 +327,12 @@ class Firmware:
             ok_all[i] = all(valid6.tolist())  # ~8x cheaper than ndarray.all on six flags
             checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, valid6, commands[i])
         checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
-        suspect, fk_fail, dt = checks.leg_suspect, self._fk_fail, self._dt
-        for i, (rx, estimator) in enumerate(self._rx_est):
-            ok = bool(ok_all[i] and not suspect[i])
-            ok_all[i] = ok
-            enc, frc = rx.encoder.reading, rx.force_sensor.reading
-            est = estimator.update(enc.lengths_m, enc.velocities_mps, frc.forces_n, ok, dt)
-            fk_fail[i] = 0 if est.valid or not ok else fk_fail[i] + 1
+        np.logical_and(ok_all, np.logical_not(checks.leg_suspect, out=self._unflagged),
+                       out=ok_all)
+        self._estimate_all(ok_all, self._dt)  # every leg in one kernel call
+        fk_fail = self._fk_fail
+        for i, estimator in enumerate(self.estimators):
+            fk_fail[i] = 0 if estimator.est.valid or not ok_all[i] else fk_fail[i] + 1
 
     def _task_supervise(self, tick: int, now: int) -> None:
         m = self.modes

@@ -19,6 +19,7 @@ load-cell noise would otherwise go straight into the MPC's disturbance term.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,7 @@ class LegEstimate:
 
 
 _estimate_into = ke.estimate_into
+_estimate_legs_into = ke.estimate_legs_into
 _CONVERGED = kk.FK_CONVERGED
 _FK_STATUS = {kk.FK_CONVERGED: "converged", kk.FK_NOT_CONVERGED: "not_converged",
               kk.FK_SINGULAR: "singular"}
@@ -112,6 +114,7 @@ class LegEstimator:
         self._guess = geom.neutral_pose().copy()
         self._wrench_f: np.ndarray | None = None
         self.est = LegEstimate(pose=self._guess.copy())
+        self._banked = False
         self._bind()
 
     def _bind(self) -> None:
@@ -136,7 +139,11 @@ class LegEstimator:
 
     def reset(self, guess: np.ndarray | None = None) -> None:
         """Forget the filter state; warm-start FK from `guess` (default: the neutral pose)."""
-        self._guess = np.array(self._geom.neutral_pose() if guess is None else guess, dtype=float)
+        g = np.array(self._geom.neutral_pose() if guess is None else guess, dtype=float)
+        if self._banked:
+            self._guess[:] = g  # a row of the bank's stacked buffer (`EstimatorBank`)
+        else:
+            self._guess = g
         self._wrench_f = None
         self._twist_prev = None
         self._flags[:] = 0
@@ -165,18 +172,30 @@ class LegEstimator:
         if target.shape != (6,):
             raise ValueError(f"lengths must have shape (6,), got {target.shape}")
         if dt_s != self._alpha_dt:
-            self._alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
-            self._alpha_dt = dt_s
-            self._consts[4] = dt_s
-            self._consts[5] = self._alpha
-        if est.twist is not self._twist_k:  # the estimate's vectors become this object's buffers
-            self._pose_k[:] = est.pose
-            self._twist_k[:] = est.twist
-            self._wrench_k[:] = est.wrench_ext
-            est.pose, est.twist, est.wrench_ext = self._pose_k, self._twist_k, self._wrench_k
+            self._set_dt(dt_s)
+        if est.twist is not self._twist_k:
+            self._adopt(est)
         status, iters = _estimate_into(
             *self._head, target, np.ascontiguousarray(velocities, dtype=np.float64),
             np.ascontiguousarray(forces, dtype=np.float64), *self._tail)
+        return self._finish(est, target, status, iters)
+
+    def _adopt(self, est: LegEstimate) -> None:
+        """The estimate's vectors become this object's buffers (their values kept)."""
+        self._pose_k[:] = est.pose
+        self._twist_k[:] = est.twist
+        self._wrench_k[:] = est.wrench_ext
+        est.pose, est.twist, est.wrench_ext = self._pose_k, self._twist_k, self._wrench_k
+
+    def _set_dt(self, dt_s: float) -> None:
+        self._alpha = 1.0 - math.exp(-2.0 * math.pi * self._p.wrench_cutoff_hz * dt_s)
+        self._alpha_dt = dt_s
+        self._consts[4] = dt_s
+        self._consts[5] = self._alpha
+
+    def _finish(self, est: LegEstimate, target: np.ndarray, status: int,
+                iters: int) -> LegEstimate:
+        """The kernel's (FK status, iterations) into the estimate, or the error they mean."""
         if status != _CONVERGED:
             if status == kk.FK_BAD_LENGTHS:
                 raise KinematicsError(
@@ -252,3 +271,72 @@ class LegEstimator:
         est.support_force = float(self._wrench_f[2])
         est.valid = True
         return est
+
+
+class EstimatorBank:
+    """Every leg's compiled `LegEstimator.update` in one kernel call (`estimate_legs_into`).
+
+    The estimators' buffers become rows of stacked arrays allocated here (their values kept), so
+    each `LegEstimator` still steps alone on its row and a bank step is bit for bit the legs'
+    own steps. `readings`: (n, 3, 6) float64, leg i's strut lengths m, velocities m/s and forces
+    N in rows 0, 1, 2, which the caller's drivers fill in place each cycle (hal/rx.py
+    `LegBusRx(readings=...)`).
+    """
+
+    def __init__(self, estimators: Sequence[LegEstimator], readings: np.ndarray) -> None:
+        n = len(estimators)
+        if not all(e._compiled for e in estimators):
+            raise ValueError("an estimator bank steps compiled estimators only")
+        if (readings.shape != (n, 3, 6) or readings.dtype != np.float64
+                or not readings.flags.c_contiguous):
+            raise ValueError(f"readings must be C-contiguous float64 ({n}, 3, 6), got "
+                             f"{readings.dtype} {readings.shape}")
+        self.legs = tuple(estimators)
+        self.readings = readings
+        self._lengths = tuple(readings[i, 0] for i in range(n))
+        self._forces = tuple(readings[i, 2] for i in range(n))
+        self._status = np.zeros((n, 2), dtype=np.int64)
+
+        def stack(name: str, dtype=np.float64) -> np.ndarray:
+            rows = [getattr(e, name) for e in estimators]
+            out = np.zeros((n, *rows[0].shape), dtype=dtype)
+            for i, e in enumerate(estimators):
+                out[i] = rows[i]
+                setattr(e, name, out[i])
+            return out
+
+        arrays = [stack(a) for a in ("_base", "_plate_cols", "_inertia", "_consts")]
+        tail = [stack("_guess"), stack("_pose_k"), stack("_twist_k"), stack("_wrench_k"),
+                stack("_w_g"), stack("_flags", np.int64), stack("_ws"),
+                stack("_piv", np.int64)]
+        for e in estimators:
+            e._banked = True
+            e._bind()
+            e._adopt(e.est)  # the estimates' vectors are the rows from now on
+        self._head = (*arrays, readings)
+        self._tail = (*tail, self._status)
+        self._dt = -1.0
+
+    def update(self, ok: np.ndarray, dt_s: float) -> None:
+        """One estimate step of every leg: `LegEstimator.update(lengths, velocities, forces,
+        ok[i], dt_s)` of each, on the readings; ok: (n,) bool, every sensor of leg i valid."""
+        legs = self.legs
+        if dt_s != self._dt:
+            for e in legs:
+                e._set_dt(dt_s)
+            self._dt = dt_s
+        for e in legs:
+            if e.est.twist is not e._twist_k:  # a reset's new estimate
+                e._adopt(e.est)
+        _estimate_legs_into(*self._head, ok, *self._tail)  # stops at an error (raised below)
+        status = self._status.tolist()
+        for i, e in enumerate(legs):
+            est = e.est
+            est.lengths = self._lengths[i]
+            est.strut_forces = self._forces[i]
+            if not ok[i]:
+                est.valid = False
+                est.fk_status = "sensors_invalid"
+                continue
+            st, it = status[i]
+            e._finish(est, self._lengths[i], st, it)

@@ -392,13 +392,14 @@ class _RowReader:
 class StrutEncoder:
     """Strut length and velocity of the six cylinder nodes of one leg bus."""
 
-    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, li: int, vi: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, li: int, vi: int,
+                 lv: np.ndarray | None = None) -> None:
         self._streams = streams
         self._li, self._vi = li, vi
         self._late_ns = rx.late_ns
         n = len(rx.health)
         # rows of two blocks (lengths, velocities; t_ns, age_ns): one store each per read
-        self._lv = np.zeros((2, n))
+        self._lv = np.zeros((2, n)) if lv is None else lv
         self._times = np.zeros((2, n), dtype=np.int64)
         self.reading = EncoderReading(self._lv[0], self._lv[1], self._times[0], self._times[1],
                                       np.zeros(n, dtype=bool))
@@ -435,12 +436,13 @@ class StrutEncoder:
 class StrutForceSensor:
     """Axial force of the six cylinder nodes of one leg bus (the load cell in each strut)."""
 
-    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, fi: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, fi: int,
+                 f: np.ndarray | None = None) -> None:
         self._streams = streams
         self._fi = fi
         self._late_ns = rx.late_ns
         n = len(rx.health)
-        self._f = np.zeros((1, n))
+        self._f = np.zeros((1, n)) if f is None else f
         self._times = np.zeros((2, n), dtype=np.int64)  # rows t_ns, age_ns: one store per read
         self.reading = ForceReading(self._f[0], self._times[0], self._times[1],
                                     np.zeros(n, dtype=bool))
@@ -479,11 +481,13 @@ class LegBusRx(_BusRx):
     `compiled` (default): the TPDOs' checks, the end-of-poll accounting and the readings run as
     compiled kernels over per-node state rows (hal/rx_kernels.py; the nodes' health is a
     `NodeHealthRow` on them). `compiled=False`: the `RxStream` path, their reference.
+    `readings`: a C-contiguous float64 (3, n nodes) array the readings live in (rows: lengths m,
+    velocities m/s, forces N), e.g. a row of the caller's stacked per-leg buffer; default own.
     """
 
     def __init__(
         self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "leg0",
-        *, compiled: bool = True,
+        *, compiled: bool = True, readings: np.ndarray | None = None,
     ) -> None:
         super().__init__(protocol, config, period_ns, bus_name)
         self.compiled = compiled
@@ -493,14 +497,21 @@ class LegBusRx(_BusRx):
         names = c0.payload_names
         li, vi = names.index("strut_length"), names.index("strut_velocity")
         fi = names.index("strut_force")
+        n_nodes = len(nodes)
+        if readings is not None and (readings.shape != (3, n_nodes)
+                                     or readings.dtype != np.float64
+                                     or not readings.flags.c_contiguous):
+            raise ValueError(f"readings must be C-contiguous float64 (3, {n_nodes}), got "
+                             f"{readings.dtype} {readings.shape}")
+        lv, f = (None, None) if readings is None else (readings[0:2], readings[2:3])
         if not compiled:
             streams = []
             for node in nodes:
                 h = self._add_node(node)
                 streams.append(self._add_stream(h, "TPDO", node, config.timeout_cycles))
             self._finish("leg")
-            self.encoder = StrutEncoder(self, streams, li, vi)
-            self.force_sensor = StrutForceSensor(self, streams, fi)
+            self.encoder = StrutEncoder(self, streams, li, vi, lv)
+            self.force_sensor = StrutForceSensor(self, streams, fi, f)
             return
         self._check_layout(codecs)
         n, pay = len(nodes), c0.payload_specs
@@ -527,8 +538,8 @@ class LegBusRx(_BusRx):
         self._raw, self._meta = self._fr
         self._state = (self.rows, self._hst, self.values,
                        pack_constants(par, seeds, sigi, CRC8_TABLE), sigf)
-        self.encoder = StrutEncoder(self, None, li, vi)
-        self.force_sensor = StrutForceSensor(self, None, fi)
+        self.encoder = StrutEncoder(self, None, li, vi, lv)
+        self.force_sensor = StrutForceSensor(self, None, fi, f)
         _warm_up(self)
 
     @staticmethod

@@ -143,3 +143,31 @@ def estimate_into(base: np.ndarray, plate_cols: np.ndarray, inertia: np.ndarray,
     flags[0] = 1
     flags[1] = 1
     return st, it
+
+
+@kernel
+def estimate_legs_into(base: np.ndarray, plate_cols: np.ndarray, inertia: np.ndarray,
+                       consts: np.ndarray, readings: np.ndarray, ok: np.ndarray,
+                       guess: np.ndarray, pose: np.ndarray, twist: np.ndarray,
+                       wrench_f: np.ndarray, w_g: np.ndarray, flags: np.ndarray, ws: np.ndarray,
+                       piv: np.ndarray, status: np.ndarray) -> int:
+    """Every leg's `estimate_into` in one call, leg i on row i of each stacked array.
+
+    readings: (n, 3, 6) strut lengths m, velocities m/s, forces N per leg. ok: (n,) bool, a
+    leg whose sensors are not all valid is skipped (status row untouched). status: (n, 2)
+    int64 ← (FK status, iterations) of each leg stepped. The other arrays are `estimate_into`'s,
+    stacked along a leading leg axis. Returns the first leg whose step is an error (lengths
+    not finite and positive, or J_p singular for the twist: the legs after it are not stepped,
+    as a caller raising there would not), else n. Reference: `estimate_into` leg by leg.
+    """
+    n = ok.shape[0]
+    for i in range(n):
+        if ok[i]:
+            st, it = estimate_into(base[i], plate_cols[i], inertia[i], consts[i], readings[i, 0],
+                                   readings[i, 1], readings[i, 2], guess[i], pose[i], twist[i],
+                                   wrench_f[i], w_g[i], flags[i], ws[i], piv[i])
+            status[i, 0] = st
+            status[i, 1] = it
+            if st == kk.FK_BAD_LENGTHS or it < 0:
+                return i
+    return n

@@ -65,6 +65,15 @@ def warm_up_estimator() -> None:
                      np.zeros(6), z6.copy(), np.zeros(2, dtype=np.int64), np.zeros(ke.EST_WS),
                      piv)
     kl.solve_into(e6, z6, np.zeros(6), np.zeros((6, 6)), piv)
+    n = 1  # the legs' bank (firmware/estimator.py `EstimatorBank`): one leg's rows
+    readings = np.zeros((n, 3, 6))
+    readings[:, 0] = 1.0
+    ke.estimate_legs_into(base[None].copy(), plate[None].copy(), I3[None].copy(),
+                          np.array([[1e-10, 30.0, 1e8, 1.0, 1e-3, 0.5]]), readings,
+                          np.ones(n, dtype=bool), q[None].copy(), np.zeros((n, 6)),
+                          np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6)),
+                          np.zeros((n, 2), dtype=np.int64), np.zeros((n, ke.EST_WS)),
+                          np.zeros((n, 6), dtype=np.int64), np.zeros((n, 2), dtype=np.int64))
 
 
 @_once

@@ -71,6 +71,21 @@ def test_good_frames_give_valid_quantised_readings_with_age(buses):
     assert rx.encoder.read(800_000) is enc  # preallocated, updated in place
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_readings_live_in_the_callers_buffer(buses, compiled):
+    fw, dev = buses
+    block = np.zeros((2, 3, 6))  # a caller's stacked per-leg buffer; this receiver is row 1
+    rx = LegBusRx(PROTO, CFG, PERIOD, compiled=compiled, readings=block[1])
+    _cycle(dev, 0, [0] * 6)
+    rx.poll(fw, 600_000)
+    enc, frc = rx.encoder.read(700_000), rx.force_sensor.read(700_000)
+    assert enc.valid.all() and frc.valid.all()
+    assert np.array_equal(block[1], [enc.lengths_m, enc.velocities_mps, frc.forces_n])
+    assert block[1, 0, 0] == pytest.approx(_value(0)[0], abs=1e-6) and not block[0].any()
+    with pytest.raises(ValueError, match="readings"):
+        LegBusRx(PROTO, CFG, PERIOD, compiled=compiled, readings=np.zeros((6, 3)))
+
+
 def test_nothing_valid_before_the_first_frame(buses):
     fw, _ = buses
     rx = LegBusRx(PROTO, CFG, PERIOD)
