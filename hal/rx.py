@@ -372,6 +372,16 @@ class _Audit:
             ):
                 self._rx.served_invalid += 1
 
+    def count_one(self, values: list[float], t_ns: int, now: int) -> None:
+        """`count` of one reading handed out as valid: its k values and its stamp."""
+        if 0 <= now - t_ns <= self._late_ns:
+            for x, (lo, hi) in zip(values, self._limits, strict=True):
+                if lo > x or x > hi:  # as `count`'s first test: a NaN passes it
+                    break
+            else:
+                return
+        self._rx.served_invalid += 1
+
 
 class _RowReader:
     """Signals `idx` of a compiled leg receiver's rows, read in one call (`read_rows`)."""
@@ -672,8 +682,8 @@ class Imu:
         r.age_ns = now_ns - r.t_ns
         r.valid = g.ok and a.ok and r.age_ns <= self._late_ns
         if r.valid:
-            self._audit_g.count([[x] for x in gv], [g.t_ns], [True], now_ns)
-            self._audit_a.count([[x] for x in av], [a.t_ns], [True], now_ns)
+            self._audit_g.count_one(gv, g.t_ns, now_ns)
+            self._audit_a.count_one(av, a.t_ns, now_ns)
         return r
 
 

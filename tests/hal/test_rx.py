@@ -357,3 +357,23 @@ def test_the_compiled_leg_receiver_equals_the_reference_on_a_seeded_corpus(plain
     # every kind of bad frame and state occurred in the corpus
     assert seen >= {"length", "crc", "out_of_range", "repeated", "skipped", "late", "early",
                     "implausible", "timeout"}, seen
+
+
+def test_the_imu_audit_of_one_reading_counts_as_the_general_audit():
+    body = BodyBusRx(PROTO, CFG, PERIOD)
+    audit = body.imu._audit_g
+    rng = np.random.default_rng(5)
+    (lo, hi) = audit._limits[0]
+    late = body.late_ns
+    picks = [0.0, lo, hi, lo - 1.0, hi + 1.0, np.nan, np.inf, -np.inf]
+    for _ in range(2000):
+        values = [float(rng.choice(picks)) if rng.random() < 0.3 else float(rng.uniform(lo, hi))
+                  for _ in range(3)]
+        now = 10 * PERIOD
+        t = int(now - rng.choice([0, 1, late, late + 1, -1, PERIOD]))
+        body.served_invalid = 0
+        audit.count([[x] for x in values], [t], [True], now)
+        general = body.served_invalid
+        body.served_invalid = 0
+        audit.count_one(values, t, now)
+        assert body.served_invalid == general, (values, now - t)
