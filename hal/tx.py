@@ -136,16 +136,30 @@ class Actuator:
         ]
         self._batch = BatchEncoder(self._codecs)  # rows: drive_mode, force_cmd
         self._layout = self._batch.layout_args
-        self._counts = np.zeros(2, dtype=np.int64)  # this write's saturated, non-finite
+        self._counts = np.zeros(2, dtype=np.int64)  # saturated, non-finite: totals
         if compiled:
             _warm_up(self)
+        # command_rows' arguments after (forces, mode), bound once (a write is every cycle)
+        self._rows_args = (self.force_min_n, self.force_max_n, self._counts,
+                           self._batch.values, self._batch.counters, *self._layout)
+        self._out = self._layout[-1]
+        self._cuts = tuple(slice(i * c0.dlc, (i + 1) * c0.dlc) for i in range(len(self._msgs)))
+        self._msg_cuts = tuple(zip(self._msgs, self._cuts, strict=True))
         self._modes = [MODE_BRAKE] * len(self._codecs)
         self._forces = [0.0] * len(self._codecs)
-        self.saturated = 0
-        self.nonfinite = 0
         self.writes = 0
         self.send_errors = 0  # command frames the bus refused (e.g. bus-off)
         self.last_send_error = ""
+
+    @property
+    def saturated(self) -> int:
+        """Forces saturated to the DBC range so far."""
+        return int(self._counts[0])
+
+    @property
+    def nonfinite(self) -> int:
+        """Non-finite forces so far (braked with 0 N)."""
+        return int(self._counts[1])
 
     def write(
         self,
@@ -161,21 +175,17 @@ class Actuator:
         if len(forces_n) != len(self._codecs):
             raise ProtocolError(f"expected {len(self._codecs)} forces, got {len(forces_n)}")
         if self.compiled and forces_n.__class__ is np.ndarray and forces_n.dtype == np.float64:
-            counts = self._counts
-            counts[:] = 0
-            if command_rows(forces_n, mode, self.force_min_n, self.force_max_n, counts,
-                            self._batch.values, self._batch.counters, *self._layout):
+            if command_rows(forces_n, mode, *self._rows_args):
                 # every value is finite once braked: the encoder cannot refuse one
                 raise ProtocolError("RPDO batch: a value without a raw count")
-            self.saturated += int(counts[0])
-            self.nonfinite += int(counts[1])
-            frames = self._batch.frames()
+            buf = self._out.tobytes()  # the six frames back to back (BatchEncoder.frames)
+            for msg, cut in self._msg_cuts:
+                msg.data = buf[cut]
         else:
             frames = self._encode_reference(forces_n, mode)
-        msgs = self._msgs
-        for msg, data in zip(msgs, frames, strict=True):
-            msg.data = data
-        failed, why = _send(bus, msgs, now_ns, timeline)
+            for msg, data in zip(self._msgs, frames, strict=True):
+                msg.data = data
+        failed, why = _send(bus, self._msgs, now_ns, timeline)
         if failed:
             self.send_errors += failed
             self.last_send_error = why
@@ -193,10 +203,10 @@ class Actuator:
             if not lo <= f <= hi:  # also true for NaN
                 if not math.isfinite(f):
                     f, m = 0.0, MODE_BRAKE
-                    self.nonfinite += 1
+                    self._counts[1] += 1
                 else:
                     f = lo if f < lo else hi
-                    self.saturated += 1
+                    self._counts[0] += 1
             modes[i] = m
             fs[i] = f
         batch = self._batch
