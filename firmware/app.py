@@ -68,7 +68,7 @@ from firmware.telemetry import Telemetry
 from firmware.topics import Channel, CyclePublisher, HalCounters, channel_schemas
 from hal.codec import Protocol
 from hal.hal_config import HalConfig
-from hal.rx import BodyBusRx, LegBusRx
+from hal.rx import BodyBusRx, LegBusRx, LegReadings
 from hal.timeline import BusTimeline
 from hal.tx import MODE_BRAKE, MODE_FORCE, Actuator, SyncSender
 
@@ -129,6 +129,8 @@ class Firmware:
         self._readings = np.zeros((n, 3, len(protocol.cylinders)))
         self.rx = [LegBusRx(protocol, hal, config.period_ns, name, readings=self._readings[i])
                    for i, name in enumerate(self.leg_names)]
+        self._sensors_ok = np.zeros(n, dtype=bool)
+        self._leg_readings = LegReadings(self.rx, self._readings, self._sensors_ok)
         self.actuators = [Actuator(protocol) for _ in self.leg_names]
         # the write task's per-leg (actuator, bus, timeline), bound once (it runs every cycle)
         self._tx_legs = tuple((self.actuators[i], buses[name], self._timelines.get(name))
@@ -173,7 +175,6 @@ class Firmware:
         self._plate_z_now = np.zeros(n)
         self._plate_zdot_now = np.zeros(n)
         self.commands = np.zeros((n, 6))
-        self._sensors_ok = np.zeros(n, dtype=bool)
         self._unflagged = np.zeros(n, dtype=bool)  # legs no plausibility rule flags
         self._fk_fail = np.zeros(n, dtype=int)
         self._fallback_run = np.zeros(n, dtype=int)
@@ -189,7 +190,11 @@ class Firmware:
         self.robot_checks = (RobotChecks(sv, n, self._dt, params.controllers.mpc.u_max_n,
                                          support_legs=tracking, braked_legs=braked)
                              if config.use_imu else None)
-        self._valid6 = np.zeros(6, dtype=bool)
+        # what the sensor checks load per leg: the readings and both sensors' flags
+        self._loads = tuple((rx.encoder.reading.lengths_m, rx.encoder.reading.velocities_mps,
+                             rx.force_sensor.reading.forces_n, both)
+                            for rx, both in zip(self.rx, self._leg_readings.both_rows,
+                                                strict=True))
         self._support = np.zeros(n)
         self._degraded = ""  # why the struts were braked from ACTIVE (latched: no re-enable)
         self._used_invalid = 0
@@ -319,13 +324,10 @@ class Firmware:
 
     def _task_estimate(self, tick: int, now: int) -> None:
         checks = self.sensor_checks
-        valid6, ok_all, commands = self._valid6, self._sensors_ok, self.commands
-        for i, rx in enumerate(self.rx):
-            enc = rx.encoder.read(now)
-            frc = rx.force_sensor.read(now)
-            np.logical_and(enc.valid, frc.valid, out=valid6)
-            ok_all[i] = all(valid6.tolist())  # ~8x cheaper than ndarray.all on six flags
-            checks.load(i, enc.lengths_m, enc.velocities_mps, frc.forces_n, valid6, commands[i])
+        ok_all, commands = self._sensors_ok, self.commands
+        self._leg_readings.read(now)  # every leg's readings and flags in one call: ok_all
+        for i, (lengths, velocities, forces, valid) in enumerate(self._loads):
+            checks.load(i, lengths, velocities, forces, valid, commands[i])
         checks.update()  # plausibility rules (firmware/supervisor.py); the supervisor acts
         np.logical_and(ok_all, np.logical_not(checks.leg_suspect, out=self._unflagged),
                        out=ok_all)

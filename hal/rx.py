@@ -38,6 +38,7 @@ and from SocketCAN error frames, the same in lockstep (`hal.lockstep_bus`) and o
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 
@@ -66,6 +67,7 @@ from hal.rx_kernels import (
     ST_N,
     accept_rows,
     pack_constants,
+    read_legs,
     read_rows,
     signal_layout,
 )
@@ -552,6 +554,12 @@ class LegBusRx(_BusRx):
         self.force_sensor = StrutForceSensor(self, None, fi, f)
         _warm_up(self)
 
+    def _adopt_rows(self, rows: np.ndarray, values: np.ndarray) -> None:
+        """Its stream rows and payloads move into `rows`, `values` (a caller's stacked
+        buffers, `LegReadings`; the values already copied there)."""
+        self.rows, self.values = rows, values
+        self._state = (rows, self._hst, values, *self._state[3:])
+
     @staticmethod
     def _check_layout(codecs: list[MessageCodec]) -> None:
         c0 = codecs[0]
@@ -644,6 +652,97 @@ class LegBusRx(_BusRx):
             self.bus_health.unknown_id += 1
             return
         route(msg, now_ns)
+
+
+class LegReadings:
+    """Every leg receiver's encoder and load-cell readings in one compiled call (`read_legs`).
+
+    `read(now_ns)` is `rx.encoder.read(now_ns)` and `rx.force_sensor.read(now_ns)` of every
+    receiver (the same readings, flags and audit counts), then `both[i]` (nodes,) bool: strut
+    j's encoder and load cell both valid, and `ok[i]`: all of them. The receivers' state rows
+    and the readings' stamps and flags become rows of stacked arrays allocated here (values
+    kept); the readings' values must already be rows of one stacked buffer `readings`
+    (legs, 3, nodes) (`LegBusRx(readings=...)`). `ok`: the caller's (legs,) bool array to
+    write into (default own).
+    """
+
+    def __init__(self, receivers: Sequence[LegBusRx], readings: np.ndarray,
+                 ok: np.ndarray | None = None) -> None:
+        rxs = tuple(receivers)
+        n = len(rxs)
+        if not all(rx.compiled for rx in rxs) or len({rx.late_ns for rx in rxs}) > 1:
+            raise ValueError("leg readings: every receiver compiled, with one late window")
+        for i, rx in enumerate(rxs):
+            if not (_same_memory(rx.encoder._lv, readings[i, 0:2])
+                    and _same_memory(rx.force_sensor._f, readings[i, 2:3])):
+                raise ValueError(f"leg readings: {rx.name}'s readings are not row {i} of "
+                                 "`readings`")
+        self.receivers = rxs
+        nodes = rxs[0].rows.shape[0]
+        self.readings = readings
+        self.ok = np.zeros(n, dtype=bool) if ok is None else ok
+        if self.ok.shape != (n,) or self.ok.dtype != np.bool_:
+            raise ValueError(f"leg readings: ok must be bool ({n},)")
+        self.both = np.zeros((n, nodes), dtype=bool)
+        self.both_rows = tuple(self.both[i] for i in range(n))
+        self._served = np.zeros(n, dtype=np.int64)
+        st = np.stack([rx.rows for rx in rxs])
+        vals = np.stack([rx.values for rx in rxs])
+        times = np.zeros((n, 2, 2, nodes), dtype=np.int64)
+        valid = np.zeros((n, 2, nodes), dtype=bool)
+        e0, f0 = rxs[0].encoder._rows, rxs[0].force_sensor._rows
+        idx = np.zeros((2, 2), dtype=np.int64)
+        limits = np.zeros((2, 2, 2))
+        idx[0], limits[0] = e0._idx, e0._limits
+        idx[1, :1], limits[1, :1] = f0._idx, f0._limits
+        for i, rx in enumerate(rxs):
+            enc, frc = rx.encoder, rx.force_sensor
+            if not (np.array_equal(enc._rows._idx, idx[0])
+                    and np.array_equal(frc._rows._idx, idx[1, :1])
+                    and np.array_equal(enc._rows._limits, limits[0])
+                    and np.array_equal(frc._rows._limits, limits[1, :1])):
+                raise ValueError(f"leg readings: {rx.name} reads another layout")
+            times[i, 0], times[i, 1] = enc._times, frc._times
+            valid[i, 0], valid[i, 1] = enc.reading.valid, frc.reading.valid
+            rx._adopt_rows(st[i], vals[i])
+            enc._times = times[i, 0]
+            enc.reading.t_ns, enc.reading.age_ns = times[i, 0, 0], times[i, 0, 1]
+            enc.reading.valid = valid[i, 0]
+            frc._times = times[i, 1]
+            frc.reading.t_ns, frc.reading.age_ns = times[i, 1, 0], times[i, 1, 1]
+            frc.reading.valid = valid[i, 1]
+            enc._rows = _RowReader(rx, tuple(enc._rows._idx.tolist()), enc._lv, enc._times,
+                                   enc.reading.valid)
+            frc._rows = _RowReader(rx, tuple(frc._rows._idx.tolist()), frc._f, frc._times,
+                                   frc.reading.valid)
+        self._args = (rxs[0].late_ns, st, vals, idx, limits, readings, times, valid, self.both,
+                      self.ok, self._served)
+
+        _warm_up_legs(self._args)
+
+    def read(self, now_ns: int) -> None:
+        """Every receiver's encoder and load-cell readings at `now_ns`; `both`, `ok`."""
+        if read_legs(now_ns, *self._args):  # the audit found some: must stay 0
+            for rx, k in zip(self.receivers, self._served.tolist(), strict=True):
+                rx.served_invalid += k
+
+
+def _same_memory(a: np.ndarray, b: np.ndarray) -> bool:
+    """`a` is the array `b` views (same first byte, shape and strides)."""
+    return (a.shape == b.shape and a.strides == b.strides
+            and a.__array_interface__["data"][0] == b.__array_interface__["data"][0])
+
+
+_warm_legs = False
+
+
+def _warm_up_legs(args: tuple) -> None:
+    """Load (or compile) `read_legs` at construction with the types `read` passes (on scratch
+    copies; once a process)."""
+    global _warm_legs
+    if not _warm_legs:
+        read_legs(0, args[0], *(a.copy() for a in args[1:]))
+        _warm_legs = True
 
 
 _warm = False

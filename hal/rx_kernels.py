@@ -225,3 +225,33 @@ def read_rows(now_ns, late_ns, st, vals, idx, limits, out, times, valid):
         if ok and not inside:
             served_invalid += 1
     return served_invalid
+
+
+@kernel
+def read_legs(now_ns, late_ns, st, vals, idx, limits, readings, times, valid, both, ok, served):
+    """Every leg receiver's encoder and load-cell readings in one call: `read_rows` twice per
+    leg i (encoder signals `idx[0]` into readings[i, 0:2], load cell `idx[1, :1]` into
+    readings[i, 2:3]), then `both[i]` = both valid per strut and `ok[i]` = all of them.
+
+    st, vals: (legs, nodes, ...) the receivers' rows. idx int64 (2, 2) and limits (2, 2, 2):
+    the encoder's and the load cell's signal indices and DBC ranges (the load cell's second
+    row unused). readings (legs, 3, nodes); times int64 (legs, 2, 2, nodes) and valid bool
+    (legs, 2, nodes): the encoder's then the load cell's. served int64 (legs,) ← each leg's
+    audit count (`read_rows`'s result, both readers); returns their sum. Reference:
+    `StrutEncoder.read` and `StrutForceSensor.read` of each receiver, `numpy.logical_and`, `all`.
+    """
+    total = 0
+    for i in range(st.shape[0]):
+        s = read_rows(now_ns, late_ns, st[i], vals[i], idx[0], limits[0], readings[i, 0:2],
+                      times[i, 0], valid[i, 0])
+        s += read_rows(now_ns, late_ns, st[i], vals[i], idx[1, :1], limits[1, :1],
+                       readings[i, 2:3], times[i, 1], valid[i, 1])
+        served[i] = s
+        total += s
+        a = True
+        for j in range(valid.shape[2]):
+            b = valid[i, 0, j] and valid[i, 1, j]
+            both[i, j] = b
+            a = a and b
+        ok[i] = a
+    return total

@@ -8,20 +8,25 @@ compile worker can compile) them ahead of the run.
 
 from __future__ import annotations
 
+import numpy as np
+
 from hal import batch_codec
 from hal.codec import load_protocol
 from hal.hal_config import load_hal_config
 from hal.jit import registries_without_scipy
-from hal.rx import LegBusRx
+from hal.rx import LegBusRx, LegReadings
 from hal.tx import Actuator
 
 _PERIOD_NS = 3_000_000  # any positive period: the kernels' types do not depend on it
 
 
 def warm_up() -> None:
-    """Construct a leg receiver and a leg transmitter (each warms its kernels once a process)."""
+    """Construct a leg receiver, the legs' readings over it and a leg transmitter (each warms
+    its kernels once a process)."""
     with registries_without_scipy():
         protocol = load_protocol()
-        LegBusRx(protocol, load_hal_config(), _PERIOD_NS)
+        readings = np.zeros((1, 3, len(protocol.cylinders)))
+        rx = LegBusRx(protocol, load_hal_config(), _PERIOD_NS, readings=readings[0])
+        LegReadings([rx], readings)
         Actuator(protocol)
         batch_codec.warm_up()

@@ -377,3 +377,56 @@ def test_the_imu_audit_of_one_reading_counts_as_the_general_audit():
         body.served_invalid = 0
         audit.count_one(values, t, now)
         assert body.served_invalid == general, (values, now - t)
+
+
+def test_the_legs_readings_in_one_call_equal_each_receivers_own_reads():
+    from hal.rx import LegReadings
+
+    n = 2
+    rng = np.random.default_rng(8)
+    block = np.zeros((n, 3, 6))
+    banked = [LegBusRx(PROTO, CFG, PERIOD, readings=block[i]) for i in range(n)]
+    legs = LegReadings(banked, block)
+    plain = [LegBusRx(PROTO, CFG, PERIOD) for _ in range(n)]
+    queues = [(_Queue(True), _Queue(True)) for _ in range(n)]
+    counters, silent = [[0] * 6 for _ in range(n)], [set() for _ in range(n)]
+    li = TPDO[0].payload_names.index("strut_length")
+    served = 0
+    for k in range(800):
+        now = k * PERIOD + 500_000
+        for i in range(n):
+            if rng.random() < 0.01:
+                silent[i] = {int(rng.integers(6))} if not silent[i] else set()
+            frames = [(t / 1e9, fid, d) for t, fid, d in
+                      _corpus_cycle(rng, k, counters[i], silent[i], now)]
+            for q in queues[i]:
+                q.frames = list(frames)
+            assert banked[i].poll(queues[i][0], now) == plain[i].poll(queues[i][1], now)
+            if k % 97 == 13:  # a stored value out of the DBC range: the audit must count it
+                for rx in (banked[i], plain[i]):
+                    rx.values[k % 6, li] = 1e9
+        late = CFG.late_age_cycles * PERIOD
+        at = now + int(rng.choice([0, 100_000, late - 400_000, late - 399_999, 3_500_000]))
+        legs.read(at)
+        for i in range(n):
+            a_enc, a_frc = banked[i].encoder.reading, banked[i].force_sensor.reading
+            b_enc, b_frc = plain[i].encoder.read(at), plain[i].force_sensor.read(at)
+            for a, b in ((a_enc, b_enc), (a_frc, b_frc)):
+                for name in a.__dataclass_fields__:
+                    assert np.array_equal(getattr(a, name), getattr(b, name)), (k, i, name)
+            both = np.logical_and(b_enc.valid, b_frc.valid)
+            assert np.array_equal(legs.both[i], both) and legs.ok[i] == both.all(), (k, i)
+            assert banked[i].served_invalid == plain[i].served_invalid, (k, i)
+            assert banked[i].as_dict() == plain[i].as_dict(), (k, i)
+            served = max(served, plain[i].served_invalid)
+            assert np.array_equal(block[i], [a_enc.lengths_m, a_enc.velocities_mps,
+                                             a_frc.forces_n])
+    assert served > 0  # the audit was exercised
+
+
+def test_the_legs_readings_refuse_receivers_not_reading_into_the_buffer():
+    from hal.rx import LegReadings
+
+    block = np.zeros((1, 3, 6))
+    with pytest.raises(ValueError, match="not row 0"):
+        LegReadings([LegBusRx(PROTO, CFG, PERIOD)], block)
