@@ -380,6 +380,16 @@ class LegController:
         self._fz[6] = cp.z_damping_n_s_per_m
         self._fz[7] = self._mg
         self._fz[9], self._fz[10] = self._sat_lim
+        if self._fused:  # the compiled calls' fixed arguments, bound once (a step is every cycle)
+            lin = self._lin
+            self._pre_gs = self.gs.kernel_args(period_s)  # the same arrays at a fixed period
+            self._pre_mid = (period_s, self._ref_now, self._y_ref, *lin._head)
+            self._pre_tail = (*lin._tail, self.mpc.ny, *self.mpc.condense_args, self._pre)
+            self._edit_head = (lin.J, self.force_z, self._scale_xy, self._xy_gain)
+            self._edit_tail = (self._fz, *self._u_lim, *lin.edit_ws)
+            self._zero_wrench = lin._zero6
+            self._use_wrench = cp.use_external_wrench
+        self._seen: tuple = (None,) * 4  # the estimate's vectors known to be float64 C arrays
 
     def fill_msg(self, msg: dict, command: np.ndarray, est: LegEstimate) -> None:
         """The "/fw/leg<i>/control" message (firmware/topics.py): `command` is what the app
@@ -416,7 +426,7 @@ class LegController:
 
     def activate(self, est: LegEstimate, f_target: float) -> None:
         """Bumpless start: previous command = measured strut forces, loops reset."""
-        self._u_prev = est.strut_forces.copy()
+        self._u_prev = np.array(est.strut_forces, dtype=np.float64)  # a float64 C copy
         self.f_target = f_target
         self.last_inputs.clear()
         self.z_offset = 0.0
@@ -497,16 +507,17 @@ class LegController:
             ext = _f64(ref.preview(t1, dt_ns, n) if ny == 6
                        else ref.preview(t1 - dt_ns, dt_ns, n + 2))
             sample = _f64(ref.sample(t_k))
-        lin = self._lin
-        u_prev = _f64(self._u_prev)
-        pose = _f64(est.pose)
-        twist = _f64(est.twist)
+        u_prev = self._u_prev  # float64 C: set by `activate` and below only
+        pose, twist, forces = est.pose, est.twist, est.strut_forces
+        wrench = est.wrench_ext if self._use_wrench else self._zero_wrench
+        seen = self._seen
+        if not (pose is seen[0] and twist is seen[1] and wrench is seen[2]
+                and forces is seen[3]):
+            pose, twist, wrench, forces = self._as_f64(pose, twist, wrench, forces)
         pre = self._pre
         ref_now = self._ref_now
-        kc.mpc_pre_into(sample, self.z_offset, hold, *self.gs.kernel_args(self._dt), ext,
-                        self._dt, ref_now, self._y_ref, *lin._head, pose, twist,
-                        _f64(lin.wrench(est)), _f64(est.strut_forces), u_prev, *lin._tail, ny,
-                        *mpc.condense_args, pre)
+        kc.mpc_pre_into(sample, self.z_offset, hold, *self._pre_gs, ext, *self._pre_mid, pose,
+                        twist, wrench, forces, u_prev, *self._pre_tail)
         self.last_ref = ref_now
         if pre[0] == 0.0:
             raise KinematicsError(
@@ -521,14 +532,19 @@ class LegController:
             fz[3] = self.impedance.state.e_dot
             fz[4] = f_goal
             fz[8] = ref_now[2]
-        lo, hi = self._u_lim
-        sat = kc.wrench_edits_into(u, lin.J, self.force_z, self._scale_xy, self._xy_gain,
-                                   _f64(inp.f_xy), fz, lo, hi, *lin.edit_ws)
+        sat = kc.wrench_edits_into(u, *self._edit_head, _f64(inp.f_xy), *self._edit_tail)
         if sat < 0:
             raise np.linalg.LinAlgError("strut Jacobian is singular")
         self._u_prev = u
         self.saturated = sat == 1
         return u
+
+    def _as_f64(self, *vectors: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The estimate's vectors as float64 C arrays, remembered: the next cycle's vectors are
+        these very arrays only where no copy was made (an array's dtype and layout never
+        change), so only then is the conversion skipped."""
+        self._seen = out = tuple(_f64(v) for v in vectors)
+        return out
 
     def _ref_motion(self, t_k: int) -> tuple[np.ndarray, np.ndarray]:
         """Reference twist (6,) and acceleration (6,) where the command lands (t_k + delay), by

@@ -182,3 +182,37 @@ def test_the_bodys_share_enters_the_prediction_on_a_free_base_only():
                                                      + h**2 / mp.body_inertia_kgm2[0])
     assert lateral[True] / lateral[False] == pytest.approx(want, rel=1e-9)
     assert 3.0 < want < 4.0
+
+
+@pytest.mark.parametrize("kind", ["strided", "float32"])
+def test_the_step_converts_an_estimate_that_is_not_float64_every_cycle(kind):
+    # the compiled step skips the float64 conversion for the estimate's own float64 arrays it
+    # has seen; a vector that needs a copy (a strided view, another dtype) must be converted
+    # again every cycle, its changing contents seen: bit for bit the float64 estimate's steps
+    rng = np.random.default_rng(3)
+    a, est_a = _controller("adaptive")
+    b, est_b = _controller("adaptive")
+    blocks = {f: np.zeros((6, 2)) for f in ("pose", "twist", "wrench_ext", "strut_forces")}
+    stable = {f: np.zeros(6) for f in ("pose", "twist", "wrench_ext", "strut_forces")}
+    for f, v in stable.items():
+        setattr(est_a, f, v)
+    for k in range(20):
+        values = {"pose": np.array(NEUTRAL_POSE) + rng.normal(0, [2e-3] * 3 + [5e-3] * 3),
+                  "twist": rng.normal(0, [0.02] * 3 + [0.1] * 3),
+                  "wrench_ext": rng.normal(0, [20.0, 20.0, 100.0, 5.0, 5.0, 5.0]),
+                  "strut_forces": rng.normal(-100, 5.0, 6)}
+        for f, v in values.items():
+            v = v.astype(np.float32).astype(np.float64)  # exact in float32 too
+            stable[f][:] = v  # the same arrays every cycle, contents changed in place
+            if kind == "strided":
+                if k == 0:
+                    setattr(est_b, f, blocks[f][:, 0])  # every other float of a (6, 2) block
+                getattr(est_b, f)[:] = v
+            else:
+                if k == 0:
+                    setattr(est_b, f, np.zeros(6, dtype=np.float32))
+                getattr(est_b, f)[:] = v
+        ua = a.step(est_a, (k + 1) * 3_000_000).copy()
+        ub = b.step(est_b, (k + 1) * 3_000_000).copy()
+        assert np.array_equal(ua, ub), k
+    assert a._seen[0] is est_a.pose and b._seen[0] is not est_b.pose
