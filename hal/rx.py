@@ -38,6 +38,7 @@ and from SocketCAN error frames, the same in lockstep (`hal.lockstep_bus`) and o
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 
@@ -66,6 +67,7 @@ from hal.rx_kernels import (
     ST_N,
     accept_rows,
     pack_constants,
+    read_legs,
     read_rows,
     signal_layout,
 )
@@ -372,6 +374,16 @@ class _Audit:
             ):
                 self._rx.served_invalid += 1
 
+    def count_one(self, values: list[float], t_ns: int, now: int) -> None:
+        """`count` of one reading handed out as valid: its k values and its stamp."""
+        if 0 <= now - t_ns <= self._late_ns:
+            for x, (lo, hi) in zip(values, self._limits, strict=True):
+                if lo > x or x > hi:  # as `count`'s first test: a NaN passes it
+                    break
+            else:
+                return
+        self._rx.served_invalid += 1
+
 
 class _RowReader:
     """Signals `idx` of a compiled leg receiver's rows, read in one call (`read_rows`)."""
@@ -392,13 +404,14 @@ class _RowReader:
 class StrutEncoder:
     """Strut length and velocity of the six cylinder nodes of one leg bus."""
 
-    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, li: int, vi: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, li: int, vi: int,
+                 lv: np.ndarray | None = None) -> None:
         self._streams = streams
         self._li, self._vi = li, vi
         self._late_ns = rx.late_ns
         n = len(rx.health)
         # rows of two blocks (lengths, velocities; t_ns, age_ns): one store each per read
-        self._lv = np.zeros((2, n))
+        self._lv = np.zeros((2, n)) if lv is None else lv
         self._times = np.zeros((2, n), dtype=np.int64)
         self.reading = EncoderReading(self._lv[0], self._lv[1], self._times[0], self._times[1],
                                       np.zeros(n, dtype=bool))
@@ -435,12 +448,13 @@ class StrutEncoder:
 class StrutForceSensor:
     """Axial force of the six cylinder nodes of one leg bus (the load cell in each strut)."""
 
-    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, fi: int) -> None:
+    def __init__(self, rx: _BusRx, streams: list[RxStream] | None, fi: int,
+                 f: np.ndarray | None = None) -> None:
         self._streams = streams
         self._fi = fi
         self._late_ns = rx.late_ns
         n = len(rx.health)
-        self._f = np.zeros((1, n))
+        self._f = np.zeros((1, n)) if f is None else f
         self._times = np.zeros((2, n), dtype=np.int64)  # rows t_ns, age_ns: one store per read
         self.reading = ForceReading(self._f[0], self._times[0], self._times[1],
                                     np.zeros(n, dtype=bool))
@@ -479,11 +493,13 @@ class LegBusRx(_BusRx):
     `compiled` (default): the TPDOs' checks, the end-of-poll accounting and the readings run as
     compiled kernels over per-node state rows (hal/rx_kernels.py; the nodes' health is a
     `NodeHealthRow` on them). `compiled=False`: the `RxStream` path, their reference.
+    `readings`: a C-contiguous float64 (3, n nodes) array the readings live in (rows: lengths m,
+    velocities m/s, forces N), e.g. a row of the caller's stacked per-leg buffer; default own.
     """
 
     def __init__(
         self, protocol: Protocol, config: HalConfig, period_ns: int, bus_name: str = "leg0",
-        *, compiled: bool = True,
+        *, compiled: bool = True, readings: np.ndarray | None = None,
     ) -> None:
         super().__init__(protocol, config, period_ns, bus_name)
         self.compiled = compiled
@@ -493,14 +509,21 @@ class LegBusRx(_BusRx):
         names = c0.payload_names
         li, vi = names.index("strut_length"), names.index("strut_velocity")
         fi = names.index("strut_force")
+        n_nodes = len(nodes)
+        if readings is not None and (readings.shape != (3, n_nodes)
+                                     or readings.dtype != np.float64
+                                     or not readings.flags.c_contiguous):
+            raise ValueError(f"readings must be C-contiguous float64 (3, {n_nodes}), got "
+                             f"{readings.dtype} {readings.shape}")
+        lv, f = (None, None) if readings is None else (readings[0:2], readings[2:3])
         if not compiled:
             streams = []
             for node in nodes:
                 h = self._add_node(node)
                 streams.append(self._add_stream(h, "TPDO", node, config.timeout_cycles))
             self._finish("leg")
-            self.encoder = StrutEncoder(self, streams, li, vi)
-            self.force_sensor = StrutForceSensor(self, streams, fi)
+            self.encoder = StrutEncoder(self, streams, li, vi, lv)
+            self.force_sensor = StrutForceSensor(self, streams, fi, f)
             return
         self._check_layout(codecs)
         n, pay = len(nodes), c0.payload_specs
@@ -527,9 +550,15 @@ class LegBusRx(_BusRx):
         self._raw, self._meta = self._fr
         self._state = (self.rows, self._hst, self.values,
                        pack_constants(par, seeds, sigi, CRC8_TABLE), sigf)
-        self.encoder = StrutEncoder(self, None, li, vi)
-        self.force_sensor = StrutForceSensor(self, None, fi)
+        self.encoder = StrutEncoder(self, None, li, vi, lv)
+        self.force_sensor = StrutForceSensor(self, None, fi, f)
         _warm_up(self)
+
+    def _adopt_rows(self, rows: np.ndarray, values: np.ndarray) -> None:
+        """Its stream rows and payloads move into `rows`, `values` (a caller's stacked
+        buffers, `LegReadings`; the values already copied there)."""
+        self.rows, self.values = rows, values
+        self._state = (rows, self._hst, values, *self._state[3:])
 
     @staticmethod
     def _check_layout(codecs: list[MessageCodec]) -> None:
@@ -625,6 +654,97 @@ class LegBusRx(_BusRx):
         route(msg, now_ns)
 
 
+class LegReadings:
+    """Every leg receiver's encoder and load-cell readings in one compiled call (`read_legs`).
+
+    `read(now_ns)` is `rx.encoder.read(now_ns)` and `rx.force_sensor.read(now_ns)` of every
+    receiver (the same readings, flags and audit counts), then `both[i]` (nodes,) bool: strut
+    j's encoder and load cell both valid, and `ok[i]`: all of them. The receivers' state rows
+    and the readings' stamps and flags become rows of stacked arrays allocated here (values
+    kept); the readings' values must already be rows of one stacked buffer `readings`
+    (legs, 3, nodes) (`LegBusRx(readings=...)`). `ok`: the caller's (legs,) bool array to
+    write into (default own).
+    """
+
+    def __init__(self, receivers: Sequence[LegBusRx], readings: np.ndarray,
+                 ok: np.ndarray | None = None) -> None:
+        rxs = tuple(receivers)
+        n = len(rxs)
+        if not all(rx.compiled for rx in rxs) or len({rx.late_ns for rx in rxs}) > 1:
+            raise ValueError("leg readings: every receiver compiled, with one late window")
+        for i, rx in enumerate(rxs):
+            if not (_same_memory(rx.encoder._lv, readings[i, 0:2])
+                    and _same_memory(rx.force_sensor._f, readings[i, 2:3])):
+                raise ValueError(f"leg readings: {rx.name}'s readings are not row {i} of "
+                                 "`readings`")
+        self.receivers = rxs
+        nodes = rxs[0].rows.shape[0]
+        self.readings = readings
+        self.ok = np.zeros(n, dtype=bool) if ok is None else ok
+        if self.ok.shape != (n,) or self.ok.dtype != np.bool_:
+            raise ValueError(f"leg readings: ok must be bool ({n},)")
+        self.both = np.zeros((n, nodes), dtype=bool)
+        self.both_rows = tuple(self.both[i] for i in range(n))
+        self._served = np.zeros(n, dtype=np.int64)
+        st = np.stack([rx.rows for rx in rxs])
+        vals = np.stack([rx.values for rx in rxs])
+        times = np.zeros((n, 2, 2, nodes), dtype=np.int64)
+        valid = np.zeros((n, 2, nodes), dtype=bool)
+        e0, f0 = rxs[0].encoder._rows, rxs[0].force_sensor._rows
+        idx = np.zeros((2, 2), dtype=np.int64)
+        limits = np.zeros((2, 2, 2))
+        idx[0], limits[0] = e0._idx, e0._limits
+        idx[1, :1], limits[1, :1] = f0._idx, f0._limits
+        for i, rx in enumerate(rxs):
+            enc, frc = rx.encoder, rx.force_sensor
+            if not (np.array_equal(enc._rows._idx, idx[0])
+                    and np.array_equal(frc._rows._idx, idx[1, :1])
+                    and np.array_equal(enc._rows._limits, limits[0])
+                    and np.array_equal(frc._rows._limits, limits[1, :1])):
+                raise ValueError(f"leg readings: {rx.name} reads another layout")
+            times[i, 0], times[i, 1] = enc._times, frc._times
+            valid[i, 0], valid[i, 1] = enc.reading.valid, frc.reading.valid
+            rx._adopt_rows(st[i], vals[i])
+            enc._times = times[i, 0]
+            enc.reading.t_ns, enc.reading.age_ns = times[i, 0, 0], times[i, 0, 1]
+            enc.reading.valid = valid[i, 0]
+            frc._times = times[i, 1]
+            frc.reading.t_ns, frc.reading.age_ns = times[i, 1, 0], times[i, 1, 1]
+            frc.reading.valid = valid[i, 1]
+            enc._rows = _RowReader(rx, tuple(enc._rows._idx.tolist()), enc._lv, enc._times,
+                                   enc.reading.valid)
+            frc._rows = _RowReader(rx, tuple(frc._rows._idx.tolist()), frc._f, frc._times,
+                                   frc.reading.valid)
+        self._args = (rxs[0].late_ns, st, vals, idx, limits, readings, times, valid, self.both,
+                      self.ok, self._served)
+
+        _warm_up_legs(self._args)
+
+    def read(self, now_ns: int) -> None:
+        """Every receiver's encoder and load-cell readings at `now_ns`; `both`, `ok`."""
+        if read_legs(now_ns, *self._args):  # the audit found some: must stay 0
+            for rx, k in zip(self.receivers, self._served.tolist(), strict=True):
+                rx.served_invalid += k
+
+
+def _same_memory(a: np.ndarray, b: np.ndarray) -> bool:
+    """`a` is the array `b` views (same first byte, shape and strides)."""
+    return (a.shape == b.shape and a.strides == b.strides
+            and a.__array_interface__["data"][0] == b.__array_interface__["data"][0])
+
+
+_warm_legs = False
+
+
+def _warm_up_legs(args: tuple) -> None:
+    """Load (or compile) `read_legs` at construction with the types `read` passes (on scratch
+    copies; once a process)."""
+    global _warm_legs
+    if not _warm_legs:
+        read_legs(0, args[0], *(a.copy() for a in args[1:]))
+        _warm_legs = True
+
+
 _warm = False
 
 
@@ -661,8 +781,8 @@ class Imu:
         r.age_ns = now_ns - r.t_ns
         r.valid = g.ok and a.ok and r.age_ns <= self._late_ns
         if r.valid:
-            self._audit_g.count([[x] for x in gv], [g.t_ns], [True], now_ns)
-            self._audit_a.count([[x] for x in av], [a.t_ns], [True], now_ns)
+            self._audit_g.count_one(gv, g.t_ns, now_ns)
+            self._audit_a.count_one(av, a.t_ns, now_ns)
         return r
 
 

@@ -71,6 +71,21 @@ def test_good_frames_give_valid_quantised_readings_with_age(buses):
     assert rx.encoder.read(800_000) is enc  # preallocated, updated in place
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_readings_live_in_the_callers_buffer(buses, compiled):
+    fw, dev = buses
+    block = np.zeros((2, 3, 6))  # a caller's stacked per-leg buffer; this receiver is row 1
+    rx = LegBusRx(PROTO, CFG, PERIOD, compiled=compiled, readings=block[1])
+    _cycle(dev, 0, [0] * 6)
+    rx.poll(fw, 600_000)
+    enc, frc = rx.encoder.read(700_000), rx.force_sensor.read(700_000)
+    assert enc.valid.all() and frc.valid.all()
+    assert np.array_equal(block[1], [enc.lengths_m, enc.velocities_mps, frc.forces_n])
+    assert block[1, 0, 0] == pytest.approx(_value(0)[0], abs=1e-6) and not block[0].any()
+    with pytest.raises(ValueError, match="readings"):
+        LegBusRx(PROTO, CFG, PERIOD, compiled=compiled, readings=np.zeros((6, 3)))
+
+
 def test_nothing_valid_before_the_first_frame(buses):
     fw, _ = buses
     rx = LegBusRx(PROTO, CFG, PERIOD)
@@ -342,3 +357,76 @@ def test_the_compiled_leg_receiver_equals_the_reference_on_a_seeded_corpus(plain
     # every kind of bad frame and state occurred in the corpus
     assert seen >= {"length", "crc", "out_of_range", "repeated", "skipped", "late", "early",
                     "implausible", "timeout"}, seen
+
+
+def test_the_imu_audit_of_one_reading_counts_as_the_general_audit():
+    body = BodyBusRx(PROTO, CFG, PERIOD)
+    audit = body.imu._audit_g
+    rng = np.random.default_rng(5)
+    (lo, hi) = audit._limits[0]
+    late = body.late_ns
+    picks = [0.0, lo, hi, lo - 1.0, hi + 1.0, np.nan, np.inf, -np.inf]
+    for _ in range(2000):
+        values = [float(rng.choice(picks)) if rng.random() < 0.3 else float(rng.uniform(lo, hi))
+                  for _ in range(3)]
+        now = 10 * PERIOD
+        t = int(now - rng.choice([0, 1, late, late + 1, -1, PERIOD]))
+        body.served_invalid = 0
+        audit.count([[x] for x in values], [t], [True], now)
+        general = body.served_invalid
+        body.served_invalid = 0
+        audit.count_one(values, t, now)
+        assert body.served_invalid == general, (values, now - t)
+
+
+def test_the_legs_readings_in_one_call_equal_each_receivers_own_reads():
+    from hal.rx import LegReadings
+
+    n = 2
+    rng = np.random.default_rng(8)
+    block = np.zeros((n, 3, 6))
+    banked = [LegBusRx(PROTO, CFG, PERIOD, readings=block[i]) for i in range(n)]
+    legs = LegReadings(banked, block)
+    plain = [LegBusRx(PROTO, CFG, PERIOD) for _ in range(n)]
+    queues = [(_Queue(True), _Queue(True)) for _ in range(n)]
+    counters, silent = [[0] * 6 for _ in range(n)], [set() for _ in range(n)]
+    li = TPDO[0].payload_names.index("strut_length")
+    served = 0
+    for k in range(800):
+        now = k * PERIOD + 500_000
+        for i in range(n):
+            if rng.random() < 0.01:
+                silent[i] = {int(rng.integers(6))} if not silent[i] else set()
+            frames = [(t / 1e9, fid, d) for t, fid, d in
+                      _corpus_cycle(rng, k, counters[i], silent[i], now)]
+            for q in queues[i]:
+                q.frames = list(frames)
+            assert banked[i].poll(queues[i][0], now) == plain[i].poll(queues[i][1], now)
+            if k % 97 == 13:  # a stored value out of the DBC range: the audit must count it
+                for rx in (banked[i], plain[i]):
+                    rx.values[k % 6, li] = 1e9
+        late = CFG.late_age_cycles * PERIOD
+        at = now + int(rng.choice([0, 100_000, late - 400_000, late - 399_999, 3_500_000]))
+        legs.read(at)
+        for i in range(n):
+            a_enc, a_frc = banked[i].encoder.reading, banked[i].force_sensor.reading
+            b_enc, b_frc = plain[i].encoder.read(at), plain[i].force_sensor.read(at)
+            for a, b in ((a_enc, b_enc), (a_frc, b_frc)):
+                for name in a.__dataclass_fields__:
+                    assert np.array_equal(getattr(a, name), getattr(b, name)), (k, i, name)
+            both = np.logical_and(b_enc.valid, b_frc.valid)
+            assert np.array_equal(legs.both[i], both) and legs.ok[i] == both.all(), (k, i)
+            assert banked[i].served_invalid == plain[i].served_invalid, (k, i)
+            assert banked[i].as_dict() == plain[i].as_dict(), (k, i)
+            served = max(served, plain[i].served_invalid)
+            assert np.array_equal(block[i], [a_enc.lengths_m, a_enc.velocities_mps,
+                                             a_frc.forces_n])
+    assert served > 0  # the audit was exercised
+
+
+def test_the_legs_readings_refuse_receivers_not_reading_into_the_buffer():
+    from hal.rx import LegReadings
+
+    block = np.zeros((1, 3, 6))
+    with pytest.raises(ValueError, match="not row 0"):
+        LegReadings([LegBusRx(PROTO, CFG, PERIOD)], block)
