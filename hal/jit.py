@@ -8,9 +8,10 @@ tested against (and could differ between machines). The firmware's kernels use i
 
 numba's first dispatch in a process loads its lowering registries, and with them numba imports
 SciPy's BLAS (`scipy.linalg`, a few hundred ms) for `np.dot` and friends whenever SciPy is
-installed. No kernel uses BLAS or LAPACK, so the warm-ups dispatch inside
-`registries_without_scipy`: the registries load as numba loads them without SciPy, and a kernel
-calling a BLAS routine would fail to compile, which the kernel tests see.
+installed, and cffi (with pycparser's lexer, ~70 ms) to type cffi functions. No kernel uses
+BLAS, LAPACK or cffi, so the warm-ups dispatch inside `registries_without_scipy`: the registries
+load as numba loads them without SciPy and cffi, and a kernel calling a BLAS routine would fail
+to compile, which the kernel tests see.
 
 A fresh installation compiles every kernel once (numba compiles in one thread, holding the
 GIL), then loads them from numba's on-disk cache. `load_or_compile` runs the warm-ups ("module:
@@ -28,6 +29,8 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from typing import IO
@@ -42,22 +45,65 @@ kernel = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy",
 """Decorate a function as a compiled kernel (no C-callable twin: no kernel is passed as a
 function pointer, and building one costs about 7 % of a cold compile)."""
 
-_SCIPY_BLAS = "scipy.linalg.cython_blas"  # what numba.np.linalg.ensure_blas imports
+_UNUSED = (
+    "scipy.linalg.cython_blas",  # what numba.np.linalg.ensure_blas imports
+    "cffi",  # what numba.core.typing.cffi_utils imports (building pycparser's lexer)
+)
+"""Modules numba's registries import when installed, for features no kernel uses."""
 _COMPILE = "numba:compile"  # numba's event around compiling one kernel for one signature
+_SHAPE_MESSAGE = "cannot assign slice from input of different size"  # numba's generic target's
+
+
+def _raise_shape_mismatch(src_shapes: tuple, index_shape: tuple) -> None:
+    """What a compiled slice assignment calls when the shapes differ (lowered by `_plain`)."""
+    raise ValueError(_SHAPE_MESSAGE)
+
+
+@numba.extending.overload(_raise_shape_mismatch)
+def _plain(src_shapes: object, index_shape: object) -> Callable:
+    def impl(src_shapes: object, index_shape: object) -> None:
+        raise ValueError(_SHAPE_MESSAGE)
+
+    return impl
+
+
+class _PlainShapeMessage(event.Listener):
+    """At a process's first compile, a slice assignment's shape mismatch gets a constant message.
+
+    numba's CPU target builds the message from the shapes with f-strings, `str.join` and integer
+    formatting: compiling those string overloads costs a few CPU s in every compiling process
+    (they are not disk-cached) for a message that no correct kernel ever raises. The mismatch
+    still raises ValueError, with the message numba's generic target gives."""
+
+    done = False  # stays registered: removing a listener during numba's broadcast skips the next
+
+    def on_start(self, ev: event.Event) -> None:
+        if not self.done:
+            from numba.np import arrayobj
+
+            if hasattr(arrayobj, "raise_with_shape_context"):  # the stub `fancy_setslice` calls
+                arrayobj.raise_with_shape_context = _raise_shape_mismatch
+            self.done = True
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+
+event.register(_COMPILE, _PlainShapeMessage())
 
 
 @contextmanager
 def registries_without_scipy() -> Iterator[None]:
-    """numba's registries load (at the first dispatch) as if SciPy were absent: no BLAS import."""
-    if _SCIPY_BLAS in sys.modules:  # already imported by someone: nothing to save
-        yield
-        return
-    sys.modules[_SCIPY_BLAS] = None  # an import of it raises ImportError (the import protocol)
+    """numba's registries load (at the first dispatch) as if SciPy's BLAS and cffi were absent."""
+    absent = [m for m in _UNUSED if m not in sys.modules]  # one imported already: nothing to save
+    for m in absent:
+        sys.modules[m] = None  # an import of it raises ImportError (the import protocol)
     try:
         yield
     finally:
-        if sys.modules.get(_SCIPY_BLAS, 0) is None:
-            del sys.modules[_SCIPY_BLAS]
+        for m in absent:
+            if sys.modules.get(m, 0) is None:
+                del sys.modules[m]
 
 
 class NotCached(WheellegError, RuntimeError):
@@ -144,11 +190,45 @@ def load_or_compile(
 _CHILD = "import sys; from hal.jit import main; sys.exit(main(sys.argv[1:]))"
 
 
-def _spawn(lane: Sequence[str], err: IO[bytes]) -> tuple[subprocess.Popen, IO[bytes]]:
-    """A child running the warm-ups of `lane`; its stderr goes to `err` (no pipe to fill)."""
+class _Forked:
+    """A forked compile worker, waited for like a `subprocess.Popen`."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+
+    def wait(self) -> int:
+        return os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+
+
+def _spawn(lane: Sequence[str], err: IO[bytes]) -> tuple[_Forked | subprocess.Popen, IO[bytes]]:
+    """A child running the warm-ups of `lane`; its stderr goes to `err` (no pipe to fill).
+
+    Forked where the platform forks and this process runs one thread (a fork copies only the
+    calling thread, so another's locks could stay held): the child starts with the imports and
+    numba's registries already loaded, about a second of a fresh interpreter. Otherwise a fresh
+    interpreter."""
+    if _FORK and threading.active_count() == 1:
+        sys.stdout.flush()
+        sys.stderr.flush()  # else the child would write the parent's pending output again
+        pid = os.fork()
+        if pid == 0:  # the child: run the lane, leave without the parent's exit handlers
+            code = 1
+            try:
+                os.dup2(err.fileno(), 2)
+                os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+                code = main(lane)
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        return _Forked(pid), err
     child = subprocess.Popen([sys.executable, "-c", _CHILD, *lane], stdin=subprocess.DEVNULL,
                              stdout=subprocess.DEVNULL, stderr=err)
     return child, err
+
+
+_FORK = hasattr(os, "fork")  # POSIX; elsewhere a compile worker is a fresh interpreter
 
 
 def main(argv: Sequence[str]) -> int:

@@ -27,8 +27,8 @@ import heapq
 import math
 
 import numpy as np
-from numba import njit
 
+from hal.jit import kernel
 from plant.params import ActuatorParams, StrutParams
 
 MODE_BRAKE = 0
@@ -59,7 +59,7 @@ def apply_commands_reference(
     return False, 0
 
 
-@njit(cache=True)
+@kernel
 def apply_commands(mode, hold_m, target_n, force_cmd_n, last_cmd_ns, lengths_m, legs, struts,
                    forces_n, modes, t_ns, limit_n):
     """`apply_commands_reference`, compiled (no fastmath: the same IEEE results)."""
@@ -90,7 +90,7 @@ def apply_commands(mode, hold_m, target_n, force_cmd_n, last_cmd_ns, lengths_m, 
     return found, oldest
 
 
-@njit(cache=True)
+@kernel
 def lag_into(motor_force_n, target_n, alpha):
     """`motor += alpha * (target - motor)` element by element, in place (the current loop's
     exact first-order step); the same IEEE operations as the numpy expression."""

@@ -10,8 +10,8 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
 
+from hal.jit import kernel
 from plant.geometry import euler_zyx
 
 
@@ -53,7 +53,7 @@ class GroundTruth:
         return out
 
 
-@njit(cache=True)
+@kernel
 def poses_into(pos, rot, offsets, body_pose, plate_poses):
     """The poses of a snapshot, compiled: `body_pose` (6,) = body CoM in W and its ZYX angles,
     `plate_poses` (n, 6) = each plate's B in its leg's A (origin at the body-frame `offsets[i]`,
@@ -80,7 +80,7 @@ def poses_into(pos, rot, offsets, body_pose, plate_poses):
         _angles_into(rel, plate_poses[i], 3)
 
 
-@njit(cache=True)
+@kernel
 def _angles_into(r, out, at):
     """ZYX angles (roll, pitch, yaw) of rotation r into out[at:at+3] (`geometry.euler_zyx`)."""
     out[at] = math.atan2(r[2, 1], r[2, 2])

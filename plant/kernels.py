@@ -12,7 +12,8 @@ sensors' length history) in one call. Every formula, with its equation number, i
 in the reference modules; tests/plant/test_kernels.py checks this twin against them on seeded
 random and edge states, tests/plant/test_robot.py the loop against one `step` per substep.
 
-Numba `@njit(cache=True)`, no fastmath (IEEE semantics, so a run is reproducible bit for bit).
+Compiled with `hal.jit.kernel` (numba, cache on, no fastmath: IEEE semantics, so a run is
+reproducible bit for bit).
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from hal.jit import kernel
 from plant.actuator import lag_into
 from plant.geometry import SMALL_ANGLE_T2
 
@@ -82,7 +83,7 @@ def segments(polylines: list[list[tuple[float, float]]]) -> tuple[np.ndarray, np
     return seg, count
 
 
-@njit(cache=True)
+@kernel
 def wheel_contact(seg, count, ceiling, x, z, r):
     """Deepest contact of a circle (centre x, z, radius r) with a z(x) polyline (m).
 
@@ -113,7 +114,7 @@ def wheel_contact(seg, count, ceiling, x, z, r):
     return best, bnx, bnz
 
 
-@njit(cache=True)
+@kernel
 def _tyre_rows(k, zx, zy, ux, uy, v_roll, fn, dt):
     """plant/tyre.py `rows`."""
     ax = 1.0 / (1.0 + dt * abs(v_roll) / k[K_SIGX])
@@ -132,7 +133,7 @@ def _tyre_rows(k, zx, zy, ux, uy, v_roll, fn, dt):
     return limit * tx / mag, limit * ty / mag, 0.0, 0.0, True
 
 
-@njit(cache=True)
+@kernel
 def _tyre_update(k, zx, zy, ux, uy, force_x, force_y, sliding, v_roll, fn, dt):
     """plant/tyre.py `update`."""
     if sliding:
@@ -148,7 +149,7 @@ def _tyre_update(k, zx, zy, ux, uy, force_x, force_y, sliding, v_roll, fn, dt):
     return zx, zy
 
 
-@njit(cache=True)
+@kernel
 def _axial(k, lengths, rates, mode, hold, motor, f, c):
     """plant/actuator.py `ActuatorBank.axial` into f, c (n, 6) (the rows' first six columns)."""
     n = lengths.shape[0]
@@ -173,7 +174,7 @@ def _axial(k, lengths, rates, mode, hold, motor, f, c):
             c[i, j] = cij
 
 
-@njit(cache=True)
+@kernel
 def _cholesky_solve(a, b, x):
     """Solve a x = b for one symmetric positive definite (m, m) a (overwritten by its factor)."""
     m = a.shape[0]
@@ -200,7 +201,7 @@ def _cholesky_solve(a, b, x):
         x[i] = s / a[i, i]
 
 
-@njit(cache=True)
+@kernel
 def _rotate(rmat, wx, wy, wz, dt, small):
     """rmat <- exp([w dt]x) rmat (Rodrigues, plant/geometry.py `rotvec_matrix`)."""
     px, py, pz = wx * dt, wy * dt, wz * dt
@@ -228,7 +229,7 @@ def _rotate(rmat, wx, wy, wz, dt, small):
         rmat[2, j] = e20 * r0 + e21 * r1 + e22 * r2
 
 
-@njit(cache=True)
+@kernel
 def kinematics(fixed_base, a_body, b, pos, rot, nu, body, gt, bias, lengths, rates):
     """`Mechanism.kinematics`: strut lengths, Jacobian columns gt[:, :, :6], body bias, rates."""
     n = a_body.shape[0]
@@ -267,7 +268,7 @@ def kinematics(fixed_base, a_body, b, pos, rot, nu, body, gt, bias, lengths, rat
             rates[i, j] = rate
 
 
-@njit(cache=True)
+@kernel
 def drive_torque(k, w_ref, spin, integral, dt):
     """plant/contact.py `drive_torque`: the PI speed loop's (torque, next integrator), N m."""
     lim = k[K_TLIM]
@@ -279,7 +280,7 @@ def drive_torque(k, w_ref, spin, integral, dt):
     return tau, integral
 
 
-@njit(cache=True)
+@kernel
 def _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega, drive_i, gt,
                   frow, crow, q, wout, sliding):
     """`Mechanism._contact_rows`: normal force into q; tyre and rolling rows 6..8."""
@@ -337,7 +338,7 @@ def _contact_rows(k, dt, seg, count, ceiling, sides, pos, rot, nu, tyre_z, omega
         wout[W_VT, i] = v_t
 
 
-@njit(cache=True)
+@kernel
 def substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides,
             pos, rot, nu, body, theta, gt, bias, lengths, rates, tyre_z, omega, drive_i,
             mode, hold, motor, f_strut, wout, work):
@@ -446,7 +447,7 @@ def substep(dt, k, fixed_base, a_body, b, seg, count, ceiling, sides,
     kinematics(fixed_base, a_body, b, pos, rot, nu, body, gt, bias, lengths, rates)
 
 
-@njit(cache=True)
+@kernel
 def substeps(n_steps, alpha, target, ring, ring_at, dt, k, fixed_base, a_body, b, seg, count,
              ceiling, sides, pos, rot, nu, body, theta, gt, bias, lengths, rates, tyre_z, omega,
              drive_i, mode, hold, motor, f_strut, wout, work):
@@ -465,7 +466,7 @@ def substeps(n_steps, alpha, target, ring, ring_at, dt, k, fixed_base, a_body, b
     return ring_at
 
 
-@njit(cache=True)
+@kernel
 def _body_step(k, dt, pos, rot, body, gt, f_strut):
     """`Mechanism._body_step`: the body's Newton-Euler step from the struts' plate wrenches."""
     n = f_strut.shape[0]
