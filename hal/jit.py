@@ -1,5 +1,6 @@
-"""The one numba decorator of every compiled kernel, numba's first dispatch without SciPy, and
-the once-per-installation compile split over processes.
+"""The one numba decorator of every compiled kernel, numba's first dispatch without SciPy, the
+constant message of a slice shape mismatch, and the once-per-installation compile split over
+processes.
 
 `kernel` is numba's `njit` with the cache on and fastmath off: fastmath would let LLVM
 reassociate sums, so a kernel's result would no longer be the IEEE result its reference is
@@ -16,10 +17,16 @@ to compile, which the kernel tests see.
 A fresh installation compiles every kernel once (numba compiles in one thread, holding the
 GIL), then loads them from numba's on-disk cache. `load_or_compile` runs the warm-ups ("module:
 function" names, grouped in lanes) and, when some would compile, compiles the lanes side by side:
-the first in this process, each other one in a child process of its own, which fills the same
-cache; this process then loads the children's kernels from it. A warm-up is found cold by
-running it inside `cache_only`, where a kernel that is not in the cache raises instead of
-compiling, so a warm installation pays only the cache loads it would pay anyway.
+the first in this process, each other one in a child process of its own (forked: it starts
+with this process's imports), which fills the same cache; this process then loads the
+children's kernels from it. A warm-up is found cold by running it inside `cache_only`, where a
+kernel that is not in the cache raises instead of compiling, so a warm installation pays only
+the cache loads it would pay anyway.
+
+A kernel's array slice assignment calls numba's shape-mismatch error, whose CPU overload formats
+the shapes into its message; compiling those string overloads cost a few CPU s in every
+compiling process. From a process's first compile on, the mismatch raises numba's constant
+message instead (`_PlainShapeMessage`).
 """
 
 from __future__ import annotations

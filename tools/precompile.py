@@ -4,14 +4,15 @@ A run dispatches kernels of the firmware (`firmware/kernels/`), the HAL and the 
 package has warm-ups that call its kernels with the run's types (`hal.jit`, why). `load_kernels`
 runs them all through `hal.jit.load_or_compile`: on a warm cache they load (the cost the run's
 own first calls would pay anyway), on a cold one they compile in two lanes at once, this
-process and one child, each filling numba's cache.
+process and one forked child, each filling numba's cache.
 
-The lanes are balanced by the warm-ups' measured cold compile times (CPU s, each alone in a
-fresh process on the 2-core reference machine): the plant (12.7), the HAL (3.4), the estimator
-(6.7) and the recorder's frame records here, the firmware's leg model (7.9), QP kernels (5.7)
-and the fused leg path (about 6; it calls the model's and the QP's kernels, so it shares their
-lane) in the child. Each process also pays numba's own first compile (its registries and the
-message of a failed slice assignment, about 3 s), so two lanes is the split for two cores.
+The lanes are balanced by the warm-ups' measured cold compile times (CPU s, one process on the
+2-core reference machine, in lane order, a kernel shared with an earlier warm-up counted there):
+the plant (12.5), the estimator (8.4) and the recorder's frame records (4.5) here; the
+firmware's leg model (8.6), QP kernels (5.3), the fused leg path (6.5; it calls the model's and
+the QP's kernels, so it shares their lane) and the HAL (5.0) in the child. The child is forked
+from this process after its imports (`hal.jit`), so each lane costs its compiles and little
+else: measured cold, this process 23.8-25.0 CPU s, the child 24.0-25.5.
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ import sys
 from hal.jit import load_or_compile
 
 LANES = (
-    ("plant.warmup:warm_up", "hal.warmup:warm_up", "firmware.kernels.warmup:warm_up_estimator",
+    ("plant.warmup:warm_up", "firmware.kernels.warmup:warm_up_estimator",
      "tools.frame_records:warm_up"),
     ("firmware.kernels.warmup:warm_up_model", "firmware.kernels.warmup:warm_up_qp",
-     "firmware.kernels.warmup:warm_up_control"),
+     "firmware.kernels.warmup:warm_up_control", "hal.warmup:warm_up"),
 )
 """The warm-ups ("module:function") in compile lanes: the first in this process."""
 

@@ -6,6 +6,11 @@ measured from just before the parent launched it. So the figure holds the interp
 imports, loading the compiled kernels from numba's cache, planning the run, opening the buses and
 the log and booting the firmware. One untimed launch first fills the caches (a cold first run
 compiles every kernel: that is the once-per-installation cost, not timed here).
+
+The launches run as Python does by default: the sources' bytecode is cached in `__pycache__` at
+their first import. An environment that forbids it (PYTHONDONTWRITEBYTECODE, `-B`) is dropped
+for them: there every launch compiles the project's modules from source (~0.3 s here), which a
+user's installation pays once.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ def first_tick_ns(out: Path, cache: Path | None = None, *, serial: bool = False)
     """One launch: ns from just before the launch to the first tick. `cache`: numba's cache
     folder (default: next to the sources); `serial`: a cold cache compiles in one process."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # Python's default: bytecode cached (docstring)
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = str(cache)
     t0 = time.time_ns()

@@ -12,6 +12,7 @@ and then the one-line truncation error (exit 2).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import io
 import json
 from collections import Counter
@@ -41,12 +42,9 @@ def _read(cls: Any, body: bytes) -> Any:
     return cls.read(ReadDataStream(io.BytesIO(body)))
 
 
-try:  # a test dependency; doctor still checks everything else without it
-    import jsonschema  # noqa: F401
-
-    _HAVE_JSONSCHEMA = True
-except ImportError:
-    _HAVE_JSONSCHEMA = False
+# a test dependency; doctor still checks everything else without it (found, not imported:
+# every `wheelleg` command imports this module to build its parser)
+_HAVE_JSONSCHEMA = importlib.util.find_spec("jsonschema") is not None
 
 
 def _validator(schema_record: Schema | None) -> Any:
