@@ -15,8 +15,12 @@ What the DBC must follow (checked here, each violation is one `ProtocolError` li
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import math
-from dataclasses import dataclass
+import os
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from hal.errors import ProtocolError
@@ -205,7 +209,42 @@ def read_dbc(path: str | Path | None = None) -> tuple[Path, str]:
 
 
 def parse_specs(text: str, source: str) -> tuple[MessageSpec, ...]:
-    """Parse DBC text with cantools into message specs sorted by frame id."""
+    """Parse DBC text with cantools into message specs sorted by frame id.
+
+    The specs of a text parsed before are read back from `_spec_cache` (importing cantools and
+    parsing cost ~0.15 s of every start); a DBC that fails to parse is never cached."""
+    cache = _spec_cache(text)
+    try:
+        return _specs_from_json(cache.read_text(encoding="utf-8"))
+    except (OSError, ValueError, TypeError, KeyError):  # none yet, or unreadable: parse
+        pass
+    specs = _parse_specs(text, source)
+    with contextlib.suppress(OSError):  # a read-only installation parses at every start
+        cache.parent.mkdir(exist_ok=True)
+        tmp = cache.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps([asdict(m) for m in specs]), encoding="utf-8")
+        os.replace(tmp, cache)  # atomic: a concurrent start reads the whole file or none
+    return specs
+
+
+def _spec_cache(text: str) -> Path:
+    """Where the specs of DBC `text` are cached: next to this module's bytecode, named by a hash
+    of the text and of this module's source (a change to either is a new entry)."""
+    key = hashlib.sha256(text.encode() + Path(__file__).read_bytes()).hexdigest()[:32]
+    return Path(__file__).with_name("__pycache__") / f"dbc-specs-{key}.json"
+
+
+def _specs_from_json(data: str) -> tuple[MessageSpec, ...]:
+    specs = []
+    for m in json.loads(data):
+        sigs = tuple(SignalSpec(**{**sg, "choices": tuple(tuple(c) for c in sg["choices"])})
+                     for sg in m["signals"])
+        specs.append(MessageSpec(**{**m, "receivers": tuple(m["receivers"]),
+                                    "buses": tuple(m["buses"]), "signals": sigs}))
+    return tuple(specs)
+
+
+def _parse_specs(text: str, source: str) -> tuple[MessageSpec, ...]:
     import cantools  # imported here: only this function needs it
 
     try:
