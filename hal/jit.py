@@ -52,6 +52,13 @@ kernel = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy",
 """Decorate a function as a compiled kernel (no C-callable twin: no kernel is passed as a
 function pointer, and building one costs about 7 % of a cold compile)."""
 
+inlined = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy",
+                     no_cfunc_wrapper=True, inline="always")
+"""Decorate a small helper of kernels as a kernel inlined into its callers' numba IR: it is
+typed with each call, not compiled once per distinct argument type (numba compiles a separate
+specialisation for every literal argument, e.g. a constant reason code or byte count). The
+operations and their order are the callee's, so the result is the same as a call."""
+
 _UNUSED = (
     "scipy.linalg.cython_blas",  # what numba.np.linalg.ensure_blas imports
     "cffi",  # what numba.core.typing.cffi_utils imports (building pycparser's lexer)

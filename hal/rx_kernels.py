@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hal.jit import kernel
+from hal.jit import inlined, kernel
 
 # columns of `st`
 ST_LAST, ST_T, ST_FRESH, ST_HAS_DATA, ST_OK, ST_BAD, ST_MISSED, ST_TIMED_OUT = range(8)
@@ -75,7 +75,7 @@ def pack_constants(par: np.ndarray, seeds: np.ndarray, sigi: np.ndarray,
     return ic
 
 
-@kernel
+@inlined
 def _reject(hst, st, row, reason):
     hst[row, reason] += 1
     hst[row, C_LAST_REJECT] = reason

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.jit import kernel, registries_without_scipy
+from hal.jit import inlined, kernel, registries_without_scipy
 from tools.logtools.schema import integer, object_schema, string
 
 CAN_FRAME_SCHEMA = object_schema(
@@ -54,7 +54,7 @@ for _row, _lit in enumerate((_DLC, _DATA, _DIR, _TNS, _HEX)):
 _LIT_LEN = (7, 9, 9, 9)
 
 
-@kernel
+@inlined
 def _put_le(out, p, value, nbytes):
     for k in range(nbytes):
         out[p + k] = (value >> (8 * k)) & 255
@@ -76,7 +76,7 @@ def _put_dec(out, p, value):
     return p + n
 
 
-@kernel
+@inlined
 def _put_lit(out, p, lit, row, n):
     for k in range(n):
         out[p + k] = lit[row, k]
@@ -136,7 +136,7 @@ def _is_tx(tx_ids, can_id):
     return found
 
 
-@kernel
+@inlined
 def _put_json(out, e, heads, head_len, s, can_id, dlc, payload, q, tx, t, lit):
     """`{"bus":"<bus>","id":<id>,"dlc":<n>,"data":"<hex>","dir":"tx|rx","t_ns":<t>}` at
     `out[e]`; returns the position after it."""

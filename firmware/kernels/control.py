@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from firmware.kernels.condense import condense_into
-from firmware.kernels.jit import kernel
+from firmware.kernels.jit import inlined, kernel
 from firmware.kernels.linalg import solve_into
 from firmware.kernels.model import leg_model_into, twist_preview_into
 
@@ -126,7 +126,7 @@ def mpc_pre_into(sample: np.ndarray, z_offset: float, freeze: bool, gs_gain: np.
     out[5] = s_sig
 
 
-@kernel
+@inlined
 def _dot6(a: np.ndarray, r: int, u: np.ndarray) -> float:
     """a[r] · u, summed first to last (numpy's 1-D `@` on six entries)."""
     s = 0.0
