@@ -86,8 +86,12 @@ def test_unknown_topic_and_signal_are_one_line_each(files, capsys):
 
 def test_a_corrupted_chunk_is_reported_not_raised(files, tmp_path, capsys):
     _, good = files
+    from mcap.reader import make_reader
+
+    with good.open("rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
     data = bytearray(good.read_bytes())
-    data[len(data) // 3] ^= 0xFF  # inside a compressed chunk
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # in its compressed records
     bad = tmp_path / "corrupt.mcap"
     bad.write_bytes(bytes(data))
     assert main(["log", "doctor", str(bad)]) == 1

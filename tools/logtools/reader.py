@@ -239,7 +239,8 @@ class LogReader:
         wanted = self.resolve_topics(topics)
         try:
             for body in self._chunk_bodies(wanted, start_ns, end_ns):
-                buf = chunk_payload(parse_chunk(body))
+                # a flipped bit in zstd data can inflate to the right size: the CRC tells
+                buf = chunk_payload(parse_chunk(body), validate_crc=True)
                 for cid, t, seq, data in iter_chunk_messages(buf, wanted):
                     if start_ns is not None and t < start_ns:
                         continue
