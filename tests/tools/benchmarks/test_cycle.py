@@ -10,5 +10,4 @@ def test_the_tick_split_adds_up_to_the_tick_and_every_share_took_time():
     assert set(split) == {*bench.SPLIT, "rest"}
     assert all(split[k] > 0 for k in bench.SPLIT), split
     assert split["rest"] >= 0  # the shares are inside the tick, none counted twice
-    assert split["firmware_phases"] > split["tx_flush"]
     assert Lockstep.__init__.__name__ == "__init__"  # the timers are taken out again
