@@ -204,7 +204,7 @@ def _sets(values: dict) -> list[str]:
 def test_the_rolling_yaw_mode_stays_damped_on_a_heavy_stiff_envelope_point(tmp_path, capsys):
     # With only the two pose-holding legs damping yaw, bump 2 kicked this point's ~4 Hz rolling
     # yaw mode into a cycle that lasted to the end (yaw rate std 0.1-0.2 rad/s from 11 s, LF / LH
-    # force RMS 13-18 %); every leg damping it: 0.002-0.004 rad/s (docs/tuning.md).
+    # force RMS 13-18 %); every leg damping it: 0.002-0.012 rad/s (docs/tuning.md).
     argv = ["run", "speed-bumps", "--duration", "14", "--out", str(tmp_path / "y.mcap"),
             "--no-plot", "--json", "--seed", "1745253743", "--legs", "left", *_sets(HEAVY_STIFF)]
     assert main(argv) == 0
