@@ -229,6 +229,65 @@ def test_the_soft_tyres_ramp_pitch_is_levelled_by_the_pose_holding_legs(tmp_path
     assert m["final_mode"] == "ACTIVE"
     assert m["pitch_rate_worst_std_radps"] < 0.02, m["pitch_rate_worst_std_radps"]
 
+# Joint envelope draws (sweeps/envelope.toml --seed 17): a heavy, sticky robot at 0.87 m/s, and
+# stiff, lightly damped tyres with slow drives at 0.81 m/s.
+HEAVY_FAST = {
+    "plant.body.total_mass_kg": 283.4, "plant.body.com_forward_m": -0.0334,
+    "plant.body.com_lateral_m": 0.0401, "plant.contact.tire_stiffness_n_per_m": 296100.0,
+    "plant.contact.tire_damping_n_s_per_m": 1594.0,
+    "plant.contact.lateral_stiffness_n_per_m": 76430.0,
+    "plant.contact.longitudinal_stiffness_n_per_m": 114650.0,
+    "plant.actuator.current_loop_tau_s": 0.001544, "plant.sensors.load_cell_bias_n": 11.14,
+    "plant.sensors.load_cell_noise_n": 2.64, "plant.sensors.gyro_bias_radps": 0.01134,
+    "plant.sensors.accel_bias_mps2": 0.1403, "plant.actuator.static_friction_coeff": 0.1885,
+    "plant.actuator.dynamic_friction_coeff": 0.0943, "plant.actuator.friction_floor_n": 3.77,
+    "scenario.speed_mps": 0.875,
+}
+STIFF_SLOW_DRIVES = {
+    "plant.body.total_mass_kg": 241.4, "plant.body.com_forward_m": -0.0139,
+    "plant.body.com_lateral_m": -0.0268, "plant.contact.tire_stiffness_n_per_m": 330500.0,
+    "plant.contact.tire_damping_n_s_per_m": 917.2,
+    "plant.contact.lateral_stiffness_n_per_m": 161800.0,
+    "plant.contact.longitudinal_stiffness_n_per_m": 242600.0,
+    "plant.actuator.current_loop_tau_s": 0.002596, "plant.sensors.load_cell_bias_n": 11.41,
+    "plant.sensors.load_cell_noise_n": 2.50, "plant.sensors.gyro_bias_radps": 0.0081,
+    "plant.sensors.accel_bias_mps2": 0.1619, "plant.actuator.static_friction_coeff": 0.1245,
+    "plant.actuator.dynamic_friction_coeff": 0.0622, "plant.actuator.friction_floor_n": 2.49,
+    "scenario.speed_mps": 0.814,
+}
+
+
+@pytest.mark.slow
+def test_the_force_tracking_legs_follow_the_high_bump_at_speed(tmp_path, capsys):
+    # Over bump 2 (11 cm) at 0.87 m/s an impedance offset rate clamp at 0.5 m/s cut the left
+    # legs' retraction off: the hind-right wheel lifted, LF / LH force RMS 12.5 / 9.5 % over 24 s
+    # (docs/tuning.md); the clamp now lies above the terrain's rate at the envelope's top speed.
+    argv = ["run", "speed-bumps", "--duration", "13", "--out", str(tmp_path / "f.mcap"),
+            "--no-plot", "--json", "--seed", "754710858", "--legs", "left", *_sets(HEAVY_FAST)]
+    assert main(argv) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["final_mode"] == "ACTIVE"
+    assert m["LF_force_rms_pct"] < 8.0 and m["LH_force_rms_pct"] < 8.0, (
+        m["LF_force_rms_pct"], m["LH_force_rms_pct"])
+
+
+@pytest.mark.slow
+def test_bump_2_does_not_kick_the_plates_collective_roll_mode_into_a_cycle(tmp_path, capsys):
+    # Stiff, lightly damped tyres and drives 1.7x slower than the firmware believes: bump 2 kicked
+    # the plates' collective roll mode into a 32 Hz cycle and the oscillation monitor braked the
+    # struts (STANDBY) within 0.5 s; the MPC's plate roll-rate weight damps it (docs/tuning.md).
+    argv = ["run", "speed-bumps", "--duration", "12.5", "--out", str(tmp_path / "r.mcap"),
+            "--no-plot", "--json", "--seed", "2137937581", "--legs", "left",
+            *_sets(STIFF_SLOW_DRIVES)]
+    assert main(argv) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["final_mode"] == "ACTIVE"
+    s = load_series(m["log"], ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    roll_rate = s.field("/plant/truth", "body_twist")[t > 10.5, 3]
+    assert roll_rate.std() < 0.02, roll_rate.std()
+
+
 def test_the_robots_strut_limit_is_its_cylinders_rating_and_the_bus_carries_it():
     """[drives.robot] is the plant's cylinder rating (not the rig's ±700 N, not a bus-imposed
     cut), and the DBC's force signals carry it: the command, and a pushing strut's load-cell
