@@ -82,7 +82,7 @@ class ConstantImpedanceParams:
     env_stiffness_n_per_m: float = 2.0e5
     env_touch_offset_m: float = 0.0032
     max_offset_m: float = 0.12
-    max_rate_m_per_s: float = 0.5
+    max_rate_m_per_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "damping_n_s_per_m", "env_stiffness_n_per_m", "max_offset_m",
@@ -115,7 +115,7 @@ class AdaptiveImpedanceParams:
     damping_n_s_per_m: float = 150.0
     eta: float = 0.02
     max_offset_m: float = 0.12
-    max_rate_m_per_s: float = 0.5
+    max_rate_m_per_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "damping_n_s_per_m", "eta", "max_offset_m", "max_rate_m_per_s"):
