@@ -22,22 +22,55 @@ import numpy as np
 from hal.jit import kernel, registries_without_scipy
 from plant.params import SensorParams
 
+NORMAL_BLOCK = 256  # samples' worth of standard normals a sensor draws from its generator at once
+
+
+class _Normals:
+    """The generator's standard normals six at a time, drawn `NORMAL_BLOCK` samples at once: the
+    same values in the same order as `rng.standard_normal(6)` per sample (numpy fills a block
+    one normal after the other), without a generator call per sample."""
+
+    def __init__(self, rng: np.random.Generator, n: int) -> None:
+        self.rng = rng
+        self.n = n
+        self.buf = np.empty(n * NORMAL_BLOCK)
+        self.k = self.buf.shape[0]  # nothing drawn yet: the first sample draws the first block
+
+    def take(self) -> int:
+        """Index in `buf` of the next `n` normals."""
+        k = self.k
+        if k == self.buf.shape[0]:
+            self.rng.standard_normal(out=self.buf)
+            k = 0
+        self.k = k + self.n
+        return k
+
 
 @kernel
-def strut_sample(now_m, then_m, res_m, window_s, forces_n, bias_n, noise_n, normal):
-    """One leg's drive readings (Eqs. of docs/plant.md "Sensors"), fresh arrays (6,):
+def strut_sample_into(now_m, forces_n, ring, head, leg, bias_n, consts, normal, k, out):
+    """One leg's drive readings (Eqs. of docs/plant.md "Sensors") into `out` (3, 6):
     q = rint(L / res) * res (m, ties to even), v = (q_now - q_then) / window (m/s),
-    f = (F + bias) + sigma n (N), with `normal` the generator's six standard normals.
+    f = (F + bias) + sigma n (N); q_then from `ring[head, leg]` (the true lengths `window`
+    substeps ago), `consts` = (res m, window s, sigma N), n = `normal[k:k + 6]`.
     `StrutSensors.sample_reference` is the numpy form, bit for bit."""
-    n = now_m.shape[0]
-    q = np.empty(n)
-    v = np.empty(n)
-    f = np.empty(n)
-    for i in range(n):
-        q[i] = np.rint(now_m[i] / res_m) * res_m
-        v[i] = (q[i] - np.rint(then_m[i] / res_m) * res_m) / window_s
-        f[i] = (forces_n[i] + bias_n[i]) + noise_n * normal[i]
-    return q, v, f
+    res_m, window_s, noise_n = consts[0], consts[1], consts[2]
+    for i in range(now_m.shape[0]):
+        q = np.rint(now_m[i] / res_m) * res_m
+        out[0, i] = q
+        out[1, i] = (q - np.rint(ring[head, leg, i] / res_m) * res_m) / window_s
+        out[2, i] = (forces_n[i] + bias_n[leg, i]) + noise_n * normal[k + i]
+    return 0
+
+
+@kernel
+def imu_sample_into(omega, force, bias_sigma, normal, k, out):
+    """IMU readings into `out` (6,): gyro = (omega + b_g) + sigma_g n[:3] (rad/s), accel =
+    (f + b_a) + sigma_a n[3:] (m/s^2); `bias_sigma` (2, 6) = biases, sigmas; n = `normal[k:k +
+    6]`. `Imu.sample_reference` is the numpy form, bit for bit."""
+    for i in range(3):
+        out[i] = (omega[i] + bias_sigma[0, i]) + bias_sigma[1, i] * normal[k + i]
+        out[3 + i] = (force[i] + bias_sigma[0, 3 + i]) + bias_sigma[1, 3 + i] * normal[k + 3 + i]
+    return 0
 
 
 class StrutSensors:
@@ -57,11 +90,15 @@ class StrutSensors:
         self.ring = np.repeat(lengths0[None].astype(float), self.window + 1, axis=0)
         self.head = 0
         self._now_old = np.empty((2, lengths0.shape[-1]))  # a leg's lengths now and `window` ago
+        self._consts = np.array([self.res, self.window_s, self.noise_n])
+        self._normals = _Normals(rng, lengths0.shape[-1])
         self.compiled = compiled
         if compiled:
-            z = np.zeros(lengths0.shape[-1])
+            n = lengths0.shape[-1]
+            z = np.zeros(n)
             with registries_without_scipy():  # load (or compile) it now, not in the first tick
-                strut_sample(z, z, 1.0, 1.0, z, z, 0.0, z)
+                strut_sample_into(z, z, self.ring, 0, 0, self.bias_n, self._consts,
+                                  np.zeros(n * NORMAL_BLOCK), 0, np.empty((3, n)))
 
     def push(self, lengths_m: np.ndarray) -> None:
         """Record the true lengths at the end of a substep (the ring keeps `window` + 1)."""
@@ -72,19 +109,23 @@ class StrutSensors:
         self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(lengths m, velocities m/s, forces N), each (6,), for `leg` given its true lengths and
-        forces now (fresh arrays; `strut_sample` compiled, `sample_reference` with `compiled`
-        off).
+        forces now (rows of a fresh array; `strut_sample_into` compiled, `sample_reference` with
+        `compiled` off).
         """
         if not self.compiled:
             return self.sample_reference(leg, lengths_m, forces_n)
+        normals = self._normals
+        k = normals.take()
+        out = np.empty((3, lengths_m.shape[0]))
         # the slot about to be overwritten holds the length `window` substeps ago
-        return strut_sample(lengths_m, self.ring[self.head, leg], self.res, self.window_s,
-                            forces_n, self.bias_n[leg], self.noise_n, self.rng.standard_normal(6))
+        strut_sample_into(lengths_m, forces_n, self.ring, self.head, leg, self.bias_n,
+                          self._consts, normals.buf, k, out)
+        return out[0], out[1], out[2]
 
     def sample_reference(
         self, leg: int, lengths_m: np.ndarray, forces_n: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`sample` in numpy: the reference of `strut_sample`."""
+        """`sample` in numpy: the reference of `strut_sample_into`."""
         # both quantised in one pass (np.rint is what np.round does for 0 decimals); the slot
         # about to be overwritten holds the length `window` substeps ago
         both = self._now_old
@@ -93,14 +134,17 @@ class StrutSensors:
         q = np.rint(both / self.res) * self.res
         q_now = q[0]
         vel = (q_now - q[1]) / self.window_s
-        f = forces_n + self.bias_n[leg] + self.noise_n * self.rng.standard_normal(6)
+        normals = self._normals
+        k = normals.take()
+        f = forces_n + self.bias_n[leg] + self.noise_n * normals.buf[k:k + normals.n]
         return q_now, vel, f
 
 
 class Imu:
-    """Body IMU: gyro and accelerometer with bias and white noise."""
+    """Body IMU: gyro and accelerometer with bias and white noise (`compiled`: `imu_sample_into`,
+    else `sample_reference`)."""
 
-    def __init__(self, p: SensorParams, rng: np.random.Generator) -> None:
+    def __init__(self, p: SensorParams, rng: np.random.Generator, compiled: bool = True) -> None:
         self.rng = rng
         self.period_ns = p.imu_period_ns
         bw = 0.5 * p.imu_rate_hz
@@ -108,19 +152,40 @@ class Imu:
         self.accel_sigma = p.accel_noise_density * np.sqrt(bw)
         gyro_bias = rng.uniform(-p.gyro_bias_radps, p.gyro_bias_radps, size=3)
         accel_bias = rng.uniform(-p.accel_bias_mps2, p.accel_bias_mps2, size=3)
-        # both sensors as one (6,) vector: the same element-wise arithmetic in fewer calls; the
-        # per-sensor biases are views of it
-        self._bias6 = np.concatenate([gyro_bias, accel_bias])
+        # both sensors as one (6,) vector: rows biases, sigmas; the per-sensor biases are views
+        self._bias_sigma = np.array([np.concatenate([gyro_bias, accel_bias]),
+                                     np.repeat([self.gyro_sigma, self.accel_sigma], 3)])
+        self._bias6, self._sigma6 = self._bias_sigma
         self.gyro_bias, self.accel_bias = self._bias6[:3], self._bias6[3:]
-        self._sigma6 = np.repeat([self.gyro_sigma, self.accel_sigma], 3)
+        self._normals = _Normals(rng, 6)
+        self.compiled = compiled
+        if compiled:
+            z = np.zeros(3)
+            with registries_without_scipy():  # load (or compile) it now, not in the first tick
+                imu_sample_into(z, z, self._bias_sigma, np.zeros(6 * NORMAL_BLOCK), 0,
+                                np.empty(6))
 
     def sample(
         self, omega_body: np.ndarray, specific_force_body: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(gyro rad/s, accel m/s^2) in the body frame from the true rate and specific force (body
-        frame).
+        frame); views of one fresh (6,) array.
         """
-        n = self.rng.standard_normal(6)
+        if not self.compiled:
+            return self.sample_reference(omega_body, specific_force_body)
+        normals = self._normals
+        k = normals.take()
+        out = np.empty(6)
+        imu_sample_into(omega_body, specific_force_body, self._bias_sigma, normals.buf, k, out)
+        return out[:3], out[3:]
+
+    def sample_reference(
+        self, omega_body: np.ndarray, specific_force_body: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """`sample` in numpy: the reference of `imu_sample_into`."""
+        normals = self._normals
+        k = normals.take()
+        n = normals.buf[k:k + 6]
         out = np.concatenate((omega_body, specific_force_body))
         out += self._bias6
         out += self._sigma6 * n  # gyro: n[:3], accel: n[3:]

@@ -7,7 +7,7 @@ import numpy as np
 from plant.actuator import MODE_FORCE
 from plant.params import load_robot
 from plant.robot import make_rig, make_robot
-from plant.sensors import Imu, StrutSensors
+from plant.sensors import NORMAL_BLOCK, Imu, StrutSensors
 from plant.terrain import load_terrain
 
 
@@ -61,7 +61,7 @@ def test_imu_sample_is_rate_plus_bias_plus_sigma_noise_bit_for_bit(params):
     twin = np.random.default_rng(5)
     twin.uniform(size=6)  # the biases' draws
     rng = np.random.default_rng(9)
-    for _ in range(50):
+    for _ in range(2 * NORMAL_BLOCK + 7):  # across the blocks of normals drawn at once
         omega, force = rng.normal(size=3), rng.normal(0.0, 10.0, 3)
         gyro, accel = imu.sample(omega, force)
         n = twin.standard_normal(6)
@@ -128,7 +128,7 @@ def test_rig_sensors_follow_a_moving_strut(frictionless):
 
 
 def test_compiled_strut_sample_is_the_reference_bit_for_bit(params):
-    """`strut_sample` against `sample_reference` on seeded histories, exact ties, a window
+    """`strut_sample_into` against `sample_reference` on seeded histories, exact ties, a window
     reaching back before the first push, forces of every size; same draws from the generator."""
     p = params.sensors
     res = p.encoder_resolution_m
@@ -137,7 +137,7 @@ def test_compiled_strut_sample_is_the_reference_bit_for_bit(params):
     pair = [StrutSensors(p, 250_000, np.random.default_rng(9), start, compiled=c)
             for c in (True, False)]
     assert pair[0].compiled and not pair[1].compiled
-    for step in range(40):
+    for step in range(80):  # 320 samples: across a block of normals
         lengths = start + rng.uniform(-1e-3, 1e-3, (4, 6))
         if step % 7 == 3:
             lengths[step % 4, :3] = (np.arange(3) + 0.5 + 812_000) * res  # ties: to even
@@ -151,3 +151,32 @@ def test_compiled_strut_sample_is_the_reference_bit_for_bit(params):
                 assert a.tobytes() == b.tobytes()
             assert got[0] is not ref[0]
     assert pair[0].rng.standard_normal() == pair[1].rng.standard_normal()
+
+
+def test_compiled_imu_sample_is_the_reference_bit_for_bit(params):
+    """`imu_sample_into` against `Imu.sample_reference` on seeded rates and forces of every
+    size, signed zeros and non-finite inputs; same draws from the generator."""
+    pair = [Imu(params.sensors, np.random.default_rng(4), compiled=c) for c in (True, False)]
+    rng = np.random.default_rng(8)
+    edge = [np.zeros(3), np.full(3, -0.0), np.array([np.inf, -np.inf, np.nan]),
+            np.array([1e300, -1e-300, 5e-324])]
+    for step in range(NORMAL_BLOCK + 40):
+        omega = rng.normal(size=3) * rng.choice([1e-9, 1.0, 1e3])
+        force = edge[step % 4] if step % 5 == 0 else rng.normal(0.0, 10.0, 3)
+        got, ref = (s.sample(omega, force) for s in pair)
+        for a, b in zip(got, ref, strict=True):
+            assert a.tobytes() == b.tobytes()
+    assert pair[0].rng.standard_normal() == pair[1].rng.standard_normal()
+
+
+def test_a_sensor_draws_its_normals_as_one_call_per_sample_would():
+    """The blocks of normals are the generator's stream in order: sample k's noise is the k-th
+    `standard_normal(6)` of a twin generator, across block boundaries."""
+    params = load_robot()
+    sensors = StrutSensors(params.sensors, 250_000, np.random.default_rng(2), np.ones((4, 6)))
+    twin = np.random.default_rng(2)
+    bias = twin.uniform(-params.sensors.load_cell_bias_n, params.sensors.load_cell_bias_n, (4, 6))
+    for k in range(2 * NORMAL_BLOCK + 3):
+        f = sensors.sample(k % 4, np.ones(6), np.zeros(6))[2]
+        want = (0.0 + bias[k % 4]) + params.sensors.load_cell_noise_n * twin.standard_normal(6)
+        assert f.tobytes() == want.tobytes()
