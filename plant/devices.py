@@ -42,15 +42,155 @@ import can
 import numpy as np
 
 from hal.batch_codec import BatchEncoder
-from hal.codec import NodeInfo, Protocol
-from hal.e2e import next_counter
+from hal.codec import MessageCodec, NodeInfo, Protocol, load_protocol
+from hal.e2e import COUNTER_MODULO, CRC8_TABLE, next_counter
 from hal.errors import BusError
-from hal.hal_config import HalConfig
-from hal.health import BusHealth, NodeHealth, RxStream
+from hal.hal_config import HalConfig, load_hal_config
+from hal.health import BusHealth, NodeHealth, NodeHealthRow, RxStream
+from hal.jit import kernel, registries_without_scipy
 from hal.lockstep_bus import Frame
+from hal.rx_kernels import (
+    C_FRAMES_OK,
+    C_LAST_REJECT,
+    COL_NAMES,
+    P_CRC_BYTE,
+    P_CTR_SHIFT,
+    P_DLC,
+    P_LATE_NS,
+    P_MAX_DELTA,
+    P_MODULO,
+    P_N,
+    P_TIMEOUT,
+    ST_LAST,
+    ST_N,
+    ST_T,
+    accept_rows,
+    pack_constants,
+    signal_layout,
+)
 from hal.timeline import BusTimeline
 
 NMT_OPERATIONAL = 5
+# a drive checks a command when it arrives (its own stamp is "now"): never early, never late;
+# `accept_rows` gets a "now" after every stamp and a late window longer than any age
+_NOW_ANY_NS = 1 << 62
+_NEVER_LATE_NS = (1 << 63) - 1
+_MODE, _FORCE = 0, 1  # the RPDO payload's signals, in DBC order (checked at construction)
+
+
+@kernel
+def check_commands(ts, meta, data, st, hst, vals, ic, sigf, cmd, force):
+    """A drive's checks of the RPDO frames k = 0..n-1 in arrival order (n = len(ts)), each by
+    `hal.rx_kernels.accept_rows` on its state row (what `hal.health.RxStream.accept_frame` does
+    with the frame's own stamp as now: length, CRC, counter, sequence, DBC range; no rate or
+    age limit). Frame k: stamp `ts[k]` (s), `meta[k]` = state row << 8 | length (255: not the
+    DLC), payload at the next `length` bytes of `data` (uint8, only frames of the DLC's length
+    have one there). Accepted frame j -> `cmd[j]` = (state row, int(mode), stamp ns) and
+    `force[j]` (N). Returns the number accepted. The RxStream path of `_LegDevices` (no
+    command batch) is the reference."""
+    n = ts.shape[0]
+    dlc = ic[1, P_DLC]
+    fr = np.zeros((2, 1), dtype=np.int64)
+    one = np.zeros(1)
+    off = 0
+    m = 0
+    for k in range(n):
+        row = meta[k] >> 8
+        v = np.uint64(0)
+        if (meta[k] & 255) == dlc:
+            for b in range(dlc):
+                v |= np.uint64(data[off + b]) << np.uint64(8 * b)
+            off += dlc
+        fr[0, 0] = np.int64(v)
+        fr[1, 0] = meta[k]
+        one[0] = ts[k]
+        before = hst[row, C_FRAMES_OK]
+        accept_rows(1, one, fr, _NOW_ANY_NS, 0, st, hst, vals, ic, sigf)
+        if hst[row, C_FRAMES_OK] != before:
+            cmd[m, 0] = row
+            cmd[m, 1] = np.int64(vals[row, _MODE])
+            cmd[m, 2] = st[row, ST_T]
+            force[m] = vals[row, _FORCE]
+            m += 1
+    return m
+
+
+class _CommandBatch:
+    """The RPDO frames one `service` pass receives on every leg bus, checked in one compiled
+    call (`check_commands`) and then applied in arrival order.
+
+    Row `leg * 6 + strut` of the stream state `st`, the health `hst` and the last command
+    `vals` is one drive; `hal.rx_kernels` gives the layouts. A leg's drives put a frame in with
+    `add`-like appends to `ts`, `meta`, `data` (the caller inlines them) and call `flush`
+    before anything that must see the commands applied (a SYNC answer)."""
+
+    def __init__(self, protocol: Protocol, config: HalConfig, n_legs: int) -> None:
+        codecs = [protocol.node_message(n, "RPDO") for n in protocol.cylinders]
+        c0 = codecs[0]
+        same = [(s.start, s.length, s.signed, s.scale, s.offset, s.raw_min, s.raw_max)
+                for s in c0.payload_specs]
+        for c in codecs:
+            if not c.e2e or (c.dlc, c.crc_byte, c.counter_shift) != (
+                    c0.dlc, c0.crc_byte, c0.counter_shift) or same != [
+                    (s.start, s.length, s.signed, s.scale, s.offset, s.raw_min, s.raw_max)
+                    for s in c.payload_specs]:
+                raise BusError(f"drive commands: {c.name} is not an E2E RPDO laid out as "
+                               f"{c0.name}")
+        if c0.payload_names[_MODE] != "drive_mode" or len(c0.payload_names) != 2:
+            raise BusError(f"RPDO payload must be (drive_mode, force), got {c0.payload_names}")
+        self.dlc = c0.dlc
+        self.per_leg = len(codecs)
+        rows = n_legs * len(codecs)
+        self.st = np.zeros((rows, ST_N), dtype=np.int64)
+        self.st[:, ST_LAST] = -1  # waiting for the first command
+        self.hst = np.zeros((rows, len(COL_NAMES)), dtype=np.int64)
+        self.hst[:, C_LAST_REJECT] = -1
+        self.vals = np.zeros((rows, len(c0.payload_names)))
+        par = np.zeros(P_N, dtype=np.int64)
+        par[P_DLC], par[P_CRC_BYTE], par[P_CTR_SHIFT] = c0.dlc, c0.crc_byte, c0.counter_shift
+        par[P_MAX_DELTA], par[P_LATE_NS] = config.max_counter_delta, _NEVER_LATE_NS
+        par[P_TIMEOUT], par[P_MODULO] = config.missed_command_syncs, COUNTER_MODULO
+        seeds = np.array([c.seed for c in codecs] * n_legs, dtype=np.int64)
+        sigi, sigf = signal_layout(c0.payload_specs, [None] * len(c0.payload_specs))
+        self._state = (self.st, self.hst, self.vals,
+                       pack_constants(par, seeds, sigi, CRC8_TABLE), sigf)
+        self.ts: list[float] = []
+        self.meta: list[int] = []
+        self.data: list[bytes] = []
+        self._grow(64)
+        self.legs: list[_LegDevices] = []  # by leg index, set by the gateway
+        with registries_without_scipy():  # load (or compile) it now, not in the first tick
+            self._check(np.zeros(0), np.zeros(0, dtype=np.int64), np.frombuffer(b"", np.uint8))
+
+    def _grow(self, n: int) -> None:
+        self._cmd = np.zeros((n, 3), dtype=np.int64)
+        self._force = np.zeros(n)
+
+    def _check(self, ts: np.ndarray, meta: np.ndarray, data: np.ndarray) -> int:
+        return check_commands(ts, meta, data, *self._state, self._cmd, self._force)
+
+    def flush(self, plant: Any) -> None:
+        """Check the frames put in since the last flush and apply the accepted commands."""
+        n = len(self.ts)
+        if not n:
+            return
+        if n > self._cmd.shape[0]:
+            self._grow(n)
+        m = self._check(np.array(self.ts), np.array(self.meta, dtype=np.int64),
+                        np.frombuffer(b"".join(self.data), np.uint8))
+        self.ts.clear()
+        self.meta.clear()
+        self.data.clear()
+        if not m:
+            return
+        command, legs, per = plant.command_strut, self.legs, self.per_leg
+        for (row, mode, t), force in zip(self._cmd[:m].tolist(), self._force[:m].tolist(),
+                                         strict=True):
+            leg, strut = divmod(row, per)
+            dev = legs[leg]
+            dev.syncs_since_cmd[strut] = 0
+            dev.braked_on_timeout[strut] = False
+            command(leg, strut, force, mode, t)
 
 
 def _message(codec) -> can.Message:
@@ -89,13 +229,14 @@ def _drainer(bus: can.BusABC) -> Callable[[], Iterable[can.Message | Frame]]:
 
 
 class _LegDevices:
-    """The six cylinder drives on one leg bus."""
+    """The six cylinder drives on one leg bus; their command checks run in `batch` (compiled,
+    shared by every leg bus) or, without one, in an `RxStream` per drive (the reference)."""
 
-    def __init__(self, leg: int, protocol: Protocol, config: HalConfig, name: str) -> None:
+    def __init__(self, leg: int, protocol: Protocol, config: HalConfig, name: str,
+                 batch: _CommandBatch | None = None) -> None:
         self.leg = leg
         self.protocol = protocol
         self.nodes = protocol.cylinders
-        self.health = {n.node_id: NodeHealth(n.name, n.node_id) for n in self.nodes}
         self.bus_health = BusHealth(name)
         self._tpdo = [protocol.node_message(n, "TPDO") for n in self.nodes]
         self._tpdo_msgs = [_message(c) for c in self._tpdo]
@@ -104,27 +245,90 @@ class _LegDevices:
             raise BusError(f"TPDO payload must be (strut_length, strut_velocity, strut_force), "
                            f"got {self._tpdo[0].payload_names}")
         self._sync_id = protocol.sync.frame_id
-        # commands: RxStream does the drive's checks; a command is never "late" for a drive
-        self._rpdo: dict[int, tuple[int, RxStream]] = {}
-        for n in self.nodes:
-            c = protocol.node_message(n, "RPDO")
-            s = RxStream(
-                c,
-                self.health[n.node_id],
-                timeout_cycles=config.missed_command_syncs,
-                late_ns=1 << 62,
-                max_counter_delta=config.max_counter_delta,
-            )
-            self._rpdo[c.frame_id] = (n.strut, s)
-        self._rpdo_by_node = [s for _, s in self._rpdo.values()]  # in node order, as self.nodes
         self._known = {c.frame_id for c in protocol.bus_messages("leg")}
-        # a plain RPDO frame's whole path in one lookup: (strut, its stream's accept_frame, stream)
-        self._plain = {fid: (strut, s.accept_frame, s) for fid, (strut, s) in self._rpdo.items()
-                       if fid in self._known}
+        self.batch = batch
+        rpdo: list[MessageCodec] = [protocol.node_message(n, "RPDO") for n in self.nodes]
+        if batch is not None:
+            base = leg * batch.per_leg
+            self.health = {n.node_id: NodeHealthRow(batch.hst[base + i], n.name, n.node_id)
+                           for i, n in enumerate(self.nodes)}
+            # a command frame's batch entry: its drive's state row, shifted for `meta`
+            self._rows = {c.frame_id: (base + i) << 8 for i, c in enumerate(rpdo)
+                          if c.frame_id in self._known}
+            self._st = batch.st[base:base + len(self.nodes)]
+            self.on_frames = self._on_frames_batched  # type: ignore[method-assign]
+        else:
+            self.health = {n.node_id: NodeHealth(n.name, n.node_id) for n in self.nodes}
+            # commands: RxStream does the drive's checks; a command is never "late" for a drive
+            self._rpdo: dict[int, tuple[int, RxStream]] = {}
+            for n, c in zip(self.nodes, rpdo, strict=True):
+                s = RxStream(
+                    c,
+                    self.health[n.node_id],
+                    timeout_cycles=config.missed_command_syncs,
+                    late_ns=1 << 62,
+                    max_counter_delta=config.max_counter_delta,
+                )
+                self._rpdo[c.frame_id] = (n.strut, s)
+            self._rpdo_by_node = [s for _, s in self._rpdo.values()]  # in node order
+            # a plain RPDO frame's whole path in one lookup: (strut, its accept_frame, stream)
+            self._plain = {fid: (strut, s.accept_frame, s) for fid, (strut, s) in
+                           self._rpdo.items() if fid in self._known}
         self.syncs_since_cmd = [0] * len(self.nodes)
         self.missed_command_syncs = config.missed_command_syncs
         self.braked_on_timeout = [False] * len(self.nodes)
         self.heartbeats = _Heartbeats(protocol, self.nodes, config.heartbeat_period_ns)
+
+    def _on_frames_batched(
+        self, plant: Any, bus: can.BusABC, timeline: BusTimeline, frames: Iterable[can.Message]
+    ) -> bool:
+        """`on_frames` with the commands put in the shared batch (applied at its flush, which
+        comes before a SYNC is answered, so in the same order as the reference)."""
+        answered = False
+        bh, known, sync_id, rows, batch = (self.bus_health, self._known, self._sync_id,
+                                           self._rows, self.batch)
+        put_ts, put_meta, put_data, dlc = (batch.ts.append, batch.meta.append,
+                                           batch.data.append, batch.dlc)
+        for msg in frames:
+            if msg.__class__ is tuple:  # a plain data frame (hal.lockstep_bus): the cycle's case
+                ts, fid, data = msg
+                row = rows.get(fid)
+                if row is not None:
+                    put_ts(ts)
+                    if len(data) == dlc:
+                        put_meta(row | dlc)
+                        put_data(data)
+                    else:
+                        put_meta(row | 255)  # a length error
+                    continue
+            else:
+                fid = msg.arbitration_id
+                if msg.is_error_frame:
+                    bh.error_frames += 1
+                    continue
+                if msg.is_remote_frame or msg.is_extended_id:
+                    bh.unknown_id += 1
+                    continue
+                ts = msg.timestamp
+                row = rows.get(fid)
+                if row is not None:
+                    put_ts(ts)
+                    data = msg.data
+                    if msg.dlc == dlc and len(data) == dlc:
+                        put_meta(row | dlc)
+                        put_data(data)
+                    else:
+                        put_meta(row | 255)
+                    continue
+            if fid not in known:
+                bh.unknown_id += 1
+            elif fid == sync_id:
+                batch.flush(plant)
+                self._answer_sync(plant, bus, timeline, round(ts * 1e9))
+                answered = True
+            else:
+                bh.not_for_us += 1
+        return answered
 
     def on_frames(
         self, plant: Any, bus: can.BusABC, timeline: BusTimeline, frames: Iterable[can.Message]
@@ -198,7 +402,10 @@ class _LegDevices:
             if since[i] >= limit and not braked[i]:
                 braked[i] = True
                 self.health[self.nodes[i].node_id].timeouts += 1
-                self._rpdo_by_node[i].check.reset()
+                if self.batch is not None:
+                    self._st[i, ST_LAST] = -1  # the next command resynchronises
+                else:
+                    self._rpdo_by_node[i].check.reset()
                 plant.command_strut(self.leg, i, 0.0, 0, t_sync)
 
 
@@ -249,6 +456,15 @@ class _ImuDevice:
         timeline.stamp_and_send(bus, self._msgs, due)
 
 
+def warm_up() -> None:
+    """Load (or, on a fresh installation, compile) the devices' kernels with the run's types: a
+    command batch on the packaged protocol (its construction dispatches `check_commands`) and a
+    leg's TPDO batch encoder."""
+    protocol, config = load_protocol(), load_hal_config()
+    _CommandBatch(protocol, config, 1)
+    BatchEncoder([protocol.node_message(n, "TPDO") for n in protocol.cylinders])
+
+
 class PlantGateway:
     """All plant-side CAN devices, one `service(now_ns)` per lockstep step.
 
@@ -264,6 +480,7 @@ class PlantGateway:
         protocol: Protocol,
         config: HalConfig,
         timelines: Mapping[str, BusTimeline] | None = None,
+        compiled: bool = True,
     ) -> None:
         self.plant = plant
         self.has_imu = plant.sample_imu() is not None
@@ -276,7 +493,13 @@ class PlantGateway:
         self.buses = {n: buses[n] for n in names}
         tl = dict(timelines or {})
         self.timelines = {n: tl.get(n) or BusTimeline(config.bitrate_bps) for n in names}
-        self.legs = [_LegDevices(i, protocol, config, f"leg{i}") for i in range(plant.n_legs)]
+        # compiled: every leg's command frames checked in one call per pass (`_CommandBatch`);
+        # off: an RxStream per drive, the reference
+        self._batch = _CommandBatch(protocol, config, plant.n_legs) if compiled else None
+        self.legs = [_LegDevices(i, protocol, config, f"leg{i}", self._batch)
+                     for i in range(plant.n_legs)]
+        if self._batch is not None:
+            self._batch.legs = self.legs
         self.imu = _ImuDevice(protocol, config, plant.imu_period_ns) if self.has_imu else None
         self._leg_ends = [
             (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"], _drainer(self.buses[f"leg{i}"]))
@@ -292,6 +515,8 @@ class PlantGateway:
             if not (frames and dev.on_frames(plant, bus, tl, frames)):
                 # see the module doc: heartbeats wait for the cycle's commands, which outrank them
                 dev.heartbeats.send_due(bus, tl, now_ns)
+        if self._batch is not None:
+            self._batch.flush(plant)
         if self.imu is not None:
             bus, tl = self.buses["body"], self.timelines["body"]
             for msg in self._body_drain():

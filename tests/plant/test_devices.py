@@ -279,3 +279,91 @@ def test_single_leg_rig_has_no_body_bus_and_a_missing_bus_is_an_error():
         rig.close()
     with pytest.raises(BusError, match="no bus for leg1, body"):
         PlantGateway(FakePlant(n_legs=2), {"leg0": None}, PROTO, CFG)
+
+
+def _corpus_frames(rng, counters):
+    """One service pass worth of frames for one leg bus: commands to random drives, most in
+    sequence (`counters`: each drive's next alive counter), some corrupted (CRC, length, DLC,
+    counter repeated or skipped, mode or force out of the DBC range), SYNCs between them,
+    unknown, remote and foreign frames; payloads as `bytes` (plain frames on a lockstep bus) or
+    `bytearray` (a `can.Message` there)."""
+    out = []
+    for _ in range(int(rng.integers(0, 14))):
+        kind = rng.random()
+        if kind < 0.11:
+            fid = (PROTO.sync.frame_id, 0x7FF, 0x181, 0x201)[int(kind * 100) % 4]
+            out.append(can.Message(arbitration_id=fid, data=bytes(0 if fid == 0x80 else 4),
+                                   is_remote_frame=fid == 0x201, is_extended_id=False))
+            continue
+        strut = int(rng.integers(0, 6))
+        c = PROTO.node_message(PROTO.cylinders[strut], "RPDO")
+        mode = 3 if rng.random() < 0.03 else int(rng.integers(0, 2))
+        force = float(rng.uniform(-7000.0, 7000.0) if rng.random() < 0.05 else
+                      rng.uniform(-6000.0, 6000.0))
+        r = rng.random()
+        step = 0 if r < 0.05 else int(rng.integers(2, 6)) if r < 0.1 else 1
+        counters[strut] = (counters[strut] + step) % 15
+        data = c.encode((mode, force), counters[strut])
+        r = rng.random()
+        if r < 0.04:
+            data = bytes([data[0] ^ 0x5A]) + data[1:]
+        elif r < 0.07:
+            data = data[:3]
+        msg = can.Message(arbitration_id=c.frame_id, is_extended_id=False,
+                          data=bytearray(data) if rng.random() < 0.3 else data)
+        if rng.random() < 0.02:
+            msg.dlc = len(data) + 1  # a DLC that disagrees with the payload
+        out.append(msg)
+    return out
+
+
+@pytest.mark.parametrize("interface", ["lockstep", "virtual"])
+def test_compiled_command_checks_are_the_reference_frame_for_frame(interface):
+    """The drives' compiled command path (one checked batch per service pass, `check_commands`)
+    against the RxStream path it stands for, on a seeded corpus of good and bad frames with
+    SYNCs in between: the same commands to the plant in the same order, the same brakes, the
+    same health, the same frames back on the wire."""
+    rng = np.random.default_rng(17)
+    names = [f"leg{i}" for i in range(4)] + ["body"]
+    runs = []
+    for compiled in (True, False):
+        ch = {n: sim_channel(f"cmp-{compiled}-{interface}", n) for n in names}
+        ends = {n: open_bus(n, interface, ch[n]) for n in names}
+        dev = {n: open_bus(n, interface, ch[n]) for n in names}
+        plant = FakePlant()
+        gw = PlantGateway(plant, dev, PROTO, CFG,
+                          {n: BusTimeline(CFG.bitrate_bps) for n in names}, compiled=compiled)
+        assert (gw.legs[0].batch is not None) == compiled
+        runs.append((plant, ends, dev, gw, []))
+    counters = [[0] * 6 for _ in range(4)]
+    t = 0
+    try:
+        for _ in range(400):
+            frames = [_corpus_frames(rng, counters[i]) for i in range(4)]
+            t += int(rng.integers(1, 2_000_000))
+            for _, ends, _, gw, seen in runs:
+                for i, fr in enumerate(frames):
+                    for k, m in enumerate(fr):
+                        ends[f"leg{i}"].send(can.Message(
+                            arbitration_id=m.arbitration_id, data=m.data, dlc=m.dlc,
+                            is_extended_id=False, is_remote_frame=m.is_remote_frame,
+                            timestamp=(t - 1000 + k) / 1e9))
+                gw.service(t)
+                for n, b in ends.items():
+                    while (m := b.recv(timeout=0)) is not None:
+                        seen.append((n, m.arbitration_id, bytes(m.data), m.timestamp))
+        (pa, _, _, ga, seen_a), (pb, _, _, gb, seen_b) = runs
+        assert len(pa.commands) > 1000
+        assert pa.commands == pb.commands
+        assert ga.health() == gb.health()
+        assert seen_a == seen_b
+        nodes = [n for v in ga.health().values() if "nodes" in v for n in v["nodes"].values()]
+        counts = {k: sum(n[k] for n in nodes)
+                  for k in ("crc", "length", "repeated", "skipped", "out_of_range", "timeouts")}
+        assert all(counts.values()), counts  # every kind of reject and a brake exercised
+        bus = ga.legs[0].bus_health
+        assert bus.unknown_id and bus.not_for_us
+    finally:
+        for _, ends, dev, _, _ in runs:
+            for b in (*ends.values(), *dev.values()):
+                b.shutdown()
