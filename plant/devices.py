@@ -79,14 +79,15 @@ _MODE, _FORCE = 0, 1  # the RPDO payload's signals, in DBC order (checked at con
 
 
 @kernel
-def check_commands(ts, meta, data, st, hst, vals, ic, sigf, cmd, force):
+def check_commands(ts, meta, data, per_leg, st, hst, vals, ic, sigf, cmd, force):
     """A drive's checks of the RPDO frames k = 0..n-1 in arrival order (n = len(ts)), each by
     `hal.rx_kernels.accept_rows` on its state row (what `hal.health.RxStream.accept_frame` does
     with the frame's own stamp as now: length, CRC, counter, sequence, DBC range; no rate or
     age limit). Frame k: stamp `ts[k]` (s), `meta[k]` = state row << 8 | length (255: not the
     DLC), payload at the next `length` bytes of `data` (uint8, only frames of the DLC's length
-    have one there). Accepted frame j -> `cmd[j]` = (state row, int(mode), stamp ns) and
-    `force[j]` (N). Returns the number accepted. The RxStream path of `_LegDevices` (no
+    have one there). Row r is strut r % `per_leg` of leg r // `per_leg`. Accepted frame j ->
+    column j of `cmd` = (leg, strut, int(mode), stamp ns) and `force[j]` (N). Returns the
+    number accepted. The RxStream path of `_LegDevices` (no
     command batch) is the reference."""
     n = ts.shape[0]
     dlc = ic[1, P_DLC]
@@ -107,9 +108,10 @@ def check_commands(ts, meta, data, st, hst, vals, ic, sigf, cmd, force):
         before = hst[row, C_FRAMES_OK]
         accept_rows(1, one, fr, _NOW_ANY_NS, 0, st, hst, vals, ic, sigf)
         if hst[row, C_FRAMES_OK] != before:
-            cmd[m, 0] = row
-            cmd[m, 1] = np.int64(vals[row, _MODE])
-            cmd[m, 2] = st[row, ST_T]
+            cmd[0, m] = row // per_leg
+            cmd[1, m] = row % per_leg
+            cmd[2, m] = np.int64(vals[row, _MODE])
+            cmd[3, m] = st[row, ST_T]
             force[m] = vals[row, _FORCE]
             m += 1
     return m
@@ -158,23 +160,26 @@ class _CommandBatch:
         self.meta: list[int] = []
         self.data: list[bytes] = []
         self._grow(64)
-        self.legs: list[_LegDevices] = []  # by leg index, set by the gateway
+        # by leg, each leg's `syncs_since_cmd` and `braked_on_timeout` (set by the gateway)
+        self.since: list[list[int]] = []
+        self.braked: list[list[bool]] = []
         with registries_without_scipy():  # load (or compile) it now, not in the first tick
             self._check(np.zeros(0), np.zeros(0, dtype=np.int64), np.frombuffer(b"", np.uint8))
 
     def _grow(self, n: int) -> None:
-        self._cmd = np.zeros((n, 3), dtype=np.int64)
+        self._cmd = np.zeros((4, n), dtype=np.int64)
         self._force = np.zeros(n)
 
     def _check(self, ts: np.ndarray, meta: np.ndarray, data: np.ndarray) -> int:
-        return check_commands(ts, meta, data, *self._state, self._cmd, self._force)
+        return check_commands(ts, meta, data, self.per_leg, *self._state, self._cmd,
+                              self._force)
 
     def flush(self, plant: Any) -> None:
         """Check the frames put in since the last flush and apply the accepted commands."""
         n = len(self.ts)
         if not n:
             return
-        if n > self._cmd.shape[0]:
+        if n > self._force.shape[0]:
             self._grow(n)
         m = self._check(np.array(self.ts), np.array(self.meta, dtype=np.int64),
                         np.frombuffer(b"".join(self.data), np.uint8))
@@ -183,13 +188,12 @@ class _CommandBatch:
         self.data.clear()
         if not m:
             return
-        command, legs, per = plant.command_strut, self.legs, self.per_leg
-        for (row, mode, t), force in zip(self._cmd[:m].tolist(), self._force[:m].tolist(),
-                                         strict=True):
-            leg, strut = divmod(row, per)
-            dev = legs[leg]
-            dev.syncs_since_cmd[strut] = 0
-            dev.braked_on_timeout[strut] = False
+        command, since, braked = plant.command_strut, self.since, self.braked
+        legs, struts, modes, stamps = self._cmd[:, :m].tolist()
+        for leg, strut, mode, t, force in zip(legs, struts, modes, stamps,
+                                              self._force[:m].tolist(), strict=True):
+            since[leg][strut] = 0
+            braked[leg][strut] = False
             command(leg, strut, force, mode, t)
 
 
@@ -395,9 +399,10 @@ class _LegDevices:
         timeline.stamp_and_send(bus, msgs, t_sync)
         since = self.syncs_since_cmd
         since[:] = [n + 1 for n in since]
-        if max(since) < self.missed_command_syncs:
+        limit = self.missed_command_syncs
+        if max(since) < limit:
             return  # the cycle's case: every drive was commanded within its window
-        braked, limit = self.braked_on_timeout, self.missed_command_syncs
+        braked = self.braked_on_timeout
         for i in range(len(since)):
             if since[i] >= limit and not braked[i]:
                 braked[i] = True
@@ -449,11 +454,16 @@ class _ImuDevice:
         self.overruns += n_due - 1
         self.due_ns = due + self.period_ns
         gyro, accel = plant.sample_imu()
-        for k, (c, v) in enumerate(((self._gyro, gyro), (self._accel, accel))):
-            x, y, z = v.tolist() if isinstance(v, np.ndarray) else map(float, v)
-            self._msgs[k].data = c.encode((x, y, z), self._counter[k])
-            self._counter[k] = next_counter(self._counter[k])
-        timeline.stamp_and_send(bus, self._msgs, due)
+        m_gyro, m_accel = msgs = self._msgs
+        k_gyro, k_accel = self._counter
+        # the codecs take any sequence of three floats (and reject another length)
+        m_gyro.data = self._gyro.encode(
+            gyro.tolist() if isinstance(gyro, np.ndarray) else [float(x) for x in gyro], k_gyro)
+        m_accel.data = self._accel.encode(
+            accel.tolist() if isinstance(accel, np.ndarray) else [float(x) for x in accel],
+            k_accel)
+        self._counter = [next_counter(k_gyro), next_counter(k_accel)]
+        timeline.stamp_and_send(bus, msgs, due)
 
 
 def warm_up() -> None:
@@ -499,30 +509,38 @@ class PlantGateway:
         self.legs = [_LegDevices(i, protocol, config, f"leg{i}", self._batch)
                      for i in range(plant.n_legs)]
         if self._batch is not None:
-            self._batch.legs = self.legs
+            self._batch.since = [d.syncs_since_cmd for d in self.legs]
+            self._batch.braked = [d.braked_on_timeout for d in self.legs]
         self.imu = _ImuDevice(protocol, config, plant.imu_period_ns) if self.has_imu else None
         self._leg_ends = [
-            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"], _drainer(self.buses[f"leg{i}"]))
+            (d, self.buses[f"leg{i}"], self.timelines[f"leg{i}"], _drainer(self.buses[f"leg{i}"]),
+             d.heartbeats)
             for i, d in enumerate(self.legs)
         ]
-        self._body_drain = _drainer(self.buses["body"]) if self.has_imu else None
+        self._body = (
+            (self.imu, self.buses["body"], self.timelines["body"], _drainer(self.buses["body"]),
+             self.imu.heartbeats) if self.imu is not None else None)
 
     def service(self, now_ns: int) -> None:
         """Drain every bus and act on its frames, then send the heartbeats and IMU frames due."""
         plant = self.plant
-        for dev, bus, tl, drain in self._leg_ends:
+        for dev, bus, tl, drain, hb in self._leg_ends:
             frames = drain()
-            if not (frames and dev.on_frames(plant, bus, tl, frames)):
-                # see the module doc: heartbeats wait for the cycle's commands, which outrank them
-                dev.heartbeats.send_due(bus, tl, now_ns)
-        if self._batch is not None:
+            if frames and dev.on_frames(plant, bus, tl, frames):
+                continue
+            # see the module doc: heartbeats wait for the cycle's commands, which outrank them
+            if now_ns >= hb.due_ns:
+                hb.send_due(bus, tl, now_ns)
+        if self._batch is not None and self._batch.ts:
             self._batch.flush(plant)
-        if self.imu is not None:
-            bus, tl = self.buses["body"], self.timelines["body"]
-            for msg in self._body_drain():
-                self.imu.on_frame(msg)
-            self.imu.send_due(self.plant, bus, tl, now_ns)
-            self.imu.heartbeats.send_due(bus, tl, now_ns)
+        if self._body is not None:
+            imu, bus, tl, drain, hb = self._body
+            for msg in drain():
+                imu.on_frame(msg)
+            if now_ns >= imu.due_ns:
+                imu.send_due(plant, bus, tl, now_ns)
+            if now_ns >= hb.due_ns:
+                hb.send_due(bus, tl, now_ns)
 
     def health(self) -> dict:
         """Drive-side counters: per leg bus, per node (rejected commands, command timeouts)."""
