@@ -14,10 +14,16 @@ reference the tests hold it to, bit for bit) without Python's per-operation cost
 A value whose scaled form is not finite has no raw count: the batch is then encoded by the
 reference, which raises as it always did (the senders never hand over one: the drives' samples
 are finite, the actuator brakes a non-finite command before encoding).
+
+`BatchEncoder.encode_from(rows)` is `encode` of a payload handed over as one array per signal
+(a drive's sample): `encode_from_rows` copies them into `values` and calls `encode_rows` in the
+same compiled call, and the frames come back as one tuple cut from the buffer by one
+`struct` call.
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -73,7 +79,38 @@ def encode_rows(x, counters, sig, ctr_shift, crc_byte, seeds, table, modulo, out
     return bad
 
 
+@kernel
+def encode_from_rows(rows, x, counters, sig, ctr_shift, crc_byte, seeds, table, modulo, out):
+    """`encode_rows` of `x` after copying `rows` (a tuple of one float64 array per payload
+    signal, one value per frame) into its rows. Returns -1, with nothing copied or encoded,
+    when a row's length is not the batch's (the caller then copies as numpy would)."""
+    n = x.shape[1]
+    for j in range(len(rows)):
+        if rows[j].shape[0] != n:
+            return -1
+    for j in range(len(rows)):
+        r = rows[j]
+        for i in range(n):
+            x[j, i] = r[i]
+    return encode_rows(x, counters, sig, ctr_shift, crc_byte, seeds, table, modulo, out)
+
+
 _warm = False
+_warm_from: set[tuple[int, int]] = set()
+
+
+def warm_up_from(n_signals: int, n_frames: int) -> None:
+    """Load (or compile) `encode_from_rows` for payloads of `n_signals` float64 rows of
+    `n_frames` values (the types `BatchEncoder.encode_from` passes; once a process each)."""
+    if (n_signals, n_frames) in _warm_from:
+        return
+    with registries_without_scipy():
+        rows = tuple(np.zeros(n_frames) for _ in range(n_signals))
+        encode_from_rows(rows, np.zeros((n_signals, n_frames)),
+                         np.zeros(n_frames, dtype=np.int64), np.ones((n_signals, 6)), 0, 0,
+                         np.zeros(n_frames, dtype=np.int64), _TABLE, COUNTER_MODULO,
+                         np.zeros((n_frames, 1), dtype=np.uint8))
+    _warm_from.add((n_signals, n_frames))
 
 
 def warm_up() -> None:
@@ -124,6 +161,9 @@ class BatchEncoder:
         self.counters = np.zeros(n, dtype=np.int64)
         self._out = np.zeros((n, self.dlc), dtype=np.uint8)
         self._cuts = tuple((i * self.dlc, (i + 1) * self.dlc) for i in range(n))
+        self._unpack = struct.Struct(f"{self.dlc}s" * n).unpack_from  # the frames of `_out`
+        self._row_types = (np.ndarray,) * len(c0.payload_specs)
+        self._from_args = (self.values, self.counters, *self.layout_args)
         warm_up()
 
     @property
@@ -143,6 +183,24 @@ class BatchEncoder:
         if encode_rows(self.values, self.counters, *self.layout_args):
             return self.encode_reference()  # a non-finite value: the reference says what
         return self.frames()
+
+    def encode_from(self, rows: Sequence[Sequence[float]]) -> Sequence[bytes]:
+        """`encode` of the payload `rows` (one per payload signal, one value per codec): copied
+        into `values`, encoded, the counters advanced; the frames in codec order. Arrays go
+        through `encode_from_rows` (load it first with `warm_up_from` for their types); any
+        other sequence is copied by numpy, then encoded by `encode`."""
+        if rows.__class__ is tuple and tuple(map(type, rows)) == self._row_types:
+            bad = encode_from_rows(rows, *self._from_args)
+            if bad == 0:
+                return self._unpack(self._out)
+            if bad > 0:
+                return self.encode_reference()  # a non-finite value: the reference says what
+        if len(rows) != len(self.values):
+            raise ProtocolError(f"batch encoder: {len(rows)} payload rows for "
+                                f"{len(self.values)} signals")
+        for j, row in enumerate(rows):
+            self.values[j] = row  # numpy's broadcasting and errors
+        return self.encode()
 
     def encode_reference(self) -> list[bytes]:
         """`encode` by the codecs' own (generated Python) encoders: what the kernel must equal."""

@@ -41,6 +41,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hal import batch_codec
 from hal.batch_codec import BatchEncoder
 from hal.codec import MessageCodec, NodeInfo, Protocol, load_protocol
 from hal.e2e import COUNTER_MODULO, CRC8_TABLE, next_counter
@@ -245,6 +246,7 @@ class _LegDevices:
         self._tpdo = [protocol.node_message(n, "TPDO") for n in self.nodes]
         self._tpdo_msgs = [_message(c) for c in self._tpdo]
         self._tpdo_batch = BatchEncoder(self._tpdo)  # rows: length, velocity, force
+        batch_codec.warm_up_from(3, len(self._tpdo))
         if self._tpdo[0].payload_names != ("strut_length", "strut_velocity", "strut_force"):
             raise BusError(f"TPDO payload must be (strut_length, strut_velocity, strut_force), "
                            f"got {self._tpdo[0].payload_names}")
@@ -389,12 +391,9 @@ class _LegDevices:
 
     def _answer_sync(self, plant: Any, bus: can.BusABC, timeline: BusTimeline, t_sync: int) -> None:
         lengths, velocities, forces = plant.sample_struts(self.leg)
-        batch, msgs = self._tpdo_batch, self._tpdo_msgs
-        vals = batch.values
-        vals[0] = lengths
-        vals[1] = velocities
-        vals[2] = forces
-        for msg, data in zip(msgs, batch.encode(), strict=True):
+        msgs = self._tpdo_msgs
+        for msg, data in zip(msgs, self._tpdo_batch.encode_from((lengths, velocities, forces)),
+                             strict=True):
             msg.data = data
         timeline.stamp_and_send(bus, msgs, t_sync)
         since = self.syncs_since_cmd
@@ -469,10 +468,11 @@ class _ImuDevice:
 def warm_up() -> None:
     """Load (or, on a fresh installation, compile) the devices' kernels with the run's types: a
     command batch on the packaged protocol (its construction dispatches `check_commands`) and a
-    leg's TPDO batch encoder."""
+    leg's TPDO batch encoder, from arrays (`encode_from_rows`)."""
     protocol, config = load_protocol(), load_hal_config()
     _CommandBatch(protocol, config, 1)
     BatchEncoder([protocol.node_message(n, "TPDO") for n in protocol.cylinders])
+    batch_codec.warm_up_from(3, len(protocol.cylinders))
 
 
 class PlantGateway:

@@ -8,7 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from hal.batch_codec import BatchEncoder, encode_rows
+from hal.batch_codec import BatchEncoder, encode_rows, warm_up_from
 from hal.codec import load_protocol
 from hal.errors import ProtocolError
 
@@ -50,6 +50,41 @@ def test_the_kernel_encodes_exactly_as_the_generated_codecs(codecs):
         assert fast.encode() == ref.encode_reference()
         assert (fast.counters == ref.counters).all()
     assert set(fast.counters.tolist()) <= set(range(15))
+
+
+@pytest.mark.parametrize("codecs", [TPDO, RPDO], ids=["TPDO", "RPDO"])
+def test_encoding_from_rows_is_the_generated_codecs_bit_for_bit(codecs):
+    """`encode_from` (rows copied and encoded in one compiled call) against the generated
+    codecs, for array rows and, through numpy's copy, for lists and a broadcast row."""
+    rng = random.Random(5)
+    warm_up_from(len(codecs[0].payload_specs), len(codecs))
+    fast, ref = BatchEncoder(codecs), BatchEncoder(codecs)
+    for k in range(400):
+        vals = _values(rng, codecs, len(codecs))
+        rows = tuple(vals) if k % 5 else tuple(r.tolist() for r in vals)
+        if k % 17 == 3:
+            rows = (vals[0][:1], *rows[1:])  # one value for every frame: numpy broadcasts it
+            vals[0] = vals[0][0]
+        ref.values[:] = vals
+        assert tuple(fast.encode_from(rows)) == tuple(ref.encode_reference())
+        assert (fast.values == vals).all() and (fast.counters == ref.counters).all()
+    with pytest.raises(ValueError):
+        fast.encode_from((vals[0][:2], *rows[1:]))
+    with pytest.raises(ProtocolError, match="payload rows"):
+        fast.encode_from(tuple(vals[:-1]))
+
+
+def test_a_non_finite_row_value_raises_as_encode_does():
+    """The kernel refuses the batch and the reference raises, counters as `encode` leaves them."""
+    rows = (np.ones(6), np.ones(6), np.array([1.0, 2.0, np.inf, 0.0, 0.0, 0.0]))
+    fast, ref = BatchEncoder(TPDO), BatchEncoder(TPDO)
+    fast.counters[:] = ref.counters[:] = 4
+    ref.values[:] = rows
+    with pytest.raises(OverflowError):
+        ref.encode()
+    with pytest.raises(OverflowError):
+        fast.encode_from(rows)
+    assert fast.counters.tolist() == ref.counters.tolist() == [5, 5, 4, 4, 4, 4]
 
 
 def test_a_non_finite_value_raises_as_the_reference_and_leaves_the_counters():
