@@ -24,7 +24,10 @@ newest sample due by `now_ns` and counts older due samples it could not send in 
 call `service` at least every `imu_period_ns` (e.g. after each plant substep) for the full rate.
 
 `PlantGateway.service(now_ns)` does one pass over every bus: drain and act on the frames received,
-then send what is due up to `now_ns`. The plant interface used (and nothing else):
+then send what is due up to `now_ns`. The drives' command checks of a pass run in one compiled
+call over every leg bus (`check_commands`, docs/protocol.md "Receive checks"); with
+`compiled=False` each drive checks its frames with an `RxStream`, the reference. The plant
+interface used (and nothing else):
 
     plant.n_legs; plant.t_ns; plant.imu_period_ns
     plant.command_strut(leg, strut, force_n, mode, t_apply_ns)
@@ -62,6 +65,7 @@ from hal.rx_kernels import (
     P_MODULO,
     P_N,
     P_TIMEOUT,
+    R_PAR,
     ST_LAST,
     ST_N,
     ST_T,
@@ -88,10 +92,9 @@ def check_commands(ts, meta, data, per_leg, st, hst, vals, ic, sigf, cmd, force)
     DLC), payload at the next `length` bytes of `data` (uint8, only frames of the DLC's length
     have one there). Row r is strut r % `per_leg` of leg r // `per_leg`. Accepted frame j ->
     column j of `cmd` = (leg, strut, int(mode), stamp ns) and `force[j]` (N). Returns the
-    number accepted. The RxStream path of `_LegDevices` (no
-    command batch) is the reference."""
+    number accepted. The RxStream path of `_LegDevices` (no command batch) is the reference."""
     n = ts.shape[0]
-    dlc = ic[1, P_DLC]
+    dlc = ic[R_PAR, P_DLC]
     fr = np.zeros((2, 1), dtype=np.int64)
     one = np.zeros(1)
     off = 0
@@ -123,9 +126,9 @@ class _CommandBatch:
     call (`check_commands`) and then applied in arrival order.
 
     Row `leg * 6 + strut` of the stream state `st`, the health `hst` and the last command
-    `vals` is one drive; `hal.rx_kernels` gives the layouts. A leg's drives put a frame in with
-    `add`-like appends to `ts`, `meta`, `data` (the caller inlines them) and call `flush`
-    before anything that must see the commands applied (a SYNC answer)."""
+    `vals` is one drive; `hal.rx_kernels` gives the layouts. A leg's drives append a frame's
+    stamp, `meta` and payload to `ts`, `meta`, `data` and call `flush` before anything that
+    must come after the commands (a SYNC answer); the gateway flushes at the end of its pass."""
 
     def __init__(self, protocol: Protocol, config: HalConfig, n_legs: int) -> None:
         codecs = [protocol.node_message(n, "RPDO") for n in protocol.cylinders]

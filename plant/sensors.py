@@ -26,9 +26,9 @@ NORMAL_BLOCK = 256  # samples' worth of standard normals a sensor draws from its
 
 
 class _Normals:
-    """The generator's standard normals six at a time, drawn `NORMAL_BLOCK` samples at once: the
-    same values in the same order as `rng.standard_normal(6)` per sample (numpy fills a block
-    one normal after the other), without a generator call per sample."""
+    """The generator's standard normals `n` at a time (a sample's), drawn `NORMAL_BLOCK` samples
+    at once: the same values in the same order as `rng.standard_normal(n)` per sample (numpy
+    fills a block one normal after the other), without a generator call per sample."""
 
     def __init__(self, rng: np.random.Generator, n: int) -> None:
         self.rng = rng
