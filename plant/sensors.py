@@ -73,6 +73,21 @@ def imu_sample_into(omega, force, bias_sigma, normal, k, out):
     return 0
 
 
+@kernel
+def imu_sample_world_into(rot, omega_w, accel_w, g, bias_sigma, normal, k, out):
+    """`imu_sample_into` of the body-frame rate R^T omega and specific force R^T (a - g) (rad/s,
+    m/s^2), `rot` = R the body's rotation, the rest in the world frame: each rotated component
+    is (R[0, i] x0 + R[1, i] x1) + R[2, i] x2, the order of numpy's `R.T @ x`, so the result is
+    `Imu.sample(R.T @ omega, R.T @ (a - g))` bit for bit (the tests hold it to that)."""
+    for i in range(3):
+        w = (rot[0, i] * omega_w[0] + rot[1, i] * omega_w[1]) + rot[2, i] * omega_w[2]
+        f = ((rot[0, i] * (accel_w[0] - g[0]) + rot[1, i] * (accel_w[1] - g[1]))
+             + rot[2, i] * (accel_w[2] - g[2]))
+        out[i] = (w + bias_sigma[0, i]) + bias_sigma[1, i] * normal[k + i]
+        out[3 + i] = (f + bias_sigma[0, 3 + i]) + bias_sigma[1, 3 + i] * normal[k + 3 + i]
+    return 0
+
+
 class StrutSensors:
     """Encoders and load cells of n_legs x 6 struts; `push` records each substep's true lengths."""
 
@@ -164,6 +179,8 @@ class Imu:
             with registries_without_scipy():  # load (or compile) it now, not in the first tick
                 imu_sample_into(z, z, self._bias_sigma, np.zeros(6 * NORMAL_BLOCK), 0,
                                 np.empty(6))
+                imu_sample_world_into(np.eye(3), z, z, z, self._bias_sigma,
+                                      np.zeros(6 * NORMAL_BLOCK), 0, np.empty(6))
 
     def sample(
         self, omega_body: np.ndarray, specific_force_body: np.ndarray
@@ -177,6 +194,20 @@ class Imu:
         k = normals.take()
         out = np.empty(6)
         imu_sample_into(omega_body, specific_force_body, self._bias_sigma, normals.buf, k, out)
+        return out[:3], out[3:]
+
+    def sample_world(
+        self, rot: np.ndarray, omega_w: np.ndarray, accel_w: np.ndarray, g_w: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """`sample(rot.T @ omega_w, rot.T @ (accel_w - g_w))` (the body's rotation, its angular
+        rate rad/s, acceleration and gravity m/s^2 in the world frame) in one compiled call,
+        bit for bit; with `compiled` off, that numpy form."""
+        if not self.compiled:
+            return self.sample_reference(rot.T @ omega_w, rot.T @ (accel_w - g_w))
+        normals = self._normals
+        k = normals.take()
+        out = np.empty(6)
+        imu_sample_world_into(rot, omega_w, accel_w, g_w, self._bias_sigma, normals.buf, k, out)
         return out[:3], out[3:]
 
     def sample_reference(

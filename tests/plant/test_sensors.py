@@ -180,3 +180,21 @@ def test_a_sensor_draws_its_normals_as_one_call_per_sample_would():
         f = sensors.sample(k % 4, np.ones(6), np.zeros(6))[2]
         want = (0.0 + bias[k % 4]) + params.sensors.load_cell_noise_n * twin.standard_normal(6)
         assert f.tobytes() == want.tobytes()
+
+
+def test_the_world_frame_imu_sample_is_the_rotated_sample_bit_for_bit(params):
+    """`Imu.sample_world(R, w, a, g)` (rotation in the kernel) against `sample(R.T @ w, R.T @
+    (a - g))` with numpy's matmul, on seeded rotations, rates of every size and signed zeros."""
+    pair = [Imu(params.sensors, np.random.default_rng(6)) for _ in range(2)]
+    rng = np.random.default_rng(12)
+    g = np.array([0.0, 0.0, -params.gravity_mps2])
+    for step in range(NORMAL_BLOCK + 30):
+        rot = np.ascontiguousarray(np.linalg.qr(rng.normal(size=(3, 3)))[0])
+        if step % 9 == 0:
+            rot = np.eye(3) if step % 2 else -np.eye(3)
+        omega = rng.normal(size=3) * rng.choice([0.0, 1e-9, 1.0, 1e3])
+        accel = np.full(3, -0.0) if step % 11 == 0 else rng.normal(0.0, 30.0, 3)
+        got = pair[0].sample_world(rot, omega, accel, g)
+        ref = pair[1].sample(rot.T @ omega, rot.T @ (accel - g))
+        for a, b in zip(got, ref, strict=True):
+            assert a.tobytes() == b.tobytes()
