@@ -150,7 +150,7 @@ class Robot(_Plant):
     def sample_imu(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(gyro rad/s, accel m/s^2) in the body frame, with noise and bias."""
         m = self.mech
-        return self.imu.sample(m.Rb.T @ m.wb, m.Rb.T @ (m.ab - m.g_vec))
+        return self.imu.sample_world(m.Rb, m.wb, m.ab, m.g_vec)
 
     def set_drive_speed(self, v_mps: float) -> None:
         """Wheel motors' speed setpoint, as a ground speed (m/s) at the wheel radius.
