@@ -10,7 +10,6 @@ keeps both paths byte-identical. Figures: ``wheelleg bench log``.
 
 from __future__ import annotations
 
-import itertools
 import struct
 import zlib
 from collections.abc import Iterator
@@ -30,18 +29,24 @@ takes 1.9 ms where the library's default 3 takes 3.4 ms, and compresses it bette
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel, entries' bytes
+_ENTRY = struct.Struct("<QQ")  # a message index entry: log time, offset in the chunk
 
 
 class FastMessageIndex(MessageIndex):
-    """`MessageIndex` whose `write` packs all entries in one call (the library packs each field
-    of each entry separately: ~1 µs per message at every chunk close); same bytes."""
+    """`MessageIndex` whose entries are kept packed as the record holds them (u64 log time, u64
+    offset, little-endian): appended without a tuple per message, extended by a whole packed
+    batch, written in one piece (the library packs each field of each entry: ~1 µs per message
+    at every chunk close); same bytes. `records` stays empty."""
+
+    def __init__(self, channel_id: int) -> None:
+        super().__init__(channel_id, [])
+        self.packed = bytearray()
 
     def write(self, stream: Any) -> None:
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        n = len(self.records)
-        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n,
-                                 *itertools.chain.from_iterable(self.records)))
-        stream.finish_record()
+        packed = self.packed
+        stream.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + len(packed), self.channel_id,
+                                      len(packed)) + packed)
 
 
 class FastWriter(Writer):
@@ -183,9 +188,9 @@ class FastWriter(Writer):
             cb.message_end_time = log_time
         index = cb.message_indices.get(channel_id)
         if index is None:
-            index = cb.message_indices[channel_id] = FastMessageIndex(channel_id, [])
+            index = cb.message_indices[channel_id] = FastMessageIndex(channel_id)
         rw = cb.record_writer
-        index.records.append((log_time, rw.count))
+        index.packed += _ENTRY.pack(log_time, rw.count)
         cb.num_messages += 1
         rw.write(
             _MSG_HEAD.pack(
@@ -206,7 +211,7 @@ class FastWriter(Writer):
             return
         cb = self._cb
         counts, indices = self._stats.channel_message_counts, cb.message_indices
-        pack, op, limit = _MSG_HEAD.pack, Opcode.MESSAGE, self._limit
+        pack, entry, op, limit = _MSG_HEAD.pack, _ENTRY.pack, Opcode.MESSAGE, self._limit
         rw = cb.record_writer
         count = rw.count
         pieces: list[bytes] = []
@@ -215,8 +220,8 @@ class FastWriter(Writer):
             counts[cid] += 1
             index = indices.get(cid)
             if index is None:
-                index = indices[cid] = FastMessageIndex(cid, [])
-            index.records.append((t, count))
+                index = indices[cid] = FastMessageIndex(cid)
+            index.packed += entry(t, count)
             n = _MSG_FIXED + len(data)
             pieces.append(pack(op, n, cid, seq, t, t))
             pieces.append(data)
@@ -237,29 +242,35 @@ class FastWriter(Writer):
         """Bytes of records in the chunk in progress (where the next record starts)."""
         return self._cb.record_writer.count
 
-    def append_records(self, data: bytes, spans: list[tuple[int, int]], index: list[int]) -> bool:
-        """Add message records already packed into `data`, as `append` of each would: same bytes,
-        indexes and statistics. `spans` = (channel id, records) runs in order; `index` = the
-        records' (log time, offset in the chunk) pairs, flat. Only when `data` starts where the
-        chunk in progress ends and fits in it (`append` would not close it in between): else
-        False and nothing is added."""
-        if not self.fast or not spans:
-            return False
+    @property
+    def room(self) -> int:
+        """Bytes of records the chunk in progress takes before `append` would close it."""
+        return self._limit - self._cb.record_writer.count
+
+    def append_records(self, data: Any, spans: list[tuple[int, int]], index: Any,
+                       lo: int, hi: int) -> bool:
+        """Add message records already packed into `data` (bytes-like), as `append` of each
+        would: same bytes, indexes and statistics. `spans` = (channel id, records) per channel;
+        `index` = the records' message index entries packed as the index holds them (u64 log
+        time, u64 offset in the chunk, little-endian), grouped by channel in the order of
+        `spans` (each channel's in record order); `lo`, `hi` = the least and greatest log time.
+        Only when `data` starts where the chunk in progress ends and fits in it (`append` would
+        not close it in between): else False and nothing is added."""
         rw = self._cb.record_writer
-        if len(data) + rw.count > self._limit or (index and index[1] != rw.count):
+        if not self.fast or not spans or len(data) + rw.count > self._limit:
             return False
         counts, indices = self._stats.channel_message_counts, self._cb.message_indices
-        a = 0
+        a = n = 0
         for cid, k in spans:
             counts[cid] += k
             ix = indices.get(cid)
             if ix is None:
-                ix = indices[cid] = FastMessageIndex(cid, [])
-            b = a + 2 * k
-            ix.records.extend(zip(index[a:b:2], index[a + 1:b:2], strict=True))
+                ix = indices[cid] = FastMessageIndex(cid)
+            b = a + 16 * k
+            ix.packed += index[a:b]
             a = b
-        times = index[0::2]
-        self._count_range(min(times), max(times), len(times))
+            n += k
+        self._count_range(lo, hi, n)
         rw.write(data)
         return True
 
@@ -273,9 +284,14 @@ class FastWriter(Writer):
 
     def _count_range(self, lo: int, hi: int, n: int) -> None:
         """`n` more messages with log times in [lo, hi] in the statistics and the chunk."""
-        for rec, n_attr in ((self._stats, "message_count"), (self._cb, "num_messages")):
-            if getattr(rec, n_attr) == 0 or lo < rec.message_start_time:
-                rec.message_start_time = lo
-            if hi > rec.message_end_time:
-                rec.message_end_time = hi
-            setattr(rec, n_attr, getattr(rec, n_attr) + n)
+        st, cb = self._stats, self._cb
+        if st.message_count == 0 or lo < st.message_start_time:
+            st.message_start_time = lo
+        if hi > st.message_end_time:
+            st.message_end_time = hi
+        st.message_count += n
+        if cb.num_messages == 0 or lo < cb.message_start_time:
+            cb.message_start_time = lo
+        if hi > cb.message_end_time:
+            cb.message_end_time = hi
+        cb.num_messages += n

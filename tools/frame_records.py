@@ -14,7 +14,9 @@ kernel call, then one write and one index extension per batch of a bus.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence, Set
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -52,6 +54,8 @@ digits (lengths 7, 9, 9, 9, 16)."""
 for _row, _lit in enumerate((_DLC, _DATA, _DIR, _TNS, _HEX)):
     LITERALS[_row, : _lit.size] = _lit
 _LIT_LEN = (7, 9, 9, 9)
+_POW10 = np.array([10**k for k in range(20)], dtype=np.uint64)  # 10**19 < 2**64
+_PAIRS = np.frombuffer(b"".join(b"%02d" % k for k in range(100)), dtype=np.uint8).copy()
 
 
 @inlined
@@ -63,16 +67,24 @@ def _put_le(out, p, value, nbytes):
 
 @kernel
 def _put_dec(out, p, value):
-    """Decimal digits of `value` >= 0 at `out[p]`; returns the position after them."""
+    """Decimal digits of `value` >= 0 at `out[p]`; returns the position after them (digits
+    counted against powers of ten, written two at a time: a third of the divisions)."""
+    v = np.uint64(value)
     n = 1
-    v = value // 10
-    while v > 0:
+    while n < 20 and v >= _POW10[n]:
         n += 1
-        v //= 10
-    v = value
-    for k in range(n - 1, -1, -1):
-        out[p + k] = 48 + v % 10
-        v //= 10
+    k = p + n
+    while v >= np.uint64(100):
+        r = v % np.uint64(100)
+        v //= np.uint64(100)
+        k -= 2
+        out[k] = _PAIRS[2 * r]
+        out[k + 1] = _PAIRS[2 * r + 1]
+    if v >= np.uint64(10):
+        out[k - 2] = _PAIRS[2 * v]
+        out[k - 1] = _PAIRS[2 * v + 1]
+    else:
+        out[k - 1] = np.uint64(48) + v
     return p + n
 
 
@@ -84,36 +96,63 @@ def _put_lit(out, p, lit, row, n):
 
 
 @kernel
-def encode_frames(t, ids, dlc, payload, slot, heads, head_len, tx_ids, seq, last, epoch, base,
-                  lit, out, index, per_slot):
+def encode_frames(t, ids, dlc, payload, span_slot, span_len, heads, head_len, tx_ids, state,
+                  epoch, base, next_flush, room, lit, out, index, info):
     """Records of frames i = 0..n-1 into `out` (uint8); returns the bytes written, or -1 - i for
     the first frame i the recorder refuses (t < 0, t before its channel's last log time, id out
-    of 0..0x1FFFFFFF), with nothing written and `seq`/`last` unchanged.
+    of 0..0x1FFFFFFF), or -1 - n where the Python path must write the tick (a stamp at or after
+    `next_flush`, the recorder's next cadence flush; a payload over 8 bytes; spans that do not
+    cover the frames; records over `room` bytes); `state` is advanced only when records were
+    written.
 
-    `index` gets each record's message index entry (log time `t[i] + epoch`, `base` + its byte
-    offset in `out`), grouped by slot (slot 0's in frame order, then slot 1's, ...), and
-    `per_slot[s]` the number of records of slot s.
+    The frames come in runs (spans) of one channel: span j = `span_len[j]` frames of local slot
+    `span_slot[j]` (row of `heads`: channel id in column 0, the JSON head `{"bus":"<bus>","id":`
+    from column 1, `head_len` bytes). Frame i: sim time `t[i]` (ns), CAN id `ids[i]`, `dlc[i]`
+    payload bytes taken in order from `payload`; direction tx when its id is in `tx_ids`.
+    `state[0, s]`, `state[1, s]`: slot s's next sequence number and last log time.
 
-    Frame i: sim time `t[i]` (ns), CAN id `ids[i]`, `dlc[i]` payload bytes taken in order from
-    `payload`, its channel's local slot `slot[i]` (row of `heads`: channel id in column 0, the
-    JSON head `{"bus":"<bus>","id":` from column 1, `head_len` bytes); direction tx when its id
-    is in `tx_ids`. `seq[slot]`, `last[slot]`: next sequence number and last log time (advanced).
+    `index` (int64, 2 per record) gets each record's message index entry (log time `t[i] +
+    epoch`, `base` + its byte offset in `out`), grouped by slot in the order the slots first
+    appear (a chunk's message indexes are in the order their channels first appear in it),
+    frame order within a slot; `info` (3 + 2 per slot) the least and greatest log time, the
+    number m of slots present and m (slot, records) pairs in that order.
     """
     n = t.shape[0]
-    prev = np.empty(max(n, last.shape[0]), dtype=np.int64)
-    prev[: last.shape[0]] = last  # the checks first: a refused batch changes nothing
+    if n == 0:
+        return 0
+    n_slots = state.shape[1]
+    slot = np.empty(n, dtype=np.int64)
+    i = 0
+    for j in range(span_len.shape[0]):
+        k = span_len[j]
+        if k < 0 or i + k > n or span_slot[j] >= n_slots:
+            return -1 - n
+        for _ in range(k):
+            slot[i] = span_slot[j]
+            i += 1
+    if i != n:
+        return -1 - n
+    prev = state[1].copy()  # the checks first: a refused batch changes nothing
     for i in range(n):
         s = slot[i]
         if t[i] < 0 or t[i] < prev[s] or ids[i] < 0 or ids[i] > MAX_CAN_ID:
             return -1 - i
         prev[s] = t[i]
+    for i in range(n):
+        if t[i] >= next_flush or dlc[i] > 8:
+            return -1 - n
+    if n * MAX_RECORD_BYTES > out.shape[0] or 2 * n > index.shape[0]:
+        return -1 - n
+    seq = state[0].copy()
+    offsets = np.empty(n, dtype=np.int64)
     p = 0
     q = 0  # position in payload
     for i in range(n):
         s = slot[i]
-        e = _put_json(out, p + HEADER_BYTES, heads, head_len[s], s, ids[i], dlc[i], payload, q,
+        d = np.int64(dlc[i])
+        e = _put_json(out, p + HEADER_BYTES, heads, head_len[s], s, ids[i], d, payload, q,
                       _is_tx(tx_ids, ids[i]), t[i], lit)
-        q += dlc[i]
+        q += d
         h = _put_le(out, p, MESSAGE_OPCODE, 1)
         h = _put_le(out, h, e - p - 9, 8)
         h = _put_le(out, h, heads[s, 0], 2)
@@ -121,10 +160,13 @@ def encode_frames(t, ids, dlc, payload, slot, heads, head_len, tx_ids, seq, last
         h = _put_le(out, h, t[i] + epoch, 8)
         _put_le(out, h, t[i] + epoch, 8)
         seq[s] += 1
-        last[s] = t[i]
-        prev[i] = p  # the record's offset, for the index
+        offsets[i] = p
         p = e
-    _group_index(t, slot, prev, epoch, base, index, per_slot)
+    if p > room:
+        return -1 - n
+    state[0] = seq
+    state[1] = prev
+    _group_index(t, slot, offsets, epoch, base, index, info)
     return p
 
 
@@ -161,21 +203,40 @@ def _put_json(out, e, heads, head_len, s, can_id, dlc, payload, q, tx, t, lit):
 
 
 @kernel
-def _group_index(t, slot, offsets, epoch, base, index, per_slot):
-    """`index` rows (log time, `base` + record offset) grouped by slot, frame order within one;
-    `per_slot` the count of each slot."""
+def _group_index(t, slot, offsets, epoch, base, index, info):
+    """`index` entries (log time, `base` + record offset; 2 int64 each) grouped by slot in the
+    order the slots first appear, frame order within one; `info`: the least and greatest log
+    time, the number m of slots present, then m pairs (slot, records) in that order."""
     n = t.shape[0]
-    per_slot[:] = 0
+    n_slots = (info.shape[0] - 3) // 2
+    count = np.zeros(n_slots, dtype=np.int64)
+    rank = np.full(n_slots, -1, dtype=np.int64)
+    m = 0
     for i in range(n):
-        per_slot[slot[i]] += 1
-    first = np.zeros(per_slot.shape[0], dtype=np.int64)
-    for s in range(1, per_slot.shape[0]):
-        first[s] = first[s - 1] + per_slot[s - 1]
+        s = slot[i]
+        if rank[s] < 0:
+            rank[s] = m
+            info[3 + 2 * m] = s
+            m += 1
+        count[s] += 1
+    first = np.zeros(n_slots, dtype=np.int64)
+    for r in range(1, m):
+        first[info[3 + 2 * r]] = first[info[1 + 2 * r]] + count[info[1 + 2 * r]]
+    lo = t[0]
+    hi = t[0]
     for i in range(n):
-        k = first[slot[i]]
-        first[slot[i]] = k + 1
-        index[k, 0] = t[i] + epoch
-        index[k, 1] = base + offsets[i]
+        s = slot[i]
+        k = first[s]
+        first[s] = k + 1
+        index[2 * k] = t[i] + epoch
+        index[2 * k + 1] = base + offsets[i]
+        lo = min(lo, t[i])
+        hi = max(hi, t[i])
+    info[0] = lo + epoch
+    info[1] = hi + epoch
+    info[2] = m
+    for r in range(m):
+        info[4 + 2 * r] = count[info[3 + 2 * r]]
 
 
 _warm = False
@@ -186,19 +247,20 @@ def warm_up() -> None:
     global _warm
     if not _warm:
         z = np.zeros(1, dtype=np.int64)
-        heads = np.zeros((1, 65), dtype=np.int64)
         with registries_without_scipy():
-            # the payload as the recorder passes it: a read-only view of the joined bytes
-            payload = np.frombuffer(bytes(1), dtype=np.uint8)
-            encode_frames(z, z, z, payload, z, heads, z, z, z.copy(),
-                          z.copy(), 0, 0, LITERALS, np.zeros(MAX_RECORD_BYTES, dtype=np.uint8),
-                          np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=np.int64))
+            # the arguments as `FrameEncoder.write` passes them (read-only views of bytes)
+            u8 = np.frombuffer(bytes(1), dtype=np.uint8)
+            encode_frames(z, z, u8, u8, u8, z, np.zeros((1, 65), dtype=np.int64), z, z,
+                          np.zeros((2, 1), dtype=np.int64), 0, 0, 1, MAX_RECORD_BYTES, LITERALS,
+                          np.zeros(MAX_RECORD_BYTES, dtype=np.uint8), np.zeros(2, dtype=np.int64),
+                          np.zeros(5, dtype=np.int64))
         _warm = True
 
 
 class FrameEncoder:
     """The compiled path of `Recorder.frame_batches`: per frame channel (bus) a slot, its row
-    of the heads table (channel id, then the JSON head's bytes), and the kernel's buffers."""
+    of the heads table (channel id, then the JSON head's bytes), and the kernel's buffers
+    (allocated once, grown only for a larger tick)."""
 
     def __init__(self) -> None:
         self._slot: dict[str, int] = {}
@@ -206,14 +268,20 @@ class FrameEncoder:
         self._rows = np.zeros((0, 1), dtype=np.int64)
         self._head_len = np.zeros(0, dtype=np.int64)
         self._tx: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
+        self._state = np.zeros((2, 0), dtype=np.int64)  # per slot: next sequence, last log time
+        self._info = np.zeros(3, dtype=np.int64)  # the kernel's `info`
+        self._of_cids: Any = None  # the slots' (sequence or last time) out of a per-channel list
         self._out = np.zeros(0, dtype=np.uint8)
-        self._index = np.zeros((0, 2), dtype=np.int64)
+        self._index = np.zeros(0, dtype=np.int64)
+        self._index_bytes = memoryview(b"")
+        # the kernel's output as a little-endian index: on a big-endian machine, the Python path
+        self.enabled = sys.byteorder == "little"
         warm_up()
 
     def add_channel(self, bus: str, cid: int, head: bytes) -> None:
         """Bus `bus` is written on channel `cid` with JSON head `head` (a head too long for the
-        record bound stays on the Python path)."""
-        if len(head) > MAX_HEAD_BYTES:
+        record bound, or a slot past 255, stays on the Python path)."""
+        if len(head) > MAX_HEAD_BYTES or len(self._cids) > 255:
             return
         self._slot[bus] = len(self._cids)
         self._cids.append(cid)
@@ -224,6 +292,14 @@ class FrameEncoder:
         rows[-1, 1 : len(head) + 1] = np.frombuffer(head, dtype=np.uint8)
         self._rows = rows
         self._head_len = np.append(self._head_len, len(head))
+        self._state = np.zeros((2, len(self._cids)), dtype=np.int64)
+        self._info = np.zeros(3 + 2 * len(self._cids), dtype=np.int64)
+        self._of_cids = itemgetter(*self._cids)
+
+    def _grow(self, n: int) -> None:
+        self._out = np.zeros(2 * n * MAX_RECORD_BYTES, dtype=np.uint8)
+        self._index = np.zeros(4 * n, dtype=np.int64)
+        self._index_bytes = memoryview(self._index).cast("B")
 
     def write(self, writer: Any, frames: Sequence[tuple[int, int, bytes]],
               spans: Sequence[tuple[str, int]], tx_ids: Set[int], seqs: list[int],
@@ -234,44 +310,46 @@ class FrameEncoder:
         advanced where the Python path must write them (among them a tick reaching the
         recorder's next cadence flush at `next_flush` ns)."""
         n = len(frames)
+        if n == 0:
+            return 0
+        if not writer.fast or not self.enabled:
+            return -1
+        slot_of = self._slot
         try:
-            slots = [self._slot[bus] for bus, _ in spans]
+            span_slot = bytes([slot_of[bus] for bus, _ in spans])
         except KeyError:
             return -1  # a new bus: `Recorder.frame` registers its channel
-        if n == 0 or not writer.fast:
-            return -1 if n else 0
-        ts, ids, datas = zip(*frames, strict=True)
-        if max(ts) >= next_flush:
-            return -1
+        try:
+            ts, ids, datas = zip(*frames, strict=True)
+            t_arr = np.fromiter(ts, np.int64, n)
+            id_arr = np.fromiter(ids, np.int64, n)
+            dlc = bytes(map(len, datas))
+            payload = b"".join(datas)
+            span_len = np.fromiter([k for _, k in spans], np.int64, len(spans))
+        except (TypeError, ValueError, OverflowError):
+            return -1  # the Python path says what is wrong
         if self._out.shape[0] < n * MAX_RECORD_BYTES:
-            self._out = np.zeros(2 * n * MAX_RECORD_BYTES, dtype=np.uint8)
-            self._index = np.zeros((2 * n, 2), dtype=np.int64)
+            self._grow(n)
         if self._tx[0] is not tx_ids:
             self._tx = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
-        cids = self._cids
-        seq = np.array([seqs[c] for c in cids], dtype=np.int64)
-        last_t = np.array([last[c] for c in cids], dtype=np.int64)
-        per_slot = np.zeros(len(cids), dtype=np.int64)
-        try:
-            payload = np.frombuffer(b"".join(datas), dtype=np.uint8)
-            t_arr = np.array(ts, dtype=np.int64)
-            id_arr = np.array(ids, dtype=np.int64)
-        except (TypeError, ValueError, OverflowError):
+        state, of_cids = self._state, self._of_cids
+        state[0] = of_cids(seqs)
+        state[1] = of_cids(last)
+        base = writer.chunk_bytes
+        r = encode_frames(t_arr, id_arr, np.frombuffer(dlc, np.uint8),
+                          np.frombuffer(payload, np.uint8), np.frombuffer(span_slot, np.uint8),
+                          span_len, self._rows, self._head_len, self._tx[1], state, epoch, base,
+                          next_flush, writer.room, LITERALS, self._out, self._index,
+                          self._info)
+        if r < 0:
             return -1
-        dlc = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-        if dlc.max() > 8:
-            return -1
-        r = encode_frames(t_arr, id_arr, dlc, payload,
-                          np.repeat(np.array(slots, dtype=np.int64), [k for _, k in spans]),
-                          self._rows, self._head_len, self._tx[1], seq, last_t, epoch,
-                          writer.chunk_bytes, LITERALS, self._out, self._index, per_slot)
-        if r < 0 or not writer.append_records(
-            self._out[:r].tobytes(),
-            [(c, k) for c, k in zip(cids, per_slot.tolist(), strict=True) if k],
-            self._index[:n].ravel().tolist(),
-        ):
-            return -1
-        for k, c in enumerate(cids):
-            seqs[c] = int(seq[k])
-            last[c] = int(last_t[k])
+        cids, info = self._cids, self._info
+        lo, hi, m = info[:3].tolist()
+        g = info[3 : 3 + 2 * m].tolist()
+        per_channel = [(cids[s], k) for s, k in zip(g[0::2], g[1::2], strict=True)]
+        if not writer.append_records(self._out[:r], per_channel, self._index_bytes, lo, hi):
+            return -1  # `state` is a scratch copy: the channels' lists are as they were
+        for c, s, t in zip(cids, state[0].tolist(), state[1].tolist(), strict=True):
+            seqs[c] = s
+            last[c] = t
         return n
