@@ -54,6 +54,7 @@ digits (lengths 7, 9, 9, 9, 16)."""
 for _row, _lit in enumerate((_DLC, _DATA, _DIR, _TNS, _HEX)):
     LITERALS[_row, : _lit.size] = _lit
 _LIT_LEN = (7, 9, 9, 9)
+_NO_PRE = np.zeros((4, 0), dtype=np.int64)  # `encode_frames` without messages before the frames
 _POW10 = np.array([10**k for k in range(20)], dtype=np.uint64)  # 10**19 < 2**64
 _PAIRS = np.frombuffer(b"".join(b"%02d" % k for k in range(100)), dtype=np.uint8).copy()
 
@@ -96,14 +97,17 @@ def _put_lit(out, p, lit, row, n):
 
 
 @kernel
-def encode_frames(t, ids, dlc, payload, span_slot, span_len, heads, head_len, tx_ids, state,
-                  epoch, base, next_flush, room, lit, out, index, info):
-    """Records of frames i = 0..n-1 into `out` (uint8); returns the bytes written, or -1 - i for
-    the first frame i the recorder refuses (t < 0, t before its channel's last log time, id out
-    of 0..0x1FFFFFFF), or -1 - n where the Python path must write the tick (a stamp at or after
-    `next_flush`, the recorder's next cadence flush; a payload over 8 bytes; spans that do not
-    cover the frames; records over `room` bytes); `state` is advanced only when records were
-    written.
+def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, heads, head_len,
+                  tx_ids, state, epoch, base, next_flush, room, lit, out, index, info):
+    """The records of m messages already numbered, then of frames i = 0..n-1, into `out`
+    (uint8); returns the bytes written, or -1 - i for the first frame i the recorder refuses
+    (t < 0, t before its channel's last log time, id out of 0..0x1FFFFFFF), or -1 - n where the
+    Python path must write the tick (a stamp at or after `next_flush`, the recorder's next
+    cadence flush; a payload over 8 bytes; spans that do not cover the frames; records over
+    `room` bytes); `state` is advanced only when records were written.
+
+    Message j (column of `pre`, int64 (4, m)): channel id, log time, sequence, data bytes, its
+    data the next bytes of `pre_data`; its record is the header and the data as they are.
 
     The frames come in runs (spans) of one channel: span j = `span_len[j]` frames of local slot
     `span_slot[j]` (row of `heads`: channel id in column 0, the JSON head `{"bus":"<bus>","id":`
@@ -111,14 +115,15 @@ def encode_frames(t, ids, dlc, payload, span_slot, span_len, heads, head_len, tx
     payload bytes taken in order from `payload`; direction tx when its id is in `tx_ids`.
     `state[0, s]`, `state[1, s]`: slot s's next sequence number and last log time.
 
-    `index` (int64, 2 per record) gets each record's message index entry (log time `t[i] +
-    epoch`, `base` + its byte offset in `out`), grouped by slot in the order the slots first
-    appear (a chunk's message indexes are in the order their channels first appear in it),
-    frame order within a slot; `info` (3 + 2 per slot) the least and greatest log time, the
-    number m of slots present and m (slot, records) pairs in that order.
+    `index` (int64, 2 per record) gets each record's message index entry (log time; `base` +
+    its byte offset in `out`) grouped by channel in the order the channels first appear (a
+    chunk's message indexes are in the order their channels first appear in it), record order
+    within one; `info` the least and greatest log time, the number g of channels present and g
+    (channel id, records) pairs in that order.
     """
+    m = pre.shape[1]
     n = t.shape[0]
-    if n == 0:
+    if n + m == 0:
         return 0
     n_slots = state.shape[1]
     slot = np.empty(n, dtype=np.int64)
@@ -141,11 +146,29 @@ def encode_frames(t, ids, dlc, payload, span_slot, span_len, heads, head_len, tx
     for i in range(n):
         if t[i] >= next_flush or dlc[i] > 8:
             return -1 - n
-    if n * MAX_RECORD_BYTES > out.shape[0] or 2 * n > index.shape[0]:
+    if (n * MAX_RECORD_BYTES + m * HEADER_BYTES + pre_data.shape[0] > out.shape[0]
+            or 2 * (n + m) > index.shape[0] or 3 + 2 * (n + m) > info.shape[0]):
         return -1 - n
-    seq = state[0].copy()
-    offsets = np.empty(n, dtype=np.int64)
+    rec_cid = np.empty(n + m, dtype=np.int64)
+    rec_t = np.empty(n + m, dtype=np.int64)
+    rec_off = np.empty(n + m, dtype=np.int64)
     p = 0
+    q = 0  # position in pre_data
+    for j in range(m):
+        size = pre[3, j]
+        h = _put_le(out, p, MESSAGE_OPCODE, 1)
+        h = _put_le(out, h, size + HEADER_BYTES - 9, 8)
+        h = _put_le(out, h, pre[0, j], 2)
+        h = _put_le(out, h, pre[2, j], 4)
+        h = _put_le(out, h, pre[1, j], 8)
+        h = _put_le(out, h, pre[1, j], 8)
+        out[h : h + size] = pre_data[q : q + size]
+        q += size
+        rec_cid[j] = pre[0, j]
+        rec_t[j] = pre[1, j]
+        rec_off[j] = p
+        p = h + size
+    seq = state[0].copy()
     q = 0  # position in payload
     for i in range(n):
         s = slot[i]
@@ -160,13 +183,15 @@ def encode_frames(t, ids, dlc, payload, span_slot, span_len, heads, head_len, tx
         h = _put_le(out, h, t[i] + epoch, 8)
         _put_le(out, h, t[i] + epoch, 8)
         seq[s] += 1
-        offsets[i] = p
+        rec_cid[m + i] = heads[s, 0]
+        rec_t[m + i] = t[i] + epoch
+        rec_off[m + i] = p
         p = e
     if p > room:
         return -1 - n
     state[0] = seq
     state[1] = prev
-    _group_index(t, slot, offsets, epoch, base, index, info)
+    _group_index(rec_cid, rec_t, rec_off, base, index, info)
     return p
 
 
@@ -203,40 +228,37 @@ def _put_json(out, e, heads, head_len, s, can_id, dlc, payload, q, tx, t, lit):
 
 
 @kernel
-def _group_index(t, slot, offsets, epoch, base, index, info):
-    """`index` entries (log time, `base` + record offset; 2 int64 each) grouped by slot in the
-    order the slots first appear, frame order within one; `info`: the least and greatest log
-    time, the number m of slots present, then m pairs (slot, records) in that order."""
+def _group_index(cid, t, offsets, base, index, info):
+    """`index` entries (log time, `base` + record offset; 2 int64 each) grouped by channel in
+    the order the channels first appear, record order within one; `info`: the least and
+    greatest log time, the number g of channels present, then g pairs (channel id, records)."""
     n = t.shape[0]
-    n_slots = (info.shape[0] - 3) // 2
-    count = np.zeros(n_slots, dtype=np.int64)
-    rank = np.full(n_slots, -1, dtype=np.int64)
-    m = 0
+    rank = np.full(cid.max() + 1, -1, dtype=np.int64)
+    g = 0
     for i in range(n):
-        s = slot[i]
-        if rank[s] < 0:
-            rank[s] = m
-            info[3 + 2 * m] = s
-            m += 1
-        count[s] += 1
-    first = np.zeros(n_slots, dtype=np.int64)
-    for r in range(1, m):
-        first[info[3 + 2 * r]] = first[info[1 + 2 * r]] + count[info[1 + 2 * r]]
+        c = cid[i]
+        if rank[c] < 0:
+            rank[c] = g
+            info[3 + 2 * g] = c
+            info[4 + 2 * g] = 0
+            g += 1
+        info[4 + 2 * rank[c]] += 1
+    first = np.zeros(g, dtype=np.int64)  # by rank: where the channel's entries start
+    for r in range(1, g):
+        first[r] = first[r - 1] + info[2 + 2 * r]
     lo = t[0]
     hi = t[0]
     for i in range(n):
-        s = slot[i]
-        k = first[s]
-        first[s] = k + 1
-        index[2 * k] = t[i] + epoch
+        r = rank[cid[i]]
+        k = first[r]
+        first[r] = k + 1
+        index[2 * k] = t[i]
         index[2 * k + 1] = base + offsets[i]
         lo = min(lo, t[i])
         hi = max(hi, t[i])
-    info[0] = lo + epoch
-    info[1] = hi + epoch
-    info[2] = m
-    for r in range(m):
-        info[4 + 2 * r] = count[info[3 + 2 * r]]
+    info[0] = lo
+    info[1] = hi
+    info[2] = g
 
 
 _warm = False
@@ -250,7 +272,8 @@ def warm_up() -> None:
         with registries_without_scipy():
             # the arguments as `FrameEncoder.write` passes them (read-only views of bytes)
             u8 = np.frombuffer(bytes(1), dtype=np.uint8)
-            encode_frames(z, z, u8, u8, u8, z, np.zeros((1, 65), dtype=np.int64), z, z,
+            encode_frames(np.zeros((4, 0), dtype=np.int64), u8, z, z, u8, u8, u8, z,
+                          np.zeros((1, 65), dtype=np.int64), z, z,
                           np.zeros((2, 1), dtype=np.int64), 0, 0, 1, MAX_RECORD_BYTES, LITERALS,
                           np.zeros(MAX_RECORD_BYTES, dtype=np.uint8), np.zeros(2, dtype=np.int64),
                           np.zeros(5, dtype=np.int64))
@@ -293,22 +316,24 @@ class FrameEncoder:
         self._rows = rows
         self._head_len = np.append(self._head_len, len(head))
         self._state = np.zeros((2, len(self._cids)), dtype=np.int64)
-        self._info = np.zeros(3 + 2 * len(self._cids), dtype=np.int64)
         self._of_cids = itemgetter(*self._cids)
 
-    def _grow(self, n: int) -> None:
-        self._out = np.zeros(2 * n * MAX_RECORD_BYTES, dtype=np.uint8)
-        self._index = np.zeros(4 * n, dtype=np.int64)
+    def _grow(self, out_bytes: int, records: int) -> None:
+        self._out = np.zeros(2 * out_bytes, dtype=np.uint8)
+        self._index = np.zeros(4 * records, dtype=np.int64)
         self._index_bytes = memoryview(self._index).cast("B")
+        self._info = np.zeros(3 + 4 * records, dtype=np.int64)
 
     def write(self, writer: Any, frames: Sequence[tuple[int, int, bytes]],
               spans: Sequence[tuple[str, int]], tx_ids: Set[int], seqs: list[int],
-              last: list[int], epoch: int, next_flush: int) -> int:
-        """Write the records of `frames` (`Recorder.frame_batches`) through
-        `writer.append_records`, advancing the channels' `seqs` and `last` log times (lists by
-        channel id); returns the records written, or -1 with nothing written and nothing
-        advanced where the Python path must write them (among them a tick reaching the
-        recorder's next cadence flush at `next_flush` ns)."""
+              last: list[int], epoch: int, next_flush: int,
+              pending: list[tuple[int, int, bytes, int]]) -> int:
+        """Write the records of `pending` (messages the recorder numbered but has not appended:
+        channel id, log time, data, sequence; the list is emptied) and then of `frames`
+        (`Recorder.frame_batches`) through `writer.append_records`, advancing the frame
+        channels' `seqs` and `last` log times (lists by channel id); returns the frames written,
+        or -1 with nothing written and nothing advanced where the Python path must write them
+        (among them a tick reaching the recorder's next cadence flush at `next_flush` ns)."""
         n = len(frames)
         if n == 0:
             return 0
@@ -326,30 +351,38 @@ class FrameEncoder:
             dlc = bytes(map(len, datas))
             payload = b"".join(datas)
             span_len = np.fromiter([k for _, k in spans], np.int64, len(spans))
+            if pending:
+                p_cid, p_t, p_data, p_seq = zip(*pending, strict=True)
+                pre = np.array((p_cid, p_t, p_seq, tuple(map(len, p_data))), dtype=np.int64)
+                pre_data = b"".join(p_data)
+            else:
+                pre, pre_data = _NO_PRE, b""
         except (TypeError, ValueError, OverflowError):
             return -1  # the Python path says what is wrong
-        if self._out.shape[0] < n * MAX_RECORD_BYTES:
-            self._grow(n)
+        m = len(pending)
+        out_bytes = n * MAX_RECORD_BYTES + m * HEADER_BYTES + len(pre_data)
+        if self._out.shape[0] < out_bytes or self._index.shape[0] < 2 * (n + m):
+            self._grow(out_bytes, n + m)
         if self._tx[0] is not tx_ids:
             self._tx = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
         state, of_cids = self._state, self._of_cids
         state[0] = of_cids(seqs)
         state[1] = of_cids(last)
-        base = writer.chunk_bytes
-        r = encode_frames(t_arr, id_arr, np.frombuffer(dlc, np.uint8),
-                          np.frombuffer(payload, np.uint8), np.frombuffer(span_slot, np.uint8),
-                          span_len, self._rows, self._head_len, self._tx[1], state, epoch, base,
-                          next_flush, writer.room, LITERALS, self._out, self._index,
-                          self._info)
+        r = encode_frames(pre, np.frombuffer(pre_data, np.uint8), t_arr, id_arr,
+                          np.frombuffer(dlc, np.uint8), np.frombuffer(payload, np.uint8),
+                          np.frombuffer(span_slot, np.uint8), span_len, self._rows,
+                          self._head_len, self._tx[1], state, epoch, writer.chunk_bytes,
+                          next_flush, writer.room, LITERALS, self._out, self._index, self._info)
         if r < 0:
             return -1
-        cids, info = self._cids, self._info
-        lo, hi, m = info[:3].tolist()
-        g = info[3 : 3 + 2 * m].tolist()
-        per_channel = [(cids[s], k) for s, k in zip(g[0::2], g[1::2], strict=True)]
+        info = self._info
+        lo, hi, g = info[:3].tolist()
+        pairs = info[3 : 3 + 2 * g].tolist()
+        per_channel = list(zip(pairs[0::2], pairs[1::2], strict=True))
         if not writer.append_records(self._out[:r], per_channel, self._index_bytes, lo, hi):
             return -1  # `state` is a scratch copy: the channels' lists are as they were
-        for c, s, t in zip(cids, state[0].tolist(), state[1].tolist(), strict=True):
+        pending.clear()
+        for c, s, t in zip(self._cids, state[0].tolist(), state[1].tolist(), strict=True):
             seqs[c] = s
             last[c] = t
         return n

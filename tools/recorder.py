@@ -15,7 +15,10 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
 recorded in the run metadata as ``sim_epoch_ns``; see `tools.logtools.timebase`); callers pass sim
 time. ``sequence`` counts each channel's messages from 0. log_time must not decrease within a
 channel (the recorder refuses it: the tools rely on it). Messages are appended by
-`tools.fast_mcap_writer.FastWriter` (the library's writer with a cheaper message append).
+`tools.fast_mcap_writer.FastWriter` (the library's writer with a cheaper message append): a
+message's record is checked, numbered and encoded at once and appended with the ones after it in
+one batch before anything else reaches the writer (frame records, a channel, a flush, the close),
+so the file's bytes are those of appending each at once.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ __all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
 _BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
 _FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
 _DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
+_PENDING_MAX = 512  # records held for one batched append at most (a tick has ~70)
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,8 @@ class Recorder:
         self._taps: list[Any] = []
         self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
         self._frame_encoder = FrameEncoder()  # the compiled path of `frame_batches`
+        # records numbered but not yet appended: (channel id, log time, data, sequence)
+        self._pending: list[tuple[int, int, bytes, int]] = []
         self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
@@ -223,7 +229,11 @@ class Recorder:
         cid = self._by_topic.get(topic)
         if cid is None:
             raise RecorderError(f"topic {topic!r} published before it was declared")
-        self.write(cid, t_ns, msg)
+        try:
+            data = encode_message(msg)
+        except (TypeError, ValueError) as e:
+            raise RecorderError(f"topic {topic}: {e}") from e
+        self._append(cid, t_ns, data)
         obs = self._observers.get(topic)
         if obs is not None:
             for cb in obs:
@@ -249,7 +259,7 @@ class Recorder:
     def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
         """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call: the
         same checks, records and bytes (a new bus, a flush due, a tap, a bad field: `frame`)."""
-        w = self._open_writer()
+        self._open_writer()
         heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
         dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
         batch: list[tuple[int, int, bytes, int]] = []
@@ -259,7 +269,7 @@ class Recorder:
             if (head is None or d is None or t_ns >= next_flush
                     or not 0 <= can_id <= 0x1FFFFFFF or t_ns < last[head[0]]):
                 self.messages += len(batch)
-                w.append_many(batch)
+                self._hold(batch)
                 batch.clear()
                 self.frame(bus, t_ns, can_id, data, direction)
                 next_flush = -1 if self._taps else self._next_flush  # frame() may have flushed
@@ -271,15 +281,15 @@ class Recorder:
             batch.append((cid, t_ns + epoch,
                           fmt % (head[1], can_id, len(data), data.hex().encode(), d, t_ns), seq))
         self.messages += len(batch)
-        w.append_many(batch)
+        self._hold(batch)
 
     def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
                       spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
                       compiled: bool = True) -> None:
         """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
         n = -1 if not compiled or self._taps else self._frame_encoder.write(
-            self._open_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
-            self._next_flush)
+            self._live_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
+            self._next_flush, self._pending)
         if n >= 0:
             self.messages += n
             return
@@ -309,7 +319,10 @@ class Recorder:
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         self.messages += 1
-        self._writer.append(cid, t_ns + self.sim_epoch_ns, data, seq)  # type: ignore[union-attr]
+        pending = self._pending
+        pending.append((cid, t_ns + self.sim_epoch_ns, data, seq))
+        if len(pending) >= _PENDING_MAX:
+            self._open_writer()
         if self._taps:
             for tap in self._taps:
                 tap(cid, t_ns + self.sim_epoch_ns, data)
@@ -327,16 +340,35 @@ class Recorder:
         self._open_writer().flush()
 
     # -- lifecycle --------------------------------------------------------------------------
-    def _open_writer(self) -> FastWriter:
+    def _hold(self, records: list[tuple[int, int, bytes, int]]) -> None:
+        """Records numbered in order, appended with the pending ones (`_open_writer`)."""
+        self._pending.extend(records)
+        if len(self._pending) >= _PENDING_MAX:
+            self._open_writer()
+
+    def _live_writer(self) -> FastWriter:
+        """The writer, unless the recorder is closed (the pending records not appended: for
+        the frame encoder, which writes them with the frames)."""
         if self._writer is None:
             raise RecorderError(f"{self.path}: the recorder is closed")
         return self._writer
+
+    def _open_writer(self) -> FastWriter:
+        """The writer, with the pending records appended (everything that reaches the writer
+        goes through here or the frame encoder first: the records stay in the order they were
+        numbered)."""
+        w = self._live_writer()
+        if self._pending:
+            w.append_many(self._pending)
+            self._pending.clear()
+        return w
 
     def close(self) -> None:
         """Write the last chunk, the summary and the footer. Safe to call twice."""
         if self._writer is None:
             return
-        w, self._writer = self._writer, None
+        w = self._open_writer()
+        self._writer = None
         self._last = []
         try:
             w.finish()
