@@ -17,6 +17,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
 import zstandard
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, MessageIndex
@@ -30,18 +31,18 @@ takes 1.9 ms where the library's default 3 takes 3.4 ms, and compresses it bette
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel, entries' bytes
-_ENTRY = struct.Struct("<QQ")  # a message index entry: log time, offset in the chunk
+_ENTRY = struct.Struct("<QQQ")  # a record's index entry: channel id, log time, offset in the chunk
+ENTRY_BYTES = _ENTRY.size
 
 
 class FastMessageIndex(MessageIndex):
-    """`MessageIndex` whose entries are kept packed as the record holds them (u64 log time, u64
-    offset, little-endian): appended without a tuple per message, extended by a whole packed
-    batch, written in one piece (the library packs each field of each entry: ~1 µs per message
-    at every chunk close); same bytes. `records` stays empty."""
+    """`MessageIndex` whose entries are packed as the record holds them (u64 log time, u64
+    offset, little-endian) and written in one piece (the library packs each field of each
+    entry: ~1 µs per message at every chunk close); same bytes. `records` stays empty."""
 
-    def __init__(self, channel_id: int) -> None:
+    def __init__(self, channel_id: int, packed: bytes = b"") -> None:
         super().__init__(channel_id, [])
-        self.packed = bytearray()
+        self.packed = packed
 
     def write(self, stream: Any) -> None:
         packed = self.packed
@@ -61,12 +62,6 @@ class FastWriter(Writer):
         self._limit = chunk_size
         cb = getattr(self, "_Writer__chunk_builder", None)
         stats = getattr(self, "_Writer__statistics", None)
-        self.fast = (
-            cb is not None
-            and stats is not None
-            and all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages"))
-            and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
-        )
         self._cb, self._stats = cb, stats
         # the chunk close is ours (level, background compression) when the internals it uses
         # are there; else the library's own
@@ -74,6 +69,16 @@ class FastWriter(Writer):
             hasattr(self, "_Writer__" + a)
             for a in ("record_builder", "stream", "index_types", "chunk_indices", "enable_crcs",
                       "flush"))
+        # the appends keep the chunk's message index entries themselves (`_entries`), which
+        # only our chunk close reads
+        self.fast = (
+            self._own_chunks
+            and all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages"))
+            and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
+        )
+        # the chunk in progress' index entries in record order (`_ENTRY`): grouped by channel
+        # into its message indexes when it closes
+        self._entries = bytearray()
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self.background = background and self._own_chunks
         self._pool: ThreadPoolExecutor | None = None
@@ -98,7 +103,7 @@ class FastWriter(Writer):
             return
         self._stats.chunk_count += 1
         data = cb.end()
-        start, end, indices = cb.message_start_time, cb.message_end_time, dict(cb.message_indices)
+        start, end, indices = cb.message_start_time, cb.message_end_time, self._take_indices()
         cb.reset()
         if self.background and not self._sync:
             if self._pool is None:
@@ -106,6 +111,30 @@ class FastWriter(Writer):
             self._pending = (self._pool.submit(self._compress, data), start, end, indices)
         else:
             self._write_chunk(self._compress(data), start, end, indices)
+
+    def _take_indices(self) -> dict[int, MessageIndex]:
+        """The chunk's message indexes by channel id, in the order the channels first appear in
+        it, each channel's entries in record order (as the library's chunk builder keeps them),
+        out of `_entries` (then emptied), and the channels' counts in the statistics."""
+        cb = self._cb
+        if not self._entries:
+            return dict(cb.message_indices)  # the library's appends (`fast` off)
+        e = np.frombuffer(self._entries, dtype="<u8").reshape(-1, 3)
+        cids, first, counts = np.unique(e[:, 0], return_index=True, return_counts=True)
+        order = np.argsort(first)  # the channels by first appearance
+        rank = np.zeros(int(cids[-1]) + 1, dtype=np.int64)
+        rank[cids[order]] = np.arange(order.size)
+        pairs = e[np.argsort(rank[e[:, 0]], kind="stable"), 1:].tobytes()
+        indices: dict[int, MessageIndex] = {}
+        seen = self._stats.channel_message_counts
+        a = 0
+        for cid, k in zip(cids[order].tolist(), counts[order].tolist(), strict=True):
+            indices[cid] = FastMessageIndex(cid, pairs[a : a + 16 * k])
+            seen[cid] += k
+            a += 16 * k
+        del e
+        self._entries = bytearray()
+        return indices
 
     def _write_pending(self) -> None:
         if self._pending is not None:
@@ -180,17 +209,13 @@ class FastWriter(Writer):
             st.message_start_time = log_time
         if log_time > st.message_end_time:
             st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
         st.message_count += 1
         if cb.num_messages == 0 or log_time < cb.message_start_time:
             cb.message_start_time = log_time
         if log_time > cb.message_end_time:
             cb.message_end_time = log_time
-        index = cb.message_indices.get(channel_id)
-        if index is None:
-            index = cb.message_indices[channel_id] = FastMessageIndex(channel_id)
         rw = cb.record_writer
-        index.packed += _ENTRY.pack(log_time, rw.count)
+        self._entries += _ENTRY.pack(channel_id, log_time, rw.count)
         cb.num_messages += 1
         rw.write(
             _MSG_HEAD.pack(
@@ -209,19 +234,14 @@ class FastWriter(Writer):
             for cid, t, data, seq in messages:
                 self.add_message(cid, t, data, t, seq)
             return
-        cb = self._cb
-        counts, indices = self._stats.channel_message_counts, cb.message_indices
         pack, entry, op, limit = _MSG_HEAD.pack, _ENTRY.pack, Opcode.MESSAGE, self._limit
-        rw = cb.record_writer
+        rw = self._cb.record_writer
         count = rw.count
         pieces: list[bytes] = []
+        entries: list[bytes] = []
         first = 0  # the first message of the chunk in progress
         for k, (cid, t, data, seq) in enumerate(messages):
-            counts[cid] += 1
-            index = indices.get(cid)
-            if index is None:
-                index = indices[cid] = FastMessageIndex(cid)
-            index.packed += entry(t, count)
+            entries.append(entry(cid, t, count))
             n = _MSG_FIXED + len(data)
             pieces.append(pack(op, n, cid, seq, t, t))
             pieces.append(data)
@@ -229,12 +249,15 @@ class FastWriter(Writer):
             if count > limit:  # where `append` would close the chunk: write what we have first
                 self._count_times(messages, first, k + 1)
                 first = k + 1
+                self._entries += b"".join(entries)
+                entries.clear()
                 rw.write(b"".join(pieces))
                 pieces.clear()
                 self._Writer__maybe_finalize_chunk()
                 count = rw.count
         if pieces:
             self._count_times(messages, first, len(messages))
+            self._entries += b"".join(entries)
             rw.write(b"".join(pieces))
 
     @property
@@ -247,29 +270,17 @@ class FastWriter(Writer):
         """Bytes of records the chunk in progress takes before `append` would close it."""
         return self._limit - self._cb.record_writer.count
 
-    def append_records(self, data: Any, spans: list[tuple[int, int]], index: Any,
-                       lo: int, hi: int) -> bool:
-        """Add message records already packed into `data` (bytes-like), as `append` of each
-        would: same bytes, indexes and statistics. `spans` = (channel id, records) per channel;
-        `index` = the records' message index entries packed as the index holds them (u64 log
-        time, u64 offset in the chunk, little-endian), grouped by channel in the order of
-        `spans` (each channel's in record order); `lo`, `hi` = the least and greatest log time.
-        Only when `data` starts where the chunk in progress ends and fits in it (`append` would
-        not close it in between): else False and nothing is added."""
+    def append_records(self, data: Any, entries: Any, lo: int, hi: int, n: int) -> bool:
+        """Add `n` message records already packed into `data` (bytes-like), as `append` of each
+        would: same bytes, indexes and statistics. `entries` = their index entries in record
+        order (`ENTRY_BYTES` each: u64 channel id, log time, offset in the chunk;
+        little-endian); `lo`, `hi` = the least and greatest log time. Only when `data` starts
+        where the chunk in progress ends and fits in it (`append` would not close it in
+        between): else False and nothing is added."""
         rw = self._cb.record_writer
-        if not self.fast or not spans or len(data) + rw.count > self._limit:
+        if not self.fast or n <= 0 or len(data) + rw.count > self._limit:
             return False
-        counts, indices = self._stats.channel_message_counts, self._cb.message_indices
-        a = n = 0
-        for cid, k in spans:
-            counts[cid] += k
-            ix = indices.get(cid)
-            if ix is None:
-                ix = indices[cid] = FastMessageIndex(cid)
-            b = a + 16 * k
-            ix.packed += index[a:b]
-            a = b
-            n += k
+        self._entries += entries
         self._count_range(lo, hi, n)
         rw.write(data)
         return True

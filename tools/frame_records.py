@@ -9,7 +9,8 @@ JSON text
 
 with decimal integers and lower-case hex. The recorder's per-message Python work (formatting,
 packing, one append per record) is what a whole-robot tick's ~55 frames paid for: here it is one
-kernel call, then one write and one index extension per batch of a bus.
+kernel call per tick, which also copies in front of them the records of the tick's telemetry the
+recorder holds, then one write of the records and one of their index entries.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from hal.jit import inlined, kernel, registries_without_scipy
+from tools.fast_mcap_writer import ENTRY_BYTES
 from tools.logtools.schema import integer, object_schema, string
 
 CAN_FRAME_SCHEMA = object_schema(
@@ -98,7 +100,7 @@ def _put_lit(out, p, lit, row, n):
 
 @kernel
 def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, heads, head_len,
-                  tx_ids, state, epoch, base, next_flush, room, lit, out, index, info):
+                  tx_ids, state, epoch, base, next_flush, room, lit, out, entries, times):
     """The records of m messages already numbered, then of frames i = 0..n-1, into `out`
     (uint8); returns the bytes written, or -1 - i for the first frame i the recorder refuses
     (t < 0, t before its channel's last log time, id out of 0..0x1FFFFFFF), or -1 - n where the
@@ -115,11 +117,8 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
     payload bytes taken in order from `payload`; direction tx when its id is in `tx_ids`.
     `state[0, s]`, `state[1, s]`: slot s's next sequence number and last log time.
 
-    `index` (int64, 2 per record) gets each record's message index entry (log time; `base` +
-    its byte offset in `out`) grouped by channel in the order the channels first appear (a
-    chunk's message indexes are in the order their channels first appear in it), record order
-    within one; `info` the least and greatest log time, the number g of channels present and g
-    (channel id, records) pairs in that order.
+    `entries` (int64, 3 per record, record order) gets each record's index entry (channel id,
+    log time, `base` + its byte offset in `out`), `times` the least and greatest log time.
     """
     m = pre.shape[1]
     n = t.shape[0]
@@ -147,12 +146,11 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
         if t[i] >= next_flush or dlc[i] > 8:
             return -1 - n
     if (n * MAX_RECORD_BYTES + m * HEADER_BYTES + pre_data.shape[0] > out.shape[0]
-            or 2 * (n + m) > index.shape[0] or 3 + 2 * (n + m) > info.shape[0]):
+            or 3 * (n + m) > entries.shape[0]):
         return -1 - n
-    rec_cid = np.empty(n + m, dtype=np.int64)
-    rec_t = np.empty(n + m, dtype=np.int64)
-    rec_off = np.empty(n + m, dtype=np.int64)
     p = 0
+    lo = t[0] + epoch
+    hi = lo
     q = 0  # position in pre_data
     for j in range(m):
         size = pre[3, j]
@@ -164,9 +162,11 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
         h = _put_le(out, h, pre[1, j], 8)
         out[h : h + size] = pre_data[q : q + size]
         q += size
-        rec_cid[j] = pre[0, j]
-        rec_t[j] = pre[1, j]
-        rec_off[j] = p
+        entries[3 * j] = pre[0, j]
+        entries[3 * j + 1] = pre[1, j]
+        entries[3 * j + 2] = base + p
+        lo = min(lo, pre[1, j])
+        hi = max(hi, pre[1, j])
         p = h + size
     seq = state[0].copy()
     q = 0  # position in payload
@@ -183,15 +183,19 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
         h = _put_le(out, h, t[i] + epoch, 8)
         _put_le(out, h, t[i] + epoch, 8)
         seq[s] += 1
-        rec_cid[m + i] = heads[s, 0]
-        rec_t[m + i] = t[i] + epoch
-        rec_off[m + i] = p
+        r = 3 * (m + i)
+        entries[r] = heads[s, 0]
+        entries[r + 1] = t[i] + epoch
+        entries[r + 2] = base + p
+        lo = min(lo, t[i] + epoch)
+        hi = max(hi, t[i] + epoch)
         p = e
     if p > room:
         return -1 - n
     state[0] = seq
     state[1] = prev
-    _group_index(rec_cid, rec_t, rec_off, base, index, info)
+    times[0] = lo
+    times[1] = hi
     return p
 
 
@@ -227,40 +231,6 @@ def _put_json(out, e, heads, head_len, s, can_id, dlc, payload, q, tx, t, lit):
     return e + 1
 
 
-@kernel
-def _group_index(cid, t, offsets, base, index, info):
-    """`index` entries (log time, `base` + record offset; 2 int64 each) grouped by channel in
-    the order the channels first appear, record order within one; `info`: the least and
-    greatest log time, the number g of channels present, then g pairs (channel id, records)."""
-    n = t.shape[0]
-    rank = np.full(cid.max() + 1, -1, dtype=np.int64)
-    g = 0
-    for i in range(n):
-        c = cid[i]
-        if rank[c] < 0:
-            rank[c] = g
-            info[3 + 2 * g] = c
-            info[4 + 2 * g] = 0
-            g += 1
-        info[4 + 2 * rank[c]] += 1
-    first = np.zeros(g, dtype=np.int64)  # by rank: where the channel's entries start
-    for r in range(1, g):
-        first[r] = first[r - 1] + info[2 + 2 * r]
-    lo = t[0]
-    hi = t[0]
-    for i in range(n):
-        r = rank[cid[i]]
-        k = first[r]
-        first[r] = k + 1
-        index[2 * k] = t[i]
-        index[2 * k + 1] = base + offsets[i]
-        lo = min(lo, t[i])
-        hi = max(hi, t[i])
-    info[0] = lo
-    info[1] = hi
-    info[2] = g
-
-
 _warm = False
 
 
@@ -275,8 +245,8 @@ def warm_up() -> None:
             encode_frames(np.zeros((4, 0), dtype=np.int64), u8, z, z, u8, u8, u8, z,
                           np.zeros((1, 65), dtype=np.int64), z, z,
                           np.zeros((2, 1), dtype=np.int64), 0, 0, 1, MAX_RECORD_BYTES, LITERALS,
-                          np.zeros(MAX_RECORD_BYTES, dtype=np.uint8), np.zeros(2, dtype=np.int64),
-                          np.zeros(5, dtype=np.int64))
+                          np.zeros(MAX_RECORD_BYTES, dtype=np.uint8), np.zeros(3, dtype=np.int64),
+                          np.zeros(2, dtype=np.int64))
         _warm = True
 
 
@@ -292,11 +262,11 @@ class FrameEncoder:
         self._head_len = np.zeros(0, dtype=np.int64)
         self._tx: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
         self._state = np.zeros((2, 0), dtype=np.int64)  # per slot: next sequence, last log time
-        self._info = np.zeros(3, dtype=np.int64)  # the kernel's `info`
+        self._times = np.zeros(2, dtype=np.int64)  # the kernel's `times`
         self._of_cids: Any = None  # the slots' (sequence or last time) out of a per-channel list
         self._out = np.zeros(0, dtype=np.uint8)
-        self._index = np.zeros(0, dtype=np.int64)
-        self._index_bytes = memoryview(b"")
+        self._entries = np.zeros(0, dtype=np.int64)
+        self._entry_bytes = memoryview(b"")
         # the kernel's output as a little-endian index: on a big-endian machine, the Python path
         self.enabled = sys.byteorder == "little"
         warm_up()
@@ -320,9 +290,8 @@ class FrameEncoder:
 
     def _grow(self, out_bytes: int, records: int) -> None:
         self._out = np.zeros(2 * out_bytes, dtype=np.uint8)
-        self._index = np.zeros(4 * records, dtype=np.int64)
-        self._index_bytes = memoryview(self._index).cast("B")
-        self._info = np.zeros(3 + 4 * records, dtype=np.int64)
+        self._entries = np.zeros(6 * records, dtype=np.int64)
+        self._entry_bytes = memoryview(self._entries).cast("B")
 
     def write(self, writer: Any, frames: Sequence[tuple[int, int, bytes]],
               spans: Sequence[tuple[str, int]], tx_ids: Set[int], seqs: list[int],
@@ -361,7 +330,7 @@ class FrameEncoder:
             return -1  # the Python path says what is wrong
         m = len(pending)
         out_bytes = n * MAX_RECORD_BYTES + m * HEADER_BYTES + len(pre_data)
-        if self._out.shape[0] < out_bytes or self._index.shape[0] < 2 * (n + m):
+        if self._out.shape[0] < out_bytes or self._entries.shape[0] < 3 * (n + m):
             self._grow(out_bytes, n + m)
         if self._tx[0] is not tx_ids:
             self._tx = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
@@ -372,14 +341,13 @@ class FrameEncoder:
                           np.frombuffer(dlc, np.uint8), np.frombuffer(payload, np.uint8),
                           np.frombuffer(span_slot, np.uint8), span_len, self._rows,
                           self._head_len, self._tx[1], state, epoch, writer.chunk_bytes,
-                          next_flush, writer.room, LITERALS, self._out, self._index, self._info)
+                          next_flush, writer.room, LITERALS, self._out, self._entries,
+                          self._times)
         if r < 0:
             return -1
-        info = self._info
-        lo, hi, g = info[:3].tolist()
-        pairs = info[3 : 3 + 2 * g].tolist()
-        per_channel = list(zip(pairs[0::2], pairs[1::2], strict=True))
-        if not writer.append_records(self._out[:r], per_channel, self._index_bytes, lo, hi):
+        lo, hi = self._times.tolist()
+        if not writer.append_records(self._out[:r], self._entry_bytes[: ENTRY_BYTES * (n + m)],
+                                     lo, hi, n + m):
             return -1  # `state` is a scratch copy: the channels' lists are as they were
         pending.clear()
         for c, s, t in zip(self._cids, state[0].tolist(), state[1].tolist(), strict=True):
