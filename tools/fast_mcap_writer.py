@@ -270,20 +270,19 @@ class FastWriter(Writer):
         """Bytes of records the chunk in progress takes before `append` would close it."""
         return self._limit - self._cb.record_writer.count
 
-    def append_records(self, data: Any, entries: Any, lo: int, hi: int, n: int) -> bool:
+    def append_records(self, data: Any, entries: Any, lo: int, hi: int, n: int) -> None:
         """Add `n` message records already packed into `data` (bytes-like), as `append` of each
-        would: same bytes, indexes and statistics. `entries` = their index entries in record
-        order (`ENTRY_BYTES` each: u64 channel id, log time, offset in the chunk;
-        little-endian); `lo`, `hi` = the least and greatest log time. Only when `data` starts
-        where the chunk in progress ends and fits in it (`append` would not close it in
-        between): else False and nothing is added."""
-        rw = self._cb.record_writer
-        if not self.fast or n <= 0 or len(data) + rw.count > self._limit:
-            return False
+        would: same bytes, indexes, statistics and chunk close. `entries` = their index entries
+        in record order (`ENTRY_BYTES` each: u64 channel id, log time, offset in the chunk;
+        little-endian); `lo`, `hi` = the least and greatest log time. The caller cuts the
+        records where `append` would close the chunk (`room`): `data` starts where the chunk in
+        progress ends, and only its last record may take the chunk past its size."""
         self._entries += entries
         self._count_range(lo, hi, n)
+        rw = self._cb.record_writer
         rw.write(data)
-        return True
+        if rw.count > self._limit:
+            self._Writer__maybe_finalize_chunk()
 
     def _count_times(self, messages: list[tuple[int, int, bytes, int]], a: int, b: int) -> None:
         """The statistics' and the chunk's message count and time range after `messages[a:b]`

@@ -16,7 +16,7 @@ recorder holds, then one write of the records and one of their index entries.
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence, Set
+from collections.abc import Callable, Sequence, Set
 from operator import itemgetter
 from typing import Any
 
@@ -98,15 +98,23 @@ def _put_lit(out, p, lit, row, n):
     return p + n
 
 
+STOP_DONE, STOP_CHUNK, STOP_FLUSH = 0, 1, 2
+"""Why `encode_frames` stopped: every record written; the chunk in progress is full after the
+last one written (close it, then go on); the next frame reaches the recorder's cadence flush
+(flush, then go on)."""
+
+
 @kernel
 def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, heads, head_len,
-                  tx_ids, state, epoch, base, next_flush, room, lit, out, entries, times):
+                  tx_ids, state, epoch, base, next_flush, room, lit, out, entries, res, j0, i0,
+                  check):
     """The records of m messages already numbered, then of frames i = 0..n-1, into `out`
-    (uint8); returns the bytes written, or -1 - i for the first frame i the recorder refuses
-    (t < 0, t before its channel's last log time, id out of 0..0x1FFFFFFF), or -1 - n where the
-    Python path must write the tick (a stamp at or after `next_flush`, the recorder's next
-    cadence flush; a payload over 8 bytes; spans that do not cover the frames; records over
-    `room` bytes); `state` is advanced only when records were written.
+    (uint8), from message `j0` and frame `i0` on, up to where the writer must act first; returns
+    the bytes written. With `check`, the frames are checked first: -1 - i for the first frame i
+    the recorder refuses (t < 0, t before its channel's last log time, id out of
+    0..0x1FFFFFFF), -1 - n for a tick the Python path must write (a payload over 8 bytes, spans
+    that do not cover the frames, buffers too small); then nothing is written and `state` is
+    unchanged.
 
     Message j (column of `pre`, int64 (4, m)): channel id, log time, sequence, data bytes, its
     data the next bytes of `pre_data`; its record is the header and the data as they are.
@@ -115,15 +123,18 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
     `span_slot[j]` (row of `heads`: channel id in column 0, the JSON head `{"bus":"<bus>","id":`
     from column 1, `head_len` bytes). Frame i: sim time `t[i]` (ns), CAN id `ids[i]`, `dlc[i]`
     payload bytes taken in order from `payload`; direction tx when its id is in `tx_ids`.
-    `state[0, s]`, `state[1, s]`: slot s's next sequence number and last log time.
+    `state[0, s]`, `state[1, s]`: slot s's next sequence number and last log time (advanced
+    frame by frame).
 
-    `entries` (int64, 3 per record, record order) gets each record's index entry (channel id,
-    log time, `base` + its byte offset in `out`), `times` the least and greatest log time.
+    The writing stops after the record that takes the chunk past `room` bytes (the writer's
+    append closes the chunk there) or before a frame stamped at or after `next_flush` (the
+    recorder flushes first). `entries` (int64, 3 per record, record order) gets each written
+    record's index entry (channel id, log time, `base` + its offset in `out`); `res`: the least
+    and greatest log time written, the records written, why it stopped (`STOP_*`), the message
+    and the frame to go on from.
     """
     m = pre.shape[1]
     n = t.shape[0]
-    if n + m == 0:
-        return 0
     n_slots = state.shape[1]
     slot = np.empty(n, dtype=np.int64)
     i = 0
@@ -136,23 +147,29 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
             i += 1
     if i != n:
         return -1 - n
-    prev = state[1].copy()  # the checks first: a refused batch changes nothing
-    for i in range(n):
-        s = slot[i]
-        if t[i] < 0 or t[i] < prev[s] or ids[i] < 0 or ids[i] > MAX_CAN_ID:
-            return -1 - i
-        prev[s] = t[i]
-    for i in range(n):
-        if t[i] >= next_flush or dlc[i] > 8:
+    if check:
+        prev = state[1].copy()  # the checks first: a refused batch changes nothing
+        for i in range(n):
+            s = slot[i]
+            if t[i] < 0 or t[i] < prev[s] or ids[i] < 0 or ids[i] > MAX_CAN_ID:
+                return -1 - i
+            prev[s] = t[i]
+        for i in range(n):
+            if dlc[i] > 8:
+                return -1 - n
+        if (n * MAX_RECORD_BYTES + m * HEADER_BYTES + pre_data.shape[0] > out.shape[0]
+                or 3 * (n + m) > entries.shape[0]):
             return -1 - n
-    if (n * MAX_RECORD_BYTES + m * HEADER_BYTES + pre_data.shape[0] > out.shape[0]
-            or 3 * (n + m) > entries.shape[0]):
-        return -1 - n
     p = 0
-    lo = t[0] + epoch
-    hi = lo
+    r = 0  # records written
+    lo = np.int64(0)
+    hi = np.int64(0)
+    stop = STOP_DONE
     q = 0  # position in pre_data
-    for j in range(m):
+    for j in range(j0):
+        q += pre[3, j]
+    j = j0
+    while j < m and stop == STOP_DONE:
         size = pre[3, j]
         h = _put_le(out, p, MESSAGE_OPCODE, 1)
         h = _put_le(out, h, size + HEADER_BYTES - 9, 8)
@@ -162,15 +179,20 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
         h = _put_le(out, h, pre[1, j], 8)
         out[h : h + size] = pre_data[q : q + size]
         q += size
-        entries[3 * j] = pre[0, j]
-        entries[3 * j + 1] = pre[1, j]
-        entries[3 * j + 2] = base + p
-        lo = min(lo, pre[1, j])
-        hi = max(hi, pre[1, j])
+        lo, hi = _index_entry(entries, r, pre[0, j], pre[1, j], base + p, lo, hi)
+        r += 1
         p = h + size
-    seq = state[0].copy()
+        j += 1
+        if p > room:
+            stop = STOP_CHUNK
     q = 0  # position in payload
-    for i in range(n):
+    for k in range(i0):
+        q += np.int64(dlc[k])
+    i = i0
+    while i < n and stop == STOP_DONE:
+        if t[i] >= next_flush:
+            stop = STOP_FLUSH
+            break
         s = slot[i]
         d = np.int64(dlc[i])
         e = _put_json(out, p + HEADER_BYTES, heads, head_len[s], s, ids[i], d, payload, q,
@@ -179,24 +201,35 @@ def encode_frames(pre, pre_data, t, ids, dlc, payload, span_slot, span_len, head
         h = _put_le(out, p, MESSAGE_OPCODE, 1)
         h = _put_le(out, h, e - p - 9, 8)
         h = _put_le(out, h, heads[s, 0], 2)
-        h = _put_le(out, h, seq[s], 4)
+        h = _put_le(out, h, state[0, s], 4)
         h = _put_le(out, h, t[i] + epoch, 8)
         _put_le(out, h, t[i] + epoch, 8)
-        seq[s] += 1
-        r = 3 * (m + i)
-        entries[r] = heads[s, 0]
-        entries[r + 1] = t[i] + epoch
-        entries[r + 2] = base + p
-        lo = min(lo, t[i] + epoch)
-        hi = max(hi, t[i] + epoch)
+        state[0, s] += 1
+        state[1, s] = t[i]
+        lo, hi = _index_entry(entries, r, heads[s, 0], t[i] + epoch, base + p, lo, hi)
+        r += 1
         p = e
-    if p > room:
-        return -1 - n
-    state[0] = seq
-    state[1] = prev
-    times[0] = lo
-    times[1] = hi
+        i += 1
+        if p > room:
+            stop = STOP_CHUNK
+    res[0] = lo
+    res[1] = hi
+    res[2] = r
+    res[3] = stop
+    res[4] = j
+    res[5] = i
     return p
+
+
+@inlined
+def _index_entry(entries, r, cid, log_time, offset, lo, hi):
+    """Record r's index entry; the least and greatest log time with it."""
+    entries[3 * r] = cid
+    entries[3 * r + 1] = log_time
+    entries[3 * r + 2] = offset
+    if r == 0:
+        return log_time, log_time
+    return min(lo, log_time), max(hi, log_time)
 
 
 @kernel
@@ -246,7 +279,7 @@ def warm_up() -> None:
                           np.zeros((1, 65), dtype=np.int64), z, z,
                           np.zeros((2, 1), dtype=np.int64), 0, 0, 1, MAX_RECORD_BYTES, LITERALS,
                           np.zeros(MAX_RECORD_BYTES, dtype=np.uint8), np.zeros(3, dtype=np.int64),
-                          np.zeros(2, dtype=np.int64))
+                          np.zeros(6, dtype=np.int64), 0, 0, True)
         _warm = True
 
 
@@ -262,7 +295,7 @@ class FrameEncoder:
         self._head_len = np.zeros(0, dtype=np.int64)
         self._tx: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
         self._state = np.zeros((2, 0), dtype=np.int64)  # per slot: next sequence, last log time
-        self._times = np.zeros(2, dtype=np.int64)  # the kernel's `times`
+        self._res = np.zeros(6, dtype=np.int64)  # the kernel's `res`
         self._of_cids: Any = None  # the slots' (sequence or last time) out of a per-channel list
         self._out = np.zeros(0, dtype=np.uint8)
         self._entries = np.zeros(0, dtype=np.int64)
@@ -296,13 +329,15 @@ class FrameEncoder:
     def write(self, writer: Any, frames: Sequence[tuple[int, int, bytes]],
               spans: Sequence[tuple[str, int]], tx_ids: Set[int], seqs: list[int],
               last: list[int], epoch: int, next_flush: int,
-              pending: list[tuple[int, int, bytes, int]]) -> int:
+              pending: list[tuple[int, int, bytes, int]],
+              cadence_flush: Callable[[int], int]) -> int:
         """Write the records of `pending` (messages the recorder numbered but has not appended:
         channel id, log time, data, sequence; the list is emptied) and then of `frames`
         (`Recorder.frame_batches`) through `writer.append_records`, advancing the frame
-        channels' `seqs` and `last` log times (lists by channel id); returns the frames written,
-        or -1 with nothing written and nothing advanced where the Python path must write them
-        (among them a tick reaching the recorder's next cadence flush at `next_flush` ns)."""
+        channels' `seqs` and `last` log times (lists by channel id); where a frame reaches the
+        recorder's next cadence flush (at `next_flush` ns), `cadence_flush(t_ns)` flushes and
+        returns the next one. Returns the frames written, or -1 with nothing written and nothing
+        advanced where the Python path must write them."""
         n = len(frames)
         if n == 0:
             return 0
@@ -334,23 +369,28 @@ class FrameEncoder:
             self._grow(out_bytes, n + m)
         if self._tx[0] is not tx_ids:
             self._tx = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
-        state, of_cids = self._state, self._of_cids
+        state, of_cids, res, out, entry_bytes = (self._state, self._of_cids, self._res,
+                                                 self._out, self._entry_bytes)
         state[0] = of_cids(seqs)
         state[1] = of_cids(last)
-        r = encode_frames(pre, np.frombuffer(pre_data, np.uint8), t_arr, id_arr,
-                          np.frombuffer(dlc, np.uint8), np.frombuffer(payload, np.uint8),
-                          np.frombuffer(span_slot, np.uint8), span_len, self._rows,
-                          self._head_len, self._tx[1], state, epoch, writer.chunk_bytes,
-                          next_flush, writer.room, LITERALS, self._out, self._entries,
-                          self._times)
-        if r < 0:
-            return -1
-        lo, hi = self._times.tolist()
-        if not writer.append_records(self._out[:r], self._entry_bytes[: ENTRY_BYTES * (n + m)],
-                                     lo, hi, n + m):
-            return -1  # `state` is a scratch copy: the channels' lists are as they were
-        pending.clear()
-        for c, s, t in zip(self._cids, state[0].tolist(), state[1].tolist(), strict=True):
-            seqs[c] = s
-            last[c] = t
-        return n
+        args = (pre, np.frombuffer(pre_data, np.uint8), t_arr, id_arr, np.frombuffer(dlc, np.uint8),
+                np.frombuffer(payload, np.uint8), np.frombuffer(span_slot, np.uint8), span_len,
+                self._rows, self._head_len, self._tx[1], state, epoch)
+        j = i = 0
+        while True:
+            r = encode_frames(*args, writer.chunk_bytes, next_flush, writer.room, LITERALS, out,
+                              self._entries, res, j, i, j == i == 0)
+            if r < 0:
+                return -1  # checked before anything was written: `state` is a scratch copy
+            if j == i == 0:
+                pending.clear()  # written from here on
+            lo, hi, k, stop, j, i = res.tolist()
+            if k:
+                writer.append_records(out[:r], entry_bytes[: ENTRY_BYTES * k], lo, hi, k)
+            for c, s, t in zip(self._cids, state[0].tolist(), state[1].tolist(), strict=True):
+                seqs[c] = s
+                last[c] = t
+            if stop == STOP_DONE:
+                return n
+            if stop == STOP_FLUSH:
+                next_flush = cadence_flush(int(t_arr[i]))

@@ -289,7 +289,7 @@ class Recorder:
         """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
         n = -1 if not compiled or self._taps else self._frame_encoder.write(
             self._live_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
-            self._next_flush, self._pending)
+            self._next_flush, self._pending, self._flush_before)
         if n >= 0:
             self.messages += n
             return
@@ -334,6 +334,11 @@ class Recorder:
         w.flush()  # closes the chunk in progress (if it has messages), writes it, flushes the file
         self.flushes += 1
         self._next_flush = (t_ns // self._period + 1) * self._period
+
+    def _flush_before(self, t_ns: int) -> int:
+        """The cadence flush `_append` makes before a message at `t_ns`; the next flush time."""
+        self._cadence_flush(t_ns)
+        return self._next_flush
 
     def flush(self) -> None:
         """Close the chunk in progress and flush the file now (as at every cadence boundary)."""
