@@ -345,6 +345,42 @@ def test_compiled_frame_batches_write_the_bytes_of_the_reference(tmp_path, monke
     assert len(calls) > len(stream) // 3  # the kernel did write most ticks
 
 
+def test_compiled_frame_batches_write_across_chunk_closes_and_flushes(tmp_path, monkeypatch):
+    # small chunks and a 12 ms flush period: most ticks close a chunk or reach a flush, with
+    # telemetry held before the frames; the kernel writes them all (the reference path only
+    # for a tick with a bus it has not seen) and the file is the reference's
+    from tools.recorder import Recorder as Rec
+
+    stream = _frame_batches(7, range(150), ("leg0", "leg1", "body"))
+    tx = frozenset({0x80, 0x201})
+    reference = Rec.frames
+    python_ticks = []
+    blobs = []
+    for compiled in (True, False):
+        path = tmp_path / f"{compiled}.mcap"
+        with Recorder(path, metadata=META, chunk_size=1500, flush_period_ns=12_000_000) as rec:
+            cid = rec.channel("/a", object_schema({"x": number("m")}))
+            def counted(self, f, on=compiled):
+                if on:
+                    python_ticks.append(1)
+                reference(self, f)
+
+            monkeypatch.setattr(Rec, "frames", counted)
+            seen: set[str] = set()
+            new_bus_ticks = []
+            for k, (frames, spans) in enumerate(stream):
+                rec.write(cid, k * 3_000_000, {"x": k, "pad": "y" * (k % 40)})
+                rec.write(cid, k * 3_000_000 + 1, {"x": -k})
+                if frames and not {b for b, _ in spans} <= seen:
+                    new_bus_ticks.append(k)
+                seen |= {b for b, _ in spans}
+                rec.frame_batches(frames, spans, tx, compiled=compiled)
+            assert rec.flushes > len(stream) // 5
+        blobs.append(path.read_bytes())
+    assert blobs[0] == blobs[1]
+    assert len(python_ticks) == len(new_bus_ticks)  # no tick fell back for a close or a flush
+
+
 def test_compiled_frame_batches_refuse_what_frame_refuses(tmp_path):
     rec = Recorder(tmp_path / "e.mcap", metadata={})
     rec.frame("leg0", 10, 0x10, b"", "tx")
