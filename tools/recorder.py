@@ -24,8 +24,7 @@ so the file's bytes are those of appending each at once.
 from __future__ import annotations
 
 import json
-import re
-from collections.abc import Mapping, Sequence, Set
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from typing import Any
 from hal.errors import WheellegError
 from tools.errors import LogFileError
 from tools.fast_mcap_writer import FastWriter
-from tools.frame_records import CAN_FRAME_SCHEMA, FrameEncoder
+from tools.frame_records import CAN_FRAME_SCHEMA, FrameChannels, FrameEncoder
 from tools.logtools.log_format import (
     NONDETERMINISTIC_KEY,
     RUN_METADATA,
@@ -46,9 +45,6 @@ from tools.run_metadata import package_version
 
 __all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
 
-_BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
-_FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
-_DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
 _PENDING_MAX = 512  # records held for one batched append at most (a tick has ~70)
 
 
@@ -67,12 +63,14 @@ class RecorderError(WheellegError, ValueError):
     """A recorder call was given something a log cannot hold (bad topic, time going back, ...)."""
 
 
-class Recorder:
+class Recorder(FrameChannels):
     """Write one run to an MCAP file (see the module docstring for the layout).
 
     Also satisfies the firmware's `Telemetry` protocol (`declare`, `publish`), so the firmware's
-    telemetry can be handed the recorder directly.
+    telemetry can be handed the recorder directly. The CAN frame channels: `FrameChannels`.
     """
+
+    error = RecorderError
 
     def __init__(
         self,
@@ -229,73 +227,11 @@ class Recorder:
         cid = self._by_topic.get(topic)
         if cid is None:
             raise RecorderError(f"topic {topic!r} published before it was declared")
-        try:
-            data = encode_message(msg)
-        except (TypeError, ValueError) as e:
-            raise RecorderError(f"topic {topic}: {e}") from e
-        self._append(cid, t_ns, data)
+        self.write(cid, t_ns, msg)
         obs = self._observers.get(topic)
         if obs is not None:
             for cb in obs:
                 cb(t_ns, msg)
-
-    def frame(self, bus: str, t_ns: int, can_id: int, data: bytes, direction: str) -> None:
-        """One CAN frame on topic ``/can/<bus>``; `direction` "tx" = sent by the firmware."""
-        head = self._frame_head.get(bus)
-        if head is None:
-            if not isinstance(bus, str) or not _BUS_NAME.match(bus):
-                raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
-            cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
-            head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
-            self._frame_encoder.add_channel(bus, *head)
-        d = _DIRECTIONS.get(direction)
-        if d is None:
-            raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
-        if not 0 <= can_id <= 0x1FFFFFFF:
-            raise RecorderError(f"CAN id {can_id:#x} out of range")
-        self._append(head[0], t_ns, _FRAME % (head[1], can_id, len(data), data.hex().encode(), d,
-                                              t_ns))
-
-    def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
-        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call: the
-        same checks, records and bytes (a new bus, a flush due, a tap, a bad field: `frame`)."""
-        self._open_writer()
-        heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
-        dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
-        batch: list[tuple[int, int, bytes, int]] = []
-        for bus, t_ns, can_id, data, direction in frames:
-            head = heads.get(bus)
-            d = dirs.get(direction)
-            if (head is None or d is None or t_ns >= next_flush
-                    or not 0 <= can_id <= 0x1FFFFFFF or t_ns < last[head[0]]):
-                self.messages += len(batch)
-                self._hold(batch)
-                batch.clear()
-                self.frame(bus, t_ns, can_id, data, direction)
-                next_flush = -1 if self._taps else self._next_flush  # frame() may have flushed
-                continue
-            cid = head[0]
-            last[cid] = t_ns
-            seq = seqs[cid]
-            seqs[cid] = seq + 1
-            batch.append((cid, t_ns + epoch,
-                          fmt % (head[1], can_id, len(data), data.hex().encode(), d, t_ns), seq))
-        self.messages += len(batch)
-        self._hold(batch)
-
-    def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
-                      spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
-                      compiled: bool = True) -> None:
-        """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
-        n = -1 if not compiled or self._taps else self._frame_encoder.write(
-            self._live_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
-            self._next_flush, self._pending, self._flush_before)
-        if n >= 0:
-            self.messages += n
-            return
-        buses = [bus for bus, k in spans for _ in range(k)]
-        self.frames([(bus, t, cid, data, "tx" if cid in tx_ids else "rx")
-                     for bus, (t, cid, data) in zip(buses, frames, strict=True)])
 
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """Write an already JSON-encoded message (`encode_message`), e.g. the real-time log's."""
@@ -334,11 +270,6 @@ class Recorder:
         w.flush()  # closes the chunk in progress (if it has messages), writes it, flushes the file
         self.flushes += 1
         self._next_flush = (t_ns // self._period + 1) * self._period
-
-    def _flush_before(self, t_ns: int) -> int:
-        """The cadence flush `_append` makes before a message at `t_ns`; the next flush time."""
-        self._cadence_flush(t_ns)
-        return self._next_flush
 
     def flush(self) -> None:
         """Close the chunk in progress and flush the file now (as at every cadence boundary)."""
