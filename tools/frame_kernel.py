@@ -211,8 +211,11 @@ def _copy(out, p, src, q, size):
 
 @inlined
 def _put_le(out, p, value, nbytes):
-    for k in range(nbytes):
-        out[p + k] = (value >> (8 * k)) & 255
+    d = np.uint64(p)  # unsigned indices: no negative-index wraparound per byte (`_copy`)
+    v = value
+    for k in range(np.uint64(nbytes)):
+        out[d + k] = v & 255
+        v >>= 8
     return p + nbytes
 
 
@@ -241,8 +244,9 @@ def _put_dec(out, p, value):
 
 @inlined
 def _put_lit(out, p, lit, row, n):
-    for k in range(n):
-        out[p + k] = lit[row, k]
+    d = np.uint64(p)
+    for k in range(np.uint64(n)):
+        out[d + k] = lit[row, k]
     return p + n
 
 
@@ -258,17 +262,20 @@ def _is_tx(tx_ids, can_id):
 def _put_json(out, e, heads, head_len, s, can_id, dlc, payload, q, tx, t, lit):
     """`{"bus":"<bus>","id":<id>,"dlc":<n>,"data":"<hex>","dir":"tx|rx","t_ns":<t>}` at
     `out[e]`; returns the position after it."""
-    for k in range(head_len):
-        out[e + k] = heads[s, 1 + k]
+    d = np.uint64(e)
+    for k in range(np.uint64(head_len)):
+        out[d + k] = heads[s, np.uint64(1) + k]
     e = _put_dec(out, e + head_len, can_id)
     e = _put_lit(out, e, lit, 0, 7)
     e = _put_dec(out, e, dlc)
     e = _put_lit(out, e, lit, 1, 9)
-    for k in range(dlc):
-        b = payload[q + k]
-        out[e] = lit[4, b >> 4]
-        out[e + 1] = lit[4, b & 15]
-        e += 2
+    d = np.uint64(e)
+    f = np.uint64(q)
+    for k in range(np.uint64(dlc)):
+        b = payload[f + k]
+        out[d + np.uint64(2) * k] = lit[4, b >> 4]
+        out[d + np.uint64(2) * k + np.uint64(1)] = lit[4, b & 15]
+    e += 2 * dlc
     e = _put_lit(out, e, lit, 2, 9)
     out[e] = 116 if tx else 114  # t / r
     out[e + 1] = 120  # x
