@@ -83,7 +83,10 @@ class FrameEncoder:
         self._tx: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
         self._state = np.zeros((2, 0), dtype=np.int64)  # per slot: next sequence, last log time
         self._res = np.zeros(6, dtype=np.int64)  # the kernel's `res`
-        self._of_cids: Any = None  # the slots' (sequence or last time) out of a per-channel list
+        # the slots' entries (sequence or last time) of a per-channel list: one slice when the
+        # frame channels' ids are consecutive (the buses registered one after the other)
+        self._of_cids: Any = None
+        self._run: slice | None = None
         self._out = np.zeros(0, dtype=np.uint8)
         self._entries = np.zeros(0, dtype=np.int64)
         self._entry_bytes = memoryview(b"")
@@ -107,6 +110,9 @@ class FrameEncoder:
         self._head_len = np.append(self._head_len, len(head))
         self._state = np.zeros((2, len(self._cids)), dtype=np.int64)
         self._of_cids = itemgetter(*self._cids)
+        c0 = self._cids[0]
+        consecutive = self._cids == list(range(c0, c0 + len(self._cids)))
+        self._run = slice(c0, c0 + len(self._cids)) if consecutive else None
 
     def _grow(self, out_bytes: int, records: int) -> None:
         self._out = np.zeros(2 * out_bytes, dtype=np.uint8)
@@ -132,8 +138,9 @@ class FrameEncoder:
         if args is None:
             return -1
         state, res, out, entry_bytes = self._state, self._res, self._out, self._entry_bytes
-        state[0] = self._of_cids(seqs)
-        state[1] = self._of_cids(last)
+        run = self._run
+        state[0] = seqs[run] if run else self._of_cids(seqs)
+        state[1] = last[run] if run else self._of_cids(last)
         j = i = 0
         while True:
             r = encode_frames(*args, state, epoch, writer.chunk_bytes, next_flush, writer.room,
@@ -145,9 +152,12 @@ class FrameEncoder:
             lo, hi, k, stop, j, i = res.tolist()
             if k:
                 writer.append_records(out[:r], entry_bytes[: ENTRY_BYTES * k], lo, hi, k)
-            for c, s, t in zip(self._cids, state[0].tolist(), state[1].tolist(), strict=True):
-                seqs[c] = s
-                last[c] = t
+            if run:
+                seqs[run], last[run] = state.tolist()
+            else:
+                for c, s, t in zip(self._cids, *state.tolist(), strict=True):
+                    seqs[c] = s
+                    last[c] = t
             if stop == STOP_DONE:
                 return n
             if stop == STOP_FLUSH:
