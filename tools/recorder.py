@@ -45,7 +45,7 @@ from tools.run_metadata import package_version
 
 __all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
 
-_PENDING_MAX = 512  # records held for one batched append at most (a tick has ~70)
+_PENDING_MAX = 64  # records held at most: a lockstep tick holds ~15, the real-time log drains 64
 
 
 @dataclass(frozen=True)
