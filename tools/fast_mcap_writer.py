@@ -10,7 +10,6 @@ keeps both paths byte-identical. Figures: ``wheelleg bench log``.
 
 from __future__ import annotations
 
-import itertools
 import struct
 import zlib
 from collections.abc import Iterator
@@ -18,6 +17,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
 import zstandard
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, MessageIndex
@@ -30,18 +30,24 @@ takes 1.9 ms where the library's default 3 takes 3.4 ms, and compresses it bette
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MSG_FIXED = 22  # channel(2) + sequence(4) + log_time(8) + publish_time(8)
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel, entries' bytes
+_ENTRY = struct.Struct("<QQQ")  # a record's index entry: channel id, log time, offset in the chunk
+ENTRY_BYTES = _ENTRY.size
 
 
 class FastMessageIndex(MessageIndex):
-    """`MessageIndex` whose `write` packs all entries in one call (the library packs each field
-    of each entry separately: ~1 µs per message at every chunk close); same bytes."""
+    """`MessageIndex` whose entries are packed as the record holds them (u64 log time, u64
+    offset, little-endian) and written in one piece (the library packs each field of each
+    entry: ~1 µs per message at every chunk close); same bytes. `records` stays empty."""
+
+    def __init__(self, channel_id: int, packed: bytes = b"") -> None:
+        super().__init__(channel_id, [])
+        self.packed = packed
 
     def write(self, stream: Any) -> None:
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        n = len(self.records)
-        stream.write(struct.pack(f"<HI{2 * n}Q", self.channel_id, 16 * n,
-                                 *itertools.chain.from_iterable(self.records)))
-        stream.finish_record()
+        packed = self.packed
+        stream.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + len(packed), self.channel_id,
+                                      len(packed)) + packed)
 
 
 class FastWriter(Writer):
@@ -56,12 +62,6 @@ class FastWriter(Writer):
         self._limit = chunk_size
         cb = getattr(self, "_Writer__chunk_builder", None)
         stats = getattr(self, "_Writer__statistics", None)
-        self.fast = (
-            cb is not None
-            and stats is not None
-            and all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages"))
-            and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
-        )
         self._cb, self._stats = cb, stats
         # the chunk close is ours (level, background compression) when the internals it uses
         # are there; else the library's own
@@ -69,6 +69,16 @@ class FastWriter(Writer):
             hasattr(self, "_Writer__" + a)
             for a in ("record_builder", "stream", "index_types", "chunk_indices", "enable_crcs",
                       "flush"))
+        # the appends keep the chunk's message index entries themselves (`_entries`), which
+        # only our chunk close reads
+        self.fast = (
+            self._own_chunks
+            and all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages"))
+            and callable(getattr(self, "_Writer__maybe_finalize_chunk", None))
+        )
+        # the chunk in progress' index entries in record order (`_ENTRY`): grouped by channel
+        # into its message indexes when it closes
+        self._entries = bytearray()
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self.background = background and self._own_chunks
         self._pool: ThreadPoolExecutor | None = None
@@ -93,7 +103,7 @@ class FastWriter(Writer):
             return
         self._stats.chunk_count += 1
         data = cb.end()
-        start, end, indices = cb.message_start_time, cb.message_end_time, dict(cb.message_indices)
+        start, end, indices = cb.message_start_time, cb.message_end_time, self._take_indices()
         cb.reset()
         if self.background and not self._sync:
             if self._pool is None:
@@ -101,6 +111,30 @@ class FastWriter(Writer):
             self._pending = (self._pool.submit(self._compress, data), start, end, indices)
         else:
             self._write_chunk(self._compress(data), start, end, indices)
+
+    def _take_indices(self) -> dict[int, MessageIndex]:
+        """The chunk's message indexes by channel id, in the order the channels first appear in
+        it, each channel's entries in record order (as the library's chunk builder keeps them),
+        out of `_entries` (then emptied), and the channels' counts in the statistics."""
+        cb = self._cb
+        if not self._entries:
+            return dict(cb.message_indices)  # the library's appends (`fast` off)
+        e = np.frombuffer(self._entries, dtype="<u8").reshape(-1, 3)
+        cids, first, counts = np.unique(e[:, 0], return_index=True, return_counts=True)
+        order = np.argsort(first)  # the channels by first appearance
+        rank = np.zeros(int(cids[-1]) + 1, dtype=np.int64)
+        rank[cids[order]] = np.arange(order.size)
+        pairs = e[np.argsort(rank[e[:, 0]], kind="stable"), 1:].tobytes()
+        indices: dict[int, MessageIndex] = {}
+        seen = self._stats.channel_message_counts
+        a = 0
+        for cid, k in zip(cids[order].tolist(), counts[order].tolist(), strict=True):
+            indices[cid] = FastMessageIndex(cid, pairs[a : a + 16 * k])
+            seen[cid] += k
+            a += 16 * k
+        del e
+        self._entries = bytearray()
+        return indices
 
     def _write_pending(self) -> None:
         if self._pending is not None:
@@ -175,17 +209,13 @@ class FastWriter(Writer):
             st.message_start_time = log_time
         if log_time > st.message_end_time:
             st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
         st.message_count += 1
         if cb.num_messages == 0 or log_time < cb.message_start_time:
             cb.message_start_time = log_time
         if log_time > cb.message_end_time:
             cb.message_end_time = log_time
-        index = cb.message_indices.get(channel_id)
-        if index is None:
-            index = cb.message_indices[channel_id] = FastMessageIndex(channel_id, [])
         rw = cb.record_writer
-        index.records.append((log_time, rw.count))
+        self._entries += _ENTRY.pack(channel_id, log_time, rw.count)
         cb.num_messages += 1
         rw.write(
             _MSG_HEAD.pack(
@@ -204,19 +234,14 @@ class FastWriter(Writer):
             for cid, t, data, seq in messages:
                 self.add_message(cid, t, data, t, seq)
             return
-        cb = self._cb
-        counts, indices = self._stats.channel_message_counts, cb.message_indices
-        pack, op, limit = _MSG_HEAD.pack, Opcode.MESSAGE, self._limit
-        rw = cb.record_writer
+        pack, entry, op, limit = _MSG_HEAD.pack, _ENTRY.pack, Opcode.MESSAGE, self._limit
+        rw = self._cb.record_writer
         count = rw.count
         pieces: list[bytes] = []
+        entries: list[bytes] = []
         first = 0  # the first message of the chunk in progress
         for k, (cid, t, data, seq) in enumerate(messages):
-            counts[cid] += 1
-            index = indices.get(cid)
-            if index is None:
-                index = indices[cid] = FastMessageIndex(cid, [])
-            index.records.append((t, count))
+            entries.append(entry(cid, t, count))
             n = _MSG_FIXED + len(data)
             pieces.append(pack(op, n, cid, seq, t, t))
             pieces.append(data)
@@ -224,12 +249,15 @@ class FastWriter(Writer):
             if count > limit:  # where `append` would close the chunk: write what we have first
                 self._count_times(messages, first, k + 1)
                 first = k + 1
+                self._entries += b"".join(entries)
+                entries.clear()
                 rw.write(b"".join(pieces))
                 pieces.clear()
                 self._Writer__maybe_finalize_chunk()
                 count = rw.count
         if pieces:
             self._count_times(messages, first, len(messages))
+            self._entries += b"".join(entries)
             rw.write(b"".join(pieces))
 
     @property
@@ -237,31 +265,24 @@ class FastWriter(Writer):
         """Bytes of records in the chunk in progress (where the next record starts)."""
         return self._cb.record_writer.count
 
-    def append_records(self, data: bytes, spans: list[tuple[int, int]], index: list[int]) -> bool:
-        """Add message records already packed into `data`, as `append` of each would: same bytes,
-        indexes and statistics. `spans` = (channel id, records) runs in order; `index` = the
-        records' (log time, offset in the chunk) pairs, flat. Only when `data` starts where the
-        chunk in progress ends and fits in it (`append` would not close it in between): else
-        False and nothing is added."""
-        if not self.fast or not spans:
-            return False
+    @property
+    def room(self) -> int:
+        """Bytes of records the chunk in progress takes before `append` would close it."""
+        return self._limit - self._cb.record_writer.count
+
+    def append_records(self, data: Any, entries: Any, lo: int, hi: int, n: int) -> None:
+        """Add `n` message records already packed into `data` (bytes-like), as `append` of each
+        would: same bytes, indexes, statistics and chunk close. `entries` = their index entries
+        in record order (`ENTRY_BYTES` each: u64 channel id, log time, offset in the chunk;
+        little-endian); `lo`, `hi` = the least and greatest log time. The caller cuts the
+        records where `append` would close the chunk (`room`): `data` starts where the chunk in
+        progress ends, and only its last record may take the chunk past its size."""
+        self._entries += entries
+        self._count_range(lo, hi, n)
         rw = self._cb.record_writer
-        if len(data) + rw.count > self._limit or (index and index[1] != rw.count):
-            return False
-        counts, indices = self._stats.channel_message_counts, self._cb.message_indices
-        a = 0
-        for cid, k in spans:
-            counts[cid] += k
-            ix = indices.get(cid)
-            if ix is None:
-                ix = indices[cid] = FastMessageIndex(cid, [])
-            b = a + 2 * k
-            ix.records.extend(zip(index[a:b:2], index[a + 1:b:2], strict=True))
-            a = b
-        times = index[0::2]
-        self._count_range(min(times), max(times), len(times))
         rw.write(data)
-        return True
+        if rw.count > self._limit:
+            self._Writer__maybe_finalize_chunk()
 
     def _count_times(self, messages: list[tuple[int, int, bytes, int]], a: int, b: int) -> None:
         """The statistics' and the chunk's message count and time range after `messages[a:b]`
@@ -273,9 +294,14 @@ class FastWriter(Writer):
 
     def _count_range(self, lo: int, hi: int, n: int) -> None:
         """`n` more messages with log times in [lo, hi] in the statistics and the chunk."""
-        for rec, n_attr in ((self._stats, "message_count"), (self._cb, "num_messages")):
-            if getattr(rec, n_attr) == 0 or lo < rec.message_start_time:
-                rec.message_start_time = lo
-            if hi > rec.message_end_time:
-                rec.message_end_time = hi
-            setattr(rec, n_attr, getattr(rec, n_attr) + n)
+        st, cb = self._stats, self._cb
+        if st.message_count == 0 or lo < st.message_start_time:
+            st.message_start_time = lo
+        if hi > st.message_end_time:
+            st.message_end_time = hi
+        st.message_count += n
+        if cb.num_messages == 0 or lo < cb.message_start_time:
+            cb.message_start_time = lo
+        if hi > cb.message_end_time:
+            cb.message_end_time = hi
+        cb.num_messages += n

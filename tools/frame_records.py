@@ -1,25 +1,35 @@
-"""A tick's CAN frames as MCAP message records in one compiled call (`Recorder.frame_batches`).
+"""The recorder's CAN frame channels (`FrameChannels`), and a tick's frames as MCAP message
+records in one compiled call (`Recorder.frame_batches` through `FrameEncoder`).
 
 Each frame becomes the record `Recorder.frame` writes, byte for byte (the Python path stays the
-reference, and a test holds the two to the same file bytes): the MCAP message header (opcode 0x05,
-record length, channel id, sequence, log time, publish time = log time, little-endian) and the
-JSON text
-
-    {"bus":"<bus>","id":<id>,"dlc":<n>,"data":"<hex>","dir":"tx|rx","t_ns":<t>}
-
-with decimal integers and lower-case hex. The recorder's per-message Python work (formatting,
-packing, one append per record) is what a whole-robot tick's ~55 frames paid for: here it is one
-kernel call, then one write and one index extension per batch of a bus.
+reference, and a test holds the two to the same file bytes; the kernel and the record layout:
+`tools.frame_kernel`). The recorder's per-message Python work (formatting, packing, one append
+per record) is what a whole-robot tick's ~55 frames paid for: here it is one kernel call per
+tick, which also copies in front of them the records of the tick's telemetry the recorder holds,
+then one write of the records and one of their index entries.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence, Set
+import re
+import sys
+from collections.abc import Callable, Sequence, Set
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
 
-from hal.jit import inlined, kernel, registries_without_scipy
+from hal.jit import registries_without_scipy
+from tools.fast_mcap_writer import ENTRY_BYTES
+from tools.frame_kernel import (
+    HEADER_BYTES,
+    LITERALS,
+    MAX_HEAD_BYTES,
+    MAX_RECORD_BYTES,
+    STOP_DONE,
+    STOP_FLUSH,
+    encode_frames,
+)
 from tools.logtools.schema import integer, object_schema, string
 
 CAN_FRAME_SCHEMA = object_schema(
@@ -35,147 +45,10 @@ CAN_FRAME_SCHEMA = object_schema(
 )
 """The JSON Schema of a `/can/<bus>` message (`Recorder.frame`)."""
 
-MESSAGE_OPCODE = 0x05
-HEADER_BYTES = 31  # opcode (1) + record length (8) + channel (2) + sequence (4) + 2 times (8 + 8)
-MAX_HEAD_BYTES = 64  # the JSON head `{"bus":"<bus>","id":` of a bus on this path
-MAX_RECORD_BYTES = 192  # header + the longest frame JSON (64-byte head, 8 data bytes, 20 digits)
-MAX_CAN_ID = 0x1FFFFFFF
-
-_DLC = np.frombuffer(b',"dlc":', dtype=np.uint8)
-_DATA = np.frombuffer(b',"data":"', dtype=np.uint8)
-_DIR = np.frombuffer(b'","dir":"', dtype=np.uint8)
-_TNS = np.frombuffer(b'","t_ns":', dtype=np.uint8)
-_HEX = np.frombuffer(b"0123456789abcdef", dtype=np.uint8)
-LITERALS = np.zeros((5, 16), dtype=np.uint8)
-"""Rows: the fixed JSON pieces `,"dlc":`, `,"data":"`, `","dir":"`, `","t_ns":` and the hex
-digits (lengths 7, 9, 9, 9, 16)."""
-for _row, _lit in enumerate((_DLC, _DATA, _DIR, _TNS, _HEX)):
-    LITERALS[_row, : _lit.size] = _lit
-_LIT_LEN = (7, 9, 9, 9)
-
-
-@inlined
-def _put_le(out, p, value, nbytes):
-    for k in range(nbytes):
-        out[p + k] = (value >> (8 * k)) & 255
-    return p + nbytes
-
-
-@kernel
-def _put_dec(out, p, value):
-    """Decimal digits of `value` >= 0 at `out[p]`; returns the position after them."""
-    n = 1
-    v = value // 10
-    while v > 0:
-        n += 1
-        v //= 10
-    v = value
-    for k in range(n - 1, -1, -1):
-        out[p + k] = 48 + v % 10
-        v //= 10
-    return p + n
-
-
-@inlined
-def _put_lit(out, p, lit, row, n):
-    for k in range(n):
-        out[p + k] = lit[row, k]
-    return p + n
-
-
-@kernel
-def encode_frames(t, ids, dlc, payload, slot, heads, head_len, tx_ids, seq, last, epoch, base,
-                  lit, out, index, per_slot):
-    """Records of frames i = 0..n-1 into `out` (uint8); returns the bytes written, or -1 - i for
-    the first frame i the recorder refuses (t < 0, t before its channel's last log time, id out
-    of 0..0x1FFFFFFF), with nothing written and `seq`/`last` unchanged.
-
-    `index` gets each record's message index entry (log time `t[i] + epoch`, `base` + its byte
-    offset in `out`), grouped by slot (slot 0's in frame order, then slot 1's, ...), and
-    `per_slot[s]` the number of records of slot s.
-
-    Frame i: sim time `t[i]` (ns), CAN id `ids[i]`, `dlc[i]` payload bytes taken in order from
-    `payload`, its channel's local slot `slot[i]` (row of `heads`: channel id in column 0, the
-    JSON head `{"bus":"<bus>","id":` from column 1, `head_len` bytes); direction tx when its id
-    is in `tx_ids`. `seq[slot]`, `last[slot]`: next sequence number and last log time (advanced).
-    """
-    n = t.shape[0]
-    prev = np.empty(max(n, last.shape[0]), dtype=np.int64)
-    prev[: last.shape[0]] = last  # the checks first: a refused batch changes nothing
-    for i in range(n):
-        s = slot[i]
-        if t[i] < 0 or t[i] < prev[s] or ids[i] < 0 or ids[i] > MAX_CAN_ID:
-            return -1 - i
-        prev[s] = t[i]
-    p = 0
-    q = 0  # position in payload
-    for i in range(n):
-        s = slot[i]
-        e = _put_json(out, p + HEADER_BYTES, heads, head_len[s], s, ids[i], dlc[i], payload, q,
-                      _is_tx(tx_ids, ids[i]), t[i], lit)
-        q += dlc[i]
-        h = _put_le(out, p, MESSAGE_OPCODE, 1)
-        h = _put_le(out, h, e - p - 9, 8)
-        h = _put_le(out, h, heads[s, 0], 2)
-        h = _put_le(out, h, seq[s], 4)
-        h = _put_le(out, h, t[i] + epoch, 8)
-        _put_le(out, h, t[i] + epoch, 8)
-        seq[s] += 1
-        last[s] = t[i]
-        prev[i] = p  # the record's offset, for the index
-        p = e
-    _group_index(t, slot, prev, epoch, base, index, per_slot)
-    return p
-
-
-@kernel
-def _is_tx(tx_ids, can_id):
-    found = False
-    for j in range(tx_ids.shape[0]):
-        found = found or tx_ids[j] == can_id
-    return found
-
-
-@inlined
-def _put_json(out, e, heads, head_len, s, can_id, dlc, payload, q, tx, t, lit):
-    """`{"bus":"<bus>","id":<id>,"dlc":<n>,"data":"<hex>","dir":"tx|rx","t_ns":<t>}` at
-    `out[e]`; returns the position after it."""
-    for k in range(head_len):
-        out[e + k] = heads[s, 1 + k]
-    e = _put_dec(out, e + head_len, can_id)
-    e = _put_lit(out, e, lit, 0, 7)
-    e = _put_dec(out, e, dlc)
-    e = _put_lit(out, e, lit, 1, 9)
-    for k in range(dlc):
-        b = payload[q + k]
-        out[e] = lit[4, b >> 4]
-        out[e + 1] = lit[4, b & 15]
-        e += 2
-    e = _put_lit(out, e, lit, 2, 9)
-    out[e] = 116 if tx else 114  # t / r
-    out[e + 1] = 120  # x
-    e = _put_lit(out, e + 2, lit, 3, 9)
-    e = _put_dec(out, e, t)
-    out[e] = 125  # }
-    return e + 1
-
-
-@kernel
-def _group_index(t, slot, offsets, epoch, base, index, per_slot):
-    """`index` rows (log time, `base` + record offset) grouped by slot, frame order within one;
-    `per_slot` the count of each slot."""
-    n = t.shape[0]
-    per_slot[:] = 0
-    for i in range(n):
-        per_slot[slot[i]] += 1
-    first = np.zeros(per_slot.shape[0], dtype=np.int64)
-    for s in range(1, per_slot.shape[0]):
-        first[s] = first[s - 1] + per_slot[s - 1]
-    for i in range(n):
-        k = first[slot[i]]
-        first[slot[i]] = k + 1
-        index[k, 0] = t[i] + epoch
-        index[k, 1] = base + offsets[i]
+_BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
+_FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
+_DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
+_NO_PRE = np.zeros((4, 0), dtype=np.int64)  # `encode_frames` without messages before the frames
 
 
 _warm = False
@@ -186,19 +59,21 @@ def warm_up() -> None:
     global _warm
     if not _warm:
         z = np.zeros(1, dtype=np.int64)
-        heads = np.zeros((1, 65), dtype=np.int64)
         with registries_without_scipy():
-            # the payload as the recorder passes it: a read-only view of the joined bytes
-            payload = np.frombuffer(bytes(1), dtype=np.uint8)
-            encode_frames(z, z, z, payload, z, heads, z, z, z.copy(),
-                          z.copy(), 0, 0, LITERALS, np.zeros(MAX_RECORD_BYTES, dtype=np.uint8),
-                          np.zeros((1, 2), dtype=np.int64), np.zeros(1, dtype=np.int64))
+            # the arguments as `FrameEncoder.write` passes them (read-only views of bytes)
+            u8 = np.frombuffer(bytes(1), dtype=np.uint8)
+            encode_frames(np.zeros((4, 0), dtype=np.int64), u8, z, z, u8, u8, u8, z,
+                          np.zeros((1, 65), dtype=np.int64), z, z,
+                          np.zeros((2, 1), dtype=np.int64), 0, 0, 1, MAX_RECORD_BYTES, LITERALS,
+                          np.zeros(MAX_RECORD_BYTES, dtype=np.uint8), np.zeros(3, dtype=np.int64),
+                          np.zeros(6, dtype=np.int64), 0, 0, True)
         _warm = True
 
 
 class FrameEncoder:
     """The compiled path of `Recorder.frame_batches`: per frame channel (bus) a slot, its row
-    of the heads table (channel id, then the JSON head's bytes), and the kernel's buffers."""
+    of the heads table (channel id, then the JSON head's bytes), and the kernel's buffers
+    (allocated once, grown only for a larger tick)."""
 
     def __init__(self) -> None:
         self._slot: dict[str, int] = {}
@@ -206,14 +81,23 @@ class FrameEncoder:
         self._rows = np.zeros((0, 1), dtype=np.int64)
         self._head_len = np.zeros(0, dtype=np.int64)
         self._tx: tuple[Any, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
+        self._state = np.zeros((2, 0), dtype=np.int64)  # per slot: next sequence, last log time
+        self._res = np.zeros(6, dtype=np.int64)  # the kernel's `res`
+        # the slots' entries (sequence or last time) of a per-channel list: one slice when the
+        # frame channels' ids are consecutive (the buses registered one after the other)
+        self._of_cids: Any = None
+        self._run: slice | None = None
         self._out = np.zeros(0, dtype=np.uint8)
-        self._index = np.zeros((0, 2), dtype=np.int64)
+        self._entries = np.zeros(0, dtype=np.int64)
+        self._entry_bytes = memoryview(b"")
+        # the kernel's output as a little-endian index: on a big-endian machine, the Python path
+        self.enabled = sys.byteorder == "little"
         warm_up()
 
     def add_channel(self, bus: str, cid: int, head: bytes) -> None:
         """Bus `bus` is written on channel `cid` with JSON head `head` (a head too long for the
-        record bound stays on the Python path)."""
-        if len(head) > MAX_HEAD_BYTES:
+        record bound, or a slot past 255, stays on the Python path)."""
+        if len(head) > MAX_HEAD_BYTES or len(self._cids) > 255:
             return
         self._slot[bus] = len(self._cids)
         self._cids.append(cid)
@@ -224,54 +108,161 @@ class FrameEncoder:
         rows[-1, 1 : len(head) + 1] = np.frombuffer(head, dtype=np.uint8)
         self._rows = rows
         self._head_len = np.append(self._head_len, len(head))
+        self._state = np.zeros((2, len(self._cids)), dtype=np.int64)
+        self._of_cids = itemgetter(*self._cids)
+        c0 = self._cids[0]
+        consecutive = self._cids == list(range(c0, c0 + len(self._cids)))
+        self._run = slice(c0, c0 + len(self._cids)) if consecutive else None
+
+    def _grow(self, out_bytes: int, records: int) -> None:
+        self._out = np.zeros(2 * out_bytes, dtype=np.uint8)
+        self._entries = np.zeros(6 * records, dtype=np.int64)
+        self._entry_bytes = memoryview(self._entries).cast("B")
 
     def write(self, writer: Any, frames: Sequence[tuple[int, int, bytes]],
               spans: Sequence[tuple[str, int]], tx_ids: Set[int], seqs: list[int],
-              last: list[int], epoch: int, next_flush: int) -> int:
-        """Write the records of `frames` (`Recorder.frame_batches`) through
-        `writer.append_records`, advancing the channels' `seqs` and `last` log times (lists by
-        channel id); returns the records written, or -1 with nothing written and nothing
-        advanced where the Python path must write them (among them a tick reaching the
-        recorder's next cadence flush at `next_flush` ns)."""
+              last: list[int], epoch: int, next_flush: int,
+              pending: list[tuple[int, int, bytes, int]],
+              cadence_flush: Callable[[int], int]) -> int:
+        """Write the records of `pending` (messages the recorder numbered but has not appended:
+        channel id, log time, data, sequence; the list is emptied) and then of `frames`
+        (`Recorder.frame_batches`) through `writer.append_records`, advancing the frame
+        channels' `seqs` and `last` log times (lists by channel id); where a frame reaches the
+        recorder's next cadence flush (at `next_flush` ns), `cadence_flush(t_ns)` flushes and
+        returns the next one. Returns the frames written, or -1 with nothing written and nothing
+        advanced where the Python path must write them."""
         n = len(frames)
-        try:
-            slots = [self._slot[bus] for bus, _ in spans]
-        except KeyError:
-            return -1  # a new bus: `Recorder.frame` registers its channel
-        if n == 0 or not writer.fast:
-            return -1 if n else 0
-        ts, ids, datas = zip(*frames, strict=True)
-        if max(ts) >= next_flush:
+        if n == 0:
+            return 0
+        args = self._inputs(writer, frames, spans, tx_ids, pending)
+        if args is None:
             return -1
-        if self._out.shape[0] < n * MAX_RECORD_BYTES:
-            self._out = np.zeros(2 * n * MAX_RECORD_BYTES, dtype=np.uint8)
-            self._index = np.zeros((2 * n, 2), dtype=np.int64)
+        state, res, out, entry_bytes = self._state, self._res, self._out, self._entry_bytes
+        run = self._run
+        state[0] = seqs[run] if run else self._of_cids(seqs)
+        state[1] = last[run] if run else self._of_cids(last)
+        j = i = 0
+        while True:
+            r = encode_frames(*args, state, epoch, writer.chunk_bytes, next_flush, writer.room,
+                              LITERALS, out, self._entries, res, j, i, j == i == 0)
+            if r < 0:
+                return -1  # checked before anything was written: `state` is a scratch copy
+            if j == i == 0:
+                pending.clear()  # written from here on
+            lo, hi, k, stop, j, i = res.tolist()
+            if k:
+                writer.append_records(out[:r], entry_bytes[: ENTRY_BYTES * k], lo, hi, k)
+            if run:
+                seqs[run], last[run] = state.tolist()
+            else:
+                for c, s, t in zip(self._cids, *state.tolist(), strict=True):
+                    seqs[c] = s
+                    last[c] = t
+            if stop == STOP_DONE:
+                return n
+            if stop == STOP_FLUSH:
+                next_flush = cadence_flush(int(args[2][i]))
+
+    def _inputs(self, writer: Any, frames: Sequence[tuple[int, int, bytes]],
+                spans: Sequence[tuple[str, int]], tx_ids: Set[int],
+                pending: list[tuple[int, int, bytes, int]]) -> tuple | None:
+        """The kernel's first arguments (up to the tables) for a tick, its buffers grown to fit;
+        None where the Python path must write it (a new bus, a value the kernel cannot take)."""
+        if not writer.fast or not self.enabled:
+            return None
+        n, slot_of = len(frames), self._slot
+        try:
+            span_slot = bytes([slot_of[bus] for bus, _ in spans])
+            ts, ids, datas = zip(*frames, strict=True)
+            dlc = bytes(map(len, datas))
+            if pending:
+                p_cid, p_t, p_data, p_seq = zip(*pending, strict=True)
+                pre = np.array((p_cid, p_t, p_seq, tuple(map(len, p_data))), dtype=np.int64)
+                pre_data = b"".join(p_data)
+            else:
+                pre, pre_data = _NO_PRE, b""
+            args = (pre, np.frombuffer(pre_data, np.uint8), np.fromiter(ts, np.int64, n),
+                    np.fromiter(ids, np.int64, n), np.frombuffer(dlc, np.uint8),
+                    np.frombuffer(b"".join(datas), np.uint8), np.frombuffer(span_slot, np.uint8),
+                    np.fromiter([k for _, k in spans], np.int64, len(spans)))
+        except (KeyError, TypeError, ValueError, OverflowError):
+            return None  # a new bus (`Recorder.frame` registers it), or the Python path says why
+        m = len(pending)
+        out_bytes = n * MAX_RECORD_BYTES + m * HEADER_BYTES + len(pre_data)
+        if self._out.shape[0] < out_bytes or self._entries.shape[0] < 3 * (n + m):
+            self._grow(out_bytes, n + m)
         if self._tx[0] is not tx_ids:
             self._tx = (tx_ids, np.array(sorted(tx_ids), dtype=np.int64))
-        cids = self._cids
-        seq = np.array([seqs[c] for c in cids], dtype=np.int64)
-        last_t = np.array([last[c] for c in cids], dtype=np.int64)
-        per_slot = np.zeros(len(cids), dtype=np.int64)
-        try:
-            payload = np.frombuffer(b"".join(datas), dtype=np.uint8)
-            t_arr = np.array(ts, dtype=np.int64)
-            id_arr = np.array(ids, dtype=np.int64)
-        except (TypeError, ValueError, OverflowError):
-            return -1
-        dlc = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-        if dlc.max() > 8:
-            return -1
-        r = encode_frames(t_arr, id_arr, dlc, payload,
-                          np.repeat(np.array(slots, dtype=np.int64), [k for _, k in spans]),
-                          self._rows, self._head_len, self._tx[1], seq, last_t, epoch,
-                          writer.chunk_bytes, LITERALS, self._out, self._index, per_slot)
-        if r < 0 or not writer.append_records(
-            self._out[:r].tobytes(),
-            [(c, k) for c, k in zip(cids, per_slot.tolist(), strict=True) if k],
-            self._index[:n].ravel().tolist(),
-        ):
-            return -1
-        for k, c in enumerate(cids):
-            seqs[c] = int(seq[k])
-            last[c] = int(last_t[k])
-        return n
+        return (*args, self._rows, self._head_len, self._tx[1])
+
+
+class FrameChannels:
+    """The frame channels of `Recorder` (``/can/<bus>``): `frame`, its batch `frames` (the
+    Python reference) and `frame_batches` (a tick through `FrameEncoder`). The recorder gives
+    the channels, the records' numbering and the writer (`_append`, `_hold`, ...) and its error
+    type (`error`)."""
+
+    error: type[Exception] = ValueError
+
+    def frame(self, bus: str, t_ns: int, can_id: int, data: bytes, direction: str) -> None:
+        """One CAN frame on topic ``/can/<bus>``; `direction` "tx" = sent by the firmware."""
+        head = self._frame_head.get(bus)
+        if head is None:
+            if not isinstance(bus, str) or not _BUS_NAME.match(bus):
+                raise self.error(f"bus name {bus!r}: letters, digits and '_' only")
+            cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
+            head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
+            self._frame_encoder.add_channel(bus, *head)
+        d = _DIRECTIONS.get(direction)
+        if d is None:
+            raise self.error(f"frame direction {direction!r}: expected 'tx' or 'rx'")
+        if not 0 <= can_id <= 0x1FFFFFFF:
+            raise self.error(f"CAN id {can_id:#x} out of range")
+        self._append(head[0], t_ns, _FRAME % (head[1], can_id, len(data), data.hex().encode(), d,
+                                              t_ns))
+
+    def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
+        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call: the
+        same checks, records and bytes (a new bus, a flush due, a tap, a bad field: `frame`)."""
+        self._open_writer()
+        heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
+        dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
+        batch: list[tuple[int, int, bytes, int]] = []
+        for bus, t_ns, can_id, data, direction in frames:
+            head = heads.get(bus)
+            d = dirs.get(direction)
+            if (head is None or d is None or t_ns >= next_flush
+                    or not 0 <= can_id <= 0x1FFFFFFF or t_ns < last[head[0]]):
+                self.messages += len(batch)
+                self._hold(batch)
+                batch.clear()
+                self.frame(bus, t_ns, can_id, data, direction)
+                next_flush = -1 if self._taps else self._next_flush  # frame() may have flushed
+                continue
+            cid = head[0]
+            last[cid] = t_ns
+            seq = seqs[cid]
+            seqs[cid] = seq + 1
+            batch.append((cid, t_ns + epoch,
+                          fmt % (head[1], can_id, len(data), data.hex().encode(), d, t_ns), seq))
+        self.messages += len(batch)
+        self._hold(batch)
+
+    def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
+                      spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
+                      compiled: bool = True) -> None:
+        """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
+        n = -1 if not compiled or self._taps else self._frame_encoder.write(
+            self._live_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
+            self._next_flush, self._pending, self._flush_before)
+        if n >= 0:
+            self.messages += n
+            return
+        buses = [bus for bus, k in spans for _ in range(k)]
+        self.frames([(bus, t, cid, data, "tx" if cid in tx_ids else "rx")
+                     for bus, (t, cid, data) in zip(buses, frames, strict=True)])
+
+    def _flush_before(self, t_ns: int) -> int:
+        """The cadence flush `_append` makes before a message at `t_ns`; the next flush time."""
+        self._cadence_flush(t_ns)
+        return self._next_flush

@@ -15,14 +15,16 @@ File layout (what `wheelleg log` relies on; see docs/logs.md):
 recorded in the run metadata as ``sim_epoch_ns``; see `tools.logtools.timebase`); callers pass sim
 time. ``sequence`` counts each channel's messages from 0. log_time must not decrease within a
 channel (the recorder refuses it: the tools rely on it). Messages are appended by
-`tools.fast_mcap_writer.FastWriter` (the library's writer with a cheaper message append).
+`tools.fast_mcap_writer.FastWriter` (the library's writer with a cheaper message append): a
+message's record is checked, numbered and encoded at once and appended with the ones after it in
+one batch before anything else reaches the writer (frame records, a channel, a flush, the close),
+so the file's bytes are those of appending each at once.
 """
 
 from __future__ import annotations
 
 import json
-import re
-from collections.abc import Mapping, Sequence, Set
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +32,7 @@ from typing import Any
 from hal.errors import WheellegError
 from tools.errors import LogFileError
 from tools.fast_mcap_writer import FastWriter
-from tools.frame_records import CAN_FRAME_SCHEMA, FrameEncoder
+from tools.frame_records import CAN_FRAME_SCHEMA, FrameChannels, FrameEncoder
 from tools.logtools.log_format import (
     NONDETERMINISTIC_KEY,
     RUN_METADATA,
@@ -43,9 +45,7 @@ from tools.run_metadata import package_version
 
 __all__ = ["CAN_FRAME_SCHEMA", "ChannelMeta", "Recorder", "RecorderError"]
 
-_BUS_NAME = re.compile(r"^[A-Za-z0-9_]+$")
-_FRAME = b'%s%d,"dlc":%d,"data":"%s","dir":"%s","t_ns":%d}'  # after {"bus":"<bus>","id":
-_DIRECTIONS = {"tx": b"tx", "rx": b"rx"}
+_PENDING_MAX = 64  # records held at most: a lockstep tick holds ~15, the real-time log drains 64
 
 
 @dataclass(frozen=True)
@@ -63,12 +63,14 @@ class RecorderError(WheellegError, ValueError):
     """A recorder call was given something a log cannot hold (bad topic, time going back, ...)."""
 
 
-class Recorder:
+class Recorder(FrameChannels):
     """Write one run to an MCAP file (see the module docstring for the layout).
 
     Also satisfies the firmware's `Telemetry` protocol (`declare`, `publish`), so the firmware's
-    telemetry can be handed the recorder directly.
+    telemetry can be handed the recorder directly. The CAN frame channels: `FrameChannels`.
     """
+
+    error = RecorderError
 
     def __init__(
         self,
@@ -125,6 +127,8 @@ class Recorder:
         self._taps: list[Any] = []
         self._frame_head: dict[str, tuple[int, bytes]] = {}  # bus -> channel id, JSON prefix
         self._frame_encoder = FrameEncoder()  # the compiled path of `frame_batches`
+        # records numbered but not yet appended: (channel id, log time, data, sequence)
+        self._pending: list[tuple[int, int, bytes, int]] = []
         self.channel_meta: list[ChannelMeta | None] = [None]  # by channel id
 
     # -- channels ---------------------------------------------------------------------------
@@ -229,64 +233,6 @@ class Recorder:
             for cb in obs:
                 cb(t_ns, msg)
 
-    def frame(self, bus: str, t_ns: int, can_id: int, data: bytes, direction: str) -> None:
-        """One CAN frame on topic ``/can/<bus>``; `direction` "tx" = sent by the firmware."""
-        head = self._frame_head.get(bus)
-        if head is None:
-            if not isinstance(bus, str) or not _BUS_NAME.match(bus):
-                raise RecorderError(f"bus name {bus!r}: letters, digits and '_' only")
-            cid = self._by_topic.get("/can/" + bus) or self.channel("/can/" + bus, CAN_FRAME_SCHEMA)
-            head = self._frame_head[bus] = (cid, f'{{"bus":"{bus}","id":'.encode())
-            self._frame_encoder.add_channel(bus, *head)
-        d = _DIRECTIONS.get(direction)
-        if d is None:
-            raise RecorderError(f"frame direction {direction!r}: expected 'tx' or 'rx'")
-        if not 0 <= can_id <= 0x1FFFFFFF:
-            raise RecorderError(f"CAN id {can_id:#x} out of range")
-        self._append(head[0], t_ns, _FRAME % (head[1], can_id, len(data), data.hex().encode(), d,
-                                              t_ns))
-
-    def frames(self, frames: Sequence[tuple[str, int, int, bytes, str]]) -> None:
-        """`frame(bus, t_ns, can_id, data, direction)` of each entry in order, in one call: the
-        same checks, records and bytes (a new bus, a flush due, a tap, a bad field: `frame`)."""
-        w = self._open_writer()
-        heads, last, seqs, epoch = self._frame_head, self._last, self._seq, self.sim_epoch_ns
-        dirs, fmt, next_flush = _DIRECTIONS, _FRAME, -1 if self._taps else self._next_flush
-        batch: list[tuple[int, int, bytes, int]] = []
-        for bus, t_ns, can_id, data, direction in frames:
-            head = heads.get(bus)
-            d = dirs.get(direction)
-            if (head is None or d is None or t_ns >= next_flush
-                    or not 0 <= can_id <= 0x1FFFFFFF or t_ns < last[head[0]]):
-                self.messages += len(batch)
-                w.append_many(batch)
-                batch.clear()
-                self.frame(bus, t_ns, can_id, data, direction)
-                next_flush = -1 if self._taps else self._next_flush  # frame() may have flushed
-                continue
-            cid = head[0]
-            last[cid] = t_ns
-            seq = seqs[cid]
-            seqs[cid] = seq + 1
-            batch.append((cid, t_ns + epoch,
-                          fmt % (head[1], can_id, len(data), data.hex().encode(), d, t_ns), seq))
-        self.messages += len(batch)
-        w.append_many(batch)
-
-    def frame_batches(self, frames: Sequence[tuple[int, int, bytes]],
-                      spans: Sequence[tuple[str, int]], tx_ids: Set[int], *,
-                      compiled: bool = True) -> None:
-        """`frames` of [(t_ns, id, data)] in runs `spans` [(bus, count)], "tx" for `tx_ids`."""
-        n = -1 if not compiled or self._taps else self._frame_encoder.write(
-            self._open_writer(), frames, spans, tx_ids, self._seq, self._last, self.sim_epoch_ns,
-            self._next_flush)
-        if n >= 0:
-            self.messages += n
-            return
-        buses = [bus for bus, k in spans for _ in range(k)]
-        self.frames([(bus, t, cid, data, "tx" if cid in tx_ids else "rx")
-                     for bus, (t, cid, data) in zip(buses, frames, strict=True)])
-
     def write_encoded(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """Write an already JSON-encoded message (`encode_message`), e.g. the real-time log's."""
         self._append(channel_id, log_time_ns, data)
@@ -309,7 +255,10 @@ class Recorder:
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         self.messages += 1
-        self._writer.append(cid, t_ns + self.sim_epoch_ns, data, seq)  # type: ignore[union-attr]
+        pending = self._pending
+        pending.append((cid, t_ns + self.sim_epoch_ns, data, seq))
+        if len(pending) >= _PENDING_MAX:
+            self._open_writer()
         if self._taps:
             for tap in self._taps:
                 tap(cid, t_ns + self.sim_epoch_ns, data)
@@ -327,16 +276,35 @@ class Recorder:
         self._open_writer().flush()
 
     # -- lifecycle --------------------------------------------------------------------------
-    def _open_writer(self) -> FastWriter:
+    def _hold(self, records: list[tuple[int, int, bytes, int]]) -> None:
+        """Records numbered in order, appended with the pending ones (`_open_writer`)."""
+        self._pending.extend(records)
+        if len(self._pending) >= _PENDING_MAX:
+            self._open_writer()
+
+    def _live_writer(self) -> FastWriter:
+        """The writer, unless the recorder is closed (the pending records not appended: for
+        the frame encoder, which writes them with the frames)."""
         if self._writer is None:
             raise RecorderError(f"{self.path}: the recorder is closed")
         return self._writer
+
+    def _open_writer(self) -> FastWriter:
+        """The writer, with the pending records appended (everything that reaches the writer
+        goes through here or the frame encoder first: the records stay in the order they were
+        numbered)."""
+        w = self._live_writer()
+        if self._pending:
+            w.append_many(self._pending)
+            self._pending.clear()
+        return w
 
     def close(self) -> None:
         """Write the last chunk, the summary and the footer. Safe to call twice."""
         if self._writer is None:
             return
-        w, self._writer = self._writer, None
+        w = self._open_writer()
+        self._writer = None
         self._last = []
         try:
             w.finish()
