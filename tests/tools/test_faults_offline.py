@@ -56,12 +56,17 @@ def test_a_drive_not_following_its_command_is_detected(spec, lag, tmp_path):
 
 FRICTIONLESS = ("plant.actuator.static_friction_coeff=0", "plant.actuator.dynamic_friction_coeff=0",
                 "plant.actuator.friction_floor_n=0")
+# the robot's plate twist weights before the roll / pitch rates weighed 40 (tools/scenarios/
+# scenarios.toml): on frictionless cylinders they let the collective roll mode cycle in the
+# monitor's band (with today's weights the loop runs into a faster cycle that a sensor rule stops)
+EARLIER_TWIST_WEIGHTS = ("mpc.qv_diag=[100.0, 0.0, 100.0, 10.0, 10.0, 10.0]",)
 
 
 @pytest.mark.slow
 def test_the_oscillation_monitor_degrades_on_a_real_body_oscillation_only(tmp_path):
     # speed-bumps, constant impedance, left legs tracking, on frictionless cylinders (outside
-    # the envelope: the drives' friction damps the plates' collective roll mode, docs/margins.md):
+    # the envelope: the drives' friction damps the plates' collective roll mode, docs/margins.md)
+    # with the earlier twist weights:
     # the body falls into a ~39 Hz roll cycle within half a second and the monitor brakes the
     # struts. Real, not an IMU artefact: the true body rates through the monitor's own filter
     # reach the threshold when it fires. The same run with the nominal cylinders stays ACTIVE,
@@ -70,7 +75,8 @@ def test_the_oscillation_monitor_degrades_on_a_real_body_oscillation_only(tmp_pa
 
     opts = ('impedance="constant"', 'legs="left"')
     res = run_scenario(RunRequest(scenario="speed-bumps", out=tmp_path / "c.mcap", duration_s=3.0,
-                                  overrides=FRICTIONLESS, extra_scenario_options=opts))
+                                  overrides=FRICTIONLESS + EARLIER_TWIST_WEIGHTS,
+                                  extra_scenario_options=opts))
     assert res.final_reason.startswith("oscillation"), res.final_reason
     o = oscillation_track(res.log_path)
     assert o.t_s[-1] < 2.0  # degraded then (ACTIVE ends)
