@@ -275,7 +275,8 @@ def test_the_force_tracking_legs_follow_the_high_bump_at_speed(tmp_path, capsys)
 def test_bump_2_does_not_kick_the_plates_collective_roll_mode_into_a_cycle(tmp_path, capsys):
     # Stiff, lightly damped tyres and drives 1.7x slower than the firmware believes: bump 2 kicked
     # the plates' collective roll mode into a 32 Hz cycle and the oscillation monitor braked the
-    # struts (STANDBY) within 0.5 s; the MPC's plate roll- and pitch-rate weights damp it (docs/tuning.md).
+    # struts (STANDBY) within 0.5 s; the MPC's plate roll- and pitch-rate weights damp it
+    # (docs/tuning.md).
     argv = ["run", "speed-bumps", "--duration", "12.5", "--out", str(tmp_path / "r.mcap"),
             "--no-plot", "--json", "--seed", "2137937581", "--legs", "left",
             *_sets(STIFF_SLOW_DRIVES)]
