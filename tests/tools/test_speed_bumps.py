@@ -22,11 +22,13 @@ NEAR = DATA / "bump1_near.csv"
 SHORT = 7.2  # s: the hind wheel leaves bump 1 at ~6.9 s on bump1_near.csv
 
 
-def _run(tmp_path: Path, capsys, name: str, *opts: str, terrain: Path = NEAR,
+def _run(tmp_path: Path, capsys, name: str, *opts: str, terrain: Path | None = NEAR,
          duration: float = SHORT) -> dict:
+    """One `wheelleg run speed-bumps` on `terrain` (None: the scenario's bumps); its metrics."""
     out = tmp_path / f"{name}.mcap"
+    ground = () if terrain is None else ("--terrain", str(terrain))
     argv = ["run", "speed-bumps", "--duration", str(duration), "--out", str(out), "--no-plot",
-            "--json", "--terrain", str(terrain), *opts]
+            "--json", *ground, *opts]
     assert main(argv) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
@@ -205,10 +207,8 @@ def test_the_rolling_yaw_mode_stays_damped_on_a_heavy_stiff_envelope_point(tmp_p
     # With only the two pose-holding legs damping yaw, bump 2 kicked this point's ~4 Hz rolling
     # yaw mode into a cycle that lasted to the end (yaw rate std 0.1-0.2 rad/s from 11 s, LF / LH
     # force RMS 13-18 %); every leg damping it: 0.002-0.012 rad/s (docs/tuning.md).
-    argv = ["run", "speed-bumps", "--duration", "14", "--out", str(tmp_path / "y.mcap"),
-            "--no-plot", "--json", "--seed", "1745253743", "--legs", "left", *_sets(HEAVY_STIFF)]
-    assert main(argv) == 0
-    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    m = _run(tmp_path, capsys, "y", "--seed", "1745253743", "--legs", "left",
+             *_sets(HEAVY_STIFF), terrain=None, duration=14)
     assert m["final_mode"] == "ACTIVE"
     s = load_series(m["log"], ["/plant/truth"])
     t = s.t_s("/plant/truth")
@@ -262,10 +262,8 @@ def test_the_force_tracking_legs_follow_the_high_bump_at_speed(tmp_path, capsys)
     # Over bump 2 (11 cm) at 0.87 m/s an impedance offset rate clamp at 0.5 m/s cut the left
     # legs' retraction off: the hind-right wheel lifted, LF / LH force RMS 12.5 / 9.5 % over 24 s
     # (docs/tuning.md); the clamp now lies above the terrain's rate at the envelope's top speed.
-    argv = ["run", "speed-bumps", "--duration", "13", "--out", str(tmp_path / "f.mcap"),
-            "--no-plot", "--json", "--seed", "754710858", "--legs", "left", *_sets(HEAVY_FAST)]
-    assert main(argv) == 0
-    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    m = _run(tmp_path, capsys, "f", "--seed", "754710858", "--legs", "left", *_sets(HEAVY_FAST),
+             terrain=None, duration=13)
     assert m["final_mode"] == "ACTIVE"
     assert m["LF_force_rms_pct"] < 8.0 and m["LH_force_rms_pct"] < 8.0, (
         m["LF_force_rms_pct"], m["LH_force_rms_pct"])
@@ -277,11 +275,8 @@ def test_bump_2_does_not_kick_the_plates_collective_roll_mode_into_a_cycle(tmp_p
     # the plates' collective roll mode into a 32 Hz cycle and the oscillation monitor braked the
     # struts (STANDBY) within 0.5 s; the MPC's plate roll- and pitch-rate weights damp it
     # (docs/tuning.md).
-    argv = ["run", "speed-bumps", "--duration", "12.5", "--out", str(tmp_path / "r.mcap"),
-            "--no-plot", "--json", "--seed", "2137937581", "--legs", "left",
-            *_sets(STIFF_SLOW_DRIVES)]
-    assert main(argv) == 0
-    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    m = _run(tmp_path, capsys, "r", "--seed", "2137937581", "--legs", "left",
+             *_sets(STIFF_SLOW_DRIVES), terrain=None, duration=12.5)
     assert m["final_mode"] == "ACTIVE"
     s = load_series(m["log"], ["/plant/truth"])
     t = s.t_s("/plant/truth")
