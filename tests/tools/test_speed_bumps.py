@@ -202,6 +202,13 @@ def _sets(values: dict) -> list[str]:
     return [a for k, v in values.items() for a in ("--set", f"{k}={v!r}")]
 
 
+def _body_rate_after(log: str, after_s: float, axis: int) -> np.ndarray:
+    """The true body twist component `axis` (3 roll, 4 pitch, 5 yaw rate, rad/s) after `after_s`."""
+    s = load_series(log, ["/plant/truth"])
+    t = s.t_s("/plant/truth")
+    return s.field("/plant/truth", "body_twist")[t > after_s, axis]
+
+
 @pytest.mark.slow
 def test_the_rolling_yaw_mode_stays_damped_on_a_heavy_stiff_envelope_point(tmp_path, capsys):
     # With only the two pose-holding legs damping yaw, bump 2 kicked this point's ~4 Hz rolling
@@ -210,9 +217,7 @@ def test_the_rolling_yaw_mode_stays_damped_on_a_heavy_stiff_envelope_point(tmp_p
     m = _run(tmp_path, capsys, "y", "--seed", "1745253743", "--legs", "left",
              *_sets(HEAVY_STIFF), terrain=None, duration=14)
     assert m["final_mode"] == "ACTIVE"
-    s = load_series(m["log"], ["/plant/truth"])
-    t = s.t_s("/plant/truth")
-    yaw_rate = s.field("/plant/truth", "body_twist")[t > 11.5, 5]
+    yaw_rate = _body_rate_after(m["log"], 11.5, 5)
     assert yaw_rate.std() < 0.03, yaw_rate.std()
 
 
@@ -278,9 +283,7 @@ def test_bump_2_does_not_kick_the_plates_collective_roll_mode_into_a_cycle(tmp_p
     m = _run(tmp_path, capsys, "r", "--seed", "2137937581", "--legs", "left",
              *_sets(STIFF_SLOW_DRIVES), terrain=None, duration=12.5)
     assert m["final_mode"] == "ACTIVE"
-    s = load_series(m["log"], ["/plant/truth"])
-    t = s.t_s("/plant/truth")
-    roll_rate = s.field("/plant/truth", "body_twist")[t > 10.5, 3]
+    roll_rate = _body_rate_after(m["log"], 10.5, 3)
     assert roll_rate.std() < 0.02, roll_rate.std()
 
 
